@@ -1,0 +1,191 @@
+"""The decoded form every Waymo reader produces, and its resampling onto the 10 Hz grid.
+
+Readers decode tracks as (K, T) arrays at the source timestamps (box centres, source frame);
+:func:`resample_tracks` puts them on the exact 0.1 s grid and :class:`WaymoLog` holds the
+result until it becomes a ``converters.assemble.SourceLog``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mdnex import constants as C
+from mdnex.format.records import CameraCalibration, VehicleSpec
+from mdnex.geometry.se2 import wrap_angle
+
+WAYMO_SDC_LENGTH_M = 5.286
+WAYMO_SDC_WIDTH_M = 2.332
+WAYMO_SDC_HEIGHT_M = 2.330
+"""The Waymo SDC box [m] as logged in WOMD; used where a format carries no ego size (perception)."""
+WHEELBASE_PER_LENGTH = 0.6
+REAR_AXLE_TO_CENTER_PER_LENGTH = 0.3
+"""Assumed ego geometry from the box length: wheelbase 0.6 L, rear axle 0.3 L behind the box centre
+(symmetric overhangs; 5.286 m -> 3.17 m wheelbase, 1.59 m offset)."""
+GRID_US = int(round(C.DT_S * 1e6))
+STEP_TOLERANCE_US = 60_000
+"""A grid time gets an interpolated state only between source samples at most this far apart
+around it, plus this gap [us]; otherwise the state is invalid."""
+
+
+def waymo_vehicle(length_m: float = WAYMO_SDC_LENGTH_M, width_m: float = WAYMO_SDC_WIDTH_M,
+                  height_m: float = WAYMO_SDC_HEIGHT_M) -> VehicleSpec:
+    """Ego geometry from a box size, with the documented wheelbase / offset ratios."""
+    return VehicleSpec(length_m=float(length_m), width_m=float(width_m), height_m=float(height_m),
+                       wheelbase_m=WHEELBASE_PER_LENGTH * float(length_m),
+                       rear_axle_to_center_m=REAR_AXLE_TO_CENTER_PER_LENGTH * float(length_m))
+
+
+def grid_times(t_src_us: np.ndarray) -> np.ndarray:
+    """The 10 Hz grid from the first source time up to the last (int64 us)."""
+    t0, t1 = int(t_src_us[0]), int(t_src_us[-1])
+    n = (t1 - t0 + STEP_TOLERANCE_US // 2) // GRID_US + 1
+    return t0 + GRID_US * np.arange(max(n, 1), dtype=np.int64)
+
+
+def resample_tracks(t_src_us: np.ndarray, t_dst_us: np.ndarray, values: dict[str, np.ndarray],
+                    valid: np.ndarray, angles: tuple[str, ...] = ("yaw_rad",),
+                    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Linear interpolation of (K, T) tracks to new times; angles on the shortest arc.
+
+    A destination time is valid when both neighbouring source samples are valid and close
+    (see STEP_TOLERANCE_US). Returns (values (K, M), valid (K, M), interpolated (K, M)):
+    ``interpolated`` marks grid times more than 1 ms from any source sample.
+    """
+    t_src = np.asarray(t_src_us, np.int64)
+    t_dst = np.asarray(t_dst_us, np.int64)
+    T = len(t_src)
+    if T == 1:
+        idx1 = np.zeros(len(t_dst), int)
+        idx0, w = idx1, np.zeros(len(t_dst))
+    else:
+        idx1 = np.clip(np.searchsorted(t_src, t_dst, side="left"), 1, T - 1)
+        idx0 = idx1 - 1
+        span = (t_src[idx1] - t_src[idx0]).astype(np.float64)
+        w = np.clip((t_dst - t_src[idx0]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+    near0 = np.abs(t_dst - t_src[idx0]) <= 1000
+    near1 = np.abs(t_dst - t_src[idx1]) <= 1000
+    gap_ok = (t_src[idx1] - t_src[idx0]) <= GRID_US + STEP_TOLERANCE_US
+    inside = (t_dst >= t_src[0] - 1000) & (t_dst <= t_src[-1] + 1000)
+    v0, v1 = valid[:, idx0], valid[:, idx1]
+    # Sitting on a source sample needs only that sample to be valid.
+    snap0 = near0 & ~(near1 & (w > 0.5))
+    snap1 = near1 & ~snap0
+    ok = np.where(snap0, v0, np.where(snap1, v1, v0 & v1 & gap_ok)) & inside
+    out = {}
+    for name, arr in values.items():
+        a0, a1 = arr[:, idx0], arr[:, idx1]
+        if name in angles:
+            d = wrap_angle(a1 - a0)
+            r = wrap_angle(a0 + w * d)
+            r = np.where(snap0, a0, np.where(snap1, a1, r))
+        else:
+            r = a0 + w * (a1 - a0)
+            r = np.where(snap0, a0, np.where(snap1, a1, r))
+        out[name] = np.where(ok, r, np.nan)
+    interp = ok & ~(snap0 | snap1)
+    return out, ok, np.broadcast_to(interp, ok.shape).copy()
+
+
+AGENT_VALUES = ("x_m", "y_m", "z_m", "yaw_rad", "length_m", "width_m", "height_m", "vx_mps", "vy_mps")
+
+
+def agents_frame(track_ids: list[str], classes: list[tuple[str, str]], t_src_us: np.ndarray,
+                 t_dst_us: np.ndarray, values: dict[str, np.ndarray], valid: np.ndarray) -> pd.DataFrame:
+    """Long agents table (valid rows only) on the grid, from (K, T) source tracks (source frame)."""
+    res, ok, interp = resample_tracks(t_src_us, t_dst_us, values, valid)
+    k, m = np.nonzero(ok)
+    cls = np.array([c[0] for c in classes], dtype=object)
+    src = np.array([c[1] for c in classes], dtype=object)
+    ids = np.array(track_ids, dtype=object)
+    df = pd.DataFrame({"frame_index": m.astype(np.int32), "track_id": ids[k] if len(ids) else [],
+                       "agent_class": cls[k] if len(cls) else [], "source_class": src[k] if len(src) else []})
+    for name in AGENT_VALUES:
+        df[name] = res[name][k, m]
+    df["valid"] = True
+    df["interpolated"] = interp[k, m]
+    return df.sort_values(["frame_index", "track_id"], kind="stable").reset_index(drop=True)
+
+
+@dataclass
+class CameraFrame:
+    """A source camera image: its capture time [us], JPEG bytes as stored, and where it came from."""
+
+    timestamp_us: int
+    jpeg: bytes
+    source_file: str
+
+
+@dataclass
+class WaymoLog:
+    """One decoded Waymo log on the 10 Hz grid; everything spatial is in the source frame.
+
+    Ego arrays are (N,) rear-axle poses [m, rad]; ``agents`` holds box centres; ``signals``
+    has a ``frame_index``; ``map`` has a shapely ``geometry`` column.
+    """
+
+    source_dataset: str
+    source_id: str
+    log_id: str
+    location: str
+    timestamps_us: np.ndarray
+    ego_x_m: np.ndarray
+    ego_y_m: np.ndarray
+    ego_z_m: np.ndarray
+    ego_yaw_rad: np.ndarray
+    ego_interpolated: np.ndarray
+    vehicle: VehicleSpec
+    agents: pd.DataFrame
+    map: pd.DataFrame
+    signals: pd.DataFrame
+    cameras: list[CameraFrame] = field(default_factory=list)
+    camera_calibration: CameraCalibration | None = None
+    tags: tuple[str, ...] = ()
+    source_files: tuple[str, ...] = ()
+    lineage: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.timestamps_us)
+        for name in ("ego_x_m", "ego_y_m", "ego_z_m", "ego_yaw_rad", "ego_interpolated"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{self.source_id}: {name} has {len(getattr(self, name))} values, expected {n}")
+        if not np.all(np.isfinite(self.ego_x_m) & np.isfinite(self.ego_y_m) & np.isfinite(self.ego_yaw_rad)):
+            raise ValueError(f"{self.source_id}: ego track has non-finite poses")
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.timestamps_us)
+
+
+def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarray, yaw: np.ndarray,
+              valid: np.ndarray, rear_axle_to_center_m: float, where: str):
+    """Grid times and the rear-axle ego track from source box centres (or rear-axle poses with offset 0).
+
+    Invalid source steps are bridged by interpolation (flagged); the grid is trimmed to the span
+    of valid ego states. Returns (t_grid_us, x, y, z, yaw, interpolated).
+    """
+    from mdnex.errors import MdnexError
+
+    valid = np.asarray(valid, bool)
+    if valid.sum() < 2:
+        raise MdnexError(where, f"ego track has {int(valid.sum())} valid states, need at least 2")
+    idx = np.nonzero(valid)[0]
+    ts = np.asarray(t_src_us, np.int64)[idx]
+    off = float(rear_axle_to_center_m)
+    ax = cx[idx] - off * np.cos(yaw[idx])
+    ay = cy[idx] - off * np.sin(yaw[idx])
+    grid = grid_times(ts)
+    vals = {"x": ax[None], "y": ay[None], "z": cz[idx][None], "yaw_rad": yaw[idx][None]}
+    res, ok, interp = resample_tracks(ts, grid, vals, np.ones((1, len(ts)), bool))
+    # Bridging a dropout of the ego is allowed (flagged), unlike for other agents.
+    if not ok.all():
+        uy = np.unwrap(yaw[idx])
+        for name, src in (("x", ax), ("y", ay), ("z", cz[idx]), ("yaw_rad", uy)):
+            res[name] = np.interp(grid, ts, src)[None]
+        res["yaw_rad"] = wrap_angle(res["yaw_rad"])
+        interp = interp | ~ok
+    near = np.min(np.abs(grid[:, None] - np.asarray(t_src_us, np.int64)[None, :]), axis=1) <= 1000
+    return (grid, res["x"][0], res["y"][0], res["z"][0], res["yaw_rad"][0], (interp[0] | ~near))

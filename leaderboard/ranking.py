@@ -1,0 +1,153 @@
+"""Ranks with statistical-tie bands from a paired, log-clustered bootstrap.
+
+Model A is *significantly better* than B when the 95% percentile interval of the paired
+bootstrap difference SR_A - SR_B (same resampled episodes for both) lies above 0.
+Rank of a model = 1 + the number of models significantly better than it; models that
+share a rank form a tie band (shown as ``2=``). Episodes of one log are resampled
+together, as in the benchmark's confidence intervals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from mdnex.errors import MdnexError
+
+N_RESAMPLES = 10_000
+SEED = 0
+
+
+@dataclass(frozen=True)
+class PairedDiff:
+    """Paired bootstrap of mean(a) - mean(b) over the same episodes."""
+
+    delta: float
+    ci95: tuple[float, float]
+    p_value: float
+    n_episodes: int
+
+    def __post_init__(self) -> None:
+        if self.n_episodes < 0 or not 0.0 <= self.p_value <= 1.0:
+            raise ValueError("PairedDiff: bad n_episodes or p_value")
+
+    @property
+    def significant(self) -> bool:
+        return self.ci95[0] > 0.0 or self.ci95[1] < 0.0
+
+
+def paired_bootstrap(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None = None,
+                     n_resamples: int = N_RESAMPLES, seed: int = SEED) -> PairedDiff:
+    """Paired (cluster) bootstrap of mean(a - b).
+
+    a, b: (N,) per-episode values of two models on the same episodes (e.g. success 0/1).
+    clusters: (N,) log ids; clusters are resampled with replacement, keeping their episodes.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError("paired_bootstrap: a and b must be (N,) arrays of one length")
+    n = len(a)
+    if n == 0:
+        return PairedDiff(0.0, (0.0, 0.0), 1.0, 0)
+    d = a - b
+    if clusters is None:
+        clusters = np.arange(n)
+    _, inv = np.unique(np.asarray(clusters).astype(str), return_inverse=True)
+    k = int(inv.max()) + 1
+    sums = np.bincount(inv, weights=d, minlength=k)
+    counts = np.bincount(inv, minlength=k).astype(np.float64)
+    rng = np.random.default_rng(seed)
+    # multinomial cluster counts == resampling k clusters with replacement
+    w = rng.multinomial(k, np.full(k, 1.0 / k), size=n_resamples).astype(np.float64)
+    tot = w @ counts
+    boot = np.divide(w @ sums, tot, out=np.zeros(n_resamples), where=tot > 0)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    p = min(1.0, 2.0 * min(np.mean(boot <= 0.0), np.mean(boot >= 0.0)))
+    return PairedDiff(float(d.mean()), (float(lo), float(hi)), float(p), n)
+
+
+def _paired_fn():
+    """The metrics package's paired bootstrap when it offers a compatible one."""
+    try:
+        from mdnex.metrics import paired_bootstrap as fn  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    return fn
+
+
+def _diff(a, b, clusters) -> PairedDiff:
+    fn = _paired_fn()
+    if fn is not None:
+        try:
+            res = fn(a, b, clusters)
+        except TypeError:
+            res = None
+        if res is not None:
+            if isinstance(res, PairedDiff):
+                return res
+            if isinstance(res, dict) and "ci95" in res:
+                lo, hi = res["ci95"]
+                return PairedDiff(float(res.get("delta", np.mean(a) - np.mean(b))), (float(lo), float(hi)),
+                                  float(res.get("p_value", res.get("p", 1.0))), len(a))
+    return paired_bootstrap(a, b, clusters)
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """rank[i] of model i; ``better[i][j]`` True when model i is significantly better than j."""
+
+    labels: tuple[str, ...]
+    rank: tuple[int, ...]
+    better: tuple[tuple[bool, ...], ...]
+    n_common: int
+
+    def __post_init__(self) -> None:
+        if not len(self.labels) == len(self.rank) == len(self.better):
+            raise ValueError("Ranking: lengths differ")
+
+    def rank_label(self, i: int) -> str:
+        shared = sum(1 for r in self.rank if r == self.rank[i]) > 1
+        return f"{self.rank[i]}=" if shared else str(self.rank[i])
+
+
+def success_matrix(outcomes: list[pd.DataFrame], where: str = "leaderboard") -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(M, N) success of M models on their N common episodes, (N,) log ids, episode ids."""
+    common = None
+    for o in outcomes:
+        ids = set(o["episode_id"])
+        common = ids if common is None else common & ids
+    ids = sorted(common or [])
+    mats, logs = [], None
+    for o in outcomes:
+        s = o.set_index("episode_id").loc[ids]
+        mats.append(s["success"].to_numpy(dtype=np.float64))
+        if logs is None:
+            lg = s["log_id"].astype(str).to_numpy()
+            logs = np.where(lg == "", np.asarray(ids, dtype=object), lg)
+    if not ids and outcomes:
+        raise MdnexError(where, "the models share no evaluated episode; cannot rank")
+    return np.vstack(mats) if mats else np.zeros((0, 0)), np.asarray(logs if logs is not None else []), ids
+
+
+def rank_models(labels: list[str], outcomes: list[pd.DataFrame]) -> Ranking:
+    """Rank by SR with tie bands from pairwise paired bootstraps over common episodes."""
+    m = len(labels)
+    if m == 0:
+        return Ranking((), (), (), 0)
+    if any(len(o) == 0 for o in outcomes):
+        raise MdnexError("leaderboard", "a result has no per-episode outcomes; cannot rank with ties")
+    s, logs, ids = success_matrix(outcomes)
+    better = np.zeros((m, m), dtype=bool)
+    for i in range(m):
+        for j in range(i + 1, m):
+            d = _diff(s[i], s[j], logs)
+            if d.ci95[0] > 0.0:
+                better[i, j] = True
+            elif d.ci95[1] < 0.0:
+                better[j, i] = True
+    rank = 1 + better.sum(axis=0)
+    return Ranking(tuple(labels), tuple(int(r) for r in rank),
+                   tuple(tuple(bool(x) for x in row) for row in better), len(ids))

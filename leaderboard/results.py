@@ -1,0 +1,295 @@
+"""Loading ``mdnex evaluate`` output folders into typed, validated model results.
+
+A results folder holds ``summary.json`` (aggregate metrics, rules version and hash,
+dataset fingerprint, model id) and ``episodes/`` with one outcome per episode
+(``<episode_id>.json`` and/or ``<episode_id>.parquet``). Outcomes carry at least the
+episode id and a success flag; the trajectory Parquet (per query step) feeds the
+failure browser.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+
+from mdnex.errors import MdnexError
+
+SUMMARY = "summary.json"
+EPISODES_DIR = "episodes"
+ABLATION_TAG = "ablation.json"
+"""Optional sidecar written by ``mdnex ablate``: ``{"id": "A1", "label": ...}``."""
+
+REQUIRED_SUMMARY = ("sr", "spl", "collision_rate", "rules_version", "rules_hash",
+                    "dataset_fingerprint", "model")
+HEADLINE = ("sr", "spl", "collision_rate")
+
+_SUCCESS_KEYS = ("success", "succeeded", "is_success")
+_SPL_KEYS = ("spl",)
+_COLLISION_KEYS = ("collision", "collided", "is_collision", "any_collision")
+
+
+def _finite_or_none(v: Any) -> float | None:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """Nested dict -> {"a.b": value}; lists stay values."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+@dataclass(frozen=True)
+class ModelResult:
+    """One evaluated model: its ``summary.json`` plus per-episode outcomes.
+
+    ``outcomes`` columns: ``episode_id`` (str), ``success`` (bool), ``spl`` (float, NaN if
+    unknown), ``collision`` (bool or NaN), ``source``, ``log_id`` (str, "" if unknown),
+    ``infractions`` (list of infraction names), ``termination`` (str).
+    """
+
+    path: Path
+    summary: dict
+    outcomes: pd.DataFrame = field(repr=False)
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        missing = [k for k in REQUIRED_SUMMARY if k not in self.summary]
+        if missing:
+            raise MdnexError(self.path / SUMMARY, f"missing keys {missing}")
+        for k in HEADLINE:
+            v = _finite_or_none(self.summary[k])
+            if v is None or not 0.0 <= v <= 1.0:
+                raise MdnexError(self.path / SUMMARY, f"{k} must be a number in [0, 1], got {self.summary[k]!r}")
+        if not self.label:
+            object.__setattr__(self, "label", self.model)
+
+    @property
+    def model(self) -> str:
+        m = self.summary["model"]
+        if isinstance(m, dict):
+            return str(m.get("name") or m.get("id") or "?")
+        return str(m)
+
+    @property
+    def rules_version(self) -> str:
+        return str(self.summary["rules_version"])
+
+    @property
+    def rules_hash(self) -> str:
+        return str(self.summary["rules_hash"])
+
+    @property
+    def dataset_fingerprint(self) -> str:
+        return str(self.summary["dataset_fingerprint"])
+
+    @property
+    def compat_key(self) -> tuple[str, str, str]:
+        """Rows are comparable only when all three agree."""
+        return (self.rules_version, self.rules_hash, self.dataset_fingerprint)
+
+    @cached_property
+    def ablation(self) -> dict | None:
+        p = self.path / ABLATION_TAG
+        if p.exists():
+            return json.loads(p.read_text())
+        a = self.summary.get("ablation")
+        return {"id": str(a)} if a else None
+
+    @cached_property
+    def flat(self) -> dict[str, Any]:
+        return flatten(self.summary)
+
+    def ci95(self, name: str) -> tuple[float, float] | None:
+        ci = self.summary.get(f"{name}_ci95")
+        if isinstance(ci, (list, tuple)) and len(ci) == 2:
+            lo, hi = _finite_or_none(ci[0]), _finite_or_none(ci[1])
+            if lo is not None and hi is not None:
+                return (lo, hi)
+        return None
+
+    @property
+    def n_episodes(self) -> int:
+        n = self.summary.get("episodes")
+        if isinstance(n, (int, float)) and not isinstance(n, bool):
+            return int(n)
+        if isinstance(n, (list, dict)):
+            return len(n)
+        return len(self.outcomes)
+
+    def infraction_rates(self) -> dict[str, float]:
+        inf = self.summary.get("infractions") or {}
+        out = {}
+        for k, v in inf.items():
+            if isinstance(v, dict):  # {"rate": ..} or {"episode_rate": ..}
+                v = v.get("rate", v.get("episode_rate"))
+            f = _finite_or_none(v)
+            if f is not None:
+                out[str(k)] = f
+        return out
+
+    def trajectory(self, episode_id: str) -> pd.DataFrame | None:
+        """Per-step Parquet of one episode (the evaluator's), or None when not written."""
+        p = self.path / EPISODES_DIR / f"{episode_id}.parquet"
+        if not p.exists():
+            return None
+        try:
+            return pq.read_table(p).to_pandas()
+        except Exception as e:  # noqa: BLE001 - any decode failure is a bad file
+            raise MdnexError(p, f"unreadable Parquet: {e}") from e
+
+    def episode_record(self, episode_id: str) -> dict:
+        """The episode's JSON outcome (``{}`` when absent)."""
+        p = self.path / EPISODES_DIR / f"{episode_id}.json"
+        if not p.exists():
+            return {}
+        return _read_json(p)
+
+
+def _read_json(p: Path) -> dict:
+    try:
+        obj = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise MdnexError(p, f"invalid JSON: {e}") from e
+    if not isinstance(obj, dict):
+        raise MdnexError(p, "expected a JSON object")
+    return obj
+
+
+def _pick(d: dict, keys: tuple[str, ...]):
+    for k in keys:
+        if k in d and d[k] is not None:
+            return d[k]
+    outcome = d.get("outcome")
+    if isinstance(outcome, dict):
+        return _pick(outcome, keys)
+    return None
+
+
+def _infraction_names(v) -> list[str]:
+    if v is None:
+        return []
+    if isinstance(v, str):
+        try:
+            v = json.loads(v)
+        except json.JSONDecodeError:
+            return [v] if v else []
+    if isinstance(v, dict):
+        return [str(k) for k, n in v.items() if n]
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    names = []
+    for item in v:
+        if isinstance(item, dict):
+            n = item.get("name") or item.get("kind") or item.get("type")
+            if n:
+                names.append(str(n))
+        elif item is not None:
+            names.append(str(item))
+    return names
+
+
+def _outcome_row(eid: str, rec: dict, where: Path) -> dict:
+    succ = _pick(rec, _SUCCESS_KEYS)
+    if succ is None:
+        raise MdnexError(where, f"episode {eid}: no success flag")
+    spl = _finite_or_none(_pick(rec, _SPL_KEYS))
+    coll = _pick(rec, _COLLISION_KEYS)
+    infr = _infraction_names(_pick(rec, ("infractions", "infraction_names")))
+    return {
+        "episode_id": eid,
+        "success": bool(succ),
+        "spl": np.nan if spl is None else spl,
+        "collision": np.nan if coll is None else float(bool(coll)),
+        "source": str(_pick(rec, ("source",)) or ""),
+        "log_id": str(_pick(rec, ("log_id",)) or ""),
+        "infractions": infr,
+        "termination": str(_pick(rec, ("termination", "termination_reason", "reason")) or ""),
+    }
+
+
+def _outcomes_from_parquet(p: Path) -> dict | None:
+    """Outcome fields from a per-episode Parquet whose columns (or first row) carry them."""
+    try:
+        pf = pq.ParquetFile(p)
+    except Exception as e:  # noqa: BLE001
+        raise MdnexError(p, f"unreadable Parquet: {e}") from e
+    meta = pf.schema_arrow.metadata or {}
+    for key in (b"outcome", b"mdnex.outcome"):
+        if key in meta:
+            try:
+                return json.loads(meta[key])
+            except json.JSONDecodeError as e:
+                raise MdnexError(p, f"bad outcome metadata: {e}") from e
+    names = set(pf.schema_arrow.names)
+    if not names & set(_SUCCESS_KEYS):
+        return None
+    cols = [c for c in pf.schema_arrow.names if c in set(_SUCCESS_KEYS + _SPL_KEYS + _COLLISION_KEYS)
+            | {"source", "log_id", "infractions", "termination", "termination_reason"}]
+    t = pf.read(columns=cols).slice(0, 1).to_pylist()
+    return t[0] if t else None
+
+
+def load_result(path: str | Path, label: str | None = None) -> ModelResult:
+    """Read one ``mdnex evaluate`` output folder. Bad or missing files raise MdnexError."""
+    path = Path(path)
+    if not (path / SUMMARY).is_file():
+        raise MdnexError(path, f"not an evaluation folder (no {SUMMARY})")
+    summary = _read_json(path / SUMMARY)
+    rows = []
+    ep_dir = path / EPISODES_DIR
+    if ep_dir.is_dir():
+        ids = sorted({p.stem for p in ep_dir.iterdir()
+                      if p.suffix in (".json", ".parquet") and not p.name.startswith(".")})
+        for eid in ids:
+            jp, pp = ep_dir / f"{eid}.json", ep_dir / f"{eid}.parquet"
+            rec = _read_json(jp) if jp.exists() else None
+            if rec is None or _pick(rec, _SUCCESS_KEYS) is None:
+                rec2 = _outcomes_from_parquet(pp) if pp.exists() else None
+                rec = {**(rec or {}), **(rec2 or {})} if rec2 else rec
+            if rec is None:
+                continue
+            eid = str(rec.get("episode_id", eid))
+            rows.append(_outcome_row(eid, rec, jp if jp.exists() else pp))
+    cols = ["episode_id", "success", "spl", "collision", "source", "log_id", "infractions", "termination"]
+    outcomes = pd.DataFrame(rows, columns=cols)
+    if outcomes["episode_id"].duplicated().any():
+        dup = outcomes.loc[outcomes["episode_id"].duplicated(), "episode_id"].iloc[0]
+        raise MdnexError(ep_dir, f"episode {dup} appears twice")
+    return ModelResult(path=path, summary=summary, outcomes=outcomes, label=label or "")
+
+
+def load_results(paths) -> list[ModelResult]:
+    results = [load_result(p) for p in paths]
+    seen: dict[str, int] = {}
+    out = []
+    for r in results:  # two runs of one model stay distinguishable
+        n = seen.get(r.label, 0)
+        seen[r.label] = n + 1
+        out.append(r if n == 0 else ModelResult(r.path, r.summary, r.outcomes, f"{r.label} ({r.path.name})"))
+    return out
+
+
+def group_compatible(results: list[ModelResult]) -> list[list[ModelResult]]:
+    """Results grouped by (rules version, rules hash, dataset fingerprint), first-seen order."""
+    groups: dict[tuple, list[ModelResult]] = {}
+    for r in results:
+        groups.setdefault(r.compat_key, []).append(r)
+    return list(groups.values())

@@ -1,0 +1,391 @@
+"""Leaderboard tables (SOTA, full, ablations) and their renderers (md, latex, csv, html, json).
+
+Only results scored under the same rules (version + hash) on the same dataset
+(fingerprint) share a table; each other combination gets its own table, titled with it.
+Reported rows (from the registry) are separate rows with kind ``reported``.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mdnex.errors import MdnexError
+from mdnex.leaderboard.ranking import paired_bootstrap, rank_models
+from mdnex.leaderboard.reported import ReportedResult, load_reported
+from mdnex.leaderboard.results import ModelResult, group_compatible
+
+TABLE_KINDS = ("sota", "full", "ablations")
+FORMATS = ("md", "latex", "csv", "html", "json")
+DASH = "—"
+
+# extra metric families found in summary.json (flattened keys), in display order
+_FAMILIES = (
+    ("open-loop", ("open_loop.", "openloop.", "open_loop_")),
+    ("explanation", ("explanation.", "explanations.", "explain.", "explanation_")),
+    ("latency", ("latency.", "latency_")),
+    ("params", ("param", "n_params", "parameters")),
+)
+_SKIP_SUFFIX = ("_ci95",)
+
+
+@dataclass(frozen=True)
+class Table:
+    """A rendered-ready table: formatted ``cells`` for text formats, ``records`` for csv/json."""
+
+    title: str
+    columns: tuple[str, ...]
+    cells: tuple[tuple[str, ...], ...]
+    records: tuple[dict, ...]
+    notes: tuple[str, ...] = ()
+    kind: str = "sota"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if any(len(r) != len(self.columns) for r in self.cells):
+            raise ValueError(f"Table {self.title!r}: a row has the wrong number of cells")
+        if len(self.records) != len(self.cells):
+            raise ValueError(f"Table {self.title!r}: records and cells differ in length")
+
+
+def _num(v) -> float | None:
+    if isinstance(v, bool) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def fmt_value(v: float | None, pct: bool = False, digits: int = 3) -> str:
+    if v is None:
+        return DASH
+    return f"{100 * v:.1f}" if pct else f"{v:.{digits}f}"
+
+
+def fmt_ci(v: float | None, ci: tuple[float, float] | None, pct: bool = False, digits: int = 3) -> str:
+    s = fmt_value(v, pct, digits)
+    if v is None or ci is None:
+        return s
+    return f"{s} [{fmt_value(ci[0], pct, digits)}, {fmt_value(ci[1], pct, digits)}]"
+
+
+def rules_cell(r: ModelResult) -> str:
+    return f"{r.rules_version} ({r.rules_hash[:8]})"
+
+
+def dataset_cell(r: ModelResult) -> str:
+    return r.dataset_fingerprint[:12]
+
+
+def extra_metrics(r: ModelResult) -> dict[str, dict[str, float]]:
+    """{family: {metric: value}} of numeric summary fields beyond the headline."""
+    out: dict[str, dict[str, float]] = {f: {} for f, _ in _FAMILIES}
+    for key, v in r.flat.items():
+        f = _num(v)
+        if f is None or key.endswith(_SKIP_SUFFIX) or key.startswith("infractions."):
+            continue
+        low = key.lower()
+        for fam, prefixes in _FAMILIES:
+            if any(low.startswith(p) or (fam == "params" and p in low) or (fam == "latency" and p in low)
+                   for p in prefixes):
+                out[fam][key] = f
+                break
+    return out
+
+
+def _group_title(base: str, g: list[ModelResult], multi: bool) -> str:
+    r = g[0]
+    t = f"{base} — rules {r.rules_version} ({r.rules_hash[:8]}), dataset {r.dataset_fingerprint[:12]}"
+    return t if multi else f"{base} — rules {r.rules_version}, dataset {r.dataset_fingerprint[:12]}"
+
+
+def _check_mixed(groups, refuse_mixed: bool) -> None:
+    if refuse_mixed and len(groups) > 1:
+        keys = "; ".join(f"rules {g[0].rules_version}/{g[0].rules_hash[:8]} dataset {g[0].dataset_fingerprint[:12]}"
+                         for g in groups)
+        raise MdnexError("leaderboard", f"results were scored under different rules or datasets: {keys}")
+
+
+def _ranked(g: list[ModelResult]):
+    if all(len(r.outcomes) for r in g):
+        rk = rank_models([r.label for r in g], [r.outcomes for r in g])
+        order = sorted(range(len(g)), key=lambda i: (rk.rank[i], -float(g[i].summary["sr"]), g[i].label))
+        return rk, order, f"ranks: paired log-clustered bootstrap on SR over {rk.n_common} common episodes; " \
+                          "'=' marks a statistical tie band"
+    order = sorted(range(len(g)), key=lambda i: (-float(g[i].summary["sr"]), g[i].label))
+    return None, order, "ranks unavailable: per-episode outcomes missing; sorted by SR"
+
+
+def _reported_rows(table: str) -> list[ReportedResult]:
+    return load_reported(table)
+
+
+def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_mixed: bool = False,
+                title: str = "MD-NEX Outdoor-Driving") -> list[Table]:
+    """Headline table(s): SR, SPL, Collision Rate with 95% CIs; reported rows beside measured."""
+    groups = group_compatible(results)
+    _check_mixed(groups, refuse_mixed)
+    cols = ("Rank", "Model", "Kind", "SR % [95% CI]", "SPL [95% CI]", "Collision rate [95% CI]",
+            "Episodes", "Rules", "Dataset", "Source")
+    tables = []
+    reported = _reported_rows("sota") if with_reported else []
+    for gi, g in enumerate(groups or [[]]):
+        cells, recs, notes = [], [], []
+        if g:
+            rk, order, note = _ranked(g)
+            notes.append(note)
+            for i in order:
+                r = g[i]
+                s = r.summary
+                recs.append({"rank": rk.rank[i] if rk else None, "model": r.label, "kind": "measured",
+                             "sr": _num(s["sr"]), "sr_ci95": r.ci95("sr"), "spl": _num(s["spl"]),
+                             "spl_ci95": r.ci95("spl"), "collision_rate": _num(s["collision_rate"]),
+                             "collision_rate_ci95": r.ci95("collision_rate"), "episodes": r.n_episodes,
+                             "rules_version": r.rules_version, "rules_hash": r.rules_hash,
+                             "dataset_fingerprint": r.dataset_fingerprint, "source": str(r.path)})
+                cells.append((rk.rank_label(i) if rk else DASH, r.label, "measured",
+                              fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
+                              fmt_ci(_num(s["spl"]), r.ci95("spl")),
+                              fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate")),
+                              str(r.n_episodes), rules_cell(r), dataset_cell(r), "mdnex evaluate"))
+        for rep in reported:
+            recs.append({"rank": None, "model": rep.model, "kind": "reported", "sr": rep.sr, "sr_ci95": None,
+                         "spl": rep.spl, "spl_ci95": None, "collision_rate": rep.collision_rate,
+                         "collision_rate_ci95": None, "episodes": None, "rules_version": None,
+                         "rules_hash": None, "dataset_fingerprint": None,
+                         "source": f"{rep.measured_by}; {rep.citation.url}"})
+            cells.append((DASH, rep.model, "reported", fmt_value(rep.sr, pct=True), fmt_value(rep.spl),
+                          fmt_value(rep.collision_rate), DASH, DASH, "paper", f"{rep.measured_by}, {rep.citation.short()}"))
+        if reported:
+            notes.append("reported rows are published numbers (not measured by mdnex, other rules and data); "
+                         "they are never ranked against measured rows")
+        tables.append(Table(_group_title(title, g, len(groups) > 1) if g else title, cols, tuple(cells),
+                            tuple(recs), tuple(notes), "sota",
+                            {"rules_version": g[0].rules_version, "rules_hash": g[0].rules_hash,
+                             "dataset_fingerprint": g[0].dataset_fingerprint} if g else {}))
+    return tables
+
+
+def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
+                title: str = "MD-NEX Outdoor-Driving, all metrics") -> list[Table]:
+    """Every measured metric: headline with CIs, per-infraction rates, open-loop, explanation, latency, params."""
+    groups = group_compatible(results)
+    _check_mixed(groups, refuse_mixed)
+    tables = []
+    for g in groups:
+        rk, order, note = _ranked(g)
+        infr = sorted({k for r in g for k in r.infraction_rates()})
+        extras = [extra_metrics(r) for r in g]
+        fam_keys = {fam: sorted({k for e in extras for k in e[fam]}) for fam, _ in _FAMILIES}
+        cols = ["Rank", "Model", "SR % [95% CI]", "SPL [95% CI]", "Collision rate [95% CI]"]
+        cols += [f"{k} rate" for k in infr]
+        for fam, _ in _FAMILIES:
+            cols += fam_keys[fam]
+        cols += ["Episodes", "Rules", "Dataset"]
+        cells, recs = [], []
+        for i in order:
+            r, e = g[i], extras[i]
+            s, rates = r.summary, r.infraction_rates()
+            row = [rk.rank_label(i) if rk else DASH, r.label, fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
+                   fmt_ci(_num(s["spl"]), r.ci95("spl")), fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate"))]
+            rec = {"rank": rk.rank[i] if rk else None, "model": r.label, "kind": "measured",
+                   "sr": _num(s["sr"]), "sr_ci95": r.ci95("sr"), "spl": _num(s["spl"]), "spl_ci95": r.ci95("spl"),
+                   "collision_rate": _num(s["collision_rate"]), "collision_rate_ci95": r.ci95("collision_rate")}
+            for k in infr:
+                row.append(fmt_value(rates.get(k)))
+                rec[f"infractions.{k}"] = rates.get(k)
+            for fam, _ in _FAMILIES:
+                for k in fam_keys[fam]:
+                    v = e[fam].get(k)
+                    row.append(DASH if v is None else (f"{int(v):,}" if fam == "params" else f"{v:.4g}"))
+                    rec[k] = v
+            row += [str(r.n_episodes), rules_cell(r), dataset_cell(r)]
+            rec.update(episodes=r.n_episodes, rules_version=r.rules_version, rules_hash=r.rules_hash,
+                       dataset_fingerprint=r.dataset_fingerprint, source=str(r.path))
+            cells.append(tuple(row))
+            recs.append(rec)
+        tables.append(Table(_group_title(title, g, len(groups) > 1), tuple(cols), tuple(cells), tuple(recs),
+                            (note,), "full", {"rules_version": g[0].rules_version, "rules_hash": g[0].rules_hash,
+                                               "dataset_fingerprint": g[0].dataset_fingerprint}))
+    return tables
+
+
+def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
+                   title: str = "XYZ-Drive ablations (Table 1)") -> list[Table]:
+    """Measured SR / SPL / delta SR per ablation id beside the reported Table 1 values.
+
+    Measured results are matched by their ablation id (``ablation.json`` sidecar); delta SR
+    is measured SR minus the measured ``Full`` row, with a paired bootstrap 95% CI.
+    """
+    tagged = [r for r in results if r.ablation]
+    groups = group_compatible(tagged) if tagged else [[]]
+    _check_mixed([g for g in groups if g], refuse_mixed)
+    reported = _reported_rows("ablations")
+    tables = []
+    cols = ("ID", "Change vs. full model", "SR % (reported)", "SPL (reported)", "ΔSR pp (reported)",
+            "SR % measured [95% CI]", "SPL measured [95% CI]", "ΔSR pp measured [95% CI]", "Episodes",
+            "Rules", "Dataset")
+    for g in groups:
+        by_id = {str(r.ablation["id"]).lower(): r for r in g}
+        full = by_id.get("full")
+        ids = [rep.id for rep in reported] + sorted({str(r.ablation["id"]) for r in g} -
+                                                    {rep.id for rep in reported}, key=str.lower)
+        cells, recs = [], []
+        for aid in ids:
+            rep = next((x for x in reported if x.id == aid), None)
+            m = by_id.get(aid.lower())
+            delta = None
+            if m is not None and full is not None and m is not full and len(m.outcomes) and len(full.outcomes):
+                common = sorted(set(m.outcomes["episode_id"]) & set(full.outcomes["episode_id"]))
+                if common:
+                    a = m.outcomes.set_index("episode_id").loc[common]
+                    b = full.outcomes.set_index("episode_id").loc[common]
+                    logs = a["log_id"].astype(str).to_numpy()
+                    logs = np.where(logs == "", np.asarray(common, dtype=object), logs)
+                    delta = paired_bootstrap(a["success"].to_numpy(float), b["success"].to_numpy(float), logs)
+            change = rep.change if rep else (m.ablation.get("label", "") if m else "")
+            rec = {"id": aid, "change": change,
+                   "sr_reported": rep.sr if rep else None, "spl_reported": rep.spl if rep else None,
+                   "delta_sr_pp_reported": rep.delta_sr_pp if rep else None,
+                   "sr_measured": _num(m.summary["sr"]) if m else None, "sr_measured_ci95": m.ci95("sr") if m else None,
+                   "spl_measured": _num(m.summary["spl"]) if m else None,
+                   "spl_measured_ci95": m.ci95("spl") if m else None,
+                   "delta_sr_pp_measured": 100 * delta.delta if delta else None,
+                   "delta_sr_pp_measured_ci95": (100 * delta.ci95[0], 100 * delta.ci95[1]) if delta else None,
+                   "episodes": m.n_episodes if m else None,
+                   "rules_version": m.rules_version if m else None,
+                   "dataset_fingerprint": m.dataset_fingerprint if m else None}
+            cells.append((aid, change, fmt_value(rep.sr, pct=True) if rep else DASH,
+                          fmt_value(rep.spl, digits=2) if rep else DASH,
+                          (DASH if rep.delta_sr_pp is None else f"{rep.delta_sr_pp:+.0f}") if rep else DASH,
+                          fmt_ci(_num(m.summary["sr"]), m.ci95("sr"), pct=True) if m else "not run",
+                          fmt_ci(_num(m.summary["spl"]), m.ci95("spl")) if m else DASH,
+                          (f"{100 * delta.delta:+.1f} [{100 * delta.ci95[0]:+.1f}, {100 * delta.ci95[1]:+.1f}]"
+                           if delta else DASH),
+                          str(m.n_episodes) if m else DASH, rules_cell(m) if m else DASH,
+                          dataset_cell(m) if m else DASH))
+            recs.append(rec)
+        notes = ("reported columns: XYZ-Drive paper Table 1 (arXiv 2507.23064), not measured by mdnex",
+                 "measured columns: the tiny configuration trained and evaluated by mdnex ablate; "
+                 "ΔSR is paired (same episodes) against the measured Full row")
+        t = _group_title(title, g, len(groups) > 1) if g else title
+        tables.append(Table(t, cols, tuple(cells), tuple(recs), notes, "ablations",
+                            {"rules_version": g[0].rules_version, "dataset_fingerprint": g[0].dataset_fingerprint}
+                            if g else {}))
+    return tables
+
+
+def build_tables(results: list[ModelResult], kind: str = "sota", refuse_mixed: bool = False) -> list[Table]:
+    if kind == "sota":
+        return sota_tables(results, refuse_mixed=refuse_mixed)
+    if kind == "full":
+        return full_tables(results, refuse_mixed=refuse_mixed)
+    if kind == "ablations":
+        return ablation_table(results, refuse_mixed=refuse_mixed)
+    raise MdnexError("leaderboard", f"unknown table {kind!r}; choose one of {', '.join(TABLE_KINDS)}")
+
+
+# --- renderers ---------------------------------------------------------------------------
+
+def _md_escape(s: str) -> str:
+    return s.replace("|", "\\|").replace("\n", " ")
+
+
+def render_md(tables: list[Table]) -> str:
+    out = []
+    for t in tables:
+        out.append(f"### {t.title}\n")
+        out.append("| " + " | ".join(_md_escape(c) for c in t.columns) + " |")
+        out.append("|" + "|".join("---" for _ in t.columns) + "|")
+        for row in t.cells:
+            out.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
+        out += [""] + [f"- {n}" for n in t.notes] + [""]
+    return "\n".join(out)
+
+
+_LATEX_MAP = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+              "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "—": "--",
+              "Δ": r"$\Delta$"}
+
+
+def latex_escape(s: str) -> str:
+    return "".join(_LATEX_MAP.get(ch, ch) for ch in s)
+
+
+def render_latex(tables: list[Table]) -> str:
+    out = []
+    for t in tables:
+        out += [r"\begin{table}[t]", r"\centering", rf"\caption{{{latex_escape(t.title)}}}",
+                r"\begin{tabular}{" + "l" * len(t.columns) + "}", r"\hline",
+                " & ".join(latex_escape(c) for c in t.columns) + r" \\", r"\hline"]
+        out += [" & ".join(latex_escape(c) for c in row) + r" \\" for row in t.cells]
+        out += [r"\hline", r"\end{tabular}"]
+        out += [rf"\par\footnotesize {latex_escape(n)}" for n in t.notes]
+        out += [r"\end{table}", ""]
+    return "\n".join(out)
+
+
+def _csv_value(v):
+    if isinstance(v, (list, tuple)):
+        return ";".join("" if x is None else f"{x}" for x in v)
+    return "" if v is None else v
+
+
+def render_csv(tables: list[Table]) -> str:
+    keys: list[str] = ["table"]
+    for t in tables:
+        for rec in t.records:
+            keys += [k for k in rec if k not in keys]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    w.writeheader()
+    for t in tables:
+        for rec in t.records:
+            w.writerow({"table": t.title, **{k: _csv_value(v) for k, v in rec.items()}})
+    return buf.getvalue()
+
+
+def render_json(tables: list[Table]) -> str:
+    return json.dumps([{"title": t.title, "kind": t.kind, "meta": t.meta, "columns": list(t.columns),
+                        "rows": list(t.records), "notes": list(t.notes)} for t in tables],
+                      indent=2, default=lambda o: o.item() if isinstance(o, np.generic) else str(o))
+
+
+def table_html(t: Table) -> str:
+    """One table as an HTML fragment; reported rows carry class ``reported``."""
+    kind_col = t.columns.index("Kind") if "Kind" in t.columns else None
+    h = [f'<table class="lb {t.kind}"><caption>{html.escape(t.title)}</caption><thead><tr>']
+    h += [f"<th>{html.escape(c)}</th>" for c in t.columns]
+    h.append("</tr></thead><tbody>")
+    for row in t.cells:
+        cls = ' class="reported"' if kind_col is not None and row[kind_col] == "reported" else ""
+        h.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
+    h.append("</tbody></table>")
+    if t.notes:
+        h.append('<ul class="notes">' + "".join(f"<li>{html.escape(n)}</li>" for n in t.notes) + "</ul>")
+    return "".join(h)
+
+
+def render_html(tables: list[Table]) -> str:
+    body = "\n".join(table_html(t) for t in tables)
+    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>mdnex leaderboard</title>"
+            "<style>table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #999;padding:3px 6px}"
+            "tr.reported{font-style:italic;background:#f3f3f3}</style></head><body>"
+            f"{body}</body></html>\n")
+
+
+RENDERERS = {"md": render_md, "latex": render_latex, "csv": render_csv, "html": render_html, "json": render_json}
+
+
+def render(tables: list[Table], fmt: str) -> str:
+    if fmt not in RENDERERS:
+        raise MdnexError("leaderboard", f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    return RENDERERS[fmt](tables)

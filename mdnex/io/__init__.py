@@ -1,0 +1,1 @@
+"""Episode store: atomic writer, lazy reader, validation, MCAP export."""

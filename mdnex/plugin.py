@@ -1,0 +1,329 @@
+"""The model plugin API: what a driving model implements to be evaluated by mdnex.
+
+A model is a class with class attributes ``name``, ``description`` (one line) and
+``inputs`` (a subset of :data:`mdnex.sim.observation.INPUTS`; the loader reads only
+those), a batched ``reset(episodes: list[EpisodeInfo])`` and a batched
+``act(observations: Observations) -> Actions``. Subclassing :class:`ModelPlugin` is
+optional (it provides ``config_hash``, ``info`` and ``from_checkpoint`` defaults); any
+class with these members loads. See ``docs/plugins.md``.
+
+Models are found by name in the ``mdnex.models`` entry-point group (the bundled
+baselines are also known without installed metadata), by ``module:Class`` or by
+``path/to/file.py:Class``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.metadata
+import importlib.util
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Sequence
+
+import numpy as np
+import pandas as pd
+
+from mdnex.errors import MdnexError
+from mdnex.format.records import VehicleSpec
+from mdnex.sim.observation import INPUTS, Actions, Observations
+
+ENTRY_POINT_GROUP = "mdnex.models"
+
+BUILTIN_MODELS: dict[str, str] = {
+    "expert": "mdnex.models.baselines.expert:ExpertModel",
+    "constant-velocity": "mdnex.models.baselines.constant_velocity:ConstantVelocityModel",
+    "pure-pursuit": "mdnex.models.baselines.pure_pursuit:PurePursuitModel",
+    "physnav-dg": "mdnex.models.baselines.physnav_dg:PhysNavDGModel",
+    "random": "mdnex.models.baselines.random_model:RandomModel",
+}
+"""The bundled baselines, so they load even where the package metadata is stale."""
+
+
+@dataclass(frozen=True)
+class ExpertLabels:
+    """The expert labels of one episode, indexed by frame (only for ``privileged`` models).
+
+    Attributes: frame_index (N,) int32; steer_rad (N,) front-wheel angle [rad], left
+    positive; speed_norm (N,) normalised speed command in [0, 1].
+    """
+
+    frame_index: np.ndarray
+    steer_rad: np.ndarray
+    speed_norm: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.frame_index)
+        if len(self.steer_rad) != n or len(self.speed_norm) != n:
+            raise ValueError("ExpertLabels arrays differ in length")
+
+    def at(self, frame_index: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
+        """Labels at frames (clamped to the last frame): (steer_rad, speed_norm)."""
+        fi = np.asarray(self.frame_index)
+        pos = np.searchsorted(fi, np.asarray(frame_index), side="left")
+        pos = np.clip(pos, 0, len(fi) - 1)
+        return np.asarray(self.steer_rad)[pos], np.asarray(self.speed_norm)[pos]
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """What a model learns about an episode before its first query.
+
+    Attributes:
+      episode_id: the episode id (``Observations.episode_ids`` uses the same ids).
+      row: the episode's row of ``episodes.parquet`` as a dict (tags, location, duration_s, ...).
+      vehicle: ego geometry [m].
+      route: ROUTE table (waypoints every 10 m plus the goal, episode-local ENU metres).
+      rules: the benchmark rules in force (``rules.rollout``: dt, steering clip, v_max).
+      expert_labels: the expert's actions, filled only for models declaring ``privileged = True``.
+    """
+
+    episode_id: str
+    row: dict
+    vehicle: VehicleSpec
+    route: pd.DataFrame
+    rules: Any
+    expert_labels: ExpertLabels | None = None
+
+    def __post_init__(self) -> None:
+        if not self.episode_id:
+            raise ValueError("EpisodeInfo.episode_id is empty")
+        if not isinstance(self.route, pd.DataFrame) or len(self.route) == 0:
+            raise ValueError(f"episode {self.episode_id}: EpisodeInfo.route must be a non-empty DataFrame")
+
+
+class ModelPlugin:
+    """Optional base class of a model plugin (defaults for everything but ``reset``/``act``).
+
+    Subclasses set ``name``, ``description``, ``inputs``; they accept their configuration as
+    constructor keyword arguments (recorded by :meth:`config` and :meth:`config_hash`).
+    ``act`` receives the active episodes only, in any order: keep per-episode state keyed by
+    ``Observations.episode_ids``, never by position.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    inputs: ClassVar[frozenset[str]] = frozenset()
+    privileged: ClassVar[bool] = False
+    """True for oracles that read ``EpisodeInfo.expert_labels``; results are flagged."""
+
+    def __init__(self, **config: Any) -> None:
+        self._config = dict(config)
+        self._checkpoint: str | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, **config: Any) -> "ModelPlugin":
+        raise MdnexError(cls.name or cls.__name__, "this model takes no checkpoint")
+
+    def config(self) -> dict:
+        """The configuration that determines the model's behaviour (JSON-serialisable)."""
+        return dict(getattr(self, "_config", {}))
+
+    def config_hash(self) -> str:
+        return default_config_hash(type(self), self.config(), getattr(self, "_checkpoint", None))
+
+    @classmethod
+    def info(cls, config: str | None = None) -> dict:
+        """A description for ``mdnex models --info`` (models may add parameter counts)."""
+        return {"name": cls.name, "description": cls.description, "inputs": sorted(cls.inputs),
+                "privileged": bool(cls.privileged)}
+
+    def reset(self, episodes: Sequence[EpisodeInfo]) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def act(self, observations: Observations) -> Actions:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+# --- identity -----------------------------------------------------------------------------
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def default_config_hash(cls: type, config: dict, checkpoint: str | Path | None) -> str:
+    """sha256 over the class path, its canonical JSON config and the checkpoint's bytes."""
+    ident = {"class": f"{cls.__module__}:{cls.__qualname__}", "config": config}
+    if checkpoint is not None:
+        p = Path(checkpoint)
+        ident["checkpoint_sha256"] = _file_sha256(p) if p.is_file() else str(p)
+    text = json.dumps(ident, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# --- loading -------------------------------------------------------------------------------
+
+
+def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _import_target(target: str, where: str) -> type:
+    module_part, _, attr = target.rpartition(":")
+    if not module_part or not attr:
+        raise MdnexError(where, f"expected module:Class or path/file.py:Class, got {target!r}")
+    try:
+        if module_part.endswith(".py") or "/" in module_part or "\\" in module_part:
+            path = Path(module_part).expanduser().resolve()
+            if not path.is_file():
+                raise MdnexError(path, "model file not found")
+            mod_name = "mdnex_plugin_" + hashlib.sha1(str(path).encode()).hexdigest()[:12]
+            module = sys.modules.get(mod_name)
+            if module is None:
+                spec = importlib.util.spec_from_file_location(mod_name, path)
+                if spec is None or spec.loader is None:
+                    raise MdnexError(path, "cannot import this file as a Python module")
+                module = importlib.util.module_from_spec(spec)
+                sys.modules[mod_name] = module  # lets dataclasses/pickling resolve the module
+                try:
+                    spec.loader.exec_module(module)
+                except BaseException:
+                    sys.modules.pop(mod_name, None)
+                    raise
+        else:
+            module = importlib.import_module(module_part)
+    except MdnexError:
+        raise
+    except Exception as e:  # a plugin's import-time crash is the plugin's fault, one line
+        raise MdnexError(where, f"importing {module_part} failed: {type(e).__name__}: {e}") from e
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise MdnexError(where, f"{module_part} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not isinstance(obj, type):
+        raise MdnexError(where, f"{target} is not a class")
+    return obj
+
+
+def resolve_model_class(spec: str) -> type:
+    """The plugin class for a name (entry point or bundled), ``module:Class`` or ``file.py:Class``."""
+    spec = spec.strip()
+    if ":" in spec and spec not in _entry_points():
+        cls = _import_target(spec, spec)
+    else:
+        eps = _entry_points()
+        if spec in eps:
+            try:
+                cls = eps[spec].load()
+            except Exception as e:
+                raise MdnexError(spec, f"loading entry point {eps[spec].value} failed: "
+                                       f"{type(e).__name__}: {e}") from e
+        elif spec in BUILTIN_MODELS:
+            cls = _import_target(BUILTIN_MODELS[spec], spec)
+        else:
+            known = ", ".join(sorted(set(eps) | set(BUILTIN_MODELS)))
+            raise MdnexError(spec, f"unknown model (installed: {known}; or give module:Class or file.py:Class)")
+    check_plugin_class(cls, spec)
+    return cls
+
+
+def check_plugin_class(cls: type, where: str) -> None:
+    """Raise MdnexError unless ``cls`` has the members the plugin API requires."""
+    name = getattr(cls, "name", None)
+    if not isinstance(name, str) or not name:
+        raise MdnexError(where, "plugin class needs a non-empty str attribute 'name'")
+    desc = getattr(cls, "description", None)
+    if not isinstance(desc, str) or not desc.strip() or "\n" in desc.strip():
+        raise MdnexError(where, "plugin class needs a one-line str attribute 'description'")
+    inputs = getattr(cls, "inputs", None)
+    if not isinstance(inputs, (set, frozenset, tuple, list)) or not set(inputs) <= INPUTS:
+        raise MdnexError(where, f"plugin 'inputs' must be a subset of {sorted(INPUTS)}, got {inputs!r}")
+    for meth in ("reset", "act"):
+        if not callable(getattr(cls, meth, None)):
+            raise MdnexError(where, f"plugin class has no method {meth}()")
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """How to build a model in any process: picklable, so work items can carry it."""
+
+    model: str
+    checkpoint: str | None = None
+    kwargs: tuple[tuple[str, Any], ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not self.model:
+            raise ValueError("ModelSpec.model is empty")
+
+    def build(self) -> "LoadedModel":
+        return load_model(self.model, self.checkpoint, **dict(self.kwargs))
+
+
+@dataclass
+class LoadedModel:
+    """A constructed plugin plus its identity (what results record)."""
+
+    plugin: Any
+    cls: type
+    spec: str
+    checkpoint: str | None
+    kwargs: dict
+
+    @property
+    def name(self) -> str:
+        return self.cls.name
+
+    @property
+    def inputs(self) -> frozenset[str]:
+        return frozenset(self.cls.inputs)
+
+    @property
+    def privileged(self) -> bool:
+        return bool(getattr(self.cls, "privileged", False))
+
+    def config_hash(self) -> str:
+        fn = getattr(self.plugin, "config_hash", None)
+        if callable(fn):
+            try:
+                value = fn()
+                if isinstance(value, str) and value:
+                    return value
+            except Exception as e:
+                raise MdnexError(self.name, f"config_hash() failed: {type(e).__name__}: {e}") from e
+        return default_config_hash(self.cls, self.kwargs, self.checkpoint)
+
+    def identity(self) -> dict:
+        """The ``model`` record of results: id, class, config hash, checkpoint, kwargs."""
+        return {"name": self.name, "spec": self.spec,
+                "class": f"{self.cls.__module__}:{self.cls.__qualname__}",
+                "config_hash": self.config_hash(), "checkpoint": self.checkpoint,
+                "kwargs": {k: self.kwargs[k] for k in sorted(self.kwargs)},
+                "inputs": sorted(self.inputs), "privileged": self.privileged}
+
+
+def load_model(spec: str, checkpoint: str | Path | None = None, **kwargs: Any) -> LoadedModel:
+    """Build a plugin from ``spec`` (and ``from_checkpoint`` when a checkpoint is given)."""
+    cls = resolve_model_class(spec)
+    ckpt = str(checkpoint) if checkpoint is not None else None
+    try:
+        if ckpt is not None:
+            if not callable(getattr(cls, "from_checkpoint", None)):
+                raise MdnexError(spec, "this model takes no checkpoint (no from_checkpoint)")
+            if not Path(ckpt).exists():
+                raise MdnexError(ckpt, "checkpoint not found")
+            plugin = cls.from_checkpoint(ckpt, **kwargs)
+        else:
+            plugin = cls(**kwargs)
+    except MdnexError:
+        raise
+    except Exception as e:
+        raise MdnexError(spec, f"building the model failed: {type(e).__name__}: {e}") from e
+    if ckpt is not None and hasattr(plugin, "_checkpoint") and getattr(plugin, "_checkpoint") is None:
+        plugin._checkpoint = ckpt
+    return LoadedModel(plugin=plugin, cls=cls, spec=spec, checkpoint=ckpt, kwargs=dict(kwargs))
+
+
+def installed_models() -> dict[str, str]:
+    """Name -> ``module:Class`` of every model known by name (entry points win over bundled)."""
+    out = dict(BUILTIN_MODELS)
+    out.update({name: ep.value for name, ep in _entry_points().items()})
+    return dict(sorted(out.items()))

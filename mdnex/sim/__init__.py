@@ -1,0 +1,1 @@
+"""Log-replay closed-loop simulation (rollout model, observations)."""

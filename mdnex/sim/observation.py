@@ -1,0 +1,80 @@
+"""What a model sees at one query step, and what it answers, for a batch of B episodes.
+
+Shared by the closed-loop simulator, the open-loop evaluator and every model plugin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GOAL_FIELDS = ("wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m", "wp_rel_yaw_rad")
+"""Columns of ``Observations.goal``: the next waypoint in the ego frame and as ENU offset + relative yaw."""
+EGO_FIELDS = ("speed_mps", "accel_mps2", "yaw_rate_radps", "steer_rad")
+"""Columns of ``Observations.ego``; ``steer_rad`` is the front-wheel angle last applied."""
+CAN_FIELDS = ("can_steering_wheel_rad", "can_speed_mps", "can_brake", "can_throttle")
+"""Columns of ``Observations.can`` (logged values at the camera frame; NaN where absent)."""
+INPUTS = frozenset({"camera", "bev", "goal", "ego", "can"})
+"""Input names a plugin may declare; the loader reads only those."""
+
+
+@dataclass(frozen=True)
+class Observations:
+    """One query step for B episodes. Arrays are None when not requested.
+
+    Attributes:
+      episode_ids: (B,) episode ids.
+      frame_index: (B,) int32 logged frame the camera/CAN come from (the simulated time).
+      pose: (B, 3) float64 simulated rear-axle pose x_m, y_m, yaw_rad (episode-local ENU).
+      camera_jpeg: (B,) JPEG bytes exactly as logged, or None where the frame has no image.
+      camera_stale: (B,) bool, the simulated pose left the trust region around the logged pose.
+      bev: (B, C, 256, 256) uint8 {0, 1}, heading-up crop at the simulated pose, layers in
+        ``constants.BEV_LAYERS`` order.
+      goal: (B, 5) float32, ``GOAL_FIELDS``.
+      ego: (B, 4) float32, ``EGO_FIELDS``.
+      can: (B, 4) float32, ``CAN_FIELDS``.
+    """
+
+    episode_ids: tuple[str, ...]
+    frame_index: np.ndarray
+    pose: np.ndarray
+    camera_jpeg: tuple[bytes | None, ...] | None = None
+    camera_stale: np.ndarray | None = None
+    bev: np.ndarray | None = None
+    goal: np.ndarray | None = None
+    ego: np.ndarray | None = None
+    can: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        b = len(self.episode_ids)
+        for name in ("frame_index", "pose", "camera_stale", "bev", "goal", "ego", "can"):
+            v = getattr(self, name)
+            if v is not None and len(v) != b:
+                raise ValueError(f"Observations.{name} has {len(v)} rows for {b} episodes")
+
+    def __len__(self) -> int:
+        return len(self.episode_ids)
+
+
+@dataclass(frozen=True)
+class Actions:
+    """A model's answer for B episodes.
+
+    Attributes:
+      steer_rad: (B,) front-wheel angle [rad], left positive (clipped by the rules).
+      speed_norm: (B,) normalised speed command in [0, 1] (times the rules' v_max).
+      explanation: optional (B,) short rationale per episode.
+      confidence: optional (B,) in [0, 1].
+    """
+
+    steer_rad: np.ndarray
+    speed_norm: np.ndarray
+    explanation: tuple[str | None, ...] | None = None
+    confidence: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "steer_rad", np.asarray(self.steer_rad, dtype=np.float64).reshape(-1))
+        object.__setattr__(self, "speed_norm", np.asarray(self.speed_norm, dtype=np.float64).reshape(-1))
+        if self.steer_rad.shape != self.speed_norm.shape:
+            raise ValueError("Actions.steer_rad and speed_norm differ in length")

@@ -1,0 +1,73 @@
+"""Named subset presets: a selection plus a split recipe.
+
+``md-nex-outdoor-nw`` is the MD-NEX Outdoor-Driving subset the XYZ-Drive evaluation uses:
+nuScenes and Waymo episodes only (BDD-X clips are excluded because they lack the full set
+of modalities), split by log in the benchmark's proportions 10,200 / 1,546 / 600
+(train / val / test, 12,346 episodes). ``min_test_episodes`` is an explicit, recorded
+deviation for small datasets: whole logs move from train to test until the floor is met.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mdnex.errors import MdnexError
+from mdnex.subset.select import Selection
+from mdnex.subset.split import SplitSpec
+
+MDNEX_OUTDOOR_COUNTS = (("train", 10_200.0), ("val", 1_546.0), ("test", 600.0))
+"""Episode counts of the MD-NEX Outdoor-Driving split (used as ratios)."""
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named recipe: what to select and how to split it."""
+
+    name: str
+    description: str
+    sources: tuple[str, ...]
+    exclude_sources: tuple[str, ...]
+    ratios: tuple[tuple[str, float], ...]
+    by: str = "log"
+    stratify: str | None = "source"
+
+    def selection(self, where: str | None = None, limit: int | None = None, fraction: float | None = None,
+                  seed: int = 0) -> Selection:
+        return Selection(where=where, sources=self.sources, exclude_sources=self.exclude_sources,
+                         limit=limit, fraction=fraction, seed=seed)
+
+    def split(self, seed: int = 0, min_test_episodes: int = 0) -> SplitSpec:
+        return SplitSpec(ratios=self.ratios, seed=seed, by=self.by, stratify=self.stratify,
+                         min_test_episodes=min_test_episodes)
+
+
+PRESETS: dict[str, Preset] = {
+    "md-nex-outdoor-nw": Preset(
+        name="md-nex-outdoor-nw",
+        description="MD-NEX Outdoor-Driving, nuScenes + Waymo segments (no BDD-X), "
+                    "split by log 10,200 / 1,546 / 600",
+        sources=("nuscenes", "waymo"),
+        exclude_sources=("bddx",),
+        ratios=MDNEX_OUTDOOR_COUNTS,
+    ),
+}
+
+
+def get_preset(name: str) -> Preset:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise MdnexError("--preset", f"unknown preset {name!r} (known: {', '.join(sorted(PRESETS))})") from None
+
+
+def build_preset(inputs, out, name: str = "md-nex-outdoor-nw", seed: int = 0, min_test_episodes: int = 0,
+                 mode: str = "link", where: str | None = None, overwrite: bool = False,
+                 command: str | None = None) -> dict:
+    """Build preset ``name`` from ``inputs`` into ``out``. Returns the manifest."""
+    from mdnex.subset.build import make_subset
+
+    p = get_preset(name)
+    cmd = command or (f"mdnex subset --preset {name} --seed {seed}"
+                      + (f" --min-test-episodes {min_test_episodes}" if min_test_episodes else ""))
+    return make_subset(inputs, out, p.selection(where=where, seed=seed), p.split(seed, min_test_episodes),
+                       mode=mode, command=cmd, preset=name, overwrite=overwrite)

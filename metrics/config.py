@@ -1,0 +1,144 @@
+"""Typed view of the rules file sections the metric core uses (values in SI units)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import numpy as np
+
+from mdnex.metrics.rules import Rules, load_rules
+
+MAJOR, MINOR = "major", "minor"
+
+INFRACTIONS = ("CONTACT", "AT_FAULT_COLLISION", "OFF_ROAD", "WRONG_WAY", "RED_LIGHT", "OVERSPEED",
+               "NO_PROGRESS", "OFF_ROUTE", "TIMEOUT", "INVALID_OUTPUT")
+"""Every infraction name of rules v1, in report order."""
+
+
+@dataclass(frozen=True)
+class MetricConfig:
+    """Thresholds of rules v1 (see metrics/rules/v1.yaml and docs/benchmark.md)."""
+
+    dt_s: float
+    window_s: float
+    stride_s: float
+    goal_lead_s: float
+    goal_station_tol_m: float
+    goal_lateral_tol_m: float
+    goal_earliest_before_s: float
+    camera_frames_only_below: float
+    steer_valid_abs_rad: float
+    speed_norm_min: float
+    speed_norm_max: float
+    range_tolerance: float
+    latency_budget_s: float
+    stale_lateral_m: float
+    stale_longitudinal_m: float
+    stale_speed0_mps: float
+    stale_span_mps: float
+    stale_scale_min: float
+    stopped_speed_mps: float
+    rear_bearing_rad: float
+    lateral_fault_offset_m: float
+    vehicle_classes: tuple[str, ...]
+    vru_classes: tuple[str, ...]
+    object_classes: tuple[str, ...]
+    objects_major_count: int
+    off_road_m: float
+    raster_mpp: float
+    lane_half_width_m: float
+    wrong_way_window_steps: int
+    wrong_way_minor_m: float
+    wrong_way_major_m: float
+    heading_sectors: int
+    compatible_rad: float
+    red_states: tuple[str, ...]
+    stop_half_width_m: float
+    overspeed_margin_mps: float
+    progress_min_ratio: float
+    progress_saturation_m: float
+    progress_backward_m: float
+    off_route_m: float
+    spl_saturation_m: float
+    collision_rate_counts: tuple[str, ...]
+    bootstrap_resamples: int
+    ci_level: float
+    bootstrap_seed: int
+    open_loop_horizons_s: tuple[float, ...]
+    open_loop_period_s: float
+
+    def __post_init__(self) -> None:
+        for name, v in vars(self).items():
+            if isinstance(v, float) and not np.isfinite(v):
+                raise ValueError(f"MetricConfig.{name} must be finite")
+        if not 0 < self.ci_level < 1:
+            raise ValueError("MetricConfig.ci_level must lie in (0, 1)")
+        if self.heading_sectors < 4 or self.heading_sectors > 16:
+            raise ValueError("MetricConfig.heading_sectors must be in [4, 16] (a uint16 bit mask)")
+        unknown = set(self.collision_rate_counts) - set(INFRACTIONS)
+        if unknown:
+            raise ValueError(f"collision_rate counts unknown infractions {sorted(unknown)}")
+
+
+_CACHE: dict[str, MetricConfig] = {}
+
+
+def _config(rules: Rules) -> MetricConfig:
+    r = rules.raw
+    ep, q, a, st = r["episode"], r["query"], r["actions"], r["stale"]
+    inf = r["infractions"]
+    af, off, ww, rl = inf["at_fault_collision"], inf["off_road"], inf["wrong_way"], inf["red_light"]
+    dt = float(r["rollout"]["dt_s"])
+    return MetricConfig(
+        dt_s=dt, window_s=float(ep["window_s"]), stride_s=float(ep["stride_s"]),
+        goal_lead_s=float(ep["goal_lead_s"]), goal_station_tol_m=float(ep["goal_station_tol_m"]),
+        goal_lateral_tol_m=float(ep["goal_lateral_tol_m"]),
+        goal_earliest_before_s=float(ep["goal_earliest_before_s"]),
+        camera_frames_only_below=float(q["camera_frames_only_below"]),
+        steer_valid_abs_rad=float(a["steer_valid_abs_rad"]), speed_norm_min=float(a["speed_norm_min"]),
+        speed_norm_max=float(a["speed_norm_max"]), range_tolerance=float(a["range_tolerance"]),
+        latency_budget_s=float(a["latency_budget_s"]),
+        stale_lateral_m=float(st["lateral_m"]), stale_longitudinal_m=float(st["longitudinal_m"]),
+        stale_speed0_mps=float(st["scale_speed0_mps"]), stale_span_mps=float(st["scale_span_mps"]),
+        stale_scale_min=float(st["scale_min"]),
+        stopped_speed_mps=float(af["stopped_speed_mps"]), rear_bearing_rad=float(np.deg2rad(af["rear_bearing_deg"])),
+        lateral_fault_offset_m=float(af["lateral_offset_m"]),
+        vehicle_classes=tuple(af["vehicle_classes"]), vru_classes=tuple(af["vru_classes"]),
+        object_classes=tuple(af["object_classes"]), objects_major_count=int(af["objects_major_count"]),
+        off_road_m=float(off["distance_m"]), raster_mpp=float(off["raster_mpp"]),
+        lane_half_width_m=float(ww["lane_half_width_m"]),
+        wrong_way_window_steps=max(1, int(round(float(ww["window_s"]) / dt))),
+        wrong_way_minor_m=float(ww["minor_m"]), wrong_way_major_m=float(ww["major_m"]),
+        heading_sectors=int(ww["heading_sectors"]), compatible_rad=float(np.deg2rad(ww["compatible_deg"])),
+        red_states=tuple(rl["red_states"]), stop_half_width_m=float(rl["stop_half_width_m"]),
+        overspeed_margin_mps=float(inf["overspeed"]["margin_mps"]),
+        progress_min_ratio=float(inf["no_progress"]["min_ratio"]),
+        progress_saturation_m=float(inf["no_progress"]["saturation_m"]),
+        progress_backward_m=float(inf["no_progress"]["backward_m"]),
+        off_route_m=float(inf["off_route"]["lateral_m"]),
+        spl_saturation_m=float(r["spl"]["saturation_m"]),
+        collision_rate_counts=tuple(r["collision_rate"]["counts"]),
+        bootstrap_resamples=int(r["aggregation"]["bootstrap_resamples"]),
+        ci_level=float(r["aggregation"]["ci_level"]), bootstrap_seed=int(r["aggregation"]["seed"]),
+        open_loop_horizons_s=tuple(float(h) for h in r["open_loop"]["horizons_s"]),
+        open_loop_period_s=float(r["open_loop"]["sample_period_s"]),
+    )
+
+
+def metric_config(rules: Rules | None = None) -> MetricConfig:
+    """The typed metric thresholds of a rules file (default: rules v1)."""
+    rules = rules or load_rules()
+    try:
+        cfg = _CACHE.get(rules.hash)
+        if cfg is None:
+            cfg = _CACHE[rules.hash] = _config(rules)
+        return cfg
+    except (KeyError, TypeError, ValueError) as e:
+        from mdnex.errors import MdnexError
+
+        raise MdnexError(f"rules {rules.version}", f"malformed metric section ({e})") from None
+
+
+def severity(rules: Rules, infraction: str) -> str:
+    """Declared severity of an infraction that has a fixed one ('major' or 'minor')."""
+    sec = rules.raw["infractions"].get(infraction.lower(), {})
+    return str(sec.get("severity", MAJOR))
