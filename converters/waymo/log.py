@@ -48,12 +48,13 @@ def grid_times(t_src_us: np.ndarray) -> np.ndarray:
 
 def resample_tracks(t_src_us: np.ndarray, t_dst_us: np.ndarray, values: dict[str, np.ndarray],
                     valid: np.ndarray, angles: tuple[str, ...] = ("yaw_rad",),
-                    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+                    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Linear interpolation of (K, T) tracks to new times; angles on the shortest arc.
 
     A destination time is valid when both neighbouring source samples are valid and close
-    (see STEP_TOLERANCE_US). Returns (values (K, M), valid (K, M), interpolated (K, M)):
-    ``interpolated`` marks grid times more than 1 ms from any source sample.
+    (see STEP_TOLERANCE_US). Returns (values (K, M), valid (K, M)). Resampling between
+    consecutive valid samples is not flagged as interpolation: Waymo steps are nominally
+    10 Hz with sub-millisecond jitter.
     """
     t_src = np.asarray(t_src_us, np.int64)
     t_dst = np.asarray(t_dst_us, np.int64)
@@ -86,8 +87,7 @@ def resample_tracks(t_src_us: np.ndarray, t_dst_us: np.ndarray, values: dict[str
             r = a0 + w * (a1 - a0)
             r = np.where(snap0, a0, np.where(snap1, a1, r))
         out[name] = np.where(ok, r, np.nan)
-    interp = ok & ~(snap0 | snap1)
-    return out, ok, np.broadcast_to(interp, ok.shape).copy()
+    return out, ok
 
 
 AGENT_VALUES = ("x_m", "y_m", "z_m", "yaw_rad", "length_m", "width_m", "height_m", "vx_mps", "vy_mps")
@@ -96,7 +96,7 @@ AGENT_VALUES = ("x_m", "y_m", "z_m", "yaw_rad", "length_m", "width_m", "height_m
 def agents_frame(track_ids: list[str], classes: list[tuple[str, str]], t_src_us: np.ndarray,
                  t_dst_us: np.ndarray, values: dict[str, np.ndarray], valid: np.ndarray) -> pd.DataFrame:
     """Long agents table (valid rows only) on the grid, from (K, T) source tracks (source frame)."""
-    res, ok, interp = resample_tracks(t_src_us, t_dst_us, values, valid)
+    res, ok = resample_tracks(t_src_us, t_dst_us, values, valid)
     k, m = np.nonzero(ok)
     cls = np.array([c[0] for c in classes], dtype=object)
     src = np.array([c[1] for c in classes], dtype=object)
@@ -106,7 +106,7 @@ def agents_frame(track_ids: list[str], classes: list[tuple[str, str]], t_src_us:
     for name in AGENT_VALUES:
         df[name] = res[name][k, m]
     df["valid"] = True
-    df["interpolated"] = interp[k, m]
+    df["interpolated"] = False
     return df.sort_values(["frame_index", "track_id"], kind="stable").reset_index(drop=True)
 
 
@@ -164,8 +164,8 @@ def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarr
               valid: np.ndarray, rear_axle_to_center_m: float, where: str):
     """Grid times and the rear-axle ego track from source box centres (or rear-axle poses with offset 0).
 
-    Invalid source steps are bridged by interpolation (flagged); the grid is trimmed to the span
-    of valid ego states. Returns (t_grid_us, x, y, z, yaw, interpolated).
+    Invalid source steps are bridged by interpolation and flagged ``interpolated``; the grid is
+    trimmed to the span of valid ego states. Returns (t_grid_us, x, y, z, yaw, interpolated).
     """
     from mdnex.errors import MdnexError
 
@@ -179,13 +179,54 @@ def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarr
     ay = cy[idx] - off * np.sin(yaw[idx])
     grid = grid_times(ts)
     vals = {"x": ax[None], "y": ay[None], "z": cz[idx][None], "yaw_rad": yaw[idx][None]}
-    res, ok, interp = resample_tracks(ts, grid, vals, np.ones((1, len(ts)), bool))
+    res, ok = resample_tracks(ts, grid, vals, np.ones((1, len(ts)), bool))
     # Bridging a dropout of the ego is allowed (flagged), unlike for other agents.
     if not ok.all():
         uy = np.unwrap(yaw[idx])
         for name, src in (("x", ax), ("y", ay), ("z", cz[idx]), ("yaw_rad", uy)):
             res[name] = np.interp(grid, ts, src)[None]
         res["yaw_rad"] = wrap_angle(res["yaw_rad"])
-        interp = interp | ~ok
-    near = np.min(np.abs(grid[:, None] - np.asarray(t_src_us, np.int64)[None, :]), axis=1) <= 1000
-    return (grid, res["x"][0], res["y"][0], res["z"][0], res["yaw_rad"][0], (interp[0] | ~near))
+    return grid, res["x"][0], res["y"][0], res["z"][0], res["yaw_rad"][0], ~ok[0]
+
+
+def match_cameras(grid_us: np.ndarray, cameras: list[CameraFrame]) -> pd.DataFrame:
+    """CAMERA rows: each grid frame takes the nearest image within CAMERA_MATCH_TOLERANCE_US."""
+    cols = {"frame_index": np.zeros(0, np.int32), "timestamp_us": np.zeros(0, np.int64),
+            "source_file": [], "jpeg": []}
+    if not cameras:
+        return pd.DataFrame(cols)
+    cam_t = np.array([c.timestamp_us for c in cameras], np.int64)
+    order = np.argsort(cam_t, kind="stable")
+    cam_t = cam_t[order]
+    j = np.clip(np.searchsorted(cam_t, grid_us), 1, max(len(cam_t) - 1, 1))
+    if len(cam_t) == 1:
+        best = np.zeros(len(grid_us), int)
+    else:
+        best = np.where(np.abs(cam_t[j - 1] - grid_us) <= np.abs(cam_t[j] - grid_us), j - 1, j)
+    ok = np.abs(cam_t[best] - grid_us) <= C.CAMERA_MATCH_TOLERANCE_US
+    fi = np.nonzero(ok)[0]
+    chosen = [cameras[order[b]] for b in best[fi]]
+    return pd.DataFrame({"frame_index": fi.astype(np.int32),
+                         "timestamp_us": np.array([c.timestamp_us for c in chosen], np.int64),
+                         "source_file": [c.source_file for c in chosen], "jpeg": [c.jpeg for c in chosen]})
+
+
+def to_source_log(log: WaymoLog, source: str = "waymo"):
+    """The assembler's ``SourceLog`` for a decoded Waymo log."""
+    from mdnex.converters.assemble import SourceLog
+
+    signals = log.signals
+    if signals is not None and len(signals):
+        signals = signals[["frame_index", "lane_id", "state", "stop_x_m", "stop_y_m"]]
+    else:
+        signals = None
+    camera = match_cameras(log.timestamps_us, log.cameras)
+    return SourceLog(
+        source=source, source_dataset=log.source_dataset, source_id=log.source_id, log_id=log.log_id,
+        location=log.location, timestamps_us=np.asarray(log.timestamps_us, np.int64),
+        ego_global=np.column_stack([log.ego_x_m, log.ego_y_m, log.ego_z_m, log.ego_yaw_rad]),
+        vehicle=log.vehicle, pose_interpolated=np.asarray(log.ego_interpolated, bool),
+        agents=log.agents if len(log.agents) else None,
+        map_elements=log.map if len(log.map) else None, signals=signals,
+        camera=camera if len(camera) else None, camera_calibration=log.camera_calibration,
+        tags=tuple(log.tags), source_files=tuple(log.source_files), lineage=dict(log.lineage))

@@ -8,6 +8,7 @@ datasets transparently.
 from __future__ import annotations
 
 import json
+import zipfile
 import os
 from functools import cached_property
 from pathlib import Path
@@ -154,7 +155,7 @@ class Episode:
         try:
             with np.load(p, allow_pickle=False) as z:
                 return {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, zipfile.BadZipFile) as e:
             raise MdnexError(p, f"unreadable region raster ({e})") from None
 
 

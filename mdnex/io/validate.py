@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -55,7 +56,7 @@ def _check_episode(ds: Dataset, row: dict) -> list[str]:
         try:
             with np.load(rp, allow_pickle=False) as z:
                 region = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, zipfile.BadZipFile) as e:
             problems.append(f"{rp}: unreadable region raster ({e})")
     try:
         meta = json.loads((edir / paths.EPISODE_META).read_text())["row"]

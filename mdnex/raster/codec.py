@@ -1,8 +1,11 @@
-"""Packed BEV crop blobs: one bit per layer per pixel.
+"""Packed BEV crop blobs: one bit per layer per pixel, stored as bit planes.
 
-A blob is ``b"MDB1" | n_layers (u8) | height (u16 LE) | width (u16 LE)`` followed by
-``height*width`` little-endian uint16 words, bit k = layer k of ``constants.BEV_LAYERS``.
-Row 0 is the far edge ahead of the ego, column 0 its left edge (heading up).
+A blob is ``b"MDB2" | n_layers (u8) | height (u16 LE) | width (u16 LE)`` followed by
+``n_layers * height * width / 8`` bytes: ``np.packbits`` of the (C, H, W) layer stack in
+C order (big-endian bit order), so decoding is one ``np.unpackbits`` and a reshape.
+Layer k is ``constants.BEV_LAYERS[k]``. Row 0 is the far edge ahead of the ego, column 0
+its left edge (heading up). Region rasters use a different, warp-friendly packing
+(``pack_layers``: one uint16 word per pixel, bit k = layer k).
 """
 
 from __future__ import annotations
@@ -11,12 +14,12 @@ import struct
 
 import numpy as np
 
-MAGIC = b"MDB1"
+MAGIC = b"MDB2"
 _HEADER = struct.Struct("<4sBHH")
 
 
 def pack_layers(layers: np.ndarray) -> np.ndarray:
-    """(C, H, W) bool/0-1 -> (H, W) uint16 bit planes (C <= 16)."""
+    """(C, H, W) bool/0-1 -> (H, W) uint16 words, bit k = layer k (C <= 16)."""
     layers = np.asarray(layers)
     c = layers.shape[0]
     if c > 16:
@@ -27,32 +30,33 @@ def pack_layers(layers: np.ndarray) -> np.ndarray:
 
 
 def unpack_layers(words: np.ndarray, n_layers: int) -> np.ndarray:
-    """(H, W) uint16 bit planes -> (n_layers, H, W) uint8 in {0, 1}."""
+    """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 in {0, 1}."""
     b = np.ascontiguousarray(words, dtype="<u2").view(np.uint8).reshape(words.shape + (2,))
     bits = np.unpackbits(b, axis=-1, bitorder="little")[..., :n_layers]
-    return np.ascontiguousarray(np.moveaxis(bits, -1, 0))
+    return np.ascontiguousarray(np.moveaxis(bits, -1, -3))
 
 
 def encode_bev(layers: np.ndarray) -> bytes:
-    """(C, H, W) binary layers -> blob bytes."""
+    """(C, H, W) binary layers -> blob bytes (H * W must be a multiple of 8)."""
     c, h, w = layers.shape
-    return _HEADER.pack(MAGIC, c, h, w) + pack_layers(layers).tobytes()
+    if (h * w) % 8:
+        raise ValueError("BEV crop pixel count must be a multiple of 8")
+    return _HEADER.pack(MAGIC, c, h, w) + np.packbits(np.asarray(layers, dtype=bool)).tobytes()
 
 
 def encode_words(words: np.ndarray, n_layers: int) -> bytes:
-    """Already packed (H, W) uint16 words -> blob bytes."""
-    h, w = words.shape
-    return _HEADER.pack(MAGIC, n_layers, h, w) + np.ascontiguousarray(words, dtype="<u2").tobytes()
+    """(H, W) uint16 words (bit k = layer k) -> blob bytes."""
+    return encode_bev(unpack_layers(words, n_layers))
 
 
 def decode_bev(blob: bytes) -> np.ndarray:
     """Blob bytes -> (C, H, W) uint8 in {0, 1}. Raises ValueError on a malformed blob."""
-    if len(blob) < _HEADER.size:
-        raise ValueError("BEV blob shorter than its header")
+    if blob is None or len(blob) < _HEADER.size:
+        raise ValueError("BEV blob missing or shorter than its header")
     magic, c, h, w = _HEADER.unpack_from(blob)
     if magic != MAGIC:
         raise ValueError(f"BEV blob has magic {magic!r}, expected {MAGIC!r}")
-    if len(blob) != _HEADER.size + 2 * h * w:
-        raise ValueError(f"BEV blob holds {len(blob) - _HEADER.size} payload bytes, expected {2 * h * w}")
-    words = np.frombuffer(blob, dtype="<u2", offset=_HEADER.size).reshape(h, w)
-    return unpack_layers(words, c)
+    if len(blob) != _HEADER.size + c * h * w // 8:
+        raise ValueError(f"BEV blob holds {len(blob) - _HEADER.size} payload bytes, expected {c * h * w // 8}")
+    bits = np.unpackbits(np.frombuffer(blob, np.uint8, offset=_HEADER.size))
+    return bits.reshape(c, h, w)

@@ -182,7 +182,7 @@ def write_dataset(selected: pd.DataFrame, out: Path, mode: str, command: str, ex
         write_json_atomic(tmp / paths.MANIFEST, manifest)
         if card:
             from mdnex.subset.card import write_data_card
-            write_data_card(tmp)
+            write_data_card(tmp, name=out.name)
         _swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -18,6 +18,11 @@ def _canvas(title: str) -> np.ndarray:
     return img
 
 
+def _count_max(v: float) -> float:
+    """Axis top for counts: a multiple of 4 so the 4 grid steps are whole numbers."""
+    return float(4 * np.ceil(max(_nice_max(v), 4.0) / 4))
+
+
 def _nice_max(v: float) -> float:
     if v <= 0:
         return 1.0
@@ -54,7 +59,7 @@ def bar_chart(title: str, labels: list[str], series: dict[str, list[float]], y_l
     """Grouped bars: one group per label, one bar per series. Returns PNG bytes."""
     img = _canvas(title)
     vals = np.array([series[k] for k in series], dtype=float).reshape(len(series), len(labels))
-    y_max = _nice_max(float(vals.max()) if vals.size else 1.0)
+    y_max = _count_max(float(vals.max()) if vals.size else 1.0)
     _axes(img, y_max, y_label)
     x0, y0, x1, y1 = _M_LEFT, H_PX - _M_BOTTOM, W_PX - _M_RIGHT, _M_TOP
     n_g, n_s = max(len(labels), 1), max(len(series), 1)
@@ -82,7 +87,7 @@ def histogram(title: str, values: dict[str, np.ndarray], x_label: str, bins: int
         hi = lo + 1.0
     edges = np.linspace(lo, hi, bins + 1)
     counts = {k: np.histogram(v, edges)[0] for k, v in finite.items()}
-    y_max = _nice_max(float(max((c.max() for c in counts.values()), default=1)))
+    y_max = _count_max(float(max((c.max() for c in counts.values()), default=1)))
     _axes(img, y_max, "episodes")
     x0, y0, x1, y1 = _M_LEFT, H_PX - _M_BOTTOM, W_PX - _M_RIGHT, _M_TOP
     bw = (x1 - x0) / bins

@@ -86,6 +86,7 @@ class BackboneSpec:
     cross_attention_layers: tuple[int, ...] = (3, 8, 13, 18, 23, 28, 33, 38)
     rope_theta: float = 500000.0
     n_trainable_layers: int = 15
+    train_embeddings: bool = False          # token embeddings + LM head (True only without pretrained weights)
     # the Mllama vision tower kept inside the backbone (its weights ship with the checkpoint)
     vision_hidden: int = 1280
     vision_layers: int = 32
@@ -124,13 +125,16 @@ class XYZDriveConfig:
     use_goal: bool = True                    # A1 removes the goal tokens
     use_map: bool = True                     # A2 removes the map tokens
     use_vision: bool = True
-    use_ego: bool = True                     # ego-state token (speed, accel, yaw rate, wheel angle)
+    use_ego: bool = True                     # ego-state token
+    ego_inputs: tuple[str, ...] = ("speed_mps", "accel_mps2")  # no wheel angle / yaw rate: avoids copying the last command
     goal_numeric: bool = True                # Fourier features of the waypoint added to the goal queries
     fusion: str = "cross_attention"          # cross_attention | concat (B1) | late (B2)
     head_hidden: int = 1024
     map_resolution_mpp: float = C.BEV_RESOLUTION_MPP   # 0.1 (paper), E1 0.4, E2 0.05; tile = 25.6 m
     bev_layers: tuple[str, ...] = C.BEV_LAYERS
     explanation_max_tokens: int = 16
+    max_steer_rad: float = 0.6               # rules v1 front-wheel clip; the act head spans +-this
+    v_max_mps: float = 30.0                  # rules v1: speed_norm 1.0
     monitor_width: int = 32
     # training recipe (ablations F1/F2/G1/G2 change these)
     train_fraction: float = 1.0
@@ -161,6 +165,10 @@ class XYZDriveConfig:
             raise ValueError("at least one of use_vision / use_map is needed (the mixer needs keys)")
         if self.vision_encoder not in dict(self.vision_specs):
             raise ValueError(f"no VisionSpec for {self.vision_encoder!r}")
+        from mdnex.sim.observation import EGO_FIELDS
+
+        if not set(self.ego_inputs) <= set(EGO_FIELDS):
+            raise ValueError(f"ego_inputs must be a subset of {EGO_FIELDS}")
         for w in (self.w_smooth, self.w_coll, self.w_explain, self.w_conf):
             if w < 0:
                 raise ValueError("loss weights must be >= 0")
@@ -191,6 +199,7 @@ class XYZDriveConfig:
         d["backbone"] = BackboneSpec(**_tuples(d["backbone"]))
         d["vision_specs"] = tuple((k, VisionSpec(**_tuples(v))) for k, v in d["vision_specs"])
         d["bev_layers"] = tuple(d["bev_layers"])
+        d["ego_inputs"] = tuple(d["ego_inputs"])
         return cls(**d)
 
 
@@ -220,7 +229,7 @@ def paper() -> XYZDriveConfig:
 
 def tiny() -> XYZDriveConfig:
     """Same structure, small widths: about 2 M parameters, trains on a 2-core CPU in minutes."""
-    bb = BackboneSpec(vocab_size=1024, hidden=128, layers=4, heads=4, kv_heads=2, ffn=256,
+    bb = BackboneSpec(vocab_size=384, train_embeddings=True, hidden=128, layers=4, heads=4, kv_heads=2, ffn=256,
                       cross_attention_layers=(1,), rope_theta=10000.0, n_trainable_layers=2,
                       vision_hidden=32, vision_layers=2, vision_global_layers=1, vision_heads=4, vision_ffn=64,
                       vision_image_px=28, vision_patch_px=14, vision_intermediate=(0,), vision_output_dim=64)

@@ -1,0 +1,303 @@
+"""The static HTML report: tables, charts and a failure browser, in one self-contained folder.
+
+Layout::
+
+    REPORT/
+      index.html            tables (SOTA with reported rows, all metrics, ablations), charts
+      failures.html         failure browser: per failed episode, model vs expert path over the
+                            map with the infraction marked, camera + BEV at that moment, and the
+                            model's explanation there
+      img/*.png             charts
+      failures/<model>/     per-episode trajectory PNG, camera JPEG, BEV PNG
+
+Every file is relative to the folder; no network access is needed to view it.
+"""
+
+from __future__ import annotations
+
+import html
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from mdnex.constants import DT_S
+from mdnex.errors import MdnexError
+from mdnex.io.atomic import write_bytes_atomic
+from mdnex.leaderboard import plots
+from mdnex.leaderboard.reported import load_reported
+from mdnex.leaderboard.results import ModelResult, group_compatible
+from mdnex.leaderboard.tables import ablation_table, full_tables, sota_tables, table_html
+
+MAX_FAILURES_PER_MODEL = 12
+_CSS = """body{font-family:sans-serif;margin:24px;max-width:1500px;color:#222}
+table{border-collapse:collapse;margin:12px 0;font-size:13px}td,th{border:1px solid #aaa;padding:3px 7px}
+th{background:#eee}caption{font-weight:bold;text-align:left;padding:4px 0}
+tr.reported{font-style:italic;background:#f4f4f4;color:#555}ul.notes{font-size:12px;color:#555}
+.charts img{margin:6px;border:1px solid #ddd}.fail{border:1px solid #ccc;margin:12px 0;padding:8px}
+.fail img{margin:4px;vertical-align:top;border:1px solid #ddd}.expl{font-style:italic}
+.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}"""
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_") or "model"
+
+
+def _page(title: str, body: str) -> str:
+    return (f"<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+            f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
+
+
+@dataclass(frozen=True)
+class ReportPaths:
+    index: Path
+    failures: Path
+    images: tuple[Path, ...]
+
+    def __post_init__(self) -> None:
+        if self.index.suffix != ".html":
+            raise ValueError("ReportPaths.index must be an .html file")
+
+
+# --- charts ----------------------------------------------------------------------------------
+
+def _per_source(r: ModelResult, sources: dict[str, str]) -> dict[str, float]:
+    o = r.outcomes
+    if not len(o):
+        return {}
+    src = o["source"].where(o["source"] != "", o["episode_id"].map(lambda e: sources.get(e, "")))
+    src = src.replace("", "unknown")
+    return o.groupby(src)["success"].mean().astype(float).to_dict()
+
+
+def _charts(results: list[ModelResult], out: Path, sources: dict[str, str]) -> list[tuple[str, Path]]:
+    labels = [r.label for r in results]
+    rep = {x.model: x for x in load_reported("sota")}
+    charts = []
+    for key, title in (("sr", "Success rate"), ("spl", "SPL"), ("collision_rate", "Collision rate")):
+        reported = {m: getattr(x, key) for m, x in rep.items() if getattr(x, key) is not None}
+        vals, cis = [float(r.summary[key]) for r in results], [r.ci95(key) for r in results]
+        ymax = 1.0
+        if key == "collision_rate":  # rates are small: zoom so the bars stay readable
+            top = max(vals + [c[1] for c in cis if c] + list(reported.values()) + [0.04])
+            ymax = float(min(1.0, np.ceil(top * 1.2 / 0.05) * 0.05))
+        img = plots.bar_chart(labels, vals, cis, f"{title} (95% CI); grey hatched = reported",
+                              reported=reported, ymax=ymax)
+        p = out / "img" / f"{key}.png"
+        plots.write_png(p, img)
+        charts.append((f"{title} per model", p))
+    names = sorted({k for r in results for k in r.infraction_rates()})
+    if names:
+        img = plots.grouped_bars(names, {r.label: [r.infraction_rates().get(k) for k in names] for r in results},
+                                 "Episodes with each infraction (rate)")
+        p = out / "img" / "infractions.png"
+        plots.write_png(p, img)
+        charts.append(("Per-infraction breakdown", p))
+    per_src = {r.label: _per_source(r, sources) for r in results}
+    srcs = sorted({s for d in per_src.values() for s in d})
+    if srcs:
+        img = plots.grouped_bars(srcs, {m: [d.get(s) for s in srcs] for m, d in per_src.items()},
+                                 "Success rate per source", ymax=1.0)
+        p = out / "img" / "per_source_sr.png"
+        plots.write_png(p, img)
+        charts.append(("Per-source success rate", p))
+    return charts
+
+
+# --- failure browser -------------------------------------------------------------------------
+
+def _xy_columns(df: pd.DataFrame) -> tuple[str, str] | None:
+    for cx, cy in (("x_m", "y_m"), ("x", "y"), ("pose_x_m", "pose_y_m"), ("ego_x_m", "ego_y_m")):
+        if cx in df.columns and cy in df.columns:
+            return cx, cy
+    return None
+
+
+def _step_index(traj: pd.DataFrame, frame: int | None, time_s: float | None) -> int:
+    """Row of the trajectory at the infraction (by frame index, else time, else last row)."""
+    n = len(traj)
+    if frame is not None and "frame_index" in traj.columns:
+        return int(np.argmin(np.abs(traj["frame_index"].to_numpy(float) - frame)))
+    for col in ("t_s", "time_s"):
+        if time_s is not None and col in traj.columns:
+            return int(np.argmin(np.abs(traj[col].to_numpy(float) - time_s)))
+    if frame is not None:
+        return int(min(max(frame, 0), n - 1))
+    return n - 1
+
+
+def _first_infraction(rec: dict) -> dict:
+    infr = rec.get("infractions") or (rec.get("outcome") or {}).get("infractions") or []
+    if isinstance(infr, dict):
+        infr = [{"name": k} for k, v in infr.items() if v]
+    infr = [i if isinstance(i, dict) else {"name": str(i)} for i in infr]
+    major = [i for i in infr if str(i.get("severity", "")).lower() == "major"]
+    return (major or infr or [{"name": rec.get("termination", "failure")}])[0]
+
+
+def _frame_of(inf: dict) -> tuple[int | None, float | None]:
+    frame = next((inf[k] for k in ("frame_index", "frame", "step") if inf.get(k) is not None), None)
+    t = next((inf[k] for k in ("time_s", "t_s", "t") if inf.get(k) is not None), None)
+    if frame is None and t is not None:
+        frame = int(round(float(t) / DT_S))
+    return (None if frame is None else int(frame)), (None if t is None else float(t))
+
+
+def _explanation_at(traj: pd.DataFrame | None, row: int) -> str:
+    if traj is None or "explanation" not in traj.columns:
+        return ""
+    ex = traj["explanation"].iloc[: row + 1]
+    ex = ex[ex.notna() & (ex.astype(str) != "")]
+    return str(ex.iloc[-1]) if len(ex) else ""
+
+
+def _bev_at(ep, frame: int, pose: tuple[float, float, float] | None) -> np.ndarray | None:
+    """BEV at the simulated pose from the region raster, else the stored crop at the logged pose."""
+    if pose is not None:
+        try:
+            from mdnex.raster.region import RegionRaster
+
+            arrays = ep.region()
+            if arrays is not None:
+                return RegionRaster.from_arrays(arrays).crop(*pose)
+        except (ImportError, ValueError, KeyError, TypeError, MdnexError):
+            pass  # no usable region raster: fall back to the logged-pose crop
+    crops = ep.bev([frame])
+    return crops[0] if len(crops) else None
+
+
+def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
+    rec = r.episode_record(eid) or {}
+    inf = _first_infraction(rec)
+    frame, t = _frame_of(inf)
+    traj = r.trajectory(eid)
+    model_xy, pose, row = None, None, 0
+    if traj is not None and len(traj):
+        cols = _xy_columns(traj)
+        row = _step_index(traj, frame, t)
+        if cols:
+            model_xy = traj[list(cols)].to_numpy(float)
+            yaw = float(traj["yaw_rad"].iloc[row]) if "yaw_rad" in traj.columns else 0.0
+            pose = (float(model_xy[row, 0]), float(model_xy[row, 1]), yaw)
+        if frame is None and "frame_index" in traj.columns:
+            frame = int(traj["frame_index"].iloc[row])
+    frame = 0 if frame is None else frame
+    name = str(inf.get("name", "failure"))
+    expl = _explanation_at(traj, row)
+    imgs, notes = [], []
+    ep = None
+    if ds is not None:
+        try:
+            ep = ds.episode(eid)
+        except MdnexError as e:
+            notes.append(str(e))
+    expert_xy, map_df = None, None
+    if ep is not None:
+        fr = ep.frames(["frame_index", "x_m", "y_m"])
+        expert_xy = fr[["x_m", "y_m"]].to_numpy(float)
+        try:
+            map_df = ep.map_geometries()
+        except (MdnexError, OSError) as e:
+            notes.append(f"map unavailable: {e}")
+    marks = [(pose[0], pose[1], name)] if pose else []
+    traj_png = out / f"{_slug(eid)}_traj.png"
+    plots.write_png(traj_png, plots.trajectory_figure(map_df, expert_xy, model_xy, marks,
+                                                      title=f"{eid} ({r.label})"))
+    imgs.append((f"{rel_dir}/{traj_png.name}", "model vs expert path, infraction marked"))
+    if ep is not None:
+        jpegs = ep.camera_jpeg()
+        if jpegs:
+            keys = np.array(sorted(jpegs))
+            earlier = keys[keys <= frame]
+            k = int(earlier[-1] if len(earlier) else keys[0])
+            img = cv2.imdecode(np.frombuffer(jpegs[k], np.uint8), cv2.IMREAD_COLOR)
+            if img is not None:
+                ok, buf = cv2.imencode(".jpg", plots.thumbnail(img, 400), [cv2.IMWRITE_JPEG_QUALITY, 85])
+                cam = out / f"{_slug(eid)}_cam.jpg"
+                write_bytes_atomic(cam, buf.tobytes())
+                imgs.append((f"{rel_dir}/{cam.name}", f"camera, logged frame {k}"))
+        bev = _bev_at(ep, frame, pose)
+        if bev is not None and bev.size:
+            p = out / f"{_slug(eid)}_bev.png"
+            plots.write_png(p, plots.thumbnail(plots.colorize_bev(bev), 256))
+            imgs.append((f"{rel_dir}/{p.name}", "BEV at the infraction" + (" (simulated pose)" if pose else "")))
+    when = f"frame {frame}" + (f", t = {t:.1f} s" if t is not None else "")
+    agent = f", agent {inf['agent_id']}" if inf.get("agent_id") else ""
+    body = [f"<div class='fail' id='{html.escape(_slug(r.label))}-{html.escape(_slug(eid))}'>",
+            f"<h3>{html.escape(eid)} <span class='badge'>{html.escape(name)}</span></h3>",
+            f"<p>model {html.escape(r.label)}; {html.escape(when + agent)}; termination "
+            f"{html.escape(str(rec.get('termination', '')))}</p>",
+            f"<p class='expl'>model explanation: {html.escape(expl) if expl else '(none given)'}</p>"]
+    body += [f"<img src='{html.escape(src)}' alt='{html.escape(alt)}' title='{html.escape(alt)}'>"
+             for src, alt in imgs]
+    body += [f"<p class='notes'>{html.escape(n)}</p>" for n in notes]
+    body.append("</div>")
+    return "\n".join(body)
+
+
+def _failure_page(results: list[ModelResult], ds, out: Path, max_per_model: int) -> tuple[str, int]:
+    parts, count = [], 0
+    for r in results:
+        o = r.outcomes
+        failed = o.loc[~o["success"].astype(bool), "episode_id"].tolist() if len(o) else []
+        parts.append(f"<h2>{html.escape(r.label)}: {len(failed)} failed of {len(o)} episodes</h2>")
+        if len(failed) > max_per_model:
+            parts.append(f"<p>showing the first {max_per_model}</p>")
+        rel = f"failures/{_slug(r.label)}"
+        for eid in failed[:max_per_model]:
+            parts.append(_failure_card(r, eid, ds, out / rel, rel))
+            count += 1
+    return "\n".join(parts), count
+
+
+def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Path | None = None,
+                 title: str = "MD-NEX Outdoor-Driving report", intro: str = "",
+                 max_failures_per_model: int = MAX_FAILURES_PER_MODEL, stages: list[dict] | None = None) -> ReportPaths:
+    """Write the report folder; ``data`` (the evaluated dataset) enables map, camera and BEV views."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if not results:
+        raise MdnexError(out, "no results to report")
+    ds = None
+    if data is not None:
+        from mdnex.io.reader import Dataset
+
+        ds = Dataset(data)
+    sources = dict(zip(ds.episodes["episode_id"], ds.episodes["source"])) if ds is not None else {}
+    body = [f"<p>{html.escape(intro)}</p>" if intro else "",
+            "<p><a href='failures.html'>failure browser</a></p>", "<h2>Leaderboard</h2>"]
+    body += [table_html(t) for t in sota_tables(results)]
+    body.append("<h2>All metrics</h2>")
+    body += [table_html(t) for t in full_tables(results)]
+    if any(r.ablation for r in results):
+        body.append("<h2>Ablations</h2>")
+        body += [table_html(t) for t in ablation_table(results)]
+    images = []
+    for gi, g in enumerate(group_compatible(results)):
+        sub = out if gi == 0 else out / f"group{gi}"
+        charts = _charts(g, sub, sources)
+        body.append(f"<h2>Charts{'' if gi == 0 else f' (group {gi + 1})'}</h2><div class='charts'>")
+        for cap, p in charts:
+            rel = p.relative_to(out).as_posix()
+            body.append(f"<figure style='display:inline-block'><img src='{rel}' alt='{html.escape(cap)}'>"
+                        f"<figcaption>{html.escape(cap)}</figcaption></figure>")
+            images.append(p)
+        body.append("</div>")
+    if stages:
+        body.append("<h2>Pipeline stages</h2><table class='stages'><thead><tr><th>stage</th><th>wall s</th>"
+                    "<th>peak RSS MB</th><th>status</th></tr></thead><tbody>")
+        for s in stages:
+            body.append(f"<tr><td>{html.escape(str(s.get('name')))}</td><td>{s.get('wall_s', 0):.1f}</td>"
+                        f"<td>{s.get('peak_rss_mb', 0):.0f}</td><td>{html.escape(str(s.get('status', '')))}</td></tr>")
+        body.append("</tbody></table>")
+    fail_body, n_fail = _failure_page(results, ds, out, max_failures_per_model)
+    if ds is None:
+        fail_body = "<p>no dataset given: map, camera and BEV views are omitted</p>" + fail_body
+    index, failures = out / "index.html", out / "failures.html"
+    write_bytes_atomic(failures, _page(f"{title}: failure browser", "<p><a href='index.html'>back</a></p>"
+                                       + fail_body).encode())
+    write_bytes_atomic(index, _page(title, "\n".join(body)).encode())
+    return ReportPaths(index, failures, tuple(images))

@@ -1,0 +1,124 @@
+"""Episode selection, per-episode model info, and observations at the logged pose (open loop)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from mdnex.errors import MdnexError
+from mdnex.plugin import EpisodeInfo, ExpertLabels
+from mdnex.sim.observation import CAN_FIELDS, EGO_FIELDS, GOAL_FIELDS, Observations
+
+_LABEL_COLS = ["frame_index", "steer_rad", "speed_norm"]
+
+
+def select_episode_ids(ds, split: str | None) -> list[str]:
+    """Sorted episode ids of a split (all episodes when ``split`` is None or "all")."""
+    df = ds.episodes
+    if split not in (None, "all"):
+        df = df[df["split"] == split]
+        if df.empty:
+            have = ", ".join(sorted(set(ds.episodes["split"]))) or "none"
+            raise MdnexError(ds.root, f"no episodes in split {split!r} (splits present: {have})")
+    if df.empty:
+        raise MdnexError(ds.root, "the dataset has no episodes")
+    return sorted(df["episode_id"].tolist())
+
+
+def expert_labels(ep) -> ExpertLabels:
+    fr = ep.frames(_LABEL_COLS)
+    return ExpertLabels(frame_index=fr["frame_index"].to_numpy(np.int32),
+                        steer_rad=fr["steer_rad"].to_numpy(np.float64),
+                        speed_norm=fr["speed_norm"].to_numpy(np.float64))
+
+
+def episode_info(ep, rules, privileged: bool) -> EpisodeInfo:
+    """What the model is told about an episode before its first query (labels only for oracles)."""
+    try:
+        return EpisodeInfo(episode_id=ep.episode_id, row=dict(ep.meta), vehicle=ep.vehicle, route=ep.route(),
+                           rules=rules, expert_labels=expert_labels(ep) if privileged else None)
+    except ValueError as e:
+        raise MdnexError(f"episode {ep.episode_id}", str(e)) from None
+
+
+def _f32(df: pd.DataFrame, cols: Sequence[str]) -> np.ndarray:
+    return df[list(cols)].astype("float64").fillna(np.nan).to_numpy(np.float32)
+
+
+@dataclass
+class LoggedEpisode:
+    """One episode's logged observation columns, ready to slice per frame (BEV kept packed)."""
+
+    episode_id: str
+    frame_index: np.ndarray      # (N,) int32
+    pose: np.ndarray             # (N, 3) x_m, y_m, yaw_rad
+    goal: np.ndarray | None      # (N, 5) float32
+    ego: np.ndarray | None       # (N, 4) float32
+    can: np.ndarray | None       # (N, 4) float32
+    jpeg: dict[int, bytes] | None
+    bev_blobs: dict[int, bytes] | None
+    labels: np.ndarray           # (N, 2) expert steer_rad, speed_norm
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_index)
+
+
+def load_logged(ep, inputs: frozenset[str]) -> LoggedEpisode:
+    """Read only the columns and blobs the declared inputs need."""
+    cols = ["frame_index", "x_m", "y_m", "yaw_rad", "steer_rad", "speed_norm", "speed_mps", "accel_mps2",
+            "yaw_rate_radps"]
+    if "goal" in inputs:
+        cols += list(GOAL_FIELDS)
+    if "can" in inputs:
+        cols += list(CAN_FIELDS)
+    fr = ep.frames(list(dict.fromkeys(cols)))
+    labels = fr[["steer_rad", "speed_norm"]].to_numpy(np.float64)
+    ego = None
+    if "ego" in inputs:
+        ego = _f32(fr, EGO_FIELDS[:3])
+        # the wheel angle last applied: the expert's previous command (none before the first frame)
+        prev_steer = np.concatenate([[0.0], labels[:-1, 0]]).astype(np.float32)
+        ego = np.c_[ego, prev_steer]
+    bev = None
+    if "bev" in inputs:
+        idx, blobs = ep.bev_blobs()
+        bev = {int(i): b for i, b in zip(idx, blobs)}
+    return LoggedEpisode(
+        episode_id=ep.episode_id, frame_index=fr["frame_index"].to_numpy(np.int32),
+        pose=fr[["x_m", "y_m", "yaw_rad"]].to_numpy(np.float64),
+        goal=_f32(fr, GOAL_FIELDS) if "goal" in inputs else None, ego=ego,
+        can=_f32(fr, CAN_FIELDS) if "can" in inputs else None,
+        jpeg=ep.camera_jpeg() if "camera" in inputs else None, bev_blobs=bev, labels=labels)
+
+
+def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], inputs: frozenset[str],
+                        n_layers: int) -> Observations:
+    """Observations of episode ``eps[k]`` at its frame row ``rows[k]``, at the logged pose."""
+    from mdnex.raster.codec import decode_bev
+
+    ids = tuple(e.episode_id for e in eps)
+    fi = np.array([e.frame_index[r] for e, r in zip(eps, rows)], dtype=np.int32)
+    kw: dict = {"episode_ids": ids, "frame_index": fi,
+                "pose": np.stack([e.pose[r] for e, r in zip(eps, rows)])}
+    if "goal" in inputs:
+        kw["goal"] = np.stack([e.goal[r] for e, r in zip(eps, rows)])
+    if "ego" in inputs:
+        kw["ego"] = np.stack([e.ego[r] for e, r in zip(eps, rows)])
+    if "can" in inputs:
+        kw["can"] = np.stack([e.can[r] for e, r in zip(eps, rows)])
+    if "camera" in inputs:
+        kw["camera_jpeg"] = tuple(e.jpeg.get(int(f)) for e, f in zip(eps, fi))
+        kw["camera_stale"] = np.zeros(len(eps), bool)  # the logged pose is the camera's pose
+    if "bev" in inputs:
+        crops = []
+        for e, f in zip(eps, fi):
+            blob = e.bev_blobs.get(int(f))
+            if blob is None:
+                raise MdnexError(f"episode {e.episode_id} frame {int(f)}", "no stored BEV crop")
+            crops.append(decode_bev(blob))
+        kw["bev"] = np.stack(crops) if crops else np.zeros((0, n_layers, 256, 256), np.uint8)
+    return Observations(**kw)

@@ -1,0 +1,194 @@
+"""Fault containment around a model plugin: every reset/act call is checked and timed.
+
+A fault (an exception, a return value of the wrong type or length, NaN/inf, a speed
+outside [0, 1], a steering angle beyond the sanity bound, or a query slower than the
+rules' latency budget) fails only the episodes it concerns, with a one-line reason;
+the others continue. The budget applies to the time per episode of a batched query
+(call time / batch size); the run's very first query is exempt (lazy initialisation).
+When a batched call raises, it is retried one episode at a time
+so a fault in one episode does not take its batch mates down.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, replace
+from typing import Any, Sequence
+
+import numpy as np
+
+from mdnex.plugin import EpisodeInfo
+from mdnex.sim.observation import Actions, Observations
+
+DEFAULT_LATENCY_BUDGET_S = 1.0
+"""Per-query budget when the rules give none (nuPlan's 1 s per iteration)."""
+STEER_SANITY_RAD = np.pi / 2
+"""A front-wheel angle beyond this is a broken output, not a command to clip."""
+
+
+def _find(raw: Any, key: str) -> Any:
+    if isinstance(raw, dict):
+        if key in raw:
+            return raw[key]
+        for v in raw.values():
+            found = _find(v, key)
+            if found is not None:
+                return found
+    return None
+
+
+def latency_budget_s(rules: Any) -> float:
+    """The per-query latency budget [s] from the rules (``latency_budget_s`` anywhere in the file)."""
+    value = _find(getattr(rules, "raw", {}) or {}, "latency_budget_s")
+    return float(value) if value is not None else DEFAULT_LATENCY_BUDGET_S
+
+
+def _one_line(e: BaseException) -> str:
+    msg = " ".join(str(e).split())
+    frame = traceback.extract_tb(e.__traceback__)[-1] if e.__traceback__ else None
+    where = f" at {frame.filename.rsplit('/', 1)[-1]}:{frame.lineno}" if frame else ""
+    return f"plugin raised {type(e).__name__}: {msg}{where}"[:300]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """The checked answer for B episodes: actions (rows of failed episodes are zero), failures, timing."""
+
+    steer_rad: np.ndarray
+    speed_norm: np.ndarray
+    explanation: tuple[str | None, ...]
+    confidence: np.ndarray
+    failures: dict[int, str]
+    latency_s: float
+    per_episode_latency_s: float
+
+
+def subset(obs: Observations, rows: Sequence[int]) -> Observations:
+    """The observations of the given rows (same fields, B' = len(rows))."""
+    idx = np.asarray(rows, dtype=np.int64)
+    kw = {"episode_ids": tuple(obs.episode_ids[i] for i in idx)}
+    for name in ("frame_index", "pose", "camera_stale", "bev", "goal", "ego", "can"):
+        v = getattr(obs, name)
+        kw[name] = None if v is None else v[idx]
+    kw["camera_jpeg"] = None if obs.camera_jpeg is None else tuple(obs.camera_jpeg[i] for i in idx)
+    return replace(obs, **kw)
+
+
+class ModelGuard:
+    """Calls a plugin with checks; never lets a plugin fault escape."""
+
+    def __init__(self, plugin: Any, budget_s: float, max_steer_rad: float = STEER_SANITY_RAD):
+        self.plugin = plugin
+        self.budget_s = float(budget_s)
+        self.steer_bound_rad = float(max(max_steer_rad, STEER_SANITY_RAD))
+        self._warmed_up = False  # the first query (lazy init, JIT) is not held to the budget
+
+    def reset(self, infos: Sequence[EpisodeInfo]) -> dict[int, str]:
+        """Batched reset; returns {row: reason} for episodes whose reset failed."""
+        try:
+            self.plugin.reset(list(infos))
+            return {}
+        except Exception:
+            pass
+        failures = {}
+        for i, info in enumerate(infos):
+            try:
+                self.plugin.reset([info])
+            except Exception as e:
+                failures[i] = "reset: " + _one_line(e)
+        return failures
+
+    def act(self, obs: Observations) -> StepResult:
+        n = len(obs)
+        t0 = time.perf_counter()
+        try:
+            out = self.plugin.act(obs)
+            err = None
+        except Exception as e:
+            out, err = None, e
+        elapsed = time.perf_counter() - t0
+        if err is not None and n > 1:
+            return self._act_singly(obs)
+        if err is not None:
+            return self._failed_all(n, _one_line(err), elapsed)
+        res = self._check(out, n, elapsed)
+        return res
+
+    def _failed_all(self, n: int, reason: str, elapsed: float) -> StepResult:
+        return StepResult(np.zeros(n), np.zeros(n), (None,) * n, np.full(n, np.nan),
+                          {i: reason for i in range(n)}, elapsed, elapsed / max(n, 1))
+
+    def _check(self, out: Any, n: int, elapsed: float) -> StepResult:
+        if not isinstance(out, Actions):
+            return self._failed_all(n, f"act() returned {type(out).__name__}, not Actions", elapsed)
+        if len(out.steer_rad) != n:
+            return self._failed_all(n, f"act() returned {len(out.steer_rad)} actions for {n} episodes", elapsed)
+        per_ep = elapsed / max(n, 1)
+        failures: dict[int, str] = {}
+        warm, self._warmed_up = self._warmed_up, True
+        if warm and per_ep > self.budget_s:
+            reason = f"query latency {per_ep:.3f} s per episode over the budget of {self.budget_s:g} s"
+            failures = {i: reason for i in range(n)}
+        steer = np.asarray(out.steer_rad, dtype=np.float64).copy()
+        speed = np.asarray(out.speed_norm, dtype=np.float64).copy()
+        for i in np.nonzero(~np.isfinite(steer) | ~np.isfinite(speed))[0]:
+            failures.setdefault(int(i), f"non-finite action (steer_rad={steer[i]!r}, speed_norm={speed[i]!r})")
+        with np.errstate(invalid="ignore"):
+            bad_speed = np.isfinite(speed) & ((speed < 0.0) | (speed > 1.0))
+            bad_steer = np.isfinite(steer) & (np.abs(steer) > self.steer_bound_rad)
+        for i in np.nonzero(bad_speed)[0]:
+            failures.setdefault(int(i), f"speed_norm {speed[i]:.4g} outside [0, 1]")
+        for i in np.nonzero(bad_steer)[0]:
+            failures.setdefault(int(i), f"steer_rad {steer[i]:.4g} beyond +-{self.steer_bound_rad:.3g} rad")
+        expl = _explanations(out.explanation, n)
+        if isinstance(expl, str):
+            return self._failed_all(n, expl, elapsed)
+        conf = np.full(n, np.nan) if out.confidence is None else np.asarray(out.confidence, dtype=np.float64)
+        if conf.shape != (n,):
+            return self._failed_all(n, f"act() returned {conf.size} confidences for {n} episodes", elapsed)
+        rows = list(failures)
+        steer[rows] = 0.0
+        speed[rows] = 0.0
+        return StepResult(steer, speed, expl, conf, failures, elapsed, per_ep)
+
+    def _act_singly(self, obs: Observations) -> StepResult:
+        n = len(obs)
+        steer, speed, conf = np.zeros(n), np.zeros(n), np.full(n, np.nan)
+        expl: list[str | None] = [None] * n
+        failures: dict[int, str] = {}
+        total = 0.0
+        for i in range(n):
+            t0 = time.perf_counter()
+            try:
+                out, err = self.plugin.act(subset(obs, [i])), None
+            except Exception as e:
+                out, err = None, e
+            dt = time.perf_counter() - t0
+            total += dt
+            if err is not None:
+                failures[i] = _one_line(err)
+                continue
+            r = self._check(out, 1, dt)
+            if r.failures:
+                failures[i] = r.failures[0]
+                continue
+            steer[i], speed[i], conf[i], expl[i] = r.steer_rad[0], r.speed_norm[0], r.confidence[0], r.explanation[0]
+        return StepResult(steer, speed, tuple(expl), conf, failures, total, total / max(n, 1))
+
+
+def _explanations(expl: Any, n: int) -> tuple[str | None, ...] | str:
+    if expl is None:
+        return (None,) * n
+    try:
+        items = list(expl)
+    except TypeError:
+        return f"act() returned explanation of type {type(expl).__name__}"
+    if len(items) != n:
+        return f"act() returned {len(items)} explanations for {n} episodes"
+    out = []
+    for e in items:
+        if e is not None and not isinstance(e, str):
+            return f"act() returned a non-string explanation ({type(e).__name__})"
+        out.append(e)
+    return tuple(out)

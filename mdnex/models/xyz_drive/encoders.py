@@ -1,0 +1,94 @@
+"""Modality encoders built from transformers' own classes (no timm / torchvision).
+
+Camera: ViT (patch tokens, class token dropped) or ResNet (last-stage grid as tokens).
+Map: Swin over the BEV layers as input channels. Both project to the model width ``d``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from mdnex.models.xyz_drive.config import MapSpec, VisionSpec
+
+IMAGE_MEAN = 0.5
+IMAGE_STD = 0.5
+"""Camera pixels enter as (rgb / 255 - 0.5) / 0.5."""
+
+
+def vision_tokens(spec: VisionSpec) -> int:
+    if spec.kind == "vit":
+        return (spec.image_px // spec.patch_px) ** 2
+    side = -(-spec.image_px // 32)  # ResNet reduces by 32
+    return side * side
+
+
+def map_tokens(spec: MapSpec, map_px: int) -> int:
+    side = map_px // spec.patch_px
+    for _ in range(len(spec.depths) - 1):
+        side = -(-side // 2)
+    return side * side
+
+
+class VisionEncoder(nn.Module):
+    """(B, 3, H, W) normalised RGB -> (B, N, d) camera tokens."""
+
+    def __init__(self, spec: VisionSpec, d_model: int):
+        super().__init__()
+        self.spec = spec
+        if spec.kind == "vit":
+            from transformers import ViTConfig, ViTModel
+
+            cfg = ViTConfig(image_size=spec.image_px, patch_size=spec.patch_px, num_channels=3,
+                            hidden_size=spec.hidden, num_hidden_layers=spec.layers,
+                            num_attention_heads=spec.heads, intermediate_size=spec.ffn)
+            self.net = ViTModel(cfg, add_pooling_layer=False)
+        else:
+            from transformers import ResNetConfig, ResNetModel
+
+            cfg = ResNetConfig(num_channels=3, embedding_size=spec.resnet_stem,
+                               hidden_sizes=list(spec.resnet_widths), depths=list(spec.resnet_depths),
+                               layer_type="bottleneck")
+            self.net = ResNetModel(cfg)
+        self.proj = nn.Sequential(nn.LayerNorm(spec.out_dim), nn.Linear(spec.out_dim, d_model))
+        self.n_tokens = vision_tokens(spec)
+
+    def load_pretrained(self, path: str) -> None:
+        """Replace the trunk by weights from a local transformers checkpoint folder."""
+        cls = type(self.net)
+        self.net = cls.from_pretrained(path, local_files_only=True, **(
+            {"add_pooling_layer": False} if self.spec.kind == "vit" else {}))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        px = self.spec.image_px
+        if images.shape[-1] != px or images.shape[-2] != px:
+            images = nn.functional.interpolate(images, size=(px, px), mode="bilinear", align_corners=False,
+                                               antialias=True)
+        if self.spec.kind == "vit":
+            h = self.net(pixel_values=images).last_hidden_state[:, 1:]   # drop the class token
+        else:
+            h = self.net(pixel_values=images).last_hidden_state.flatten(2).transpose(1, 2)
+        return self.proj(h)
+
+
+class MapEncoder(nn.Module):
+    """(B, C, S, S) binary BEV layers (heading-up, ego-centred) -> (B, N, d) map tokens."""
+
+    def __init__(self, spec: MapSpec, n_layers: int, map_px: int, d_model: int):
+        super().__init__()
+        from transformers import SwinConfig, SwinModel
+
+        cfg = SwinConfig(image_size=map_px, patch_size=spec.patch_px, num_channels=n_layers,
+                         embed_dim=spec.embed, depths=list(spec.depths), num_heads=list(spec.heads),
+                         window_size=spec.window)
+        self.net = SwinModel(cfg, add_pooling_layer=False)
+        self.map_px = map_px
+        self.n_tokens = map_tokens(spec, map_px)
+        self.proj = nn.Sequential(nn.LayerNorm(spec.out_dim), nn.Linear(spec.out_dim, d_model))
+        # Swin's last stage has only relative positions; the mixer needs absolute ones (ahead/left)
+        self.pos = nn.Parameter(torch.zeros(self.n_tokens, d_model))
+        nn.init.normal_(self.pos, std=0.02)
+
+    def forward(self, bev: torch.Tensor) -> torch.Tensor:
+        h = self.net(pixel_values=bev).last_hidden_state
+        return self.proj(h) + self.pos

@@ -1,0 +1,353 @@
+"""Data cards: ``README.md`` with Hugging Face style YAML front matter, plus PNG plots beside it.
+
+``write_data_card(root)`` reads only the dataset's manifest, its episodes table and a
+bounded, seeded sample of per-episode columns (agent classes, interpolation flags), so it
+stays cheap on large datasets. Plots: ``card_sources.png`` (episodes per source and split),
+``card_speed.png``, ``card_route_length.png``, ``card_curvature.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from mdnex import __version__
+from mdnex import constants as C
+from mdnex import paths
+from mdnex.errors import MdnexError
+from mdnex.subset import plots
+from mdnex.subset.select import seeded_rank
+
+SCAN_PER_SOURCE = 200
+"""Episodes per source whose agents / frames columns are read for the class table and gap audit."""
+
+PLOTS = {
+    "sources": "card_sources.png",
+    "speed": "card_speed.png",
+    "route_length": "card_route_length.png",
+    "curvature": "card_curvature.png",
+}
+
+TERMS = {
+    "nuscenes": ("nuScenes", "nuScenes Terms of Use (https://www.nuscenes.org/terms-of-use): "
+                 "data by Motional, free for non-commercial use only, account and agreement required"),
+    "waymo": ("Waymo Open Dataset", "Waymo Open Dataset terms (https://waymo.com/open/terms/): "
+              "non-commercial use, licensed separately from the Apache-2.0 code"),
+    "scenarionet": ("ScenarioNet conversions", "inherit the terms of the dataset each scenario was converted "
+                    "from (nuScenes, Waymo, ...)"),
+    "bddx": ("BDD-X", "BDD-X / BDD100K terms of use (non-commercial research)"),
+}
+
+HF_SOURCE_IDS = {"nuscenes": "nuscenes", "waymo": "waymo-open-dataset", "scenarionet": "scenarionet",
+                 "bddx": "bdd-x"}
+
+
+def _size_category(n: int) -> str:
+    for bound, name in ((1_000, "n<1K"), (10_000, "1K<n<10K"), (100_000, "10K<n<100K"),
+                        (1_000_000, "100K<n<1M")):
+        if n < bound:
+            return name
+    return "n>1M"
+
+
+def _md_table(header: list[str], rows: list[list]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _sample(df: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
+    """Up to SCAN_PER_SOURCE episodes per source, chosen by a seeded hash of the id."""
+    parts = []
+    for _, g in df.groupby("source", sort=True):
+        if len(g) > SCAN_PER_SOURCE:
+            g = g.iloc[np.argsort(seeded_rank(g["episode_id"], seed), kind="stable")[:SCAN_PER_SOURCE]]
+        parts.append(g)
+    return pd.concat(parts) if parts else df
+
+
+def _scan(ds, df: pd.DataFrame) -> dict:
+    """Class mapping pairs and interpolation / gap counts over a per-source sample."""
+    classes: dict[str, Counter] = defaultdict(Counter)
+    gaps: dict[str, Counter] = defaultdict(Counter)
+    unreadable = 0
+    for row in _sample(df).itertuples(index=False):
+        src = row.source
+        try:
+            ep = ds.episode(row.episode_id)
+            ag = ep.agents(columns=["track_id", "source_class", "agent_class", "interpolated"])
+            fr = ep.frames(columns=["pose_interpolated", "can_interpolated", "has_image"])
+        except MdnexError:
+            unreadable += 1
+            continue
+        g = gaps[src]
+        g["episodes"] += 1
+        g["frames"] += len(fr)
+        g["pose_interpolated"] += int(fr["pose_interpolated"].fillna(False).astype(bool).sum())
+        g["can_interpolated"] += int(fr["can_interpolated"].fillna(False).astype(bool).sum())
+        g["frames_without_image"] += int((~fr["has_image"].fillna(False).astype(bool)).sum())
+        g["agent_rows"] += len(ag)
+        g["agent_rows_interpolated"] += int(ag["interpolated"].fillna(False).astype(bool).sum())
+        if len(ag):
+            tracks = ag.drop_duplicates("track_id")
+            pairs = tracks.groupby(["source_class", "agent_class"], dropna=False).size()
+            for (sc, ac), n in pairs.items():
+                classes[src][(str(sc), str(ac))] += int(n)
+    return {"classes": classes, "gaps": gaps, "unreadable": unreadable}
+
+
+def _lineage_summary(df: pd.DataFrame) -> dict[str, dict[str, Counter]]:
+    """Per source: top-level lineage keys with their (stringified scalar) values and counts."""
+    out: dict[str, dict[str, Counter]] = defaultdict(lambda: defaultdict(Counter))
+    for src, text in zip(df["source"], df["lineage_json"]):
+        try:
+            lin = json.loads(text or "{}")
+        except ValueError:
+            out[src]["(unparseable lineage)"]["yes"] += 1
+            continue
+        for k, v in lin.items():
+            if isinstance(v, (str, int, float, bool)) or v is None:
+                out[src][k][str(v)[:80]] += 1
+            elif isinstance(v, dict):
+                out[src][k][f"{{{', '.join(sorted(map(str, v))[:6])}}}"] += 1
+            else:
+                out[src][k][f"list of {len(v)}"] += 1
+    return out
+
+
+def _plots(root: Path, df: pd.DataFrame) -> dict[str, str]:
+    sources = sorted(df["source"].unique())
+    splits = [s for s in C.SPLITS if s in set(df["split"])]
+    ct = pd.crosstab(df["source"], df["split"]).reindex(index=sources, columns=splits, fill_value=0)
+    blobs = {
+        "sources": plots.bar_chart("Episodes per source and split", sources,
+                                   {s: ct[s].tolist() for s in splits}),
+        "speed": plots.histogram("Mean speed per episode", {s: df.loc[df.source == s, "mean_speed_mps"].to_numpy()
+                                                            for s in sources}, "mean speed [m/s]"),
+        "route_length": plots.histogram("Route length per episode",
+                                        {s: df.loc[df.source == s, "route_length_m"].to_numpy() for s in sources},
+                                        "route length [m]"),
+        "curvature": plots.histogram("Mean |curvature| per episode",
+                                     {s: df.loc[df.source == s, "mean_abs_curvature_1pm"].to_numpy()
+                                      for s in sources}, "mean |curvature| [1/m]"),
+    }
+    from mdnex.io.atomic import write_bytes_atomic
+
+    for key, blob in blobs.items():
+        write_bytes_atomic(root / PLOTS[key], blob)
+    return dict(PLOTS)
+
+
+def _stats_row(v: np.ndarray) -> list[str]:
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return ["-"] * 4
+    return [f"{np.min(v):.2f}", f"{np.median(v):.2f}", f"{np.mean(v):.2f}", f"{np.max(v):.2f}"]
+
+
+def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_files: dict[str, str]) -> str:
+    """The card text (front matter + Markdown body) of dataset ``name``."""
+    sources = sorted(df["source"].unique())
+    n = len(df)
+    hours = float(df["duration_s"].sum()) / 3600.0
+    synthetic = sorted({s for s in df["source_dataset"].dropna().unique() if "synth" in str(s).lower()})
+    sub = manifest.get("subset") or {}
+    split_info = manifest.get("split") or {}
+    floor = split_info.get("test_floor")
+    front = {
+        "pretty_name": f"MD-NEX episodes: {name}",
+        "license": "other",
+        "license_name": "source-dataset-terms-non-commercial",
+        "license_details": "Derived from " + ", ".join(TERMS[s][0] for s in sources if s in TERMS)
+                           + "; use is bound by each source's terms (non-commercial).",
+        "tags": ["autonomous-driving", "driving", "bird's-eye-view", "trajectory", "mdnex"]
+                + [f"source:{s}" for s in sources],
+        "task_categories": ["robotics"],
+        "size_categories": [_size_category(n)],
+        "source_datasets": [HF_SOURCE_IDS.get(s, s) for s in sources],
+        "mdnex": {
+            "format_version": manifest.get("format_version"),
+            "package_version": manifest.get("package_version"),
+            "created_by": manifest.get("created_by"),
+            "fingerprint": manifest.get("fingerprint"),
+            "split_assignment_sha256": manifest.get("split_assignment_sha256"),
+            "episodes": n,
+            "splits": manifest.get("splits"),
+            "preset": sub.get("preset"),
+            "linked": bool(manifest.get("links")),
+        },
+    }
+    if floor and floor.get("moved_episodes"):
+        front["mdnex"]["split_deviation"] = (f"min_test_episodes={floor['min_test_episodes']}: "
+                                             f"{floor['moved_episodes']} episodes in {len(floor['moved_groups'])} "
+                                             f"logs moved train -> test")
+    L: list[str] = ["---", yaml.safe_dump(front, sort_keys=False, allow_unicode=False).strip(), "---", ""]
+    L += [f"# {front['pretty_name']}", ""]
+    L += [f"{n} episodes ({int(df['n_frames'].sum())} frames at {1 / C.DT_S:g} Hz, {hours:.2f} h of driving) "
+          f"from {', '.join(sources)}, in the MD-NEX episode format {manifest.get('format_version')}.", ""]
+    if synthetic:
+        L += [f"**Synthetic data.** Source datasets {', '.join(synthetic)} are procedurally generated by "
+              "`mdnex synth` and written in the genuine raw source formats; they are not real recordings.", ""]
+    if manifest.get("links"):
+        L += ["**Linked dataset.** Episode folders are not copied: `mdnex.json` `links` points at the source "
+              "dataset roots, which must stay in place.", ""]
+
+    L += ["## Licence and terms", ""]
+    L += [f"- {TERMS[s][0]}: {TERMS[s][1]}." for s in sources if s in TERMS]
+    L += ["- Derived tables (labels, rasters, statistics) carry the terms of the data they were derived from; "
+          "keep them out of commercial artefacts.", ""]
+
+    L += ["## Creation", ""]
+    L += [f"- Command: `{manifest.get('created_by')}`",
+          f"- mdnex package {manifest.get('package_version')} (card written by {__version__}), "
+          f"format version {manifest.get('format_version')}",
+          f"- Dataset fingerprint (sha256 over sorted episode fingerprints): `{manifest.get('fingerprint')}`"]
+    if manifest.get("split_assignment_sha256"):
+        L += [f"- Split assignment sha256: `{manifest['split_assignment_sha256']}`"]
+    if manifest.get("counts", {}).get("failed_items"):
+        L += [f"- Failed work items during conversion: {manifest['counts']['failed_items']} (see `ledger/`)"]
+    if sub:
+        L += [f"- Built from {len(sub.get('inputs', []))} input dataset(s), mode `{sub.get('mode')}`"
+              + (f", preset `{sub['preset']}`" if sub.get("preset") else "") + ":"]
+        L += [f"  - `{i['path']}` ({i['episodes']} episodes, format {i['format_version']}, "
+              f"fingerprint `{str(i['fingerprint'])[:16]}...`)" for i in sub.get("inputs", [])]
+        sel = {k: v for k, v in (sub.get("selection") or {}).items() if v not in (None, (), [])}
+        L += [f"- Selection: `{json.dumps(sel, sort_keys=True)}`"]
+        if sub.get("duplicates_dropped"):
+            L += [f"- Identical episodes present in several inputs kept once: {sub['duplicates_dropped']}"]
+    if split_info:
+        spec = split_info.get("spec", {})
+        ratios = ", ".join(f"{k} {v:.4f}" for k, v in spec.get("ratios", {}).items())
+        L += [f"- Split: by `{spec.get('by')}` (a group never spans two splits), stratified by "
+              f"`{spec.get('stratify')}`, seed {spec.get('seed')}, ratios {ratios}"]
+    L += [""]
+
+    if floor and floor.get("moved_episodes"):
+        L += ["## Deviation from the target split", "",
+              f"The test split must hold at least {floor['min_test_episodes']} episodes (`min_test_episodes`); "
+              f"the proportional split gave {floor['test_before']}. Whole logs were moved from train to test "
+              f"until the floor was met: {floor['moved_episodes']} episodes in {len(floor['moved_groups'])} logs "
+              f"(test now {floor['test_after']}). Train is smaller and test larger than the target proportions.", ""]
+        L += [_md_table(["source", "log", "episodes"],
+                        [[g["stratum"], g.get(spec.get("by", "log"), ""), g["episodes"]]
+                         for g in floor["moved_groups"][:40]])]
+        if len(floor["moved_groups"]) > 40:
+            L += [f"... and {len(floor['moved_groups']) - 40} more logs (see `mdnex.json` `split.test_floor`)."]
+        L += [""]
+
+    L += ["## Counts", ""]
+    splits = [s for s in C.SPLITS if s in set(df["split"])]
+    ct = pd.crosstab(df["source"], df["split"]).reindex(index=sources, columns=splits, fill_value=0)
+    L += [_md_table(["source"] + splits + ["total", "logs"],
+                    [[s] + [int(ct.loc[s, c]) for c in splits] + [int(ct.loc[s].sum()),
+                     int(df.loc[df.source == s, "log_id"].nunique())] for s in sources]
+                    + [["**all**"] + [int(ct[c].sum()) for c in splits] + [n, int(df["log_id"].nunique())]]), ""]
+    loc = df.groupby(["location", "source"]).size().reset_index(name="episodes")
+    L += [_md_table(["location", "source", "episodes"], loc.values.tolist()), ""]
+    L += [f"![episodes per source and split]({plot_files['sources']})", ""]
+
+    L += ["## Distributions", ""]
+    rows = []
+    for s in sources:
+        d = df[df.source == s]
+        for col, unit in (("duration_s", "s"), ("route_length_m", "m"), ("mean_speed_mps", "m/s"),
+                          ("max_speed_mps", "m/s"), ("mean_abs_curvature_1pm", "1/m")):
+            rows.append([s, f"{col} [{unit}]"] + _stats_row(d[col].to_numpy(float)))
+    L += [_md_table(["source", "statistic", "min", "median", "mean", "max"], rows), ""]
+    L += [f"![mean speed]({plot_files['speed']})", f"![route length]({plot_files['route_length']})",
+          f"![curvature]({plot_files['curvature']})", ""]
+
+    L += ["## Modalities", ""]
+    mods = ("has_camera", "has_can", "has_traffic_lights", "has_explanations")
+    L += [_md_table(["source", "episodes"] + list(mods),
+                    [[s, int((df.source == s).sum())] + [int(df.loc[df.source == s, m].fillna(False).sum())
+                                                         for m in mods] for s in sources]), ""]
+
+    L += ["## Label derivation", "",
+          "- Pose reference point: rear-axle centre; episode-local ENU frame with the origin at the first ego "
+          "pose (x east, y north, yaw counter-clockwise from +x).",
+          "- Expert steering (`steer_rad`) and speed command (`speed_cmd_mps`) come from the exact inverse of "
+          "the benchmark's rollout model applied to the logged 10 Hz rear-axle path, so replaying the labels "
+          "reproduces the path; raw CAN values (where present) are kept separately in `can_*` columns.",
+          f"- Route waypoints every {C.WAYPOINT_SPACING_M:g} m of arc length plus the goal; the next waypoint is "
+          f"the first one more than {C.WAYPOINT_MIN_AHEAD_M:g} m ahead of the ego's station.",
+          "- Episode statistics (`route_length_m`, speed and curvature columns, extents) are derived by the "
+          "dataset writer from the stored tables; curvature is |tan(steer)| / wheelbase [1/m].", ""]
+    lin = _lineage_summary(df)
+    lrows = []
+    for s in sources:
+        for k in sorted(lin.get(s, {})):
+            vals = lin[s][k].most_common(3)
+            lrows.append([s, f"`{k}`", "; ".join(f"{v} ({c})" for v, c in vals)
+                          + (" ..." if len(lin[s][k]) > 3 else "")])
+    if lrows:
+        L += ["Lineage recorded by the converters (value (episodes)):", "",
+              _md_table(["source", "lineage key", "values"], lrows), ""]
+
+    L += ["## Agent class mapping", "",
+          f"Source class -> unified class, counted in agent tracks over up to {SCAN_PER_SOURCE} episodes per "
+          f"source. Unified classes: {', '.join(C.AGENT_CLASSES)}; source classes that map to none become "
+          "`other` and are kept, never dropped.", ""]
+    for s in sources:
+        pairs = scan["classes"].get(s)
+        if not pairs:
+            L += [f"- {s}: no agents in the scanned episodes", ""]
+            continue
+        L += [f"### {s}", "", _md_table(["source_class", "agent_class", "tracks"],
+                                         [[sc, ac, c] for (sc, ac), c in sorted(pairs.items())]), ""]
+
+    L += ["## Known gaps", ""]
+    for s in sources:
+        d = df[df.source == s]
+        no_can, no_cam = int((~d["has_can"].fillna(False).astype(bool)).sum()), \
+            int((~d["has_camera"].fillna(False).astype(bool)).sum())
+        L += [f"- {s}: {no_can} of {len(d)} episodes without CAN; {no_cam} without a camera image; "
+              f"{int((~d['has_traffic_lights'].fillna(False).astype(bool)).sum())} without traffic-light states; "
+              f"{int((~d['has_explanations'].fillna(False).astype(bool)).sum())} without explanations."]
+        g = scan["gaps"].get(s)
+        if g and g["frames"]:
+            L += [f"  - over {g['episodes']} scanned episodes: {g['pose_interpolated'] / g['frames']:.1%} of frames "
+                  f"have interpolated poses, {g['can_interpolated'] / g['frames']:.1%} interpolated CAN, "
+                  f"{g['frames_without_image'] / g['frames']:.1%} no matched image; "
+                  + (f"{g['agent_rows_interpolated'] / g['agent_rows']:.1%} of agent rows interpolated"
+                     if g["agent_rows"] else "no agent rows")]
+    if scan["unreadable"]:
+        L += [f"- {scan['unreadable']} scanned episodes could not be read (run `mdnex validate`)."]
+    L += [""]
+    return "\n".join(L)
+
+
+def _empty_card(name: str, manifest: dict) -> str:
+    front = {"pretty_name": f"MD-NEX episodes: {name}", "license": "other",
+             "mdnex": {"format_version": manifest.get("format_version"), "created_by": manifest.get("created_by"),
+                       "episodes": 0}}
+    failed = manifest.get("counts", {}).get("failed_items", 0)
+    return "\n".join(["---", yaml.safe_dump(front, sort_keys=False).strip(), "---", "",
+                      f"# {front['pretty_name']}", "",
+                      f"This dataset holds no episodes ({failed} failed work items; see `ledger/`).", ""])
+
+
+def write_data_card(dataset_root, name: str | None = None) -> Path:
+    """Write ``README.md`` and the card plots into ``dataset_root``. Returns the card path.
+
+    ``name`` is the dataset's display name (default: the folder name).
+    """
+    from mdnex.io.atomic import write_bytes_atomic
+    from mdnex.io.reader import Dataset
+
+    root = Path(dataset_root)
+    ds = Dataset(root)
+    df = ds.episodes
+    name = name or root.name
+    if df.empty:
+        text = _empty_card(name, ds.manifest)
+    else:
+        text = render_card(name, ds.manifest, df, _scan(ds, df), _plots(root, df))
+    out = root / paths.DATA_CARD
+    write_bytes_atomic(out, text.encode())
+    return out

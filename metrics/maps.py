@@ -1,0 +1,216 @@
+"""Per-episode map rasters for the per-step rule tests, and their batched lookup.
+
+Built once per episode from the vector map (episode-local metres). Grid: pixel (row r,
+column c) is centred at ``(x0_m + c * res, y0_m + r * res)``. Layers:
+
+* ``offroad`` (H, W) bool: farther than the off-road distance from the drivable union;
+* ``outside`` (H, W) bool: not on the drivable union (distance > 0);
+* ``lane_bits`` (H, W) uint16: bit k set where some lane allows heading sector k;
+  0xFFFF where no lane direction is judged (no lane, junction connectors);
+* ``speed_limit_mps`` (H, W) float32: highest lane speed limit, 0 where none.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import shapely
+
+from mdnex.raster.draw import draw_geometries
+
+DRIVABLE_LAYERS = ("drivable_area", "lane_polygon", "carpark_area", "driveway")
+LANE_LAYERS = ("lane_centerline",)
+JUNCTION_LAYERS = ("lane_connector",)
+ALL_SECTORS = np.uint16(0xFFFF)
+_SHIFT = 4
+
+
+@dataclass(frozen=True, eq=False)
+class MapRasters:
+    """Rule rasters of one episode (see the module docstring)."""
+
+    x0_m: float
+    y0_m: float
+    resolution_mpp: float
+    offroad: np.ndarray
+    outside: np.ndarray
+    lane_bits: np.ndarray
+    speed_limit_mps: np.ndarray
+    has_drivable: bool
+    has_lanes: bool
+    has_limits: bool
+
+    def __post_init__(self) -> None:
+        shape = self.offroad.shape
+        for name in ("outside", "lane_bits", "speed_limit_mps"):
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"MapRasters.{name} has shape {getattr(self, name).shape}, expected {shape}")
+        if not self.resolution_mpp > 0:
+            raise ValueError("MapRasters.resolution_mpp must be positive")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.offroad.shape
+
+
+def sector_of(yaw_rad, n_sectors: int) -> np.ndarray:
+    """Heading sector index in [0, n): sector k spans [-pi + k w, -pi + (k+1) w), w = 2 pi / n."""
+    w = 2.0 * np.pi / n_sectors
+    return (np.floor((np.asarray(yaw_rad) + np.pi) / w).astype(np.int64)) % n_sectors
+
+
+def compatible_mask(heading_rad: np.ndarray, n_sectors: int, compatible_rad: float) -> np.ndarray:
+    """uint16 masks: bit k set when some heading of sector k is within ``compatible_rad`` of the lane heading.
+
+    A sector counts as compatible when its centre is within compatible + half a sector, so
+    quantisation never flags an ego heading that is within ``compatible_rad`` of the lane.
+    """
+    w = 2.0 * np.pi / n_sectors
+    centres = -np.pi + (np.arange(n_sectors) + 0.5) * w
+    d = np.abs((np.asarray(heading_rad)[:, None] - centres[None] + np.pi) % (2 * np.pi) - np.pi)
+    ok = d <= compatible_rad + 0.5 * w + 1e-9
+    return (ok.astype(np.uint32) << np.arange(n_sectors, dtype=np.uint32)).sum(axis=1).astype(np.uint16)
+
+
+def _segments(lines) -> tuple[np.ndarray, np.ndarray]:
+    """All consecutive vertex pairs of LineStrings: (S, 2, 2) metres and (S,) headings."""
+    parts = shapely.get_parts(np.asarray(list(lines), dtype=object))
+    parts = parts[np.isin(shapely.get_type_id(parts), (1, 2)) & ~shapely.is_empty(parts)]
+    if not len(parts):
+        return np.zeros((0, 2, 2)), np.zeros(0)
+    xy, idx = shapely.get_coordinates(parts, return_index=True)
+    same = idx[1:] == idx[:-1]
+    seg = np.stack([xy[:-1][same], xy[1:][same]], axis=1)
+    d = seg[:, 1] - seg[:, 0]
+    keep = np.hypot(d[:, 0], d[:, 1]) > 1e-6
+    seg, d = seg[keep], d[keep]
+    return seg, np.arctan2(d[:, 1], d[:, 0])
+
+
+def _draw_segments(canvas: np.ndarray, seg_px: np.ndarray, thickness_px: int) -> None:
+    if len(seg_px):
+        pts = np.round(seg_px * (1 << _SHIFT)).astype(np.int32)
+        cv2.polylines(canvas, list(pts), False, 1, thickness=max(1, thickness_px), lineType=cv2.LINE_8,
+                      shift=_SHIFT)
+
+
+def build_map_rasters(map_df, bounds_m: tuple[float, float, float, float], cfg) -> MapRasters:
+    """Rasterise the rule layers of one episode map.
+
+    ``map_df``: MAP rows with a shapely ``geometry`` column (episode-local metres), or None;
+    ``bounds_m``: (minx, miny, maxx, maxy) [m] the ego can reach; ``cfg``: MetricConfig.
+    """
+    res = float(cfg.raster_mpp)
+    minx, miny, maxx, maxy = (float(b) for b in bounds_m)
+    # cap the grid: long or fast episodes use a coarser raster rather than gigabytes
+    while (maxx - minx) / res * (maxy - miny) / res > 25_000_000:
+        res *= 2.0
+    w = int(np.ceil((maxx - minx) / res)) + 1
+    h = int(np.ceil((maxy - miny) / res)) + 1
+
+    def to_px(xy: np.ndarray) -> np.ndarray:
+        return (np.asarray(xy, dtype=np.float64)[..., :2] - (minx, miny)) / res
+
+    layers = np.asarray([], dtype=object) if map_df is None or not len(map_df) else map_df["layer"].to_numpy()
+    geoms = np.asarray([], dtype=object) if map_df is None or not len(map_df) else map_df["geometry"].to_numpy()
+    lanes = geoms[np.isin(layers, LANE_LAYERS)]
+    junctions = geoms[np.isin(layers, JUNCTION_LAYERS)]
+    lane_px = int(round(2.0 * cfg.lane_half_width_m / res))
+
+    drivable = np.zeros((h, w), np.uint8)
+    polys = geoms[np.isin(layers, DRIVABLE_LAYERS)]
+    has_drivable = bool(draw_geometries(drivable, polys, to_px, 1, 1, 1)) if len(polys) else False
+    if not np.any(layers == "drivable_area") and (len(lanes) or len(junctions)):
+        # maps without drivable polygons (Waymo) drive on lanes of the declared half width
+        lane_canvas = np.zeros_like(drivable)
+        seg, _ = _segments(np.concatenate([lanes, junctions]))
+        _draw_segments(lane_canvas, to_px(seg), lane_px)
+        drivable |= lane_canvas
+        has_drivable = has_drivable or bool(lane_canvas.any())
+    if has_drivable:
+        dist_px = cv2.distanceTransform((drivable == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        outside = drivable == 0
+        offroad = dist_px * res > cfg.off_road_m
+    else:
+        outside = np.zeros((h, w), bool)
+        offroad = outside
+
+    bits = np.zeros((h, w), np.uint16)
+    scratch = np.zeros((h, w), np.uint8)
+    seg, heading = _segments(lanes)
+    has_lanes = len(seg) > 0
+    if has_lanes:
+        masks = compatible_mask(heading, cfg.heading_sectors, cfg.compatible_rad)
+        seg_px = to_px(seg)
+        for m in np.unique(masks):
+            scratch[:] = 0
+            _draw_segments(scratch, seg_px[masks == m], lane_px)
+            bits[scratch.astype(bool)] |= m
+    jseg, _ = _segments(junctions)
+    if len(jseg):
+        scratch[:] = 0
+        _draw_segments(scratch, to_px(jseg), lane_px)
+        bits[scratch.astype(bool)] = ALL_SECTORS
+    bits[bits == 0] = ALL_SECTORS
+
+    limit = np.zeros((h, w), np.float32)
+    has_limits = False
+    if map_df is not None and len(map_df) and "speed_limit_mps" in map_df.columns:
+        lim = np.asarray(map_df["speed_limit_mps"].to_numpy(dtype=np.float64, na_value=np.nan), dtype=np.float64)
+        is_lane = np.isin(layers, LANE_LAYERS + JUNCTION_LAYERS) & np.isfinite(lim) & (lim > 0)
+        for v in np.unique(lim[is_lane]):
+            lseg, _ = _segments(geoms[is_lane & (lim == v)])
+            scratch[:] = 0
+            _draw_segments(scratch, to_px(lseg), lane_px)
+            np.maximum(limit, scratch.astype(np.float32) * np.float32(v), out=limit)
+            has_limits = True
+    return MapRasters(x0_m=minx, y0_m=miny, resolution_mpp=res, offroad=offroad, outside=outside,
+                      lane_bits=bits, speed_limit_mps=limit, has_drivable=has_drivable, has_lanes=has_lanes,
+                      has_limits=has_limits)
+
+
+class MapBatch:
+    """Several episodes' rasters concatenated so one gather answers all episodes of a step."""
+
+    def __init__(self, rasters: list[MapRasters]):
+        self.n = len(rasters)
+        sizes = np.array([r.shape[0] * r.shape[1] for r in rasters], dtype=np.int64)
+        self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.h = np.array([r.shape[0] for r in rasters], dtype=np.int64)
+        self.w = np.array([r.shape[1] for r in rasters], dtype=np.int64)
+        self.x0 = np.array([r.x0_m for r in rasters])
+        self.y0 = np.array([r.y0_m for r in rasters])
+        self.res = np.array([r.resolution_mpp for r in rasters])
+        self.has_drivable = np.array([r.has_drivable for r in rasters], bool)
+        cat = (lambda name: np.concatenate([getattr(r, name).ravel() for r in rasters]) if rasters
+               else np.zeros(0))
+        # one sentinel cell at the end answers every out-of-grid lookup
+        self.offroad = np.append(cat("offroad").astype(bool), False)
+        self.outside = np.append(cat("outside").astype(bool), False)
+        self.lane_bits = np.append(cat("lane_bits").astype(np.uint16), ALL_SECTORS)
+        self.speed_limit = np.append(cat("speed_limit_mps").astype(np.float32), np.float32(0))
+        self._sentinel = len(self.offroad) - 1
+
+    def index(self, b: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat cell index of points (x, y) [m] of episodes ``b`` (same shapes) and an in-grid mask."""
+        c = np.floor((x - self.x0[b]) / self.res[b] + 0.5).astype(np.int64)
+        r = np.floor((y - self.y0[b]) / self.res[b] + 0.5).astype(np.int64)
+        inside = (c >= 0) & (r >= 0) & (c < self.w[b]) & (r < self.h[b])
+        return np.where(inside, self.offset[b] + r * self.w[b] + c, self._sentinel), inside
+
+    def offroad_at(self, b, x, y) -> np.ndarray:
+        """Off-road flags; points outside the grid count as off-road where the map has a drivable layer."""
+        i, inside = self.index(b, x, y)
+        return np.where(inside, self.offroad[i], self.has_drivable[b])
+
+    def outside_at(self, b, x, y) -> np.ndarray:
+        i, inside = self.index(b, x, y)
+        return np.where(inside, self.outside[i], self.has_drivable[b])
+
+    def lane_bits_at(self, b, x, y) -> np.ndarray:
+        return self.lane_bits[self.index(b, x, y)[0]]
+
+    def speed_limit_at(self, b, x, y) -> np.ndarray:
+        return self.speed_limit[self.index(b, x, y)[0]]
