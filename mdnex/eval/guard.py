@@ -39,9 +39,20 @@ def _find(raw: Any, key: str) -> Any:
 
 
 def latency_budget_s(rules: Any) -> float:
-    """The per-query latency budget [s] from the rules (``latency_budget_s`` anywhere in the file)."""
+    """The per-query latency budget [s] from the rules (``actions.latency_budget_s``)."""
     value = _find(getattr(rules, "raw", {}) or {}, "latency_budget_s")
     return float(value) if value is not None else DEFAULT_LATENCY_BUDGET_S
+
+
+def steer_valid_abs_rad(rules: Any) -> float:
+    """|steer| beyond this is a broken output (``actions.steer_valid_abs_rad``); below it the rollout clips."""
+    value = _find(getattr(rules, "raw", {}) or {}, "steer_valid_abs_rad")
+    return float(value) if value is not None else STEER_SANITY_RAD
+
+
+def range_tolerance(rules: Any) -> float:
+    value = _find(getattr(rules, "raw", {}) or {}, "range_tolerance")
+    return float(value) if value is not None else 1e-6
 
 
 def _one_line(e: BaseException) -> str:
@@ -78,10 +89,12 @@ def subset(obs: Observations, rows: Sequence[int]) -> Observations:
 class ModelGuard:
     """Calls a plugin with checks; never lets a plugin fault escape."""
 
-    def __init__(self, plugin: Any, budget_s: float, max_steer_rad: float = STEER_SANITY_RAD):
+    def __init__(self, plugin: Any, budget_s: float, steer_bound_rad: float = STEER_SANITY_RAD,
+                 tolerance: float = 1e-6):
         self.plugin = plugin
         self.budget_s = float(budget_s)
-        self.steer_bound_rad = float(max(max_steer_rad, STEER_SANITY_RAD))
+        self.steer_bound_rad = float(steer_bound_rad)
+        self.tol = float(tolerance)
         self._warmed_up = False  # the first query (lazy init, JIT) is not held to the budget
 
     def reset(self, infos: Sequence[EpisodeInfo]) -> dict[int, str]:
@@ -135,8 +148,8 @@ class ModelGuard:
         for i in np.nonzero(~np.isfinite(steer) | ~np.isfinite(speed))[0]:
             failures.setdefault(int(i), f"non-finite action (steer_rad={steer[i]!r}, speed_norm={speed[i]!r})")
         with np.errstate(invalid="ignore"):
-            bad_speed = np.isfinite(speed) & ((speed < 0.0) | (speed > 1.0))
-            bad_steer = np.isfinite(steer) & (np.abs(steer) > self.steer_bound_rad)
+            bad_speed = np.isfinite(speed) & ((speed < -self.tol) | (speed > 1.0 + self.tol))
+            bad_steer = np.isfinite(steer) & (np.abs(steer) > self.steer_bound_rad + self.tol)
         for i in np.nonzero(bad_speed)[0]:
             failures.setdefault(int(i), f"speed_norm {speed[i]:.4g} outside [0, 1]")
         for i in np.nonzero(bad_steer)[0]:
@@ -150,6 +163,7 @@ class ModelGuard:
         rows = list(failures)
         steer[rows] = 0.0
         speed[rows] = 0.0
+        speed = np.clip(speed, 0.0, 1.0)  # within the tolerance
         return StepResult(steer, speed, expl, conf, failures, elapsed, per_ep)
 
     def _act_singly(self, obs: Observations) -> StepResult:
@@ -192,3 +206,8 @@ def _explanations(expl: Any, n: int) -> tuple[str | None, ...] | str:
             return f"act() returned a non-string explanation ({type(e).__name__})"
         out.append(e)
     return tuple(out)
+
+
+def guard_for(plugin: Any, rules: Any) -> ModelGuard:
+    """A guard with the rules' latency budget, steering sanity bound and range tolerance."""
+    return ModelGuard(plugin, latency_budget_s(rules), steer_valid_abs_rad(rules), range_tolerance(rules))

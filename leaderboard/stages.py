@@ -1,0 +1,176 @@
+"""Resumable pipeline stages, each run in a fresh child process, with wall time and peak memory.
+
+A stage is either an ``mdnex`` command line (``argv``) or a Python function
+(``"module:function"`` with JSON keyword arguments). Each runs in its own child process so
+its peak resident memory is its own (``wait4`` rusage: the largest of the child and its
+descendants). A finished stage writes ``OUT/.stages/<name>.json`` atomically; a rerun
+skips the stage when the marker's key (its arguments plus the keys of the stages it
+depends on) is unchanged and its outputs still exist.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mdnex.errors import MdnexError
+from mdnex.io.atomic import write_json_atomic
+
+MARKERS = ".stages"
+STAGES_JSON = "stages.json"
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline step. Exactly one of ``argv`` (mdnex CLI args) or ``func`` is set."""
+
+    name: str
+    argv: tuple[str, ...] = ()
+    func: str = ""
+    kwargs: dict = field(default_factory=dict)
+    outputs: tuple[str, ...] = ()
+    after: tuple[str, ...] = ()
+    log_lines: int = 3
+
+    def __post_init__(self) -> None:
+        if bool(self.argv) == bool(self.func):
+            raise ValueError(f"stage {self.name}: give either argv or func")
+        if self.func and ":" not in self.func:
+            raise ValueError(f"stage {self.name}: func must be 'module:function'")
+
+    def command(self) -> list[str]:
+        if self.argv:
+            return [sys.executable, "-c", "import sys; from mdnex.cli import main; "
+                    "sys.argv[0] = 'mdnex'; main()", *self.argv]
+        return [sys.executable, "-m", "mdnex.leaderboard.stages", self.func, json.dumps(self.kwargs, sort_keys=True)]
+
+    def key(self, upstream: dict[str, str]) -> str:
+        h = hashlib.sha256(json.dumps([self.argv, self.func, self.kwargs, self.outputs], sort_keys=True,
+                                      default=str).encode())
+        for dep in self.after:
+            h.update(f"{dep}={upstream.get(dep, '')}".encode())
+        return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class StageRecord:
+    name: str
+    status: str            # done | reused | failed
+    wall_s: float
+    peak_rss_mb: float
+    key: str
+    command: str
+    error: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status not in ("done", "reused", "failed"):
+            raise ValueError(f"bad stage status {self.status!r}")
+
+
+def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, float, float, str]:
+    """Run, return (exit code, wall s, peak RSS MB, last stderr lines when quiet)."""
+    t0 = time.perf_counter()
+    stderr = subprocess.PIPE if quiet else None
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE if quiet else None, stderr=stderr, env=env, text=True)
+    out_text = ""
+    if quiet:
+        # drain pipes before reaping so a chatty child never blocks
+        out, err = "", ""
+        import threading
+
+        bufs: dict[str, str] = {}
+
+        def drain(name, f):
+            bufs[name] = f.read()
+
+        th = [threading.Thread(target=drain, args=("out", p.stdout)),
+              threading.Thread(target=drain, args=("err", p.stderr))]
+        for t in th:
+            t.start()
+        _, status, ru = os.wait4(p.pid, 0)
+        for t in th:
+            t.join()
+        out_text = (bufs.get("err", "") + bufs.get("out", "")).strip()
+    else:
+        _, status, ru = os.wait4(p.pid, 0)
+    p.returncode = os.waitstatus_to_exitcode(status)
+    wall = time.perf_counter() - t0
+    return p.returncode, wall, ru.ru_maxrss / 1024.0, out_text
+
+
+def _last_error(text: str) -> str:
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    errs = [ln for ln in lines if ln.startswith("error:")]
+    return (errs[-1] if errs else (lines[-1] if lines else "")).removeprefix("error: ")
+
+
+def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print,
+                 env: dict | None = None) -> list[StageRecord]:
+    """Run stages in order, reusing finished ones; stop at the first failure (MdnexError)."""
+    out = Path(out)
+    (out / MARKERS).mkdir(parents=True, exist_ok=True)
+    keys: dict[str, str] = {}
+    records: list[StageRecord] = []
+    total = len(stages)
+    try:
+        for i, st in enumerate(stages, 1):
+            key = st.key(keys)
+            marker = out / MARKERS / f"{st.name}.json"
+            prev = json.loads(marker.read_text()) if marker.exists() else None
+            outputs_ok = all((out / o).exists() for o in st.outputs)
+            if prev and prev.get("key") == key and prev.get("status") == "done" and outputs_ok:
+                keys[st.name] = prev["run_id"]
+                rec = StageRecord(st.name, "reused", float(prev["wall_s"]), float(prev["peak_rss_mb"]), key,
+                                  prev.get("command", ""))
+                records.append(rec)
+                echo(f"[{i}/{total}] {st.name}: reused (finished earlier in {rec.wall_s:.1f} s)")
+                continue
+            marker.unlink(missing_ok=True)
+            echo(f"[{i}/{total}] {st.name}: running")
+            cmd_text = "mdnex " + " ".join(st.argv) if st.argv else f"{st.func}({json.dumps(st.kwargs)})"
+            rc, wall, rss, text = _run_child(st.command(), quiet, env)
+            if rc != 0:
+                err = _last_error(text) if quiet else f"exit code {rc}"
+                records.append(StageRecord(st.name, "failed", wall, rss, key, cmd_text, err))
+                raise MdnexError(f"stage {st.name}", f"failed after {wall:.1f} s: {err or f'exit code {rc}'}")
+            run_id = f"{key}-{time.time_ns()}"
+            keys[st.name] = run_id
+            write_json_atomic(marker, {"name": st.name, "status": "done", "key": key, "run_id": run_id,
+                                       "wall_s": wall, "peak_rss_mb": rss, "command": cmd_text})
+            records.append(StageRecord(st.name, "done", wall, rss, key, cmd_text))
+            echo(f"[{i}/{total}] {st.name}: done in {wall:.1f} s, peak {rss:.0f} MB")
+    finally:
+        write_stages_json(out, records)
+    return records
+
+
+def write_stages_json(out: Path, records: list[StageRecord]) -> None:
+    write_json_atomic(Path(out) / STAGES_JSON, {
+        "stages": [vars(r) for r in records],
+        "total_wall_s": sum(r.wall_s for r in records if r.status != "reused"),
+        "total_wall_s_all_stages": sum(r.wall_s for r in records),
+        "peak_rss_mb": max((r.peak_rss_mb for r in records), default=0.0),
+    })
+
+
+def _main(argv: list[str]) -> int:
+    """Child entry point of a Python stage: ``python -m mdnex.leaderboard.stages mod:fn '{json}'``."""
+    mod, fn = argv[0].split(":")
+    kwargs = json.loads(argv[1]) if len(argv) > 1 else {}
+    try:
+        getattr(importlib.import_module(mod), fn)(**kwargs)
+    except MdnexError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))

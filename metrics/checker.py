@@ -1,0 +1,309 @@
+"""Per-step rule tests for a batch of episodes stepping together (rules v1).
+
+:class:`RuleChecker` pads the episodes' :class:`~mdnex.metrics.scene.Scene` arrays to
+common shapes once; each :meth:`RuleChecker.check` call then tests every active
+episode at one frame with array operations only (box overlaps, raster lookups, route
+projection, stop-line crossings). Events become :class:`Infraction` records; the first
+major one terminates its episode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mdnex.geometry.se2 import to_local, wrap_angle
+from mdnex.metrics.boxes import box_corners, front_edge_box, obb_overlap, rear_axle_to_box
+from mdnex.metrics.config import MAJOR, MINOR, MetricConfig
+from mdnex.metrics.maps import MapBatch, sector_of
+from mdnex.metrics.outcome import EpisodeOutcome, Infraction
+from mdnex.metrics.scene import Scene, front_point, segments_cross
+
+CAT_VEHICLE, CAT_VRU, CAT_OBJECT = 0, 1, 2
+
+
+def _pad(arrays: list[np.ndarray], shape: tuple, fill, dtype) -> np.ndarray:
+    out = np.full((len(arrays),) + shape, fill, dtype=dtype)
+    for i, a in enumerate(arrays):
+        out[(i,) + tuple(slice(0, d) for d in a.shape)] = a
+    return out
+
+
+def project_batch(px, py, rx, ry, rst):
+    """Project points (k,) onto padded polylines (k, R). Returns (station [m], lateral [m], left +)."""
+    ax, ay = rx[:, :-1], ry[:, :-1]
+    dx, dy = np.diff(rx, axis=1), np.diff(ry, axis=1)
+    seg2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    qx, qy = px[:, None] - ax, py[:, None] - ay
+    u = np.clip((qx * dx + qy * dy) / seg2, 0.0, 1.0)
+    ex, ey = qx - u * dx, qy - u * dy
+    d2 = ex * ex + ey * ey
+    j = np.argmin(d2, axis=1)
+    r = np.arange(len(j))
+    station = rst[r, j] + u[r, j] * np.sqrt(seg2[r, j])
+    cross = dx[r, j] * qy[r, j] - dy[r, j] * qx[r, j]
+    return station, np.where(cross < 0, -1.0, 1.0) * np.sqrt(d2[r, j])
+
+
+class RuleChecker:
+    """Batched rule state of B episodes (see the module docstring)."""
+
+    def __init__(self, scenes: list[Scene], cfg: MetricConfig):
+        self.scenes = scenes
+        self.cfg = cfg
+        b = self.b = len(scenes)
+        self.n_frames = np.array([s.n_frames for s in scenes], np.int64)
+        tmax = int(self.n_frames.max())
+        amax = max([len(s.agent_ids) for s in scenes] + [1])
+        smax = max([len(s.stop_ids) for s in scenes] + [1])
+        rmax = max(len(s.route_xy) for s in scenes)
+        self.length = np.array([s.length_m for s in scenes])
+        self.width = np.array([s.width_m for s in scenes])
+        self.rac = np.array([s.rear_axle_to_center_m for s in scenes])
+        self.boxes = _pad([s.agent_boxes for s in scenes], (tmax, amax, 5), 0.0, np.float32)
+        self.agent_speed = _pad([s.agent_speed for s in scenes], (tmax, amax), 0.0, np.float32)
+        self.agent_valid = _pad([s.agent_valid for s in scenes], (tmax, amax), False, bool)
+        self.log_contact = _pad([s.log_contact for s in scenes], (tmax, amax), False, bool)
+        self.excluded = self.log_contact[:, 0, :].copy()     # overlapping at t0: never counted
+        cat = {**{c: CAT_VEHICLE for c in cfg.vehicle_classes}, **{c: CAT_VRU for c in cfg.vru_classes},
+               **{c: CAT_OBJECT for c in cfg.object_classes}}
+        self.agent_cat = _pad([np.array([cat.get(c, CAT_OBJECT) for c in s.agent_class], np.int8)
+                               for s in scenes], (amax,), CAT_OBJECT, np.int8)
+        # routes padded by repeating the last vertex (zero-length segments project harmlessly)
+        self.rx = np.stack([np.pad(s.route_xy[:, 0], (0, rmax - len(s.route_xy)), mode="edge") for s in scenes])
+        self.ry = np.stack([np.pad(s.route_xy[:, 1], (0, rmax - len(s.route_xy)), mode="edge") for s in scenes])
+        self.rst = np.stack([np.pad(s.route_station, (0, rmax - len(s.route_xy)), mode="edge") for s in scenes])
+        self.stop_lines = _pad([s.stop_lines for s in scenes], (smax, 2, 2), 0.0, np.float64)
+        self.stop_heading = _pad([s.stop_heading for s in scenes], (smax,), 0.0, np.float64)
+        self.stop_red = _pad([s.stop_red for s in scenes], (tmax, smax), False, bool)
+        self.stop_on = _pad([~s.stop_log_red for s in scenes], (smax,), False, bool)
+        self.log_offroad = _pad([s.log_offroad for s in scenes], (tmax,), False, bool)
+        self.log_wrong = _pad([s.log_wrong_way for s in scenes], (tmax,), False, bool)
+        self.log_over = _pad([s.log_overspeed for s in scenes], (tmax,), False, bool)
+        self.ego_log = _pad([s.ego_log for s in scenes], (tmax, 4), 0.0, np.float64)
+        self.maps = MapBatch([s.maps for s in scenes])
+        self.goal_frame = np.array([s.goal_frame for s in scenes], np.int64)
+        self.goal_station = np.array([s.goal_station_m for s in scenes])
+        self.goal_gate = self.goal_frame - int(round(cfg.goal_earliest_before_s / cfg.dt_s))
+        # rollout state of the rules
+        self.hit = np.zeros((b, amax), bool)
+        self.objects_at_fault = np.zeros(b, np.int64)
+        self.ww_buf = np.zeros((b, cfg.wrong_way_window_steps))
+        self.ww_open = np.zeros(b, bool)
+        self.over_open = np.zeros(b, bool)
+        self.events: list[list[Infraction]] = [[] for _ in range(b)]
+        self.termination = np.array([None] * b, dtype=object)
+        self.term_step = np.zeros(b, np.int64)
+        self.goal_reached = np.zeros(b, bool)
+        self.inconsistent = np.zeros(b, np.int64)
+        self.stale = np.zeros(b, np.int64)
+        self.steps = np.zeros(b, np.int64)
+        self.path = np.zeros(b)
+        self.station = np.zeros(b)
+        self.lateral = np.zeros(b)
+
+    # --- events ------------------------------------------------------------------------------
+    def _event(self, i: int, name: str, t: int, severity: str, **kw) -> None:
+        self.events[i].append(Infraction(name, int(t), round(t * self.cfg.dt_s, 6), severity, **kw))
+
+    def terminate(self, i: int, reason: str, t: int) -> None:
+        if self.termination[i] is None:
+            self.termination[i] = reason
+            self.term_step[i] = t
+
+    def fail(self, i: int, t: int, detail: str) -> None:
+        """INVALID_OUTPUT for episode i at frame t (bad action, plugin error, latency overrun)."""
+        if self.termination[i] is None:
+            self._event(i, "INVALID_OUTPUT", t, MAJOR, detail=" ".join(str(detail).split())[:200])
+            self.terminate(i, "invalid_output", t)
+
+    # --- one step ----------------------------------------------------------------------------
+    def check(self, t: int, x, y, yaw, v, px, py, active: np.ndarray) -> None:
+        """Test frame t for the active episodes; (x, y, yaw, v) now, (px, py) the previous position.
+
+        All state arrays are (B,); only rows with ``active`` are read. Terminated episodes get
+        ``termination`` set; the caller deactivates them.
+        """
+        cfg = self.cfg
+        idx = np.nonzero(active)[0]
+        if not len(idx):
+            return
+        x, y, yaw, v, px, py = (np.asarray(a)[idx] for a in (x, y, yaw, v, px, py))
+        tt = np.minimum(t, self.n_frames[idx] - 1)
+        self.steps[idx] += 1
+        step_len = np.hypot(x - px, y - py)
+        self.path[idx] += step_len
+        station, lateral = project_batch(x, y, self.rx[idx], self.ry[idx], self.rst[idx])
+        self.station[idx], self.lateral[idx] = station, lateral
+        major = np.zeros(len(idx), bool)
+
+        # stale observation (trust region around the logged pose of this frame)
+        lg = self.ego_log[idx, tt]
+        dl, dt_ = to_local(x, y, lg[:, 0], lg[:, 1], lg[:, 2])
+        scale = np.clip(0.5 + 0.5 * (lg[:, 3] - cfg.stale_speed0_mps) / cfg.stale_span_mps, cfg.stale_scale_min, 1.0)
+        self.stale[idx] += (np.abs(dt_) > cfg.stale_lateral_m * scale) | (np.abs(dl) > cfg.stale_longitudinal_m * scale)
+
+        # contacts with the logged agents
+        cx, cy = rear_axle_to_box(x, y, yaw, self.rac[idx])
+        bx = self.boxes[idx, tt]                                   # (k, A, 5)
+        ov = obb_overlap(cx[:, None], cy[:, None], yaw[:, None], self.length[idx, None], self.width[idx, None],
+                         bx[..., 0], bx[..., 1], bx[..., 2], bx[..., 3], bx[..., 4])
+        ov &= self.agent_valid[idx, tt] & ~self.excluded[idx] & ~self.hit[idx]
+        if ov.any():
+            logged = ov & self.log_contact[idx, tt]
+            if logged.any():
+                self.inconsistent[idx] += logged.sum(axis=1)
+                ov &= ~logged
+            for r, a in zip(*np.nonzero(ov)):
+                major[r] |= self._contact(int(idx[r]), int(a), t, x[r], y[r], yaw[r], v[r], cx[r], cy[r],
+                                          lateral[r], bx[r, a])
+
+        # off-road: any corner beyond the tolerance from the drivable union
+        corners = box_corners(cx, cy, yaw, self.length[idx], self.width[idx])
+        off = self.maps.offroad_at(np.repeat(idx, 4).reshape(-1, 4), corners[..., 0], corners[..., 1]).any(axis=1)
+        excused = off & self.log_offroad[idx, tt]
+        self.inconsistent[idx] += excused
+        for r in np.nonzero(off & ~excused)[0]:
+            self._event(int(idx[r]), "OFF_ROAD", t, MAJOR)
+            major[r] = True
+            self.terminate(int(idx[r]), "off_road", t)
+
+        # wrong way: displacement while in lanes of incompatible direction, over a sliding window
+        bits = self.maps.lane_bits_at(idx, cx, cy)
+        sec = sector_of(yaw, cfg.heading_sectors).astype(np.uint16)
+        wrong = ((bits >> sec) & 1) == 0
+        excused = wrong & self.log_wrong[idx, tt]
+        self.inconsistent[idx] += excused
+        wrong &= ~excused
+        self.ww_buf[idx, t % cfg.wrong_way_window_steps] = np.where(wrong, step_len, 0.0)
+        ww = self.ww_buf[idx].sum(axis=1)
+        for r in np.nonzero(ww >= cfg.wrong_way_minor_m)[0]:
+            i = int(idx[r])
+            if ww[r] >= cfg.wrong_way_major_m:
+                self._event(i, "WRONG_WAY", t, MAJOR, value=float(ww[r]))
+                major[r] = True
+                self.terminate(i, "wrong_way", t)
+            elif not self.ww_open[i]:
+                self._event(i, "WRONG_WAY", t, MINOR, value=float(ww[r]))
+                self.ww_open[i] = True
+        self.ww_open[idx[ww <= 0]] = False
+
+        # red light: the front bumper crosses a red stop line along its lane
+        fp0 = front_point(px, py, yaw, self.rac[idx], self.length[idx])
+        fp1 = front_point(x, y, yaw, self.rac[idx], self.length[idx])
+        sl = self.stop_lines[idx]
+        cross = segments_cross(fp0[:, None], fp1[:, None], sl[:, :, 0], sl[:, :, 1])
+        mv = fp1 - fp0
+        h = self.stop_heading[idx]
+        along = mv[:, None, 0] * np.cos(h) + mv[:, None, 1] * np.sin(h) > 0
+        red = self.stop_red[idx, tt] & self.stop_red[idx, np.maximum(tt - 1, 0)]
+        ran = cross & along & red & self.stop_on[idx]
+        for r, s in zip(*np.nonzero(ran)):
+            i = int(idx[r])
+            self._event(i, "RED_LIGHT", t, MAJOR, detail=self.scenes[i].stop_ids[s])
+            major[r] = True
+            self.terminate(i, "red_light", t)
+
+        # overspeed against the lane limit; one event per stretch
+        lim = self.maps.speed_limit_at(idx, cx, cy)
+        over = (lim > 0) & (v - lim > cfg.overspeed_margin_mps)
+        excused = over & self.log_over[idx, tt]
+        self.inconsistent[idx] += excused
+        over &= ~excused
+        for r in np.nonzero(over & ~self.over_open[idx])[0]:
+            self._event(int(idx[r]), "OVERSPEED", t, MINOR, value=float(v[r] - lim[r]))
+        self.over_open[idx] = over
+
+        # off route: too far from the logged path
+        for r in np.nonzero(np.abs(lateral) > cfg.off_route_m)[0]:
+            self._event(int(idx[r]), "OFF_ROUTE", t, MAJOR, value=float(abs(lateral[r])))
+            major[r] = True
+            self.terminate(int(idx[r]), "off_route", t)
+
+        # goal, once its test is open and no major infraction happened now
+        goal = ((tt >= self.goal_gate[idx]) & (self.goal_station[idx] - station <= cfg.goal_station_tol_m)
+                & (np.abs(lateral) <= cfg.goal_lateral_tol_m) & ~major)
+        for r in np.nonzero(goal)[0]:
+            i = int(idx[r])
+            if self.termination[i] is None:
+                self.goal_reached[i] = True
+                self.terminate(i, "goal", t)
+
+        # time limit: the last logged frame
+        for r in np.nonzero(tt >= self.n_frames[idx] - 1)[0]:
+            i = int(idx[r])
+            if self.termination[i] is None:
+                ratio = self.progress_ratio(i)
+                if ratio < cfg.progress_min_ratio:
+                    self._event(i, "NO_PROGRESS", t, MAJOR, value=ratio)
+                    self.terminate(i, "no_progress", t)
+                else:
+                    self._event(i, "TIMEOUT", t, MAJOR, value=ratio)
+                    self.terminate(i, "timeout", t)
+
+    def _contact(self, i, a, t, x, y, yaw, v, cx, cy, lateral, box) -> bool:
+        """Record a first contact with agent a; classify it; return whether it is a major event."""
+        cfg = self.cfg
+        self.hit[i, a] = True
+        sc = self.scenes[i]
+        aid, acls = sc.agent_ids[a], sc.agent_class[a]
+        cat = int(self.agent_cat[i, a])
+        a_speed = float(self.agent_speed[i, min(t, sc.n_frames - 1), a])
+        if v <= cfg.stopped_speed_mps:
+            kind, fault = "STOPPED_EGO", False
+        elif a_speed <= cfg.stopped_speed_mps or cat == CAT_OBJECT:
+            kind, fault = "STOPPED_TRACK", True
+        else:
+            bearing = wrap_angle(np.arctan2(box[1] - y, box[0] - x) - yaw)
+            fx, fy, fyaw, fl, fw = front_edge_box(cx, cy, yaw, self.length[i], self.width[i])
+            if abs(bearing) > cfg.rear_bearing_rad:
+                kind, fault = "ACTIVE_REAR", False
+            elif obb_overlap(fx, fy, fyaw, fl, fw, *box):
+                kind, fault = "ACTIVE_FRONT", True
+            else:
+                corners = box_corners(cx, cy, yaw, self.length[i], self.width[i])
+                out = self.maps.outside_at(np.full(4, i), corners[:, 0], corners[:, 1]).any()
+                kind, fault = "ACTIVE_LATERAL", bool(abs(lateral) > cfg.lateral_fault_offset_m or out)
+        self._event(i, "CONTACT", t, MINOR, agent_id=aid, agent_class=acls, detail=kind)
+        if not fault:
+            return False
+        if cat == CAT_OBJECT:
+            self.objects_at_fault[i] += 1
+            sev = MAJOR if self.objects_at_fault[i] >= cfg.objects_major_count else MINOR
+        else:
+            sev = MAJOR
+        self._event(i, "AT_FAULT_COLLISION", t, sev, agent_id=aid, agent_class=acls, detail=kind)
+        if sev == MAJOR:
+            self.terminate(i, "at_fault_collision", t)
+        return sev == MAJOR
+
+    # --- results -------------------------------------------------------------------------------
+    def progress_ratio(self, i: int) -> float:
+        """min(1, max(ds_ego, sat) / max(ds_expert, sat)) at the current step; 0 when ds_ego < -backward."""
+        cfg = self.cfg
+        t = int(min(self.steps[i], self.n_frames[i] - 1))
+        ds_ego = float(self.station[i])
+        ds_exp = float(self.scenes[i].route_station[t])
+        if ds_ego < -cfg.progress_backward_m:
+            return 0.0
+        return float(min(1.0, max(ds_ego, cfg.progress_saturation_m) / max(ds_exp, cfg.progress_saturation_m)))
+
+    def outcome(self, i: int, trajectory: np.ndarray, queries: int) -> EpisodeOutcome:
+        """The outcome of a terminated episode i; ``trajectory`` (K, 4) up to its termination frame."""
+        cfg = self.cfg
+        sc = self.scenes[i]
+        reason = self.termination[i]
+        if reason is None:
+            raise RuntimeError(f"episode {sc.episode_id} has not terminated")
+        success = bool(self.goal_reached[i]) and not any(e.severity == MAJOR for e in self.events[i])
+        l_opt = max(float(self.goal_station[i]), 0.0)
+        p = float(self.path[i])
+        sat = cfg.spl_saturation_m
+        spl = max(l_opt, sat) / max(p, l_opt, sat) if success else 0.0
+        steps = max(int(self.steps[i]), 1)
+        return EpisodeOutcome(
+            episode_id=sc.episode_id, log_id=sc.log_id, source=sc.source, tags=sc.tags, success=success,
+            spl=float(min(max(spl, 0.0), 1.0)), goal_reached=bool(self.goal_reached[i]), termination=str(reason),
+            termination_step=int(self.term_step[i]), termination_time_s=float(self.term_step[i] * cfg.dt_s),
+            path_length_m=p, optimal_length_m=l_opt, progress_ratio=self.progress_ratio(i),
+            infractions=tuple(self.events[i]), stale_share=float(self.stale[i] / steps), queries=int(queries),
+            log_inconsistent=int(self.inconsistent[i]), trajectory=trajectory)
