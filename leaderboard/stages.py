@@ -75,34 +75,33 @@ class StageRecord:
 
 
 def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, float, float, str]:
-    """Run, return (exit code, wall s, peak RSS MB, last stderr lines when quiet)."""
+    """Run, return (exit code, wall s, peak RSS MB, the tail of its stderr).
+
+    stderr is always captured (for the one-line error) and, unless quiet, copied through
+    live so progress bars show; stdout is passed through unless quiet.
+    """
+    import threading
+
     t0 = time.perf_counter()
-    stderr = subprocess.PIPE if quiet else None
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE if quiet else None, stderr=stderr, env=env, text=True)
-    out_text = ""
-    if quiet:
-        # drain pipes before reaping so a chatty child never blocks
-        out, err = "", ""
-        import threading
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None, stderr=subprocess.PIPE, env=env)
+    tail = bytearray()
 
-        bufs: dict[str, str] = {}
+    def tee() -> None:
+        fd = p.stderr.fileno()
+        while chunk := os.read(fd, 4096):
+            if not quiet:
+                sys.stderr.buffer.write(chunk)
+                sys.stderr.buffer.flush()
+            tail.extend(chunk)
+            del tail[:-8192]
 
-        def drain(name, f):
-            bufs[name] = f.read()
-
-        th = [threading.Thread(target=drain, args=("out", p.stdout)),
-              threading.Thread(target=drain, args=("err", p.stderr))]
-        for t in th:
-            t.start()
-        _, status, ru = os.wait4(p.pid, 0)
-        for t in th:
-            t.join()
-        out_text = (bufs.get("err", "") + bufs.get("out", "")).strip()
-    else:
-        _, status, ru = os.wait4(p.pid, 0)
+    th = threading.Thread(target=tee, daemon=True)
+    th.start()
+    _, status, ru = os.wait4(p.pid, 0)  # rusage of this child and its descendants
+    th.join()
+    p.stderr.close()
     p.returncode = os.waitstatus_to_exitcode(status)
-    wall = time.perf_counter() - t0
-    return p.returncode, wall, ru.ru_maxrss / 1024.0, out_text
+    return p.returncode, time.perf_counter() - t0, ru.ru_maxrss / 1024.0, tail.decode(errors="replace")
 
 
 def _last_error(text: str) -> str:
@@ -137,7 +136,7 @@ def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print
             cmd_text = "mdnex " + " ".join(st.argv) if st.argv else f"{st.func}({json.dumps(st.kwargs)})"
             rc, wall, rss, text = _run_child(st.command(), quiet, env)
             if rc != 0:
-                err = _last_error(text) if quiet else f"exit code {rc}"
+                err = _last_error(text)
                 records.append(StageRecord(st.name, "failed", wall, rss, key, cmd_text, err))
                 raise MdnexError(f"stage {st.name}", f"failed after {wall:.1f} s: {err or f'exit code {rc}'}")
             run_id = f"{key}-{time.time_ns()}"

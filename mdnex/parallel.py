@@ -10,6 +10,7 @@ themselves, so a lost worker only costs its item. Results come back as
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
@@ -67,8 +68,10 @@ def _run_ray(fn, items, workers, address, bar):
     started = False
     if not ray.is_initialized():
         kwargs = {"address": address} if address else {"num_cpus": workers}
+        # workers import work functions by module name: give them the driver's import path
+        path = os.pathsep.join(p for p in sys.path if p)
         ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": os.environ.get("PYTHONPATH", "")}}, **kwargs)
+                 runtime_env={"env_vars": {"PYTHONPATH": path}}, **kwargs)
         started = True
     try:
         remote = ray.remote(num_cpus=1, max_retries=2)(_call)

@@ -13,7 +13,8 @@ from mdnex.models.xyz_drive.config import MapSpec, VisionSpec
 
 IMAGE_MEAN = 0.5
 IMAGE_STD = 0.5
-"""Camera pixels enter as (rgb / 255 - 0.5) / 0.5."""
+"""Camera pixels arrive as RGB in [0, 1] (``mdnex.io.torch_dataset`` convention) and are normalised
+to (rgb - 0.5) / 0.5 inside the encoder."""
 
 
 def vision_tokens(spec: VisionSpec) -> int:
@@ -60,6 +61,8 @@ class VisionEncoder(nn.Module):
             {"add_pooling_layer": False} if self.spec.kind == "vit" else {}))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) RGB in [0, 1] -> (B, N, d)."""
+        images = (images - IMAGE_MEAN) / IMAGE_STD
         px = self.spec.image_px
         if images.shape[-1] != px or images.shape[-2] != px:
             images = nn.functional.interpolate(images, size=(px, px), mode="bilinear", align_corners=False,

@@ -1,0 +1,124 @@
+"""The batched query loops: closed loop through the simulator, open loop over the logged frames.
+
+Both step all episodes of a work item together: one ``act`` call per step for every
+episode still running, so a batched model amortises its cost over the batch.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from mdnex import constants as C
+from mdnex.eval.episodes import episode_info, expert_labels, load_logged, logged_observations
+from mdnex.eval.guard import guard_for
+from mdnex.eval.results import EpisodeResult
+from mdnex.plugin import LoadedModel
+from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
+
+_SPEED = EGO_FIELDS.index("speed_mps")
+INVALID = "INVALID_OUTPUT"
+
+
+class _StepLog:
+    """Per-episode rows of the steps table, appended as the loop runs."""
+
+    def __init__(self, episode_ids: Sequence[str], labels):
+        self.rows: dict[str, list[dict]] = {e: [] for e in episode_ids}
+        self.labels = labels
+
+    def add(self, obs: Observations, res, batch_index: dict[str, int]) -> None:
+        n = len(obs)
+        speed = obs.ego[:, _SPEED].astype(np.float64) if obs.ego is not None else np.full(n, np.nan)
+        for r, eid in enumerate(obs.episode_ids):
+            lab = self.labels.get(eid)
+            es, ev = lab.at(int(obs.frame_index[r])) if lab is not None else (np.nan, np.nan)
+            rows = self.rows[eid]
+            rows.append({
+                "step": len(rows), "frame_index": int(obs.frame_index[r]),
+                "x_m": float(obs.pose[r, 0]), "y_m": float(obs.pose[r, 1]), "yaw_rad": float(obs.pose[r, 2]),
+                "speed_mps": float(speed[r]), "steer_rad": float(res.steer_rad[r]),
+                "speed_norm": float(res.speed_norm[r]), "expert_steer_rad": float(es),
+                "expert_speed_norm": float(ev), "explanation": res.explanation[r],
+                "confidence": float(res.confidence[r]), "latency_s": float(res.per_episode_latency_s),
+                "batch_size": n, "fault": res.failures.get(r),
+            })
+
+    def frame(self, eid: str) -> pd.DataFrame:
+        return pd.DataFrame(self.rows[eid])
+
+
+def _empty_steps() -> pd.DataFrame:
+    from mdnex.eval.results import STEPS_SCHEMA
+
+    return STEPS_SCHEMA.empty_table().to_pandas()
+
+
+def run_closed_loop(episodes: Sequence, model: LoadedModel, rules) -> list[EpisodeResult]:
+    """Roll out ``model`` on the episodes together; returns one result per episode, in order."""
+    from mdnex.sim.simulator import BatchRollout
+
+    ids = [ep.episode_id for ep in episodes]
+    index = {e: i for i, e in enumerate(ids)}
+    labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
+    infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
+    guard = guard_for(model.plugin, rules)
+    sim = BatchRollout(list(episodes), rules, model.inputs)
+    faults: dict[str, str] = {}
+    for i, reason in guard.reset(infos).items():
+        faults[ids[i]] = reason
+        sim.fail_episode(i, reason)
+    log = _StepLog(ids, labels)
+    while not sim.done:
+        obs = sim.observations()
+        if len(obs) == 0:
+            break
+        res = guard.act(obs)
+        log.add(obs, res, index)
+        for r, reason in res.failures.items():
+            eid = obs.episode_ids[r]
+            faults.setdefault(eid, reason)
+            sim.fail_episode(index[eid], reason)
+        sim.step(Actions(steer_rad=res.steer_rad, speed_norm=res.speed_norm,
+                         explanation=res.explanation, confidence=res.confidence))
+    outcomes = sim.outcomes()
+    out = []
+    for eid, outcome in zip(ids, outcomes):
+        steps = log.frame(eid) if log.rows[eid] else _empty_steps()
+        reason = faults.get(eid)
+        out.append(EpisodeResult(episode_id=eid, mode="closed-loop", outcome=outcome, steps=steps,
+                                 status="failed" if reason else "ok", reason=reason))
+    return out
+
+
+def run_open_loop(episodes: Sequence, model: LoadedModel, rules) -> list[EpisodeResult]:
+    """Query ``model`` at every logged frame (logged pose and inputs); returns one result per episode."""
+    ids = [ep.episode_id for ep in episodes]
+    index = {e: i for i, e in enumerate(ids)}
+    labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
+    infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
+    logs = [load_logged(ep, model.inputs) for ep in episodes]
+    guard = guard_for(model.plugin, rules)
+    faults: dict[str, str] = {ids[i]: r for i, r in guard.reset(infos).items()}
+    log = _StepLog(ids, labels)
+    n_layers = len(C.BEV_LAYERS)
+    for row in range(max(lg.n_frames for lg in logs)):
+        live = [k for k, lg in enumerate(logs) if row < lg.n_frames and ids[k] not in faults]
+        if not live:
+            break
+        obs = logged_observations([logs[k] for k in live], [row] * len(live), model.inputs, n_layers)
+        res = guard.act(obs)
+        log.add(obs, res, index)
+        for r, reason in res.failures.items():
+            faults.setdefault(obs.episode_ids[r], reason)
+    out = []
+    for eid, lg in zip(ids, logs):
+        steps = log.frame(eid) if log.rows[eid] else _empty_steps()
+        reason = faults.get(eid)
+        record = {"episode_id": eid, "n_frames": lg.n_frames, "queried": int(len(steps)),
+                  "status": "failed" if reason else "ok"}
+        out.append(EpisodeResult(episode_id=eid, mode="open-loop", outcome=record, steps=steps,
+                                 status="failed" if reason else "ok", reason=reason))
+    return out

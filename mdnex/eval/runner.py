@@ -1,0 +1,191 @@
+"""``mdnex evaluate``: resumable, distributed evaluation of a model plugin on a dataset.
+
+Episodes are grouped into work items of ``batch_size`` (sorted ids, so the grouping, and
+therefore every result, is the same for any worker count or executor). Each item builds
+a fresh model, steps its episodes together and returns the results; the driver writes
+them atomically as items complete, so an interrupted run loses at most the items in
+flight and a rerun skips every episode already written.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from mdnex.errors import MdnexError
+from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_result, write_result)
+from mdnex.io.atomic import write_json_atomic
+from mdnex.plugin import ModelSpec
+
+MODES = ("closed-loop", "open-loop")
+
+
+@dataclass(frozen=True)
+class EvalItem:
+    """One work item: a group of episodes of one dataset, for one model and mode."""
+
+    dataset: str
+    episode_ids: tuple[str, ...]
+    model: ModelSpec
+    rules: str
+    mode: str
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"EvalItem.mode must be one of {MODES}")
+        if not self.episode_ids:
+            raise ValueError("EvalItem has no episodes")
+
+
+@dataclass(frozen=True)
+class ItemError:
+    """An episode the harness could not evaluate (bad input), with a one-line message."""
+
+    episode_id: str
+    message: str
+
+
+def _run_group(episodes, model, rules, mode) -> list[EpisodeResult]:
+    from mdnex.eval.loop import run_closed_loop, run_open_loop
+
+    fn = run_closed_loop if mode == "closed-loop" else run_open_loop
+    return fn(episodes, model, rules)
+
+
+def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
+    """Evaluate one work item (runs in a worker process). Bad episodes come back as ItemError."""
+    import mdnex
+    from mdnex.metrics.rules import load_rules
+
+    rules = load_rules(item.rules)
+    ds = mdnex.open_dataset(item.dataset)
+    episodes, errors = [], []
+    for eid in item.episode_ids:
+        try:
+            ep = ds.episode(eid)
+            ep.route()  # touch the tables every loop needs, so a broken episode fails alone
+            episodes.append(ep)
+        except MdnexError as e:
+            errors.append(ItemError(eid, str(e)))
+    if not episodes:
+        return errors
+    try:
+        return errors + _run_group(episodes, item.model.build(), rules, item.mode)
+    except MdnexError as e:
+        if len(episodes) == 1:
+            return errors + [ItemError(episodes[0].episode_id, str(e))]
+    out: list = list(errors)
+    for ep in episodes:  # isolate the episode that broke the group
+        try:
+            out += _run_group([ep], item.model.build(), rules, item.mode)
+        except MdnexError as e:
+            out.append(ItemError(ep.episode_id, str(e)))
+    return out
+
+
+def _items(dataset: str, ids: list[str], model: ModelSpec, rules: str, mode: str,
+           batch_size: int) -> list[EvalItem]:
+    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode)
+            for k in range(0, len(ids), batch_size)]
+
+
+def _progress(total: int, initial: int, quiet: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc="evaluate", unit="ep", disable=quiet, leave=False)
+
+
+def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: str | None = None,
+             model_kwargs: dict | None = None, split: str | None = "test", mode: str = "closed-loop",
+             workers: int = 1, executor: str = "local", address: str | None = None, rules: str = "v1",
+             batch_size: int = 16, quiet: bool = False, limit: int | None = None) -> dict:
+    """Evaluate a model on a dataset split and write ``out/summary.json``; returns the summary."""
+    import mdnex
+    from mdnex.eval.summary import build_summary
+    from mdnex.metrics.rules import load_rules
+    from mdnex.parallel import run_items
+    from mdnex.plugin import load_model
+
+    if mode not in MODES:
+        raise MdnexError("--mode", f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    if batch_size < 1:
+        raise MdnexError("--batch-size", f"must be >= 1, got {batch_size}")
+    t_start = time.time()
+    try:
+        rules_obj = load_rules(rules)
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        raise MdnexError(f"rules {rules}", f"cannot load the rules ({type(e).__name__}: {e})") from None
+    ds = mdnex.open_dataset(dataset)
+    from mdnex.eval.episodes import select_episode_ids
+
+    ids = select_episode_ids(ds, split)
+    if limit is not None:
+        ids = ids[: int(limit)]
+    spec = ModelSpec(model, checkpoint, tuple(sorted((model_kwargs or {}).items())))
+    loaded = spec.build()  # fail fast, and the model's identity for the records
+    identity = loaded.identity()
+    run_id = _json_normal({"mode": mode, "model": identity["spec"], "model_name": identity["name"],
+                           "config_hash": identity["config_hash"], "rules_version": rules_obj.version,
+                           "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint})
+    out = Path(out)
+    check_run(out, run_id)
+
+    done: dict[str, EpisodeResult] = {}
+    for eid in ids:
+        r = read_result(out, eid, run_id)
+        if r is not None:
+            done[eid] = r
+    todo = [e for e in ids if e not in done]
+    errors: dict[str, str] = {}
+    bar = _progress(len(ids), len(done), quiet)
+    try:
+        items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size)
+        for item, result in run_items(evaluate_item, items, workers=workers, executor=executor, address=address):
+            if isinstance(result, BaseException):
+                msg = str(result) if isinstance(result, MdnexError) else f"{type(result).__name__}: {result}"
+                for eid in item.episode_ids:
+                    errors[eid] = " ".join(msg.split())
+                bar.update(len(item.episode_ids))
+                continue
+            for r in result:
+                if isinstance(r, ItemError):
+                    errors[r.episode_id] = r.message
+                else:
+                    write_result(out, r, run_id)
+                    done[r.episode_id] = r
+            bar.update(len(item.episode_ids))
+    finally:
+        bar.close()
+    results = [done[e] for e in ids if e in done]
+    summary = build_summary(results, rules_obj, ds, identity, mode=mode, split=split,
+                            errors=errors, wall_s=time.time() - t_start, workers=workers, executor=executor,
+                            batch_size=batch_size)
+    write_json_atomic(out / SUMMARY_FILE, summary)
+    if errors:
+        write_json_atomic(out / "errors.json", dict(sorted(errors.items())))
+    elif (out / "errors.json").exists():
+        (out / "errors.json").unlink()
+    return summary
+
+
+def _json_normal(obj: Any) -> Any:
+    import json
+
+    return json.loads(json.dumps(obj, sort_keys=True, default=str))
+
+
+def latency_stats(results: Iterable[EpisodeResult]) -> dict:
+    """Per-query latency [s] over all steps (call time / batch size): mean, p50, p95, max, queries."""
+    lat = [r.steps["latency_s"].to_numpy(float) for r in results if len(r.steps)]
+    if not lat:
+        return {"queries": 0}
+    a = np.concatenate(lat)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"queries": 0}
+    return {"queries": int(a.size), "mean_s": float(a.mean()), "p50_s": float(np.percentile(a, 50)),
+            "p95_s": float(np.percentile(a, 95)), "max_s": float(a.max())}

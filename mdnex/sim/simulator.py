@@ -1,0 +1,270 @@
+"""Log-replay closed-loop simulator: B episodes stepping together as arrays (rules v1).
+
+The ego follows the rollout model (``mdnex/sim/bicycle.py``) under the model's actions;
+every other road user replays its log (non-reactive). The camera image is the logged one
+at the simulated time, flagged *stale* once the ego leaves a trust region around the
+logged pose; the BEV crop, next waypoint and ego state are recomputed at the simulated
+pose. Each step runs the rule tests of :mod:`mdnex.metrics.checker`.
+
+Loop::
+
+    sim = BatchRollout(episodes, rules, plugin_inputs)
+    while not sim.done:
+        rows = sim.query_rows()               # episodes due for a new action
+        obs = sim.observations(rows)
+        sim.step(model(obs), rows)            # the others hold their last controls
+    outcomes = sim.outcomes()
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from mdnex.errors import MdnexError
+from mdnex.geometry.route import next_waypoints, waypoint_observation
+from mdnex.metrics.checker import RuleChecker, project_batch
+from mdnex.metrics.config import metric_config
+from mdnex.metrics.outcome import EpisodeOutcome
+from mdnex.metrics.rules import Rules
+from mdnex.metrics.scene import Scene
+from mdnex.sim import bicycle
+from mdnex.sim.observation import CAN_FIELDS, INPUTS, Actions, Observations
+
+
+class BatchRollout:
+    """Closed-loop rollout of several episodes at once.
+
+    Args:
+      episodes: ``mdnex.io.reader.Episode`` objects (all start at their frame 0).
+      rules: the benchmark rules (``load_rules()``).
+      inputs: what the model reads, a subset of ``observation.INPUTS``; only those are built.
+      scenes: prebuilt scenes (one per episode) to skip reading the rule tables again.
+    """
+
+    def __init__(self, episodes: Sequence, rules: Rules, inputs: frozenset[str] = frozenset(),
+                 scenes: Sequence[Scene] | None = None):
+        from mdnex.sim.adapter import scene_from_episode
+
+        unknown = set(inputs) - INPUTS
+        if unknown:
+            raise ValueError(f"unknown inputs {sorted(unknown)}; choose from {sorted(INPUTS)}")
+        self.rules = rules
+        self.cfg = metric_config(rules)
+        self.model = rules.rollout
+        self.inputs = frozenset(inputs)
+        self.episodes = list(episodes) if episodes is not None else []
+        if scenes is None:
+            scenes = [scene_from_episode(ep, self.cfg) for ep in self.episodes]
+        self.scenes = list(scenes)
+        if not self.scenes:
+            raise ValueError("BatchRollout needs at least one episode")
+        if self.episodes and len(self.episodes) != len(self.scenes):
+            raise ValueError("one scene per episode is required")
+        if not self.episodes and self.inputs - {"goal", "ego"}:
+            raise ValueError("camera, bev and can observations need stored episodes")
+        self.checker = RuleChecker(self.scenes, self.cfg)
+        b = self.b = len(self.scenes)
+        self.episode_ids = tuple(s.episode_id for s in self.scenes)
+        self.n_frames = np.array([s.n_frames for s in self.scenes], np.int64)
+        self.wheelbase = np.array([s.wheelbase_m for s in self.scenes])
+        start = np.stack([s.ego_log[0] for s in self.scenes])
+        self.x, self.y, self.yaw, self.v = (start[:, k].copy() for k in range(4))
+        self.prev_v, self.prev_yaw = self.v.copy(), self.yaw.copy()
+        # controls start at the logged state: wheel straight, hold the logged speed
+        self.steer = np.zeros(b)
+        self.speed_cmd = self.v.copy()
+        self.queries = np.zeros(b, np.int64)
+        self.t = 0
+        self.active = np.ones(b, bool)
+        self.trajectory = np.full((b, int(self.n_frames.max()), 4), np.nan)
+        self.trajectory[:, 0] = start
+        self._query = np.zeros((b, self.trajectory.shape[1]), bool)
+        for i, s in enumerate(self.scenes):
+            self._query[i, : s.n_frames] = s.query
+        self._obs_cache: list[dict] = [{} for _ in range(b)]
+
+    @classmethod
+    def from_scenes(cls, scenes: Sequence[Scene], rules: Rules, inputs: frozenset[str] = frozenset({"goal", "ego"})):
+        """A rollout over in-memory scenes (no stored episode: goal and ego observations only)."""
+        return cls([], rules, inputs, scenes=scenes)
+
+    # --- state --------------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return not self.active.any()
+
+    def query_rows(self) -> np.ndarray:
+        """Indices of active episodes due for a new action at the current frame."""
+        t = min(self.t, self._query.shape[1] - 1)
+        return np.nonzero(self.active & self._query[:, t])[0]
+
+    def fail_episode(self, i: int, reason: str) -> None:
+        """End episode i as INVALID_OUTPUT (plugin exception, latency over budget, ...)."""
+        if self.active[i]:
+            self.checker.fail(int(i), self.t, reason)
+            self.active[i] = False
+
+    # --- observations -------------------------------------------------------------------------
+    def observations(self, rows: np.ndarray | None = None) -> Observations:
+        """What the model sees at the current frame for ``rows`` (default: ``query_rows()``)."""
+        rows = self.query_rows() if rows is None else np.asarray(rows, dtype=np.int64)
+        t = self.t
+        pose = np.stack([self.x[rows], self.y[rows], self.yaw[rows]], axis=1)
+        obs = dict(episode_ids=tuple(self.episode_ids[i] for i in rows), frame_index=np.full(len(rows), t, np.int32),
+                   pose=pose, camera_stale=self._stale(rows))
+        if "goal" in self.inputs:
+            obs["goal"] = self._goal(rows)
+        if "ego" in self.inputs:
+            dt = self.cfg.dt_s
+            accel = (self.v[rows] - self.prev_v[rows]) / dt
+            yaw_rate = np.angle(np.exp(1j * (self.yaw[rows] - self.prev_yaw[rows]))) / dt
+            obs["ego"] = np.stack([self.v[rows], accel, yaw_rate, self.steer[rows]], axis=1).astype(np.float32)
+        if "camera" in self.inputs:
+            obs["camera_jpeg"] = tuple(self._cached(i, "camera").get(t) for i in rows)
+        if "can" in self.inputs:
+            obs["can"] = np.stack([self._cached(i, "can")[min(t, self.n_frames[i] - 1)] for i in rows]
+                                  ).astype(np.float32) if len(rows) else np.zeros((0, 4), np.float32)
+        if "bev" in self.inputs:
+            obs["bev"] = self._bev(rows)
+        return Observations(**obs)
+
+    def _stale(self, rows: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        out = np.zeros(len(rows), bool)
+        for k, i in enumerate(rows):
+            lg = self.scenes[i].ego_log[min(self.t, self.n_frames[i] - 1)]
+            c, s = np.cos(lg[2]), np.sin(lg[2])
+            dx, dy = self.x[i] - lg[0], self.y[i] - lg[1]
+            lon, lat = c * dx + s * dy, -s * dx + c * dy
+            scale = np.clip(0.5 + 0.5 * (lg[3] - cfg.stale_speed0_mps) / cfg.stale_span_mps, cfg.stale_scale_min, 1.0)
+            out[k] = abs(lat) > cfg.stale_lateral_m * scale or abs(lon) > cfg.stale_longitudinal_m * scale
+        return out
+
+    def _goal(self, rows: np.ndarray) -> np.ndarray:
+        if not len(rows):
+            return np.zeros((0, 5), np.float32)
+        ck = self.checker
+        station, _ = project_batch(self.x[rows], self.y[rows], ck.rx[rows], ck.ry[rows], ck.rst[rows])
+        out = np.zeros((len(rows), 5), np.float32)
+        for k, i in enumerate(rows):
+            wp = self._cached(i, "waypoints")
+            j = next_waypoints(station[k:k + 1], wp[:, 0])[0]
+            cols = waypoint_observation(self.x[i], self.y[i], self.yaw[i], wp[j, 1], wp[j, 2], wp[j, 3])
+            out[k] = [cols[c] for c in ("wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m", "wp_rel_yaw_rad")]
+        return out
+
+    def _bev(self, rows: np.ndarray) -> np.ndarray:
+        from mdnex import constants as C
+
+        out = np.zeros((len(rows), len(C.BEV_LAYERS), C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
+        for k, i in enumerate(rows):
+            region = self._cached(i, "region")
+            if region is None:
+                continue
+            states = self._cached(i, "signal_states").get(min(self.t, self.n_frames[i] - 1))
+            crop = region.crops(self.x[i], self.y[i], self.yaw[i], [states or {}])[0]
+            out[k, : crop.shape[0]] = crop
+        return out
+
+    def _cached(self, i: int, what: str):
+        cache = self._obs_cache[i]
+        if what in cache:
+            return cache[what]
+        ep = self.episodes[i] if self.episodes else None
+        if what == "waypoints":
+            if ep is not None:
+                r = ep.route()
+                val = r[["station_m", "x_m", "y_m", "yaw_rad"]].to_numpy(np.float64)
+            else:  # in-memory scene: the goal (route end) is the only waypoint
+                s = self.scenes[i]
+                val = np.array([[s.route_station[-1], *s.route_xy[-1], s.ego_log[-1, 2]]])
+        elif what == "camera":
+            val = ep.camera_jpeg()
+        elif what == "can":
+            f = ep.frames(list(CAN_FIELDS))
+            val = f[list(CAN_FIELDS)].to_numpy(np.float64, na_value=np.nan)
+        elif what == "region":
+            from mdnex.raster.region import RegionRaster
+
+            arrays = ep.region()
+            try:
+                val = None if arrays is None else RegionRaster.from_arrays(arrays)
+            except ValueError as e:
+                raise MdnexError(f"episode {ep.episode_id}", f"bad region raster ({e})") from None
+        elif what == "signal_states":
+            sig = ep.signals()
+            val = {int(f): dict(zip(g["lane_id"].astype(str), g["state"].astype(str)))
+                   for f, g in sig.groupby("frame_index")} if len(sig) else {}
+        else:
+            raise KeyError(what)
+        cache[what] = val
+        return val
+
+    # --- stepping ---------------------------------------------------------------------------
+    def valid_actions(self, actions: Actions) -> np.ndarray:
+        """(k,) whether each action is finite and within the rules' ranges."""
+        cfg = self.cfg
+        tol = cfg.range_tolerance
+        st, sp = actions.steer_rad, actions.speed_norm
+        return (np.isfinite(st) & np.isfinite(sp) & (np.abs(st) <= cfg.steer_valid_abs_rad)
+                & (sp >= cfg.speed_norm_min - tol) & (sp <= cfg.speed_norm_max + tol))
+
+    def step(self, actions: Actions | None, rows: np.ndarray | None = None) -> None:
+        """Apply ``actions`` to ``rows`` (default: ``query_rows()``), then advance every active episode by dt."""
+        if self.done:
+            raise RuntimeError("all episodes have ended")
+        rows = self.query_rows() if rows is None else np.asarray(rows, dtype=np.int64)
+        if actions is not None and len(rows):
+            if len(actions.steer_rad) != len(rows):
+                raise ValueError(f"{len(actions.steer_rad)} actions for {len(rows)} episodes")
+            ok = self.valid_actions(actions)
+            for k in np.nonzero(~ok)[0]:
+                self.fail_episode(int(rows[k]), f"invalid action steer={actions.steer_rad[k]!r} "
+                                                f"speed_norm={actions.speed_norm[k]!r}")
+            good = rows[ok]
+            self.steer[good] = np.clip(actions.steer_rad[ok], -self.model.max_steer_rad, self.model.max_steer_rad)
+            self.speed_cmd[good] = np.clip(actions.speed_norm[ok], 0.0, 1.0) * self.model.v_max_mps
+            self.queries[rows] += 1
+        act = self.active
+        if not act.any():
+            return
+        px, py = self.x.copy(), self.y.copy()
+        self.prev_v[act], self.prev_yaw[act] = self.v[act], self.yaw[act]
+        nx, ny, nyaw, nv = bicycle.step(self.x[act], self.y[act], self.yaw[act], self.v[act], self.steer[act],
+                                        self.speed_cmd[act], self.wheelbase[act], self.model)
+        self.x[act], self.y[act], self.yaw[act], self.v[act] = nx, ny, nyaw, nv
+        self.t += 1
+        t = min(self.t, self.trajectory.shape[1] - 1)
+        self.trajectory[act, t] = np.stack([nx, ny, nyaw, nv], axis=1)
+        self.checker.check(self.t, self.x, self.y, self.yaw, self.v, px, py, act)
+        ended = np.array([r is not None for r in self.checker.termination])
+        self.active &= ~ended
+
+    def expert_actions(self, rows: np.ndarray | None = None) -> Actions:
+        """The logged expert labels at the current frame for ``rows`` (consistency checks, baselines)."""
+        rows = self.query_rows() if rows is None else np.asarray(rows, dtype=np.int64)
+        lab = np.stack([self.scenes[i].labels[min(self.t, self.n_frames[i] - 1)] for i in rows]) if len(rows) \
+            else np.zeros((0, 2))
+        return Actions(steer_rad=lab[:, 0], speed_norm=lab[:, 1])
+
+    def run(self, policy) -> list[EpisodeOutcome]:
+        """Roll out to the end with ``policy(sim, obs) -> Actions`` (or None to hold); returns outcomes."""
+        while not self.done:
+            rows = self.query_rows()
+            acts = policy(self, self.observations(rows)) if len(rows) else None
+            self.step(acts, rows)
+        return self.outcomes()
+
+    # --- results ------------------------------------------------------------------------------
+    def outcomes(self) -> list[EpisodeOutcome]:
+        """One outcome per episode, in input order (every episode must have ended)."""
+        if not self.done:
+            raise RuntimeError("outcomes() before every episode ended")
+        out = []
+        for i in range(self.b):
+            k = int(self.checker.term_step[i])
+            traj = self.trajectory[i, : k + 1]
+            out.append(self.checker.outcome(i, traj[np.isfinite(traj[:, 0])], int(self.queries[i])))
+        return out

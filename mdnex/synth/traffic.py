@@ -1,0 +1,528 @@
+"""Traffic simulation at 10 Hz: IDM car following, signals, crossing pedestrians, the ego's plan.
+
+Every mover follows a :class:`DrivePath` with a longitudinal IDM controller whose obstacles are
+the agents found on its path ahead, red/yellow stop lines and occupied crosswalks. Signals run
+protected per-approach phases plus an exclusive pedestrian phase, so no two streams cross on
+green. Pedestrians step onto a crosswalk only when every approaching vehicle can still stop
+comfortably. The ego follows a smoothed path (continuous curvature), so its rear axle moves
+exactly as a kinematic bicycle with front-wheel angle ``atan(wheelbase * kappa)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from shapely.geometry import Polygon
+import shapely
+
+from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M, DEFAULT_VEHICLE_LENGTH_M, DEFAULT_VEHICLE_WIDTH_M
+from mdnex.synth import geom
+from mdnex.synth.paths import LANE_CHANGE_M, DrivePath, LaneChange, build_path, random_lane_walk
+from mdnex.synth.world import Town
+
+DT_S = 0.1
+EGO_FRONT_M = DEFAULT_REAR_AXLE_TO_CENTER_M + DEFAULT_VEHICLE_LENGTH_M / 2
+EGO_SMOOTH_SIGMA_M = 2.0
+LOOKAHEAD_M = 60
+YELLOW_STOP_DECEL = 3.0
+PED_SAFE_DECEL = 2.5
+
+# kind -> (length, width, height) ranges [m], speed cap [m/s]
+KINDS = {
+    "car": ((4.2, 4.9), (1.75, 1.95), (1.45, 1.7), None),
+    "truck": ((6.5, 8.0), (2.2, 2.5), (2.8, 3.3), 11.0),
+    "bus": ((10.5, 12.0), (2.5, 2.6), (3.1, 3.3), 11.0),
+    "bicycle": ((1.7, 1.9), (0.55, 0.7), (1.6, 1.8), 5.5),
+    "pedestrian": ((0.5, 0.7), (0.5, 0.7), (1.55, 1.9), None),
+}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What to simulate: scene window [s] after a warm-up, and agent counts near the ego."""
+
+    duration_s: float = 20.0
+    warmup_s: float = 6.0
+    n_vehicles: int = 36
+    n_cyclists: int = 3
+    n_walkers: int = 14
+    n_crossers: int = 10
+    parked_fraction: float = 0.35
+    radius_m: float = 170.0
+
+    def __post_init__(self) -> None:
+        if not (self.duration_s > 0 and self.warmup_s >= 0 and self.radius_m > 20):
+            raise ValueError("SimConfig: duration must be positive, warm-up >= 0, radius > 20 m")
+        if min(self.n_vehicles, self.n_cyclists, self.n_walkers, self.n_crossers) < 0:
+            raise ValueError("SimConfig: agent counts must be >= 0")
+
+
+@dataclass(frozen=True)
+class Track:
+    """One agent over the scene window at 10 Hz: box centre (x, y) [m], yaw [rad], speed [m/s]."""
+
+    id: int
+    kind: str
+    length_m: float
+    width_m: float
+    height_m: float
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    valid: np.ndarray
+    parked: bool = False
+
+
+@dataclass(frozen=True)
+class EgoTrack:
+    """The ego over the scene window. 10 Hz arrays (T,) and 100 Hz arrays in ``hi`` (t, x, y, yaw, v, a, steer, yaw_rate).
+
+    (x, y) is the rear-axle centre in the map frame [m]; steer is the front-wheel angle [rad, left +].
+    ``reason`` names what limited the ego's speed at each 10 Hz step (see :mod:`mdnex.synth.explain`).
+    """
+
+    t_s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    steer: np.ndarray
+    hi: dict
+    path: DrivePath
+    s: np.ndarray
+    reason: tuple
+    reason_kind: tuple
+    wheelbase_m: float
+
+
+@dataclass(frozen=True)
+class SceneSim:
+    town: Town
+    config: SimConfig
+    seed: int
+    tracks: tuple
+    ego: EgoTrack
+    signal_state: np.ndarray       # (T, J, A) colour codes 0 red / 1 yellow / 2 green, -1 no approach
+    ped_crossing: np.ndarray       # (T, C) bool: a pedestrian is on crosswalk c
+
+
+def _idm(v, v0, gap, v_lead, a_max, b, t_head, s0):
+    v0 = np.maximum(v0, 0.3)
+    s_star = s0 + np.maximum(0.0, v * t_head + v * (v - v_lead) / (2 * np.sqrt(a_max * b)))
+    return a_max * (1 - (v / v0) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
+
+
+def _free_accel(v, v0, a_max):
+    return a_max * (1 - (v / np.maximum(v0, 0.3)) ** 4)
+
+
+class _Ped:
+    """A crossing pedestrian shuttling over one crosswalk."""
+
+    def __init__(self, cw, speed, t_ready, at_a):
+        self.cw, self.speed, self.t_ready, self.at_a = cw, speed, t_ready, at_a
+        self.u = 0.0            # progress 0..1 across
+        self.crossing = False
+
+
+def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float) -> SceneSim:
+    """Run one scene. Deterministic in (town, config, seed)."""
+    rng = np.random.default_rng([seed, 11])
+    road_lanes = [l for l in town.lanes if l.junction < 0 and town.roads[l.road].kind != "bend"
+                  and l.length_m > 70]
+    # --- ego plan
+    start = road_lanes[int(rng.integers(len(road_lanes)))]
+    total_s = config.warmup_s + config.duration_s
+    ego_lanes, changes = plan_ego_route(town, start.id, 20.0 * total_s + 200, rng)
+    s_ego = float(rng.uniform(5.0, max(6.0, start.length_m - 60.0)))
+    ego_path = build_path(town, ego_lanes, changes, smooth_sigma_m=EGO_SMOOTH_SIGMA_M, step_m=0.25)
+    v_ego = float(min(ego_path.vlim[int(s_ego / 0.25)], 7.0) * rng.uniform(0.5, 1.0))
+    ego_xy0 = np.array(ego_path.at(s_ego)[:2])
+    # --- movers
+    movers = []   # dicts: kind, path, s, v, L, W, H, params
+    placed = [ego_xy0]
+    near = [l for l in road_lanes if np.linalg.norm(l.xy.mean(0) - ego_xy0) < config.radius_m]
+    want = [("car", 0.8), ("truck", 0.12), ("bus", 0.08)]
+    kinds = [k for k, _ in want]
+    probs = np.array([p for _, p in want])
+    for n, bike in ((config.n_vehicles, False), (config.n_cyclists, True)):
+        tries = 0
+        count = 0
+        while count < n and tries < n * 30:
+            tries += 1
+            lane = near[int(rng.integers(len(near)))]
+            if bike:
+                lane_ok = lane.index == 0
+                if not lane_ok:
+                    continue
+            s0 = float(rng.uniform(8.0, lane.length_m - 12.0))
+            p = geom.interp_xy(s0, lane.s, lane.xy)
+            if min(np.linalg.norm(q - p) for q in placed) < (18.0 if bike else 16.0):
+                continue
+            kind = "bicycle" if bike else kinds[int(rng.choice(len(kinds), p=probs))]
+            (l0, l1), (w0, w1), (h0, h1), vcap = KINDS[kind]
+            seq = random_lane_walk(town, lane.id, 14.0 * total_s + 100, rng)
+            if bike:
+                seq = [seq[0]] + [c for c in seq[1:]]
+            path = build_path(town, seq, vmax_mps=vcap)
+            movers.append(dict(kind=kind, path=path, s=s0, v=float(min(path.vlim[int(s0 / 0.5)], 8.0)),
+                               L=float(rng.uniform(l0, l1)), W=float(rng.uniform(w0, w1)),
+                               H=float(rng.uniform(h0, h1)), a_max=float(rng.uniform(1.2, 2.0)),
+                               b=2.5, T=float(rng.uniform(1.0, 1.6)), s0=2.0, fac=float(rng.uniform(0.9, 1.05))))
+            placed.append(p)
+            count += 1
+    # --- static parked cars
+    spots = town.parking_spots
+    d_sp = np.linalg.norm(spots[:, :2] - ego_xy0, axis=1) if len(spots) else np.zeros(0)
+    sel = np.nonzero((d_sp < config.radius_m) & (rng.random(len(spots)) < config.parked_fraction))[0]
+    parked = []
+    for i in sel:
+        (l0, l1), (w0, w1), (h0, h1), _ = KINDS["car"]
+        parked.append(dict(x=spots[i, 0], y=spots[i, 1], yaw=spots[i, 2], L=float(rng.uniform(l0, l1)),
+                           W=float(rng.uniform(w0, w1)), H=float(rng.uniform(h0, h1))))
+    # --- pedestrians
+    walk_paths = [p for p in town.sidewalk_paths if np.linalg.norm(p.mean(0) - ego_xy0) < config.radius_m]
+    walkers = []
+    for _ in range(config.n_walkers if walk_paths else 0):
+        p = walk_paths[int(rng.integers(len(walk_paths)))]
+        walkers.append(dict(path=p, s=geom.arc_length(p), u0=float(rng.random()), speed=float(rng.uniform(1.1, 1.6)),
+                            size=[float(rng.uniform(*KINDS["pedestrian"][k])) for k in range(3)]))
+    near_cw = [c for c in town.crosswalks if np.linalg.norm(c.polygon.mean(0) - ego_xy0) < config.radius_m * 0.8]
+    rng.shuffle(near_cw)
+    crossers = [_Ped(c, float(rng.uniform(1.2, 1.5)), float(rng.uniform(0, 12)), bool(rng.random() < 0.5))
+                for c in near_cw[:config.n_crossers]]
+    cross_size = [[float(rng.uniform(*KINDS["pedestrian"][k])) for k in range(3)] for _ in crossers]
+    return _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
+                movers, parked, walkers, crossers, cross_size)
+
+
+def plan_ego_route(town: Town, start_lane: int, length_m: float, rng: np.random.Generator):
+    """Lane sequence and lane changes for the ego: random turns, the lane each turn needs."""
+    lanes = [start_lane]
+    changes: dict[int, LaneChange] = {}
+    s_acc = 0.0
+    first = True
+    while s_acc < length_m:
+        cur = town.lanes[lanes[-1]]
+        succ = cur.succ
+        if not succ:
+            break
+        if town.lanes[succ[0]].junction < 0:    # bend joint: just continue
+            s_acc += cur.length_m
+            lanes.append(succ[0])
+            first = False
+            continue
+        road = town.roads[cur.road]
+        group = road.fwd_lanes if cur.forward else road.bwd_lanes
+        options = [(town.lanes[c].turn, g, c) for g in group for c in town.lanes[g].succ]
+        turns = sorted({t for t, _, _ in options})
+        weights = np.array([{"straight": 0.4, "left": 0.3, "right": 0.3}[t] for t in turns])
+        turn = turns[int(rng.choice(len(turns), p=weights / weights.sum()))]
+        own = [c for t, g, c in options if t == turn and g == cur.id]
+        other = [(g, c) for t, g, c in options if t == turn and g != cur.id]
+        lc_start = s_acc + (12.0 if not first else 45.0)
+        room = lc_start + LANE_CHANGE_M <= s_acc + cur.length_m - 30.0
+        discretionary = own and other and room and rng.random() < 0.3
+        if (not own or discretionary) and other and room:
+            g, c = other[0]
+            changes[len(lanes) - 1] = LaneChange(src=cur.id, dst=g, s_start=lc_start)
+        elif not own:
+            pick = [c for t, g, c in options if g == cur.id]
+            c = pick[int(rng.integers(len(pick)))]
+        else:
+            c = own[int(rng.integers(len(own)))]
+        s_acc += cur.length_m
+        lanes.append(c)
+        conn = town.lanes[c]
+        s_acc += conn.length_m
+        lanes.append(conn.succ[0])
+        first = False
+    return lanes, changes
+
+
+def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
+         movers, parked, walkers, crossers, cross_size) -> SceneSim:
+    n_steps = int(round((config.warmup_s + config.duration_s) / DT_S)) + 1
+    warm = int(round(config.warmup_s / DT_S))
+    n_mov = len(movers)
+    n_ped = len(walkers) + len(crossers)
+    n_all = 1 + n_mov + len(parked) + n_ped
+    L = np.array([DEFAULT_VEHICLE_LENGTH_M] + [m["L"] for m in movers] + [p["L"] for p in parked]
+                 + [w["size"][0] for w in walkers] + [c[0] for c in cross_size])
+    W = np.array([DEFAULT_VEHICLE_WIDTH_M] + [m["W"] for m in movers] + [p["W"] for p in parked]
+                 + [w["size"][1] for w in walkers] + [c[1] for c in cross_size])
+    s = np.array([s_ego] + [m["s"] for m in movers])
+    v = np.array([v_ego] + [m["v"] for m in movers])
+    a_max = np.array([1.6] + [m["a_max"] for m in movers])
+    bb = np.array([2.2] + [m["b"] for m in movers])
+    th = np.array([1.5] + [m["T"] for m in movers])
+    s0 = np.array([3.0] + [m["s0"] for m in movers])
+    fac = np.array([1.0] + [m["fac"] for m in movers])
+    front = np.array([EGO_FRONT_M] + [m["L"] / 2 for m in movers])
+    paths = [ego_path] + [m["path"] for m in movers]
+    active = np.ones(1 + n_mov, bool)
+    px, py, pyaw = np.zeros(n_all), np.zeros(n_all), np.zeros(n_all)
+    pv = np.zeros(n_all)
+    for k, p in enumerate(parked):
+        i = 1 + n_mov + k
+        px[i], py[i], pyaw[i] = p["x"], p["y"], p["yaw"]
+    hist = np.zeros((n_steps, n_all, 4))
+    valid_hist = np.ones((n_steps, n_all), bool)
+    s_hist = np.zeros(n_steps)
+    a_hist = np.zeros(n_steps)
+    reason, reason_kind = [], []
+    n_j = len(town.junctions)
+    max_app = max((len(j.approaches) for j in town.junctions), default=1)
+    sig_hist = -np.ones((n_steps, n_j, max_app), np.int8)
+    cw_hist = np.zeros((n_steps, len(town.crosswalks)), bool)
+    committed: set = set()
+    kinds_all = ["ego"] + [m["kind"] for m in movers] + ["car"] * len(parked) + ["pedestrian"] * n_ped
+    look = np.arange(0, LOOKAHEAD_M + 1, 1.0)
+    for step in range(n_steps):
+        t = (step - warm) * DT_S
+        # --- poses
+        for i in range(1 + n_mov):
+            if not active[i]:
+                continue
+            x, y, h, _ = paths[i].at(s[i])
+            if i == 0:
+                # ego (x, y) is the rear axle; the box centre is ahead of it
+                px[i] = x + np.cos(h) * DEFAULT_REAR_AXLE_TO_CENTER_M
+                py[i] = y + np.sin(h) * DEFAULT_REAR_AXLE_TO_CENTER_M
+            else:
+                px[i], py[i] = x, y
+            pyaw[i], pv[i] = h, v[i]
+        for k, w in enumerate(walkers):
+            i = 1 + n_mov + len(parked) + k
+            total = w["s"][-1]
+            d = (w["u0"] * 2 * total + w["speed"] * (step * DT_S)) % (2 * total)
+            fwd = d < total
+            dd = d if fwd else 2 * total - d
+            xy = geom.interp_xy(dd, w["s"], w["path"])
+            hh = geom.headings(w["path"])[min(int(np.searchsorted(w["s"], dd)), len(w["s"]) - 1)]
+            px[i], py[i], pyaw[i], pv[i] = xy[0], xy[1], hh if fwd else hh + np.pi, w["speed"]
+        _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov)
+        for k, c in enumerate(crossers):
+            i = 1 + n_mov + len(parked) + len(walkers) + k
+            a_, b_ = (c.cw.a, c.cw.b) if c.at_a ^ (c.crossing and False) else (c.cw.b, c.cw.a)
+            # progress u runs from the side the pedestrian started on
+            start, end = (c.cw.a, c.cw.b) if c.at_a else (c.cw.b, c.cw.a)
+            xy = start + (end - start) * c.u
+            hh = np.arctan2(*(end - start)[::-1])
+            px[i], py[i], pyaw[i], pv[i] = xy[0], xy[1], hh, c.speed if c.crossing else 0.0
+            del a_, b_
+        occupied = {c.cw.id for c in crossers if c.crossing}
+        for c in occupied:
+            cw_hist[step, c] = True
+        for j in town.junctions:
+            sig_hist[step, j.id, :len(j.approaches)] = j.signal.state(np.arange(len(j.approaches)), t)
+        hist[step, :, 0], hist[step, :, 1], hist[step, :, 2], hist[step, :, 3] = px, py, pyaw, pv
+        valid_hist[step, :1 + n_mov] = active
+        s_hist[step] = s[0]
+        # --- controls
+        acc = np.empty(1 + n_mov)
+        pts_s = s[:, None] + look[None, :]
+        for i in range(1 + n_mov):
+            if not active[i]:
+                acc[i] = 0.0
+                continue
+            path = paths[i]
+            ahead_x, ahead_y, ahead_h, _ = path.at(pts_s[i])
+            v0 = fac[i] * np.interp(s[i], path.s, path.vlim)
+            cand = [(_free_accel(v[i], v0, a_max[i]), "free" if v0 >= path_speed_limit(path, s[i]) - 0.3
+                     else "curve", -1)]
+            # agents on the path ahead
+            dx = ahead_x[:, None] - px[None, :]
+            dy = ahead_y[:, None] - py[None, :]
+            dist = np.hypot(dx, dy)
+            thr = W[i] / 2 + W / 2 + 0.45
+            # long agents: also test their front and rear ends
+            for sign in (-1.0, 1.0):
+                ex = px + sign * np.cos(pyaw) * (L / 2 - W / 2).clip(0)
+                ey = py + sign * np.sin(pyaw) * (L / 2 - W / 2).clip(0)
+                dist = np.minimum(dist, np.hypot(ahead_x[:, None] - ex[None, :], ahead_y[:, None] - ey[None, :]))
+            hit = dist < thr[None, :]
+            hit[:, i] = False
+            hit[:, :1 + n_mov] &= active[None, :]
+            if i > 0:
+                hit[:, 0] &= True
+            cols = np.nonzero(hit.any(0))[0]
+            for a in cols:
+                k = int(np.argmax(hit[:, a]))
+                gap = look[k] - front[i]
+                if gap < -1.0 and a != 0 and i != 0:
+                    continue  # beside or behind us: not a leader
+                lead_v = max(0.0, pv[a] * np.cos(pyaw[a] - ahead_h[k]))
+                cand.append((_idm(v[i], v0, gap, lead_v, a_max[i], bb[i], th[i], s0[i]), "lead", a))
+            # signals
+            for s_stop, jid, app in path.stops:
+                gap = s_stop - (s[i] + front[i])
+                if gap < -0.5 or gap > LOOKAHEAD_M:
+                    continue
+                col = int(town.junctions[jid].signal.state(app, t))
+                if col == 0 or (col == 1 and gap > v[i] ** 2 / (2 * YELLOW_STOP_DECEL)):
+                    cand.append((_idm(v[i], v0, gap + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
+                                 "red" if col == 0 else "yellow", jid))
+                break
+            # occupied crosswalks
+            for c0, c1, cw in path.crosswalks:
+                gap = c0 - 1.0 - (s[i] + front[i])
+                if gap > LOOKAHEAD_M:
+                    break
+                if cw in occupied and gap > -0.8:
+                    cand.append((_idm(v[i], v0, gap + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
+                                 "crosswalk", cw))
+            # the ego waits for a gap before a lane change it could not postpone
+            if i == 0:
+                for idx, lc in list(changes.items()):
+                    if idx in committed:
+                        continue
+                    if s[0] < lc.s_start - 12.0:
+                        break
+                    if _lane_gap_free(town, lc, s[0], ego_path, px, py, n_mov, active):
+                        committed.add(idx)
+                        break
+                    room = lc.s_start + 5.0 + LANE_CHANGE_M <= _lane_end_station(ego_path, lc.src) - 30.0
+                    if room:
+                        changes[idx] = LaneChange(lc.src, lc.dst, lc.s_start + 5.0)
+                        ego_path = build_path(town, ego_lanes, changes, smooth_sigma_m=EGO_SMOOTH_SIGMA_M,
+                                              step_m=0.25)
+                        paths[0] = ego_path
+                    else:
+                        gap = lc.s_start - 9.0 - s[0]
+                        cand.append((_idm(v[0], v0, gap + s0[0], 0.0, a_max[0], bb[0], th[0], s0[0]),
+                                     "lane_change_wait", idx))
+                    break
+            best = min(cand, key=lambda c: c[0])
+            acc[i] = best[0]
+            if i == 0:
+                reason.append(best[1])
+                reason_kind.append(kinds_all[best[2]] if best[1] == "lead" else "")
+        lo = np.full(1 + n_mov, -8.0)
+        lo[0] = -7.5
+        hi = np.full(1 + n_mov, 4.0)
+        hi[0] = 3.5
+        acc = np.clip(acc, lo, hi)
+        v_new = v + acc * DT_S
+        stop = v_new < 0
+        ds = np.where(stop, np.where(acc < 0, v ** 2 / np.maximum(-2 * acc, 1e-9), 0.0), (v + np.maximum(v_new, 0)) / 2 * DT_S)
+        acc = np.where(stop, -v / DT_S, acc)
+        a_hist[step] = acc[0]
+        s = s + ds
+        v = np.maximum(v_new, 0.0)
+        for i in range(1, 1 + n_mov):
+            if s[i] > paths[i].length_m - 1.0:
+                active[i] = False
+    sl = slice(warm, n_steps)
+    ego = _ego_track(ego_path, s_hist[sl], hist[sl, 0, 3], a_hist[sl], wheelbase_m, warm, tuple(reason[warm:]),
+                     tuple(reason_kind[warm:]))
+    tracks = []
+    for i in range(1, n_all):
+        tracks.append(Track(id=i, kind=kinds_all[i], length_m=float(L[i]), width_m=float(W[i]),
+                            height_m=float(_height(i, movers, parked, walkers, cross_size, n_mov)),
+                            x=hist[sl, i, 0].copy(), y=hist[sl, i, 1].copy(), yaw=geom_wrap(hist[sl, i, 2]),
+                            speed=hist[sl, i, 3].copy(), valid=valid_hist[sl, i].copy(),
+                            parked=(1 + n_mov) <= i < (1 + n_mov + len(parked))))
+    return SceneSim(town=town, config=config, seed=seed, tracks=tuple(tracks), ego=ego,
+                    signal_state=sig_hist[sl].copy(), ped_crossing=cw_hist[sl].copy())
+
+
+def geom_wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def path_speed_limit(path: DrivePath, s: float) -> float:
+    """Posted (lane) speed limit ignoring curve anticipation; approximated by the path's max ahead."""
+    i = int(np.searchsorted(path.s, s))
+    return float(path.vlim[i:i + 400].max()) if i < len(path.vlim) else 0.0
+
+
+def _height(i, movers, parked, walkers, cross_size, n_mov):
+    if i <= n_mov:
+        return movers[i - 1]["H"]
+    i -= 1 + n_mov
+    if i < len(parked):
+        return parked[i]["H"]
+    i -= len(parked)
+    if i < len(walkers):
+        return walkers[i]["size"][2]
+    return cross_size[i - len(walkers)][2]
+
+
+def _lane_end_station(path: DrivePath, lane_id: int) -> float:
+    for lid, a, b in path.lanes:
+        if lid == lane_id:
+            return b
+    return path.length_m
+
+
+def _lane_gap_free(town, lc: LaneChange, s_ego, path, px, py, n_mov, active) -> bool:
+    """No other vehicle within 2.2 m of the target lane from 20 m behind the ego to 15 m past the change."""
+    dst = town.lanes[lc.dst]
+    seg0 = next((a for lid, a, b in path.lanes if lid == lc.src), 0.0)
+    i0 = max(0, int((s_ego - seg0 - 22.0) / 0.5))
+    i1 = min(len(dst.xy), int((lc.s_start - seg0 + lc.length_m + 15.0) / 0.5))
+    if i1 <= i0:
+        return True
+    pts = dst.xy[i0:i1]
+    idx = np.nonzero(active[1:])[0] + 1
+    if not len(idx):
+        return True
+    d = np.hypot(pts[:, None, 0] - px[None, idx], pts[:, None, 1] - py[None, idx])
+    return bool(d.min() > 2.6)
+
+
+def _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov) -> None:
+    for c in crossers:
+        if c.crossing:
+            width = np.linalg.norm(c.cw.b - c.cw.a)
+            c.u += c.speed * DT_S / width
+            if c.u >= 1.0:
+                c.u, c.crossing, c.at_a = 0.0, False, not c.at_a
+                c.t_ready = t + 4.0 + (hash((c.cw.id, round(t, 1))) % 60) / 10.0
+            continue
+        if t < c.t_ready:
+            continue
+        if c.cw.junction >= 0 and town.junctions[c.cw.junction].signal.ped_time_left(t) < 3.0:
+            continue
+        safe = True
+        for i in range(1 + n_mov):
+            if not active[i]:
+                continue
+            for c0, c1, cw in paths[i].crosswalks:
+                if cw != c.cw.id:
+                    continue
+                gap = c0 - (s[i] + front[i])
+                if -(c1 - c0) - 2 * front[i] - 1.0 < gap < v[i] ** 2 / (2 * PED_SAFE_DECEL) + 6.0:
+                    safe = False
+        if safe:
+            c.crossing = True
+
+
+def _ego_track(path: DrivePath, s10, v10, a10, wheelbase_m, warm, reason, reason_kind) -> EgoTrack:
+    """Ego at 10 Hz and 100 Hz from its stations; within a step the acceleration is constant."""
+    n = len(s10)
+    sub = 10
+    tau = np.arange(sub) * (DT_S / sub)
+    v_start = v10[:-1, None]
+    a = a10[:-1, None]
+    # a stop inside a step: the speed stays at zero once reached
+    t_stop = np.where(a < 0, v_start / np.maximum(-a, 1e-9), np.inf)
+    te = np.minimum(tau[None, :], t_stop)
+    s_hi = (s10[:-1, None] + v_start * te + 0.5 * a * te ** 2).ravel()
+    v_hi = np.maximum(v_start + a * te, 0.0).ravel()
+    a_hi = np.where(tau[None, :] < t_stop, a, 0.0).ravel()
+    s_hi = np.append(s_hi, s10[-1])
+    v_hi = np.append(v_hi, v10[-1])
+    a_hi = np.append(a_hi, a10[-1])
+    x, y, h, k = path.at(s_hi)
+    steer = np.arctan(wheelbase_m * k)
+    t_hi = np.arange(len(s_hi)) * (DT_S / sub)
+    hi = dict(t=t_hi, x=x, y=y, yaw=geom_wrap(h), v=v_hi, a=a_hi, steer=steer, yaw_rate=v_hi * k, s=s_hi)
+    idx = np.arange(n) * sub
+    return EgoTrack(t_s=np.arange(n) * DT_S, x=x[idx], y=y[idx], yaw=geom_wrap(h[idx]), v=v_hi[idx], a=a_hi[idx],
+                    steer=steer[idx], hi=hi, path=path, s=s10.copy(), reason=reason, reason_kind=reason_kind,
+                    wheelbase_m=wheelbase_m)
