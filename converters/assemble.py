@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 import shapely
 
 from mdnex import constants as C
@@ -21,8 +22,8 @@ from mdnex.errors import MdnexError
 from mdnex.format import schema as S
 from mdnex.format.records import CameraCalibration, EpisodeMeta, GlobalOrigin, VehicleSpec
 from mdnex.geometry.se2 import to_local, wrap_angle
-from mdnex.raster.codec import encode_words
-from mdnex.raster.region import RegionRaster, build_region
+from mdnex.raster.codec import encode_bev
+from mdnex.raster.region import RegionRaster, build_region, unpack_words
 from mdnex.converters.common import build_ego_frames, origin_of
 
 ASSEMBLER_VERSION = "1.0.0"
@@ -155,10 +156,12 @@ class _MapIndex:
         return out
 
 
-def _map_table(local: pd.DataFrame) -> pd.DataFrame:
+def _map_table(local: pd.DataFrame) -> pd.DataFrame | pa.Table:
+    if not len(local):
+        return S.MAP.empty_table()  # a typed empty table (an empty DataFrame has no binary column)
     cols = [f.name for f in S.MAP if f.name != "geometry_wkb" and f.name in local.columns]
     out = local[cols].copy()
-    out["geometry_wkb"] = shapely.to_wkb(local["geometry"].to_numpy()) if len(local) else []
+    out["geometry_wkb"] = shapely.to_wkb(local["geometry"].to_numpy())
     for name in ("source_id",):
         if name not in out.columns:
             out[name] = out["element_id"]
@@ -299,8 +302,10 @@ def _assemble_window(log: SourceLog, maps: _MapIndex, eid: str, start: int, stop
     region = build_region(local_map, lbox, resolution_mpp, route_xy=np.column_stack([x, y]), signal_stops=stops)
     words = region.crops_words(x, y, yaw, _signal_states_per_frame(signals, len(frames)))
     n_layers = len(region.layers)
-    bev = pd.DataFrame({"frame_index": np.arange(len(frames), dtype=np.int32),
-                        "bev": [encode_words(w, n_layers) for w in words]})
+    # binary columns go straight to Arrow: the pandas route copies them through a thread pool
+    bev = pa.table({"frame_index": pa.array(np.arange(len(frames), dtype=np.int32)),
+                    "bev": pa.array([encode_bev(unpack_words(w, n_layers)) for w in words], type=pa.binary())},
+                   schema=S.BEV)
 
     lineage = dict(log.lineage)
     lineage["assembler"] = {"version": ASSEMBLER_VERSION, "bev_resolution_mpp": float(resolution_mpp),
@@ -317,7 +322,12 @@ def _assemble_window(log: SourceLog, maps: _MapIndex, eid: str, start: int, stop
     if signals is not None:
         tables["signals"] = signals
     if camera is not None:
-        tables["camera"] = camera
+        tables["camera"] = pa.table({"frame_index": pa.array(camera["frame_index"].to_numpy(np.int32)),
+                                     "timestamp_us": pa.array(camera["timestamp_us"].to_numpy(np.int64)),
+                                     "source_file": pa.array(camera["source_file"].astype(str).tolist(),
+                                                             type=pa.string()),
+                                     "jpeg": pa.array(camera["jpeg"].tolist(), type=pa.binary())},
+                                    schema=S.CAMERA)
     expl = _explanation_frames(log.explanations, ts)
     if expl is not None:
         tables["explanations"] = expl

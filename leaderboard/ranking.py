@@ -1,5 +1,9 @@
 """Ranks with statistical-tie bands from a paired, log-clustered bootstrap.
 
+The benchmark's own paired bootstrap (``mdnex.metrics.aggregate.paired_bootstrap``) is used
+when the evaluator's outcome records can be decoded; otherwise the one here, over the
+per-episode success flags, with the same definition.
+
 Model A is *significantly better* than B when the 95% percentile interval of the paired
 bootstrap difference SR_A - SR_B (same resampled episodes for both) lies above 0.
 Rank of a model = 1 + the number of models significantly better than it; models that
@@ -69,30 +73,29 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None =
     return PairedDiff(float(d.mean()), (float(lo), float(hi)), float(p), n)
 
 
-def _paired_fn():
-    """The metrics package's paired bootstrap when it offers a compatible one."""
+def metrics_paired(a, b) -> PairedDiff | None:
+    """SR difference of two ModelResults by ``mdnex.metrics``' paired bootstrap (the benchmark's
+    resample count, level and seed), or None when their outcomes or rules are not available."""
     try:
-        from mdnex.metrics import paired_bootstrap as fn  # type: ignore[attr-defined]
+        from mdnex.metrics.aggregate import paired_bootstrap as metrics_pb
+        from mdnex.metrics.rules import load_rules
     except ImportError:
         return None
-    return fn
-
-
-def _diff(a, b, clusters) -> PairedDiff:
-    fn = _paired_fn()
-    if fn is not None:
-        try:
-            res = fn(a, b, clusters)
-        except TypeError:
-            res = None
-        if res is not None:
-            if isinstance(res, PairedDiff):
-                return res
-            if isinstance(res, dict) and "ci95" in res:
-                lo, hi = res["ci95"]
-                return PairedDiff(float(res.get("delta", np.mean(a) - np.mean(b))), (float(lo), float(hi)),
-                                  float(res.get("p_value", res.get("p", 1.0))), len(a))
-    return paired_bootstrap(a, b, clusters)
+    if a.rules_hash != b.rules_hash:
+        return None
+    rules = load_rules()
+    if rules.hash != a.rules_hash:
+        return None
+    oa, ob = a.episode_outcomes, b.episode_outcomes
+    if not oa or not ob:
+        return None
+    try:
+        res = metrics_pb(list(oa.values()), list(ob.values()), rules, metrics=("sr",))
+    except ValueError:
+        return None
+    d = res["sr"]
+    return PairedDiff(float(d["delta"]), (float(d["ci95"][0]), float(d["ci95"][1])), float(d["p_value"]),
+                      int(res["episodes"]))
 
 
 @dataclass(frozen=True)
@@ -132,8 +135,12 @@ def success_matrix(outcomes: list[pd.DataFrame], where: str = "leaderboard") -> 
     return np.vstack(mats) if mats else np.zeros((0, 0)), np.asarray(logs if logs is not None else []), ids
 
 
-def rank_models(labels: list[str], outcomes: list[pd.DataFrame]) -> Ranking:
-    """Rank by SR with tie bands from pairwise paired bootstraps over common episodes."""
+def rank_models(labels: list[str], outcomes: list[pd.DataFrame], pair=None) -> Ranking:
+    """Rank by SR with tie bands from pairwise paired bootstraps over common episodes.
+
+    ``pair(i, j)`` may return a :class:`PairedDiff` of model i minus j (e.g. from
+    :func:`metrics_paired`); when it returns None the local bootstrap over ``outcomes`` is used.
+    """
     m = len(labels)
     if m == 0:
         return Ranking((), (), (), 0)
@@ -143,7 +150,9 @@ def rank_models(labels: list[str], outcomes: list[pd.DataFrame]) -> Ranking:
     better = np.zeros((m, m), dtype=bool)
     for i in range(m):
         for j in range(i + 1, m):
-            d = _diff(s[i], s[j], logs)
+            d = pair(i, j) if pair is not None else None
+            if d is None:
+                d = paired_bootstrap(s[i], s[j], logs)
             if d.ci95[0] > 0.0:
                 better[i, j] = True
             elif d.ci95[1] < 0.0:

@@ -29,8 +29,8 @@ from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard import plots
 from mdnex.leaderboard.reported import load_reported
-from mdnex.leaderboard.results import ModelResult, group_compatible
-from mdnex.leaderboard.tables import ablation_table, full_tables, sota_tables, table_html
+from mdnex.leaderboard.results import ModelResult, group_compatible, pick
+from mdnex.leaderboard.tables import Table, ablation_table, fmt_value, full_tables, sota_tables, table_html
 
 MAX_FAILURES_PER_MODEL = 12
 _CSS = """body{font-family:sans-serif;margin:24px;max-width:1500px;color:#222}
@@ -71,6 +71,27 @@ def _per_source(r: ModelResult, sources: dict[str, str]) -> dict[str, float]:
     src = o["source"].where(o["source"] != "", o["episode_id"].map(lambda e: sources.get(e, "")))
     src = src.replace("", "unknown")
     return o.groupby(src)["success"].mean().astype(float).to_dict()
+
+
+def per_source_table(results: list[ModelResult], sources: dict[str, str]) -> Table:
+    """SR, SPL and collision share per (model, source) from the per-episode outcomes."""
+    cells, recs = [], []
+    for r in results:
+        o = r.outcomes
+        if not len(o):
+            continue
+        src = o["source"].where(o["source"] != "", o["episode_id"].map(lambda e: sources.get(e, "")))
+        for name, g in o.groupby(src.replace("", "unknown")):
+            coll = g["collision"].astype(float)
+            rec = {"model": r.label, "source": name, "episodes": len(g), "sr": float(g["success"].mean()),
+                   "spl": float(g["spl"].mean()) if g["spl"].notna().any() else None,
+                   "collision_rate": float(coll.mean()) if coll.notna().any() else None}
+            recs.append(rec)
+            cells.append((r.label, str(name), str(len(g)), fmt_value(rec["sr"], pct=True), fmt_value(rec["spl"]),
+                          fmt_value(rec["collision_rate"])))
+    return Table("Results per source (measured)", ("Model", "Source", "Episodes", "SR %", "SPL", "Collision rate"),
+                 tuple(cells), tuple(recs), ("per-episode means; CIs omitted for the small per-source samples",),
+                 "per_source")
 
 
 def _charts(results: list[ModelResult], out: Path, sources: dict[str, str]) -> list[tuple[str, Path]]:
@@ -130,12 +151,13 @@ def _step_index(traj: pd.DataFrame, frame: int | None, time_s: float | None) -> 
 
 
 def _first_infraction(rec: dict) -> dict:
-    infr = rec.get("infractions") or (rec.get("outcome") or {}).get("infractions") or []
+    """The episode's first major infraction (else its first, else its termination)."""
+    infr = pick(rec, ("infractions",)) or []
     if isinstance(infr, dict):
         infr = [{"name": k} for k, v in infr.items() if v]
     infr = [i if isinstance(i, dict) else {"name": str(i)} for i in infr]
     major = [i for i in infr if str(i.get("severity", "")).lower() == "major"]
-    return (major or infr or [{"name": rec.get("termination", "failure")}])[0]
+    return (major or infr or [{"name": str(pick(rec, ("termination",)) or rec.get("reason") or "failure")}])[0]
 
 
 def _frame_of(inf: dict) -> tuple[int | None, float | None]:
@@ -229,7 +251,8 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
     body = [f"<div class='fail' id='{html.escape(_slug(r.label))}-{html.escape(_slug(eid))}'>",
             f"<h3>{html.escape(eid)} <span class='badge'>{html.escape(name)}</span></h3>",
             f"<p>model {html.escape(r.label)}; {html.escape(when + agent)}; termination "
-            f"{html.escape(str(rec.get('termination', '')))}</p>",
+            f"{html.escape(str(pick(rec, ('termination',)) or ''))}"
+            + (f"; {html.escape(str(rec['reason']))}" if rec.get("reason") else "") + "</p>",
             f"<p class='expl'>model explanation: {html.escape(expl) if expl else '(none given)'}</p>"]
     body += [f"<img src='{html.escape(src)}' alt='{html.escape(alt)}' title='{html.escape(alt)}'>"
              for src, alt in imgs]
@@ -272,6 +295,8 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
     body += [table_html(t) for t in sota_tables(results)]
     body.append("<h2>All metrics</h2>")
     body += [table_html(t) for t in full_tables(results)]
+    body.append("<h2>Per source</h2>")
+    body.append(table_html(per_source_table(results, sources)))
     if any(r.ablation for r in results):
         body.append("<h2>Ablations</h2>")
         body += [table_html(t) for t in ablation_table(results)]

@@ -155,6 +155,29 @@ class ModelResult:
         except Exception as e:  # noqa: BLE001 - any decode failure is a bad file
             raise MdnexError(p, f"unreadable Parquet: {e}") from e
 
+    @cached_property
+    def episode_outcomes(self) -> dict | None:
+        """{episode_id: mdnex.metrics EpisodeOutcome} decoded from the evaluator's records, or None
+        when the records do not hold decodable outcomes (e.g. hand-written results)."""
+        try:
+            from mdnex.eval.codec import decode
+            from mdnex.metrics.outcome import EpisodeOutcome
+        except ImportError:
+            return None
+        out = {}
+        for eid in self.outcomes["episode_id"]:
+            enc = self.episode_record(eid).get("outcome")
+            if enc is None:
+                return None
+            try:
+                oc = decode(enc)
+            except (MdnexError, ValueError, TypeError, KeyError):
+                return None
+            if not isinstance(oc, EpisodeOutcome):
+                return None
+            out[eid] = oc
+        return out or None
+
     def episode_record(self, episode_id: str) -> dict:
         """The episode's JSON outcome (``{}`` when absent)."""
         p = self.path / EPISODES_DIR / f"{episode_id}.json"
@@ -173,13 +196,19 @@ def _read_json(p: Path) -> dict:
     return obj
 
 
-def _pick(d: dict, keys: tuple[str, ...]):
+def pick(d: dict, keys: tuple[str, ...]):
+    """First non-null of ``keys`` in ``d`` or in its nested ``summary`` / ``outcome`` record."""
     for k in keys:
         if k in d and d[k] is not None:
             return d[k]
-    outcome = d.get("outcome")
-    if isinstance(outcome, dict):
-        return _pick(outcome, keys)
+    for nested in ("summary", "outcome"):  # the evaluator nests the outcome's fields
+        sub = d.get(nested)
+        if isinstance(sub, dict):
+            if "fields" in sub and isinstance(sub["fields"], dict):
+                sub = sub["fields"]
+            v = pick(sub, keys)
+            if v is not None:
+                return v
     return None
 
 
@@ -206,22 +235,38 @@ def _infraction_names(v) -> list[str]:
     return names
 
 
-def _outcome_row(eid: str, rec: dict, where: Path) -> dict:
-    succ = _pick(rec, _SUCCESS_KEYS)
+def _collision_names(summary: dict) -> frozenset[str] | None:
+    """Infractions that count toward the collision rate under the summary's rules (if installed)."""
+    try:
+        from mdnex.metrics.rules import load_rules
+
+        rules = load_rules()
+    except Exception:  # noqa: BLE001 - no rules available: leave per-episode collision unknown
+        return None
+    if rules.hash != str(summary.get("rules_hash")):
+        return None
+    counts = (rules.raw.get("collision_rate") or {}).get("counts")
+    return frozenset(counts) if counts else None
+
+
+def _outcome_row(eid: str, rec: dict, where: Path, collision_names: frozenset[str] | None = None) -> dict:
+    succ = pick(rec, _SUCCESS_KEYS)
     if succ is None:
         raise MdnexError(where, f"episode {eid}: no success flag")
-    spl = _finite_or_none(_pick(rec, _SPL_KEYS))
-    coll = _pick(rec, _COLLISION_KEYS)
-    infr = _infraction_names(_pick(rec, ("infractions", "infraction_names")))
+    spl = _finite_or_none(pick(rec, _SPL_KEYS))
+    coll = pick(rec, _COLLISION_KEYS)
+    infr = _infraction_names(pick(rec, ("infractions", "infraction_names")))
+    if coll is None and collision_names is not None:
+        coll = bool(set(infr) & collision_names)
     return {
         "episode_id": eid,
         "success": bool(succ),
         "spl": np.nan if spl is None else spl,
         "collision": np.nan if coll is None else float(bool(coll)),
-        "source": str(_pick(rec, ("source",)) or ""),
-        "log_id": str(_pick(rec, ("log_id",)) or ""),
+        "source": str(pick(rec, ("source",)) or ""),
+        "log_id": str(pick(rec, ("log_id",)) or ""),
         "infractions": infr,
-        "termination": str(_pick(rec, ("termination", "termination_reason", "reason")) or ""),
+        "termination": str(pick(rec, ("termination", "termination_reason", "reason")) or ""),
     }
 
 
@@ -254,6 +299,7 @@ def load_result(path: str | Path, label: str | None = None) -> ModelResult:
         raise MdnexError(path, f"not an evaluation folder (no {SUMMARY})")
     summary = _read_json(path / SUMMARY)
     rows = []
+    coll_names = _collision_names(summary)
     ep_dir = path / EPISODES_DIR
     if ep_dir.is_dir():
         ids = sorted({p.stem for p in ep_dir.iterdir()
@@ -261,13 +307,13 @@ def load_result(path: str | Path, label: str | None = None) -> ModelResult:
         for eid in ids:
             jp, pp = ep_dir / f"{eid}.json", ep_dir / f"{eid}.parquet"
             rec = _read_json(jp) if jp.exists() else None
-            if rec is None or _pick(rec, _SUCCESS_KEYS) is None:
+            if rec is None or pick(rec, _SUCCESS_KEYS) is None:
                 rec2 = _outcomes_from_parquet(pp) if pp.exists() else None
                 rec = {**(rec or {}), **(rec2 or {})} if rec2 else rec
-            if rec is None:
-                continue
+            if rec is None or rec.get("status") == "error":
+                continue  # not evaluated (harness error): reported by the evaluator, not scored
             eid = str(rec.get("episode_id", eid))
-            rows.append(_outcome_row(eid, rec, jp if jp.exists() else pp))
+            rows.append(_outcome_row(eid, rec, jp if jp.exists() else pp, coll_names))
     cols = ["episode_id", "success", "spl", "collision", "source", "log_id", "infractions", "termination"]
     outcomes = pd.DataFrame(rows, columns=cols)
     if outcomes["episode_id"].duplicated().any():

@@ -129,6 +129,7 @@ def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print
                 rec = StageRecord(st.name, "reused", float(prev["wall_s"]), float(prev["peak_rss_mb"]), key,
                                   prev.get("command", ""))
                 records.append(rec)
+                write_stages_json(out, records)
                 echo(f"[{i}/{total}] {st.name}: reused (finished earlier in {rec.wall_s:.1f} s)")
                 continue
             marker.unlink(missing_ok=True)
@@ -144,6 +145,7 @@ def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print
             write_json_atomic(marker, {"name": st.name, "status": "done", "key": key, "run_id": run_id,
                                        "wall_s": wall, "peak_rss_mb": rss, "command": cmd_text})
             records.append(StageRecord(st.name, "done", wall, rss, key, cmd_text))
+            write_stages_json(out, records)
             echo(f"[{i}/{total}] {st.name}: done in {wall:.1f} s, peak {rss:.0f} MB")
     finally:
         write_stages_json(out, records)

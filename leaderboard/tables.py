@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mdnex.errors import MdnexError
-from mdnex.leaderboard.ranking import paired_bootstrap, rank_models
+from mdnex.leaderboard.ranking import metrics_paired, paired_bootstrap, rank_models
 from mdnex.leaderboard.reported import ReportedResult, load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible
 
@@ -116,7 +116,8 @@ def _check_mixed(groups, refuse_mixed: bool) -> None:
 
 def _ranked(g: list[ModelResult]):
     if all(len(r.outcomes) for r in g):
-        rk = rank_models([r.label for r in g], [r.outcomes for r in g])
+        rk = rank_models([r.label for r in g], [r.outcomes for r in g],
+                         pair=lambda i, j: metrics_paired(g[i], g[j]))
         order = sorted(range(len(g)), key=lambda i: (rk.rank[i], -float(g[i].summary["sr"]), g[i].label))
         return rk, order, f"ranks: paired log-clustered bootstrap on SR over {rk.n_common} common episodes; " \
                           "'=' marks a statistical tie band"

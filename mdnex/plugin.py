@@ -39,8 +39,9 @@ BUILTIN_MODELS: dict[str, str] = {
     "pure-pursuit": "mdnex.models.baselines.pure_pursuit:PurePursuitModel",
     "physnav-dg": "mdnex.models.baselines.physnav_dg:PhysNavDGModel",
     "random": "mdnex.models.baselines.random_model:RandomModel",
+    "xyz-drive": "mdnex.models.xyz_drive:XYZDrivePlugin",
 }
-"""The bundled baselines, so they load even where the package metadata is stale."""
+"""The bundled models, so they load even where the package metadata is stale."""
 
 
 @dataclass(frozen=True)
@@ -291,9 +292,23 @@ class LoadedModel:
                 raise MdnexError(self.name, f"config_hash() failed: {type(e).__name__}: {e}") from e
         return default_config_hash(self.cls, self.kwargs, self.checkpoint)
 
+    def parameter_count(self) -> int | None:
+        """``plugin.parameter_count()`` when defined, else the size of a torch ``plugin.model``, else None."""
+        fn = getattr(self.plugin, "parameter_count", None)
+        try:
+            if callable(fn):
+                n = fn()
+                return int(n) if n is not None else None
+            model = getattr(self.plugin, "model", None)
+            if model is not None and callable(getattr(model, "parameters", None)) and "torch" in sys.modules:
+                return int(sum(p.numel() for p in model.parameters()))
+        except Exception as e:
+            raise MdnexError(self.name, f"counting parameters failed: {type(e).__name__}: {e}") from e
+        return None
+
     def identity(self) -> dict:
-        """The ``model`` record of results: id, class, config hash, checkpoint, kwargs."""
-        return {"name": self.name, "spec": self.spec,
+        """The ``model`` record of results: id, class, config hash, checkpoint, kwargs, parameters."""
+        return {"name": self.name, "spec": self.spec, "parameters": self.parameter_count(),
                 "class": f"{self.cls.__module__}:{self.cls.__qualname__}",
                 "config_hash": self.config_hash(), "checkpoint": self.checkpoint,
                 "kwargs": {k: self.kwargs[k] for k in sorted(self.kwargs)},

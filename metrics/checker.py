@@ -19,6 +19,17 @@ from mdnex.metrics.outcome import EpisodeOutcome, Infraction
 from mdnex.metrics.scene import Scene, front_point, segments_cross
 
 CAT_VEHICLE, CAT_VRU, CAT_OBJECT = 0, 1, 2
+ROUTE_EXTENSION_M = 100.0
+"""The route polyline continues straight this far beyond the logged start and end [m]."""
+
+
+def extended_route(scene: Scene, extension_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Route vertices (R + 2, 2) with straight extensions along the first/last logged yaw, and stations."""
+    xy, st = scene.route_xy, scene.route_station
+    y0, y1 = scene.ego_log[0, 2], scene.ego_log[-1, 2]
+    head = xy[0] - extension_m * np.array([np.cos(y0), np.sin(y0)])
+    tail = xy[-1] + extension_m * np.array([np.cos(y1), np.sin(y1)])
+    return np.vstack([head, xy, tail]), np.concatenate([[-extension_m], st, [st[-1] + extension_m]])
 
 
 def _pad(arrays: list[np.ndarray], shape: tuple, fill, dtype) -> np.ndarray:
@@ -28,26 +39,34 @@ def _pad(arrays: list[np.ndarray], shape: tuple, fill, dtype) -> np.ndarray:
     return out
 
 
-def project_batch(px, py, rx, ry, rst):
-    """Project points (k,) onto padded polylines (k, R). Returns (station [m], lateral [m], left +)."""
-    ax, ay = rx[:, :-1], ry[:, :-1]
-    dx, dy = np.diff(rx, axis=1), np.diff(ry, axis=1)
-    seg2 = np.maximum(dx * dx + dy * dy, 1e-12)
-    qx, qy = px[:, None] - ax, py[:, None] - ay
-    u = np.clip((qx * dx + qy * dy) / seg2, 0.0, 1.0)
-    ex, ey = qx - u * dx, qy - u * dy
-    d2 = ex * ex + ey * ey
-    j = np.argmin(d2, axis=1)
-    r = np.arange(len(j))
-    station = rst[r, j] + u[r, j] * np.sqrt(seg2[r, j])
-    cross = dx[r, j] * qy[r, j] - dy[r, j] * qx[r, j]
-    return station, np.where(cross < 0, -1.0, 1.0) * np.sqrt(d2[r, j])
+class RouteBatch:
+    """Padded route polylines (B, R) with their segment data, for repeated projection."""
+
+    def __init__(self, rx: np.ndarray, ry: np.ndarray, rst: np.ndarray):
+        self.ax, self.ay, self.rst = rx[:, :-1], ry[:, :-1], rst[:, :-1]
+        self.dx, self.dy = np.diff(rx, axis=1), np.diff(ry, axis=1)
+        seg2 = self.dx * self.dx + self.dy * self.dy
+        self.inv_seg2 = 1.0 / np.maximum(seg2, 1e-12)
+        self.seg_len = np.sqrt(seg2)
+
+    def project(self, rows: np.ndarray, px: np.ndarray, py: np.ndarray):
+        """Project points (k,) of episodes ``rows`` onto their routes. Returns (station [m], lateral [m], left +)."""
+        dx, dy = self.dx[rows], self.dy[rows]
+        qx, qy = px[:, None] - self.ax[rows], py[:, None] - self.ay[rows]
+        u = np.clip((qx * dx + qy * dy) * self.inv_seg2[rows], 0.0, 1.0)
+        ex, ey = qx - u * dx, qy - u * dy
+        j = np.argmin(ex * ex + ey * ey, axis=1)
+        r = np.arange(len(j))
+        station = self.rst[rows, j] + u[r, j] * self.seg_len[rows, j]
+        cross = dx[r, j] * qy[r, j] - dy[r, j] * qx[r, j]
+        return station, np.where(cross < 0, -1.0, 1.0) * np.hypot(ex[r, j], ey[r, j])
 
 
 class RuleChecker:
     """Batched rule state of B episodes (see the module docstring)."""
 
-    def __init__(self, scenes: list[Scene], cfg: MetricConfig):
+    def __init__(self, scenes: list[Scene], cfg: MetricConfig, overlap_fn=obb_overlap):
+        self.overlap_fn = overlap_fn  # (ego box..., agent box...) -> bool, broadcast like obb_overlap
         self.scenes = scenes
         self.cfg = cfg
         b = self.b = len(scenes)
@@ -55,7 +74,6 @@ class RuleChecker:
         tmax = int(self.n_frames.max())
         amax = max([len(s.agent_ids) for s in scenes] + [1])
         smax = max([len(s.stop_ids) for s in scenes] + [1])
-        rmax = max(len(s.route_xy) for s in scenes)
         self.length = np.array([s.length_m for s in scenes])
         self.width = np.array([s.width_m for s in scenes])
         self.rac = np.array([s.rear_axle_to_center_m for s in scenes])
@@ -68,10 +86,14 @@ class RuleChecker:
                **{c: CAT_OBJECT for c in cfg.object_classes}}
         self.agent_cat = _pad([np.array([cat.get(c, CAT_OBJECT) for c in s.agent_class], np.int8)
                                for s in scenes], (amax,), CAT_OBJECT, np.int8)
-        # routes padded by repeating the last vertex (zero-length segments project harmlessly)
-        self.rx = np.stack([np.pad(s.route_xy[:, 0], (0, rmax - len(s.route_xy)), mode="edge") for s in scenes])
-        self.ry = np.stack([np.pad(s.route_xy[:, 1], (0, rmax - len(s.route_xy)), mode="edge") for s in scenes])
-        self.rst = np.stack([np.pad(s.route_station, (0, rmax - len(s.route_xy)), mode="edge") for s in scenes])
+        # routes extended straight beyond both ends (so overshooting the logged end is measured
+        # along the road, not as a distance to the end point), padded by repeating the last vertex
+        ext = [extended_route(s, ROUTE_EXTENSION_M) for s in scenes]
+        rmax = max(len(e[0]) for e in ext)
+        self.rx = np.stack([np.pad(e[0][:, 0], (0, rmax - len(e[0])), mode="edge") for e in ext])
+        self.ry = np.stack([np.pad(e[0][:, 1], (0, rmax - len(e[0])), mode="edge") for e in ext])
+        self.rst = np.stack([np.pad(e[1], (0, rmax - len(e[0])), mode="edge") for e in ext])
+        self.routes = RouteBatch(self.rx, self.ry, self.rst)
         self.stop_lines = _pad([s.stop_lines for s in scenes], (smax, 2, 2), 0.0, np.float64)
         self.stop_heading = _pad([s.stop_heading for s in scenes], (smax,), 0.0, np.float64)
         self.stop_red = _pad([s.stop_red for s in scenes], (tmax, smax), False, bool)
@@ -132,7 +154,7 @@ class RuleChecker:
         self.steps[idx] += 1
         step_len = np.hypot(x - px, y - py)
         self.path[idx] += step_len
-        station, lateral = project_batch(x, y, self.rx[idx], self.ry[idx], self.rst[idx])
+        station, lateral = self.routes.project(idx, x, y)
         self.station[idx], self.lateral[idx] = station, lateral
         major = np.zeros(len(idx), bool)
 
@@ -145,8 +167,8 @@ class RuleChecker:
         # contacts with the logged agents
         cx, cy = rear_axle_to_box(x, y, yaw, self.rac[idx])
         bx = self.boxes[idx, tt]                                   # (k, A, 5)
-        ov = obb_overlap(cx[:, None], cy[:, None], yaw[:, None], self.length[idx, None], self.width[idx, None],
-                         bx[..., 0], bx[..., 1], bx[..., 2], bx[..., 3], bx[..., 4])
+        ov = self.overlap_fn(cx[:, None], cy[:, None], yaw[:, None], self.length[idx, None], self.width[idx, None],
+                             bx[..., 0], bx[..., 1], bx[..., 2], bx[..., 3], bx[..., 4])
         ov &= self.agent_valid[idx, tt] & ~self.excluded[idx] & ~self.hit[idx]
         if ov.any():
             logged = ov & self.log_contact[idx, tt]
@@ -220,7 +242,7 @@ class RuleChecker:
             self.terminate(int(idx[r]), "off_route", t)
 
         # goal, once its test is open and no major infraction happened now
-        goal = ((tt >= self.goal_gate[idx]) & (self.goal_station[idx] - station <= cfg.goal_station_tol_m)
+        goal = ((tt >= self.goal_gate[idx]) & (np.abs(self.goal_station[idx] - station) <= cfg.goal_station_tol_m)
                 & (np.abs(lateral) <= cfg.goal_lateral_tol_m) & ~major)
         for r in np.nonzero(goal)[0]:
             i = int(idx[r])

@@ -3,11 +3,14 @@
 Built once per episode from the vector map (episode-local metres). Grid: pixel (row r,
 column c) is centred at ``(x0_m + c * res, y0_m + r * res)``. Layers:
 
-* ``offroad`` (H, W) bool: farther than the off-road distance from the drivable union;
-* ``outside`` (H, W) bool: not on the drivable union (distance > 0);
+* ``flags`` (H, W) uint8: bit 0 ``OFFROAD`` farther than the off-road distance from the
+  drivable union, bit 1 ``OUTSIDE`` not on the drivable union (distance > 0);
 * ``lane_bits`` (H, W) uint16: bit k set where some lane allows heading sector k;
   0xFFFF where no lane direction is judged (no lane, junction connectors);
-* ``speed_limit_mps`` (H, W) float32: highest lane speed limit, 0 where none.
+* ``speed_limit_cmps`` (H, W) uint16: highest lane speed limit [cm/s], 0 where none.
+
+Points outside the grid (the route's bounding box plus a margin that covers the off-route
+corridor) are not judged: the stored map crop ends there too.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ DRIVABLE_LAYERS = ("drivable_area", "lane_polygon", "carpark_area", "driveway")
 LANE_LAYERS = ("lane_centerline",)
 JUNCTION_LAYERS = ("lane_connector",)
 ALL_SECTORS = np.uint16(0xFFFF)
+OFFROAD, OUTSIDE = np.uint8(1), np.uint8(2)
 _SHIFT = 4
 
 
@@ -34,17 +38,18 @@ class MapRasters:
     x0_m: float
     y0_m: float
     resolution_mpp: float
-    offroad: np.ndarray
-    outside: np.ndarray
+    flags: np.ndarray
     lane_bits: np.ndarray
-    speed_limit_mps: np.ndarray
+    speed_limit_cmps: np.ndarray
     has_drivable: bool
     has_lanes: bool
     has_limits: bool
 
     def __post_init__(self) -> None:
-        shape = self.offroad.shape
-        for name in ("outside", "lane_bits", "speed_limit_mps"):
+        shape = self.flags.shape
+        if self.flags.dtype != np.uint8 or self.lane_bits.dtype != np.uint16 or self.speed_limit_cmps.dtype != np.uint16:
+            raise ValueError("MapRasters: flags uint8, lane_bits and speed_limit_cmps uint16 expected")
+        for name in ("lane_bits", "speed_limit_cmps"):
             if getattr(self, name).shape != shape:
                 raise ValueError(f"MapRasters.{name} has shape {getattr(self, name).shape}, expected {shape}")
         if not self.resolution_mpp > 0:
@@ -52,7 +57,15 @@ class MapRasters:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.offroad.shape
+        return self.flags.shape
+
+    @property
+    def offroad(self) -> np.ndarray:
+        return (self.flags & OFFROAD) != 0
+
+    @property
+    def outside(self) -> np.ndarray:
+        return (self.flags & OUTSIDE) != 0
 
 
 def sector_of(yaw_rad, n_sectors: int) -> np.ndarray:
@@ -107,6 +120,8 @@ def build_map_rasters(map_df, bounds_m: tuple[float, float, float, float], cfg) 
     # cap the grid: long or fast episodes use a coarser raster rather than gigabytes
     while (maxx - minx) / res * (maxy - miny) / res > 25_000_000:
         res *= 2.0
+    # pixel centres on multiples of the resolution: map edges at round coordinates fall between centres
+    minx, miny = np.floor(minx / res) * res, np.floor(miny / res) * res
     w = int(np.ceil((maxx - minx) / res)) + 1
     h = int(np.ceil((maxy - miny) / res)) + 1
 
@@ -129,13 +144,16 @@ def build_map_rasters(map_df, bounds_m: tuple[float, float, float, float], cfg) 
         _draw_segments(lane_canvas, to_px(seg), lane_px)
         drivable |= lane_canvas
         has_drivable = has_drivable or bool(lane_canvas.any())
+    flags = np.zeros((h, w), np.uint8)
     if has_drivable:
-        dist_px = cv2.distanceTransform((drivable == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        outside = drivable == 0
-        offroad = dist_px * res > cfg.off_road_m
-    else:
-        outside = np.zeros((h, w), bool)
-        offroad = outside
+        # within the tolerance <=> a drivable pixel centre lies within a disc of that radius
+        r = round(cfg.off_road_m / res, 6)
+        ri = int(np.floor(r))
+        yy, xx = np.mgrid[-ri:ri + 1, -ri:ri + 1]
+        disc = (xx * xx + yy * yy <= r * r + 1e-9).astype(np.uint8)
+        near = cv2.dilate(drivable, disc)
+        flags[near == 0] |= OFFROAD
+        flags[drivable == 0] |= OUTSIDE
 
     bits = np.zeros((h, w), np.uint16)
     scratch = np.zeros((h, w), np.uint8)
@@ -155,7 +173,7 @@ def build_map_rasters(map_df, bounds_m: tuple[float, float, float, float], cfg) 
         bits[scratch.astype(bool)] = ALL_SECTORS
     bits[bits == 0] = ALL_SECTORS
 
-    limit = np.zeros((h, w), np.float32)
+    limit = np.zeros((h, w), np.uint16)
     has_limits = False
     if map_df is not None and len(map_df) and "speed_limit_mps" in map_df.columns:
         lim = np.asarray(map_df["speed_limit_mps"].to_numpy(dtype=np.float64, na_value=np.nan), dtype=np.float64)
@@ -164,10 +182,10 @@ def build_map_rasters(map_df, bounds_m: tuple[float, float, float, float], cfg) 
             lseg, _ = _segments(geoms[is_lane & (lim == v)])
             scratch[:] = 0
             _draw_segments(scratch, to_px(lseg), lane_px)
-            np.maximum(limit, scratch.astype(np.float32) * np.float32(v), out=limit)
+            np.maximum(limit, scratch.astype(np.uint16) * np.uint16(min(round(v * 100), 65535)), out=limit)
             has_limits = True
-    return MapRasters(x0_m=minx, y0_m=miny, resolution_mpp=res, offroad=offroad, outside=outside,
-                      lane_bits=bits, speed_limit_mps=limit, has_drivable=has_drivable, has_lanes=has_lanes,
+    return MapRasters(x0_m=minx, y0_m=miny, resolution_mpp=res, flags=flags, lane_bits=bits,
+                      speed_limit_cmps=limit, has_drivable=has_drivable, has_lanes=has_lanes,
                       has_limits=has_limits)
 
 
@@ -183,34 +201,33 @@ class MapBatch:
         self.x0 = np.array([r.x0_m for r in rasters])
         self.y0 = np.array([r.y0_m for r in rasters])
         self.res = np.array([r.resolution_mpp for r in rasters])
-        self.has_drivable = np.array([r.has_drivable for r in rasters], bool)
-        cat = (lambda name: np.concatenate([getattr(r, name).ravel() for r in rasters]) if rasters
-               else np.zeros(0))
-        # one sentinel cell at the end answers every out-of-grid lookup
-        self.offroad = np.append(cat("offroad").astype(bool), False)
-        self.outside = np.append(cat("outside").astype(bool), False)
-        self.lane_bits = np.append(cat("lane_bits").astype(np.uint16), ALL_SECTORS)
-        self.speed_limit = np.append(cat("speed_limit_mps").astype(np.float32), np.float32(0))
-        self._sentinel = len(self.offroad) - 1
+        total = int(sizes.sum())
+        # one sentinel cell at the end answers every out-of-grid lookup: not judged
+        self.flags = np.zeros(total + 1, np.uint8)
+        self.lane_bits = np.full(total + 1, ALL_SECTORS, np.uint16)
+        self.speed_limit = np.zeros(total + 1, np.uint16)
+        for r, o, n in zip(rasters, self.offset, sizes):
+            self.flags[o:o + n] = r.flags.ravel()
+            self.lane_bits[o:o + n] = r.lane_bits.ravel()
+            self.speed_limit[o:o + n] = r.speed_limit_cmps.ravel()
+        self._sentinel = total
 
-    def index(self, b: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Flat cell index of points (x, y) [m] of episodes ``b`` (same shapes) and an in-grid mask."""
+    def index(self, b: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Flat cell index of points (x, y) [m] of episodes ``b`` (same shapes); the sentinel off the grid."""
         c = np.floor((x - self.x0[b]) / self.res[b] + 0.5).astype(np.int64)
         r = np.floor((y - self.y0[b]) / self.res[b] + 0.5).astype(np.int64)
         inside = (c >= 0) & (r >= 0) & (c < self.w[b]) & (r < self.h[b])
-        return np.where(inside, self.offset[b] + r * self.w[b] + c, self._sentinel), inside
+        return np.where(inside, self.offset[b] + r * self.w[b] + c, self._sentinel)
 
     def offroad_at(self, b, x, y) -> np.ndarray:
-        """Off-road flags; points outside the grid count as off-road where the map has a drivable layer."""
-        i, inside = self.index(b, x, y)
-        return np.where(inside, self.offroad[i], self.has_drivable[b])
+        return (self.flags[self.index(b, x, y)] & OFFROAD) != 0
 
     def outside_at(self, b, x, y) -> np.ndarray:
-        i, inside = self.index(b, x, y)
-        return np.where(inside, self.outside[i], self.has_drivable[b])
+        return (self.flags[self.index(b, x, y)] & OUTSIDE) != 0
 
     def lane_bits_at(self, b, x, y) -> np.ndarray:
-        return self.lane_bits[self.index(b, x, y)[0]]
+        return self.lane_bits[self.index(b, x, y)]
 
     def speed_limit_at(self, b, x, y) -> np.ndarray:
-        return self.speed_limit[self.index(b, x, y)[0]]
+        """Lane speed limit [m/s] at the points, 0 where none."""
+        return self.speed_limit[self.index(b, x, y)] * 0.01

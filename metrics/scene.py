@@ -163,7 +163,8 @@ def _stop_lines(signals: pd.DataFrame | None, map_df: pd.DataFrame | None, n: in
     s2 = sig[sig["lane_id"].astype(str).isin(col) & sig["state"].isin(cfg.red_states)]
     fi = s2["frame_index"].to_numpy(np.int64)
     keep = (fi >= 0) & (fi < n)
-    red[fi[keep], s2["lane_id"].astype(str).map(col).to_numpy()[keep]] = True
+    cols = s2["lane_id"].astype(str).map(col).to_numpy(dtype=np.int64)
+    red[fi[keep], cols[keep]] = True
     return tuple(ids), np.asarray(segs, np.float64), np.asarray(heads), red
 
 
@@ -198,7 +199,7 @@ def scene_from_tables(meta: dict, frames: pd.DataFrame, agents: pd.DataFrame | N
     ids, cls, boxes, speed, valid = _agent_arrays(agents, n, cfg.dt_s)
     route_xy = ego[:, :2].copy()
     station = path_stations(route_xy[:, 0], route_xy[:, 1])
-    margin = cfg.off_route_m + length + 5.0
+    margin = cfg.off_route_m + length + 6.0  # the off-route corridor plus the box reach
     bounds = (route_xy[:, 0].min() - margin, route_xy[:, 1].min() - margin,
               route_xy[:, 0].max() + margin, route_xy[:, 1].max() + margin)
     maps = build_map_rasters(map_df, bounds, cfg)

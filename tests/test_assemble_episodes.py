@@ -93,7 +93,7 @@ def test_bev_is_the_region_crop_at_the_logged_pose_with_signal_states():
     (ep,) = assemble_episodes(_log())
     region = RegionRaster.from_arrays(ep.region)
     fr = ep.tables["frames"]
-    bev = ep.tables["bev"]
+    bev = ep.tables["bev"].to_pandas()
     assert len(bev) == N
     for t in (0, 55, 99, 120):
         stored = decode_bev(bev["bev"].iloc[t])
@@ -123,13 +123,17 @@ def test_windows_have_own_origins_and_shared_log_id():
 
 
 def test_minimal_log_and_writer_roundtrip(tmp_path):
-    log = _log(agents=None, signals=None, camera=None, can=None, explanations=None, map_elements=None)
+    log = _log(agents=None, signals=None, camera=None, can=None, explanations=None, map_elements=None,
+               source_id="bare-0007")
     (ep,) = assemble_episodes(log)
     assert not ep.meta.has_can
     w = DatasetWriter(tmp_path / "ds", "test")
-    w.write_item("scene-0007", assemble_episodes(_log()))
+    w.write_item("bare", [ep])  # no map, agents, camera or CAN: typed empty tables
+    w.write_item("scene-0007", assemble_episodes(_log(source_id="scene-0007")))
     w.finalize(write_card=False)
     ds = mdnex.open_dataset(tmp_path / "ds")
+    bare = ds.episode("bare-0007")
+    assert len(bare.map()) == 0 and len(bare.agents()) == 0 and bare.bev([0]).shape[0] == 1
     e = ds.episode("scene-0007")
     bev = e.bev([0, 120])
     assert bev.shape == (2, len(C.BEV_LAYERS), 256, 256)

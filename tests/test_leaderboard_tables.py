@@ -163,3 +163,58 @@ def test_cli_leaderboard(tmp_path):
     res = CliRunner().invoke(main, ["leaderboard", str(tmp_path / "nope")])
     assert res.exit_code != 0 and "Traceback" not in res.output
     assert len([ln for ln in res.output.strip().splitlines() if ln.startswith("error:")]) == 1
+
+
+def _evaluator_run(out, successes, rules_hash="x" * 64, model="m"):
+    res_mod = pytest.importorskip("mdnex.eval.results")
+    out_mod = pytest.importorskip("mdnex.metrics.outcome")
+    import pandas as pd
+
+    for i, ok in enumerate(successes):
+        infr = () if ok else (out_mod.Infraction("OFF_ROAD", 31, 3.1, "major"),
+                              out_mod.Infraction("CONTACT", 12, 1.2, "minor", agent_id="car7", agent_class="vehicle"))
+        oc = out_mod.EpisodeOutcome(
+            episode_id=f"e{i}", log_id=f"log-{i // 2}", source="waymo", tags=("day",), success=ok, spl=0.9 if ok else 0.0,
+            goal_reached=ok, termination="goal" if ok else "off_road", termination_step=40 if ok else 31,
+            termination_time_s=4.0 if ok else 3.1, path_length_m=30.0, optimal_length_m=29.0, progress_ratio=1.0,
+            infractions=infr, stale_share=0.0, queries=40, log_inconsistent=0, trajectory=np.zeros((41, 4)))
+        steps = pd.DataFrame({"step": np.arange(3), "frame_index": np.arange(3), "x_m": np.arange(3.0),
+                              "y_m": np.zeros(3), "yaw_rad": np.zeros(3), "explanation": ["go", None, "stop"]})
+        res_mod.write_result(out, res_mod.EpisodeResult(f"e{i}", "closed-loop", oc, steps), {"model": model})
+    (out / "summary.json").write_text(json.dumps({
+        "sr": float(np.mean(successes)), "spl": 0.45, "collision_rate": 0.5, "rules_version": "1.0.0",
+        "rules_hash": rules_hash, "dataset_fingerprint": "d" * 64, "model": {"name": model, "config_hash": "c"},
+        "episodes": len(successes)}))
+    return out
+
+
+def test_reads_the_evaluators_episode_records(tmp_path):
+    """Per-episode files written by the evaluator's own writer load with success, SPL and infractions."""
+    import pandas as pd
+
+    r = load_result(_evaluator_run(tmp_path / "run", [True, False]))
+    assert r.model == "m"
+    o = r.outcomes.set_index("episode_id")
+    assert o.loc["e0", "success"] and not o.loc["e1", "success"]
+    assert o.loc["e1", "spl"] == 0.0 and o.loc["e1", "log_id"] == "log-0" and o.loc["e1", "source"] == "waymo"
+    assert o.loc["e1", "infractions"] == ["OFF_ROAD", "CONTACT"] and o.loc["e1", "termination"] == "off_road"
+    ex = r.trajectory("e1")["explanation"]
+    assert ex.iloc[0] == "go" and ex.iloc[2] == "stop" and pd.isna(ex.iloc[1])
+
+
+def test_ranks_use_the_benchmarks_paired_bootstrap(tmp_path):
+    from mdnex.leaderboard.ranking import metrics_paired
+    from mdnex.metrics.rules import load_rules
+
+    h = load_rules().hash
+    rng = np.random.default_rng(5)
+    a = list(rng.random(40) < 0.9)
+    b = list(rng.random(40) < 0.4)
+    ra, rb = load_results([_evaluator_run(tmp_path / "a", a, h, "a"), _evaluator_run(tmp_path / "b", b, h, "b")])
+    d = metrics_paired(ra, rb)
+    assert d is not None and d.n_episodes == 40
+    assert d.delta == pytest.approx(np.mean(a) - np.mean(b)) and d.ci95[0] > 0
+    # a hand-written result (no decodable outcomes) falls back to the local bootstrap
+    assert metrics_paired(ra, load_result(make_result(tmp_path / "c", "c", a, rules_hash=h))) is None
+    (t,) = build_tables([ra, rb], "sota")
+    assert [r["rank"] for r in t.records if r["kind"] == "measured"] == [1, 2]

@@ -155,3 +155,29 @@ def test_cli_errors_are_one_line(two, tmp_path, args, words):
 def test_cli_missing_input(tmp_path):
     r = CliRunner().invoke(main, ["subset", "--from", str(tmp_path / "nope"), "--to", str(tmp_path / "o")])
     assert r.exit_code != 0 and "missing manifest" in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def test_reuse_keeps_an_identical_build(two, tmp_path):
+    base, a, _ = two
+    out = tmp_path / "nw"
+    m1 = build_preset([a], out, min_test_episodes=6, reuse=True)
+    stamp = (out / "mdnex.json").stat().st_mtime_ns
+    m2 = build_preset([a], out, min_test_episodes=6, reuse=True)
+    assert m2 == m1 and (out / "mdnex.json").stat().st_mtime_ns == stamp
+    with pytest.raises(MdnexError, match="exists and is not empty"):      # another recipe: not reused
+        build_preset([a], out, min_test_episodes=9, reuse=True)
+    m3 = build_preset([a], out, min_test_episodes=9, reuse=True, overwrite=True)
+    assert m3["subset"]["recipe_sha256"] != m1["subset"]["recipe_sha256"]
+
+
+def test_failure_leaves_nothing_behind(two, tmp_path):
+    base, a, _ = two
+    import shutil
+    broken = tmp_path / "broken"
+    shutil.copytree(a, broken)
+    (broken / "episodes" / "waymo-log001-w1" / "meta.json").unlink()
+    out = tmp_path / "out"
+    with pytest.raises(MdnexError, match="waymo-log001-w1"):
+        make_subset([broken], out, Selection(sources=("waymo",)), mode="copy")
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["broken"]

@@ -109,3 +109,13 @@ def test_vectorised_on_large_table():
     m = evaluate("has_camera and route_length > 30 and 'rain' in tags", big)
     ref = big["has_camera"] & (big["route_length_m"] > 30) & (np.arange(n) % 3 == 0)
     assert np.array_equal(m, ref.to_numpy())
+
+
+def test_nullable_flags_and_all_null_columns():
+    df = pd.DataFrame({"has_can": pd.Series([True, None, False], dtype=object),
+                       "location": pd.Series([None, None, None], dtype=object),
+                       "route_length_m": [1.0, None, 3.0]})
+    assert evaluate("has_can", df).tolist() == [True, False, False]
+    assert evaluate("not has_can", df).tolist() == [False, True, True]
+    assert evaluate("location == 'x'", df).tolist() == [False, False, False]
+    assert evaluate("route_length > 0", df).tolist() == [True, False, True]

@@ -105,7 +105,7 @@ def _interp_inside(t_dst, t_src, v, max_gap_us):
     j = np.clip(np.searchsorted(t_src, t_dst), 1, len(t_src) - 1)
     gap = t_src[j] - t_src[j - 1]
     ok = (t_dst >= t_src[0]) & (t_dst <= t_src[-1]) & (gap <= max_gap_us)
-    out[ok] = np.interp(t_dst[ok].astype(np.float64), t_src.astype(np.float64), v)[ok]
+    out[ok] = np.interp(t_dst[ok].astype(np.float64), t_src.astype(np.float64), v)
     return out
 
 

@@ -8,6 +8,7 @@ those rows reference, ``sample_annotation`` to the selected scenes' boxes.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,15 @@ VERSIONS = ("v1.0-mini", "v1.0-trainval", "v1.0-test", "v1.0-synth")
 REQUIRED_TABLES = ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "log",
                    "category", "instance", "sample_annotation")
 """``v1.0-test`` ships empty annotation tables; a missing file is an error, an empty list is not."""
+
+
+_BLOB_TIME = re.compile(r"__(\d{10,})\.[A-Za-z0-9.]+$")
+
+
+def blob_timestamp_us(filename: str) -> int | None:
+    """Timestamp [us] in a nuScenes blob name ``{logfile}__{CHANNEL}__{timestamp_us}.{ext}``, else None."""
+    m = _BLOB_TIME.search(str(filename))
+    return int(m.group(1)) if m else None
 
 
 def _load(path: Path) -> list[dict]:
@@ -45,6 +55,7 @@ class SampleDataRows:
     calibrated_sensor: np.ndarray  # (K,) S32
     filename: np.ndarray        # (K,) object (str)
     is_key_frame: np.ndarray    # (K,) bool
+    size_px: np.ndarray         # (K, 2) int32 width, height (0 where the table gives none)
 
     def of_scene(self, scene_row: int) -> slice:
         lo, hi = np.searchsorted(self.scene, [scene_row, scene_row + 1])
@@ -114,7 +125,7 @@ class NuScenesIndex:
         p = self.table_dir / "sample_data.json"
         wanted = {tok: ch for tok in self.calibrated
                   if (ch := self._channel_of(tok)) in (CAMERA_CHANNEL, POSE_CHANNEL)}
-        cols: dict[str, dict[str, list]] = {ch: {k: [] for k in ("token", "scene", "ts", "ego", "cs", "fn", "key")}
+        cols: dict[str, dict[str, list]] = {ch: {k: [] for k in ("token", "scene", "ts", "ego", "cs", "fn", "key", "wh")}
                                             for ch in (CAMERA_CHANNEL, POSE_CHANNEL)}
         for r in iter_records(p):
             ch = wanted.get(r.get("calibrated_sensor_token"))
@@ -132,6 +143,7 @@ class NuScenesIndex:
             c["cs"].append(r["calibrated_sensor_token"])
             c["fn"].append(r["filename"])
             c["key"].append(bool(r.get("is_key_frame", False)))
+            c["wh"].append((int(r.get("width") or 0), int(r.get("height") or 0)))
         self.sample_data = {}
         for ch, c in cols.items():
             sc, ts = np.asarray(c["scene"], np.int32), np.asarray(c["ts"], np.int64)
@@ -139,7 +151,8 @@ class NuScenesIndex:
             self.sample_data[ch] = SampleDataRows(
                 token=np.asarray(c["token"], "S32")[o], scene=sc[o], timestamp_us=ts[o],
                 ego_pose=np.asarray(c["ego"], "S32")[o], calibrated_sensor=np.asarray(c["cs"], "S32")[o],
-                filename=np.asarray(c["fn"], dtype=object)[o], is_key_frame=np.asarray(c["key"], bool)[o])
+                filename=np.asarray(c["fn"], dtype=object)[o], is_key_frame=np.asarray(c["key"], bool)[o],
+                size_px=np.asarray(c["wh"], np.int32).reshape(-1, 2)[o])
 
     def _load_ego_poses(self) -> None:
         p = self.table_dir / "ego_pose.json"

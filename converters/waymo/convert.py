@@ -109,7 +109,8 @@ def decode_item(item: WorkItem):
         from mdnex.converters.waymo.scenario import parse_scenario, scenario_to_log
 
         where = f"{item.path}@{item.offset}"
-        return scenario_to_log(parse_scenario(_read_record(item), where), where, item.path)
+        payload = _read_record(item)
+        return scenario_to_log(parse_scenario(payload, where), where, item.path, payload)
     if item.kind == "tf_example":
         from mdnex.converters.waymo.tfexample import example_to_log, parse_example
 
@@ -130,7 +131,7 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
                  stride_s: float | None) -> list[str]:
     """Decode, assemble and write one work item; returns the written episode ids."""
     from mdnex.converters.assemble import assemble_episodes
-    from mdnex.converters.waymo.log import to_source_log
+    from mdnex.converters.waymo.log import to_source_log, typed_empty_maps
     from mdnex.io.writer import DatasetWriter
 
     log = decode_item(item)
@@ -138,7 +139,7 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
         source_log = to_source_log(log)
     except ValueError as e:
         raise MdnexError(item.item_id, str(e)) from None
-    episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
+    episodes = typed_empty_maps(assemble_episodes(source_log, window_s=window_s, stride_s=stride_s))
     return DatasetWriter(out_dir, command).write_item(item.item_id, episodes)
 
 

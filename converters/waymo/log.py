@@ -29,6 +29,8 @@ GRID_US = int(round(C.DT_S * 1e6))
 STEP_TOLERANCE_US = 60_000
 """A grid time gets an interpolated state only between source samples at most this far apart
 around it, plus this gap [us]; otherwise the state is invalid."""
+SNAP_US = 25_000
+"""A grid time this close [us] to a lone valid source sample takes that sample."""
 
 
 def waymo_vehicle(length_m: float = WAYMO_SDC_LENGTH_M, width_m: float = WAYMO_SDC_WIDTH_M,
@@ -48,44 +50,49 @@ def grid_times(t_src_us: np.ndarray) -> np.ndarray:
 
 def resample_tracks(t_src_us: np.ndarray, t_dst_us: np.ndarray, values: dict[str, np.ndarray],
                     valid: np.ndarray, angles: tuple[str, ...] = ("yaw_rad",),
-                    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+                    rates: dict[str, str] | None = None) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Linear interpolation of (K, T) tracks to new times; angles on the shortest arc.
 
-    A destination time is valid when both neighbouring source samples are valid and close
-    (see STEP_TOLERANCE_US). Returns (values (K, M), valid (K, M)). Resampling between
-    consecutive valid samples is not flagged as interpolation: Waymo steps are nominally
-    10 Hz with sub-millisecond jitter.
+    A destination time between two valid source samples (at most one step plus
+    STEP_TOLERANCE_US apart) is interpolated; next to a single valid sample (within
+    SNAP_US, e.g. the first or last state of a track) it takes that sample, moved by its
+    rate (``rates``: value name -> rate name, e.g. x_m -> vx_mps). Returns (values (K, M),
+    valid (K, M)). This resampling is not flagged as interpolation: Waymo steps are
+    nominally 10 Hz with millisecond jitter.
     """
+    rates = rates if rates is not None else {"x_m": "vx_mps", "y_m": "vy_mps"}
     t_src = np.asarray(t_src_us, np.int64)
     t_dst = np.asarray(t_dst_us, np.int64)
     T = len(t_src)
     if T == 1:
-        idx1 = np.zeros(len(t_dst), int)
-        idx0, w = idx1, np.zeros(len(t_dst))
+        idx0 = idx1 = np.zeros(len(t_dst), int)
+        w = np.zeros(len(t_dst))
     else:
         idx1 = np.clip(np.searchsorted(t_src, t_dst, side="left"), 1, T - 1)
         idx0 = idx1 - 1
         span = (t_src[idx1] - t_src[idx0]).astype(np.float64)
         w = np.clip((t_dst - t_src[idx0]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
-    near0 = np.abs(t_dst - t_src[idx0]) <= 1000
-    near1 = np.abs(t_dst - t_src[idx1]) <= 1000
+    dt0 = (t_dst - t_src[idx0]) * 1e-6
+    dt1 = (t_dst - t_src[idx1]) * 1e-6
     gap_ok = (t_src[idx1] - t_src[idx0]) <= GRID_US + STEP_TOLERANCE_US
-    inside = (t_dst >= t_src[0] - 1000) & (t_dst <= t_src[-1] + 1000)
+    inside = (t_dst >= t_src[0]) & (t_dst <= t_src[-1])
     v0, v1 = valid[:, idx0], valid[:, idx1]
-    # Sitting on a source sample needs only that sample to be valid.
-    snap0 = near0 & ~(near1 & (w > 0.5))
-    snap1 = near1 & ~snap0
-    ok = np.where(snap0, v0, np.where(snap1, v1, v0 & v1 & gap_ok)) & inside
+    both = v0 & v1 & gap_ok & inside
+    one0 = ~both & v0 & (np.abs(dt0) * 1e6 <= SNAP_US)
+    one1 = ~both & ~one0 & v1 & (np.abs(dt1) * 1e6 <= SNAP_US)
+    ok = both | one0 | one1
     out = {}
     for name, arr in values.items():
         a0, a1 = arr[:, idx0], arr[:, idx1]
         if name in angles:
-            d = wrap_angle(a1 - a0)
-            r = wrap_angle(a0 + w * d)
-            r = np.where(snap0, a0, np.where(snap1, a1, r))
+            r = wrap_angle(a0 + w * wrap_angle(a1 - a0))
         else:
             r = a0 + w * (a1 - a0)
-            r = np.where(snap0, a0, np.where(snap1, a1, r))
+        e0, e1 = a0, a1
+        if name in rates and rates[name] in values:
+            e0 = a0 + np.nan_to_num(values[rates[name]][:, idx0]) * dt0
+            e1 = a1 + np.nan_to_num(values[rates[name]][:, idx1]) * dt1
+        r = np.where(one0, e0, np.where(one1, e1, r))
         out[name] = np.where(ok, r, np.nan)
     return out, ok
 
@@ -230,3 +237,19 @@ def to_source_log(log: WaymoLog, source: str = "waymo"):
         map_elements=log.map if len(log.map) else None, signals=signals,
         camera=camera if len(camera) else None, camera_calibration=log.camera_calibration,
         tags=tuple(log.tags), source_files=tuple(log.source_files), lineage=dict(log.lineage))
+
+
+def typed_empty_maps(episodes: list) -> list:
+    """Replace a zero-row map table by the typed empty MAP table.
+
+    The assembler builds an empty map as a DataFrame whose ``geometry_wkb`` column is
+    float64, which the writer cannot cast to binary; logs without a map (most perception
+    segments, v2 folders) hit this.
+    """
+    from mdnex.format import schema as S
+
+    for ep in episodes:
+        m = ep.tables.get("map")
+        if m is not None and len(m) == 0:
+            ep.tables["map"] = S.MAP.empty_table()
+    return episodes

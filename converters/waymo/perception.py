@@ -21,11 +21,15 @@ from mdnex.converters.waymo.log import (AGENT_VALUES, CameraFrame, WaymoLog, age
                                         waymo_vehicle)
 from mdnex.errors import MdnexError
 from mdnex.format.records import CameraCalibration
+from mdnex.geometry.se2 import wrap_angle
 from mdnex.io import tfrecord
 from mdnex.io import waymo_protos as wp
 
 FRONT = 1
-CAMERA_NAMES = {v: k for k, v in wp.enum_names(wp.CameraName, "Name").items()}
+POSE_TIME_OFFSET_US = 50_000
+"""Frame time = ``timestamp_micros`` (start of the top-lidar spin) + this: ``Frame.pose`` holds the
+pose of roughly the middle of the 100 ms spin, and the camera exposures are centred near it."""
+CAMERA_NAMES = wp.enum_names(wp.CameraName, "Name")
 _OPTICAL_TO_WAYMO_CAMERA = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], float)
 """mdnex camera axes (x right, y down, z forward) expressed in Waymo camera axes (x forward, y left, z up)."""
 
@@ -141,7 +145,7 @@ def _labels_world(frames: list[FrameContents], offset: np.ndarray):
         per.append(pd.DataFrame({"t": t, "track_id": lab["track_id"], "agent_class": lab["agent_class"],
                                  "source_class": lab["source_class"], "x_m": p[:, 0] + offset[0],
                                  "y_m": p[:, 1] + offset[1], "z_m": p[:, 2] + offset[2],
-                                 "yaw_rad": lab["yaw_rad"].to_numpy() + yaw_of(m),
+                                 "yaw_rad": wrap_angle(lab["yaw_rad"].to_numpy() + yaw_of(m)),
                                  "length_m": lab["length_m"], "width_m": lab["width_m"],
                                  "height_m": lab["height_m"], "vx_mps": v[:, 0], "vy_mps": v[:, 1]}))
     if not per:
@@ -169,7 +173,7 @@ def segment_to_log(path: str | Path) -> WaymoLog:
     offset = next((f.map_pose_offset for f in frames if f.map_pose_offset is not None), None)
     map_feats = next((f.map_features for f in frames if f.map_features), [])
     off = offset if (offset is not None and map_feats) else np.zeros(3)
-    t_src = np.array([f.timestamp_us for f in frames], np.int64)
+    t_src = np.array([f.timestamp_us for f in frames], np.int64) + POSE_TIME_OFFSET_US
     yaw = np.arctan2(poses[:, 1, 0], poses[:, 0, 0])
     vehicle = waymo_vehicle()
     grid, ex, ey, ez, eyaw, einterp = ego_track(
@@ -182,7 +186,7 @@ def segment_to_log(path: str | Path) -> WaymoLog:
     for f in frames:
         if "FRONT" in f.images:
             pose_t, jpeg = f.images["FRONT"]
-            t_img = int(round(pose_t * 1e6)) if pose_t > 0 else f.timestamp_us
+            t_img = int(round(pose_t * 1e6)) if pose_t > 0 else f.timestamp_us + POSE_TIME_OFFSET_US
             cams.append(CameraFrame(t_img, jpeg, path))
     cal = next((f.calibrations["FRONT"] for f in frames if "FRONT" in f.calibrations), None)
     stats = frames[0].stats
@@ -201,5 +205,6 @@ def segment_to_log(path: str | Path) -> WaymoLog:
                  "ego_reference": "Frame.pose vehicle frame, origin taken as the rear-axle centre",
                  "ego_size": "Waymo SDC box 5.286 x 2.332 x 2.330 m (not in the Frame format)",
                  "n_source_frames": len(frames), "map_features": map_report,
+                 "frame_time": "timestamp_micros + 50 ms (pose mid-spin)",
                  "map_pose_offset_applied": [float(v) for v in off] if offset is not None and map_feats else None,
                  "stats": stats, "agents_from": "laser_labels (vehicle frame -> world via Frame.pose)"})

@@ -26,6 +26,120 @@ def parse_scenario(payload: bytes, where: str):
         raise MdnexError(where, f"not a valid Scenario proto ({type(e).__name__})") from None
 
 
+# ObjectState field number -> (name, numpy dtype of the wire value); unset fields read as 0.
+_STATE_WIRE = {2: ("center_x", "<f8"), 3: ("center_y", "<f8"), 4: ("center_z", "<f8"), 5: ("length", "<f4"),
+               6: ("width", "<f4"), 7: ("height", "<f4"), 8: ("heading", "<f4"), 9: ("velocity_x", "<f4"),
+               10: ("velocity_y", "<f4"), 11: ("valid", "u1")}
+_WIRE_WIDTH = {1: 8, 5: 4}
+
+
+def _split_track(buf: bytes, base: int):
+    """(id, type, state starts, state lengths) of a serialised Track at ``base`` in the payload.
+
+    None unless the track is id/type varints followed only by short (< 128 byte) states.
+    """
+    from mdnex.converters.waymo.wire import _varint
+
+    pos, n, tid, ttype = 0, len(buf), 0, 0
+    starts, lens = [], []
+    try:
+        while pos < n:
+            tag = buf[pos]
+            if tag == 0x1A:
+                ln = buf[pos + 1]
+                if ln >= 0x80:
+                    return None
+                starts.append(base + pos + 2)
+                lens.append(ln)
+                pos += 2 + ln
+            elif tag in (0x08, 0x10) and not starts:
+                v, pos = _varint(buf, pos + 1)
+                if tag == 0x08:
+                    tid = v - (1 << 64) if v >= 1 << 63 else v
+                else:
+                    ttype = v
+            else:
+                return None
+    except (ValueError, IndexError):
+        return None
+    if pos != n:
+        return None
+    return tid, ttype, starts, lens
+
+
+def _decode_states(data: np.ndarray, starts: np.ndarray, length: int) -> dict[str, np.ndarray] | None:
+    """Vectorised decode of equally long ObjectStates sharing one field layout, or None."""
+    from mdnex.converters.waymo.wire import top_level_fields
+
+    first = data[starts[0]:starts[0] + length].tobytes()
+    try:
+        layout = top_level_fields(first)
+    except ValueError:
+        return None
+    rows = data[starts[:, None] + np.arange(length)[None, :]]
+    out = {}
+    for field, wt, vs, ve in layout:
+        if field not in _STATE_WIRE:
+            return None
+        key_at = vs - 1
+        # One-byte keys for fields 2..11; all messages must carry the same key at the same place.
+        if key_at < 0 or not (rows[:, key_at] == first[key_at]).all():
+            return None
+        name, dt = _STATE_WIRE[field]
+        if wt in _WIRE_WIDTH:
+            if ve - vs != _WIRE_WIDTH[wt] or np.dtype(dt).itemsize != ve - vs:
+                return None
+            out[name] = np.ascontiguousarray(rows[:, vs:ve]).view(dt)[:, 0].astype(np.float64)
+        elif wt == 0 and dt == "u1":
+            if ve - vs != 1 or (rows[:, vs] >= 0x80).any():
+                return None
+            out[name] = rows[:, vs].astype(np.float64)
+        else:
+            return None
+    for name, _ in _STATE_WIRE.values():
+        out.setdefault(name, np.zeros(len(starts)))
+    return out
+
+
+def track_arrays_fast(payload: bytes, T: int):
+    """Like :func:`track_arrays`, read straight from the serialised Scenario with numpy.
+
+    Returns None (use the message path) when any track or state is not in the simple layout.
+    """
+    from mdnex.converters.waymo.wire import top_level_fields
+
+    try:
+        fields = top_level_fields(payload, limit=1 << 22)
+    except ValueError:
+        return None
+    tracks = [(s, e) for f, wt, s, e in fields if f == 2 and wt == 2]
+    K = len(tracks)
+    ids = np.zeros(K, np.int64)
+    types = np.zeros(K, np.int32)
+    starts = np.zeros((K, T), np.int64)
+    lens = np.zeros((K, T), np.int64)
+    for k, (s, e) in enumerate(tracks):
+        got = _split_track(payload[s:e], s)
+        if got is None or len(got[2]) != T:
+            return None
+        ids[k], types[k] = got[0], got[1]
+        starts[k], lens[k] = got[2], got[3]
+    data = np.frombuffer(payload, np.uint8)
+    flat_s, flat_l = starts.ravel(), lens.ravel()
+    cols = {name: np.zeros(K * T) for name, _ in _STATE_WIRE.values()}
+    for length in np.unique(flat_l):
+        sel = np.nonzero(flat_l == length)[0]
+        dec = _decode_states(data, flat_s[sel], int(length)) if length > 0 else \
+            {name: np.zeros(len(sel)) for name, _ in _STATE_WIRE.values()}
+        if dec is None:
+            return None
+        for name in cols:
+            cols[name][sel] = dec[name]
+    valid = cols.pop("valid").reshape(K, T) > 0
+    values = {a: cols[f].reshape(K, T) for a, f in zip(AGENT_VALUES, _STATE_FIELDS)}
+    return ids, types, values, valid
+
+
 def track_arrays(scenario) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """(ids (K,), object types (K,), values {name: (K, T)}, valid (K, T)) of all tracks."""
     T = len(scenario.timestamps_seconds)
@@ -46,14 +160,19 @@ def track_arrays(scenario) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray
     return ids, types, values, valid
 
 
-def scenario_to_log(scenario, where: str, source_file: str = "") -> WaymoLog:
-    """Decode a Scenario message into a :class:`WaymoLog` (10 Hz grid, source frame)."""
+def scenario_to_log(scenario, where: str, source_file: str = "", payload: bytes | None = None) -> WaymoLog:
+    """Decode a Scenario message into a :class:`WaymoLog` (10 Hz grid, source frame).
+
+    With its serialised ``payload`` the tracks are read by the fixed-layout fast path when
+    every state is fully set (as in WOMD releases), else through the message.
+    """
     sid = scenario.scenario_id or "unnamed"
     T = len(scenario.timestamps_seconds)
     if T < 2:
         raise MdnexError(where, f"scenario {sid}: {T} timestamps, need at least 2")
+    fast = track_arrays_fast(payload, T) if payload is not None else None
     try:
-        ids, types, values, valid = track_arrays(scenario)
+        ids, types, values, valid = fast if fast is not None else track_arrays(scenario)
     except ValueError as e:
         raise MdnexError(where, f"scenario {sid}: {e}") from None
     sdc = scenario.sdc_track_index

@@ -17,6 +17,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from mdnex.converters.waymo import mapping as M
+from mdnex.converters.waymo.perception import POSE_TIME_OFFSET_US
 from mdnex.converters.waymo.log import AGENT_VALUES, CameraFrame, WaymoLog, agents_frame, ego_track, waymo_vehicle
 from mdnex.errors import MdnexError
 from mdnex.format.records import CameraCalibration
@@ -53,11 +54,21 @@ def _column(schema: pa.Schema, suffix: str, path: Path) -> str:
     raise MdnexError(path, f"no column ending in {suffix!r}")
 
 
-def _read(path: Path, suffixes: list[str], keys: list[str], filters=None) -> tuple[pa.Table, dict]:
-    """Read the key columns and the value columns found by suffix; returns (table, suffix -> name)."""
+def _read(path: Path, suffixes: list[str], keys: list[str], filters=None,
+          optional: tuple[str, ...] = ()) -> tuple[pa.Table, dict]:
+    """Read the key columns and the value columns found by suffix; returns (table, suffix -> name).
+
+    Suffixes in ``optional`` may be absent (left out of the mapping).
+    """
     try:
         schema = pq.read_schema(path)
-        names = {s: _column(schema, s, path) for s in suffixes}
+        names = {}
+        for s in suffixes:
+            try:
+                names[s] = _column(schema, s, path)
+            except MdnexError:
+                if s not in optional:
+                    raise
         for k in keys:
             if k not in schema.names:
                 raise MdnexError(path, f"missing key column {k!r}")
@@ -82,7 +93,7 @@ def read_vehicle_pose(root: Path, segment: str) -> tuple[np.ndarray, np.ndarray]
     """(timestamps_us (N,), world_from_vehicle (N, 4, 4)) sorted by time."""
     path = component_path(root, "vehicle_pose", segment)
     table, names = _read(path, ["world_from_vehicle.transform"], [KEY_TIME])
-    t = table.column(KEY_TIME).to_numpy().astype(np.int64)
+    t = table.column(KEY_TIME).to_numpy().astype(np.int64) + POSE_TIME_OFFSET_US
     m = _matrices(table.column(names["world_from_vehicle.transform"]), path)
     order = np.argsort(t, kind="stable")
     t, m = t[order], m[order]
@@ -104,7 +115,7 @@ def read_front_images(root: Path, segment: str) -> list[CameraFrame]:
     t_frame = table.column(KEY_TIME).to_numpy()
     pose_t = table.column(names["pose_timestamp"]).to_numpy(zero_copy_only=False)
     images = table.column(names["image"]).to_pylist()
-    return [CameraFrame(int(round(pt * 1e6)) if pt and pt > 0 else int(tf), bytes(img), str(path))
+    return [CameraFrame(int(round(pt * 1e6)) if pt and pt > 0 else int(tf) + POSE_TIME_OFFSET_US, bytes(img), str(path))
             for tf, pt, img in zip(t_frame, pose_t, images) if img]
 
 
@@ -129,9 +140,11 @@ def read_lidar_boxes(root: Path, segment: str, t_src: np.ndarray, poses: np.ndar
     path = component_path(root, "lidar_box", segment)
     sfx = ["box.center.x", "box.center.y", "box.center.z", "box.size.x", "box.size.y", "box.size.z",
            "box.heading", "type", "speed.x", "speed.y"]
-    table, names = _read(path, sfx, [KEY_TIME, KEY_OBJECT])
+    table, names = _read(path, sfx, [KEY_TIME, KEY_OBJECT], optional=("speed.x", "speed.y"))
     col = {s: table.column(n).to_numpy(zero_copy_only=False) for s, n in names.items()}
-    t = table.column(KEY_TIME).to_numpy().astype(np.int64)
+    for s in ("speed.x", "speed.y"):
+        col.setdefault(s, np.zeros(table.num_rows))
+    t = table.column(KEY_TIME).to_numpy().astype(np.int64) + POSE_TIME_OFFSET_US
     ti = np.searchsorted(t_src, t)
     ok = (ti < len(t_src)) & (t_src[np.clip(ti, 0, len(t_src) - 1)] == t)
     ti = ti[ok]
@@ -215,4 +228,5 @@ def v2_segment_to_log(root: Path, segment: str) -> WaymoLog:
                  "ego_reference": "VehiclePoseComponent vehicle frame, origin taken as the rear-axle centre",
                  "ego_size": "Waymo SDC box 5.286 x 2.332 x 2.330 m (not in the v2 format)",
                  "components_used": used, "components_missing": missing, "components_failed": failed,
-                 "components_present": present, "n_source_frames": int(len(t_src))})
+                 "components_present": present, "n_source_frames": int(len(t_src)),
+                 "frame_time": "key.frame_timestamp_micros + 50 ms (pose mid-spin)"})

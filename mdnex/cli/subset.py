@@ -58,8 +58,9 @@ def _summary(out: str, manifest: dict) -> str:
 @click.option("--min-test-episodes", type=int, default=0, show_default=True,
               help="Test floor: move whole logs from train to test until met (recorded in manifest and card).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output dataset.")
+@click.option("--reuse", is_flag=True, help="Keep an existing output built by the same recipe from the same inputs.")
 def subset_cmd(inputs, out, where, sources, exclude_sources, splits, limit, fraction, seed, mode, preset,
-               ratios, by, min_test_episodes, overwrite) -> None:
+               ratios, by, min_test_episodes, overwrite, reuse) -> None:
     """Select, merge and (optionally) re-split datasets into a new dataset."""
     from mdnex.subset.build import make_subset
     from mdnex.subset.presets import get_preset
@@ -83,7 +84,7 @@ def subset_cmd(inputs, out, where, sources, exclude_sources, splits, limit, frac
         elif min_test_episodes:
             raise MdnexError("--min-test-episodes", "needs --ratios or --preset")
     manifest = make_subset(list(inputs), out, sel, split_spec, mode=mode, command=_command_line(),
-                           preset=preset, overwrite=overwrite)
+                           preset=preset, overwrite=overwrite, reuse=reuse)
     click.echo(_summary(out, manifest))
 
 

@@ -5,7 +5,7 @@ outside [0, 1], a steering angle beyond the sanity bound, or a query slower than
 rules' latency budget) fails only the episodes it concerns, with a one-line reason;
 the others continue. The budget applies to the time per episode of a batched query
 (call time / batch size); the run's very first query is exempt (lazy initialisation).
-When a batched call raises, it is retried one episode at a time
+When a batched call raises or overruns the budget, it is retried one episode at a time
 so a fault in one episode does not take its batch mates down.
 """
 
@@ -125,8 +125,10 @@ class ModelGuard:
             return self._act_singly(obs)
         if err is not None:
             return self._failed_all(n, _one_line(err), elapsed)
-        res = self._check(out, n, elapsed)
-        return res
+        if n > 1 and self._warmed_up and elapsed / n > self.budget_s:
+            self._warmed_up = True
+            return self._act_singly(obs)  # find the episode(s) that are slow
+        return self._check(out, n, elapsed)
 
     def _failed_all(self, n: int, reason: str, elapsed: float) -> StepResult:
         return StepResult(np.zeros(n), np.zeros(n), (None,) * n, np.full(n, np.nan),

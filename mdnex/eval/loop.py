@@ -72,17 +72,21 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules) -> list[Episo
         sim.fail_episode(i, reason)
     log = _StepLog(ids, labels)
     while not sim.done:
-        obs = sim.observations()
-        if len(obs) == 0:
-            break
+        rows = sim.query_rows()
+        if len(rows) == 0:  # nobody due for a new action: controls are held
+            sim.step(None, rows)
+            continue
+        obs = sim.observations(rows)
         res = guard.act(obs)
         log.add(obs, res, index)
         for r, reason in res.failures.items():
             eid = obs.episode_ids[r]
             faults.setdefault(eid, reason)
-            sim.fail_episode(index[eid], reason)
-        sim.step(Actions(steer_rad=res.steer_rad, speed_norm=res.speed_norm,
-                         explanation=res.explanation, confidence=res.confidence))
+            sim.fail_episode(int(rows[r]), reason)
+        if sim.done:
+            break
+        keep = np.array([k for k in range(len(rows)) if k not in res.failures], dtype=np.int64)
+        sim.step(Actions(steer_rad=res.steer_rad[keep], speed_norm=res.speed_norm[keep]), rows[keep])
     outcomes = sim.outcomes()
     out = []
     for eid, outcome in zip(ids, outcomes):
@@ -113,12 +117,21 @@ def run_open_loop(episodes: Sequence, model: LoadedModel, rules) -> list[Episode
         log.add(obs, res, index)
         for r, reason in res.failures.items():
             faults.setdefault(obs.episode_ids[r], reason)
+    from mdnex.eval.openloop import FRAME_COLUMNS, episode_metrics, pooled
+
     out = []
-    for eid, lg in zip(ids, logs):
+    for ep, lg in zip(episodes, logs):
+        eid = ep.episode_id
         steps = log.frame(eid) if log.rows[eid] else _empty_steps()
         reason = faults.get(eid)
         record = {"episode_id": eid, "n_frames": lg.n_frames, "queried": int(len(steps)),
                   "status": "failed" if reason else "ok"}
+        if reason is None and len(steps):
+            frames = ep.frames(FRAME_COLUMNS)
+            pred = steps.set_index("frame_index").reindex(frames["frame_index"])
+            record["metrics"] = episode_metrics(frames, pred["steer_rad"].to_numpy(float),
+                                                pred["speed_norm"].to_numpy(float), ep.vehicle.wheelbase_m, rules)
+            record["means"] = pooled([record["metrics"]], rules)
         out.append(EpisodeResult(episode_id=eid, mode="open-loop", outcome=record, steps=steps,
                                  status="failed" if reason else "ok", reason=reason))
     return out

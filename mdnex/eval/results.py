@@ -6,7 +6,10 @@ Layout of an evaluation output folder::
       run.json                   identity of the run: model id + config hash, rules hash,
                                  dataset fingerprint, mode (a rerun must match it)
       summary.json               aggregate metrics + provenance (rewritten at the end)
-      episodes/<id>.parquet      one row per query step: trajectory, action, explanation, latency
+      episodes.parquet           one row per episode: outcome headline (success, spl, termination,
+                                 infractions), status and fault reason (for tables and paired tests)
+      episodes/<id>.parquet      one row per query step: trajectory, action, explanation, latency;
+                                 schema metadata ``mdnex.result``: the outcome and its infractions
       episodes/<id>.json         outcome (lossless), infractions, status, failure reason
 """
 
@@ -86,7 +89,12 @@ def write_result(out: Path, res: EpisodeResult, run_id: dict) -> None:
     """Write one episode's Parquet then its JSON (the JSON's presence marks the episode done)."""
     pq_path, js_path = _paths(out, res.episode_id)
     buf = io.BytesIO()
-    pq.write_table(steps_table(res.steps), buf, compression="zstd")
+    table = steps_table(res.steps)
+    head = {"episode_id": res.episode_id, "mode": res.mode, "status": res.status, "reason": res.reason,
+            "outcome": outcome_summary(res.outcome)}
+    # the outcome and its infractions travel inside the Parquet too, so the file stands alone
+    table = table.replace_schema_metadata({b"mdnex.result": json.dumps(head, default=str).encode()})
+    pq.write_table(table, buf, compression="zstd")
     write_bytes_atomic(pq_path, buf.getvalue())
     write_json_atomic(js_path, {
         "result_version": RESULT_VERSION, "episode_id": res.episode_id, "mode": res.mode,
@@ -103,7 +111,8 @@ def outcome_summary(outcome: Any) -> dict:
     if callable(getattr(outcome, "to_dict", None)):
         return codec.encode(outcome.to_dict())
     if isinstance(outcome, dict):
-        return {k: codec.encode(v) for k, v in outcome.items() if not isinstance(v, np.ndarray)}
+        return {k: codec.encode(v) for k, v in outcome.items() if not isinstance(v, np.ndarray)
+                and k not in ("metrics", "means")}
     return {}
 
 
@@ -144,3 +153,31 @@ def check_run(out: Path, run_id: dict) -> None:
     except OSError as e:
         raise MdnexError(out, f"cannot create the output folder ({e.strerror})") from None
     write_json_atomic(p, run_id)
+
+
+def episodes_table(results) -> pd.DataFrame:
+    """One row per episode: the outcome headline, status and fault reason."""
+    rows = []
+    for r in results:
+        d = outcome_summary(r.outcome)
+        infr = d.get("infractions") or []
+        rows.append({
+            "episode_id": r.episode_id, "mode": r.mode, "status": r.status, "reason": r.reason,
+            "log_id": d.get("log_id"), "source": d.get("source"),
+            "success": d.get("success"), "spl": d.get("spl"), "termination": d.get("termination"),
+            "termination_step": d.get("termination_step"), "path_length_m": d.get("path_length_m"),
+            "optimal_length_m": d.get("optimal_length_m"), "progress_ratio": d.get("progress_ratio"),
+            "stale_share": d.get("stale_share"), "queries": int(len(r.steps)),
+            "infractions": [i["name"] if isinstance(i, dict) else str(i) for i in infr],
+            "infractions_json": json.dumps(infr, default=str),
+        })
+        means = r.outcome.get("means") if isinstance(r.outcome, dict) else None
+        if means:  # open loop: the per-episode metric means
+            rows[-1].update({k: v for k, v in means.items() if k != "frames"})
+    return pd.DataFrame(rows)
+
+
+def write_episodes_table(out: Path, results) -> None:
+    buf = io.BytesIO()
+    pq.write_table(pa.Table.from_pandas(episodes_table(results), preserve_index=False), buf, compression="zstd")
+    write_bytes_atomic(Path(out) / "episodes.parquet", buf.getvalue())

@@ -17,11 +17,14 @@ from typing import Any, Iterable
 import numpy as np
 
 from mdnex.errors import MdnexError
-from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_result, write_result)
+from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_result, write_episodes_table,
+                                write_result)
 from mdnex.io.atomic import write_json_atomic
 from mdnex.plugin import ModelSpec
 
 MODES = ("closed-loop", "open-loop")
+PREDICTIONS_FILE = "predictions.parquet"
+"""Open-loop runs also write their answers as a submission (docs/submission.md)."""
 
 
 @dataclass(frozen=True)
@@ -165,6 +168,9 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
                             errors=errors, wall_s=time.time() - t_start, workers=workers, executor=executor,
                             batch_size=batch_size)
     write_json_atomic(out / SUMMARY_FILE, summary)
+    write_episodes_table(out, results)
+    if mode == "open-loop":
+        write_predictions(out / PREDICTIONS_FILE, results)
     if errors:
         write_json_atomic(out / "errors.json", dict(sorted(errors.items())))
     elif (out / "errors.json").exists():
@@ -189,3 +195,20 @@ def latency_stats(results: Iterable[EpisodeResult]) -> dict:
         return {"queries": 0}
     return {"queries": int(a.size), "mean_s": float(a.mean()), "p50_s": float(np.percentile(a, 50)),
             "p95_s": float(np.percentile(a, 95)), "max_s": float(a.max())}
+
+
+def write_predictions(path: Path, results: Iterable[EpisodeResult]) -> None:
+    """The open-loop answers of every fault-free episode in the submission schema."""
+    import pandas as pd
+
+    from mdnex.eval.submission import write_submission
+
+    parts = [r.steps.assign(episode_id=r.episode_id) for r in results if r.status == "ok" and len(r.steps)]
+    if not parts:
+        return
+    df = pd.concat(parts, ignore_index=True)
+    df = df.rename(columns={"steer_rad": "steering"})[["episode_id", "frame_index", "steering", "speed_norm",
+                                                        "explanation"]]
+    tmp = path.with_name(".tmp-" + path.name)
+    write_submission(tmp, df)
+    tmp.replace(path)

@@ -201,8 +201,13 @@ class RegionRaster:
 
 def unpack_words(words: np.ndarray, n_layers: int) -> np.ndarray:
     """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 {0, 1}."""
-    masks = (np.uint16(1) << np.arange(n_layers, dtype=np.uint16)).reshape(n_layers, 1, 1)
-    return ((words[..., None, :, :] & masks) != 0).view(np.uint8)
+    words = np.asarray(words, dtype=np.uint16)
+    out = np.empty(words.shape[:-2] + (n_layers,) + words.shape[-2:], dtype=np.uint8)
+    shifts = np.arange(n_layers, dtype=np.uint16).reshape(n_layers, 1, 1)
+    # shift in uint16, keep the low byte, mask bit 0: two passes, no uint16 temporary
+    np.right_shift(words[..., None, :, :], shifts, out=out, casting="unsafe")
+    np.bitwise_and(out, 1, out=out)
+    return out
 
 
 def _grid(bounds_m, resolution_mpp: float) -> tuple[float, float, int, int]:

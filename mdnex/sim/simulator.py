@@ -23,14 +23,14 @@ from typing import Sequence
 import numpy as np
 
 from mdnex.errors import MdnexError
-from mdnex.geometry.route import next_waypoints, waypoint_observation
-from mdnex.metrics.checker import RuleChecker, project_batch
+from mdnex.geometry.route import waypoint_observation
+from mdnex.metrics.checker import RuleChecker
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
 from mdnex.metrics.scene import Scene
 from mdnex.sim import bicycle
-from mdnex.sim.observation import CAN_FIELDS, INPUTS, Actions, Observations
+from mdnex.sim.observation import CAN_FIELDS, GOAL_FIELDS, INPUTS, Actions, Observations
 
 
 class BatchRollout:
@@ -41,10 +41,12 @@ class BatchRollout:
       rules: the benchmark rules (``load_rules()``).
       inputs: what the model reads, a subset of ``observation.INPUTS``; only those are built.
       scenes: prebuilt scenes (one per episode) to skip reading the rule tables again.
+      overlap_fn: the box-overlap predicate (default: float32 separating-axis test); the
+        benchmark swaps in a shapely one to check that both give identical outcomes.
     """
 
     def __init__(self, episodes: Sequence, rules: Rules, inputs: frozenset[str] = frozenset(),
-                 scenes: Sequence[Scene] | None = None):
+                 scenes: Sequence[Scene] | None = None, overlap_fn=None):
         from mdnex.sim.adapter import scene_from_episode
 
         unknown = set(inputs) - INPUTS
@@ -64,7 +66,8 @@ class BatchRollout:
             raise ValueError("one scene per episode is required")
         if not self.episodes and self.inputs - {"goal", "ego"}:
             raise ValueError("camera, bev and can observations need stored episodes")
-        self.checker = RuleChecker(self.scenes, self.cfg)
+        self.checker = (RuleChecker(self.scenes, self.cfg) if overlap_fn is None
+                        else RuleChecker(self.scenes, self.cfg, overlap_fn))
         b = self.b = len(self.scenes)
         self.episode_ids = tuple(s.episode_id for s in self.scenes)
         self.n_frames = np.array([s.n_frames for s in self.scenes], np.int64)
@@ -84,11 +87,13 @@ class BatchRollout:
         for i, s in enumerate(self.scenes):
             self._query[i, : s.n_frames] = s.query
         self._obs_cache: list[dict] = [{} for _ in range(b)]
+        self._wp = self._wp_n = None
 
     @classmethod
-    def from_scenes(cls, scenes: Sequence[Scene], rules: Rules, inputs: frozenset[str] = frozenset({"goal", "ego"})):
+    def from_scenes(cls, scenes: Sequence[Scene], rules: Rules, inputs: frozenset[str] = frozenset({"goal", "ego"}),
+                    overlap_fn=None):
         """A rollout over in-memory scenes (no stored episode: goal and ego observations only)."""
-        return cls([], rules, inputs, scenes=scenes)
+        return cls([], rules, inputs, scenes=scenes, overlap_fn=overlap_fn)
 
     # --- state --------------------------------------------------------------------------------
     @property
@@ -132,28 +137,39 @@ class BatchRollout:
 
     def _stale(self, rows: np.ndarray) -> np.ndarray:
         cfg = self.cfg
-        out = np.zeros(len(rows), bool)
-        for k, i in enumerate(rows):
-            lg = self.scenes[i].ego_log[min(self.t, self.n_frames[i] - 1)]
-            c, s = np.cos(lg[2]), np.sin(lg[2])
-            dx, dy = self.x[i] - lg[0], self.y[i] - lg[1]
-            lon, lat = c * dx + s * dy, -s * dx + c * dy
-            scale = np.clip(0.5 + 0.5 * (lg[3] - cfg.stale_speed0_mps) / cfg.stale_span_mps, cfg.stale_scale_min, 1.0)
-            out[k] = abs(lat) > cfg.stale_lateral_m * scale or abs(lon) > cfg.stale_longitudinal_m * scale
-        return out
+        lg = self.checker.ego_log[rows, np.minimum(self.t, self.n_frames[rows] - 1)]
+        c, s = np.cos(lg[:, 2]), np.sin(lg[:, 2])
+        dx, dy = self.x[rows] - lg[:, 0], self.y[rows] - lg[:, 1]
+        lon, lat = c * dx + s * dy, -s * dx + c * dy
+        scale = np.clip(0.5 + 0.5 * (lg[:, 3] - cfg.stale_speed0_mps) / cfg.stale_span_mps, cfg.stale_scale_min, 1.0)
+        return (np.abs(lat) > cfg.stale_lateral_m * scale) | (np.abs(lon) > cfg.stale_longitudinal_m * scale)
+
+    def _waypoints(self) -> np.ndarray:
+        """(B, W, 4) route waypoints station_m, x_m, y_m, yaw_rad, padded with +inf stations."""
+        if self._wp is None:
+            wps = [self._cached(i, "waypoints") for i in range(self.b)]
+            wmax = max(len(w) for w in wps)
+            out = np.full((self.b, wmax, 4), np.inf)
+            for i, w in enumerate(wps):
+                out[i, : len(w)] = w
+                out[i, len(w):, 1:] = w[-1, 1:]
+            self._wp, self._wp_n = out, np.array([len(w) for w in wps], np.int64)
+        return self._wp
 
     def _goal(self, rows: np.ndarray) -> np.ndarray:
+        """Next-waypoint columns (GOAL_FIELDS) at the simulated poses (the route's next-waypoint rule)."""
         if not len(rows):
             return np.zeros((0, 5), np.float32)
-        ck = self.checker
-        station, _ = project_batch(self.x[rows], self.y[rows], ck.rx[rows], ck.ry[rows], ck.rst[rows])
-        out = np.zeros((len(rows), 5), np.float32)
-        for k, i in enumerate(rows):
-            wp = self._cached(i, "waypoints")
-            j = next_waypoints(station[k:k + 1], wp[:, 0])[0]
-            cols = waypoint_observation(self.x[i], self.y[i], self.yaw[i], wp[j, 1], wp[j, 2], wp[j, 3])
-            out[k] = [cols[c] for c in ("wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m", "wp_rel_yaw_rad")]
-        return out
+        from mdnex import constants as C
+
+        wp = self._waypoints()[rows]
+        # the rule check of this frame projected the same poses (frame 0: the route start)
+        station = self.checker.station[rows]
+        # the first waypoint whose station exceeds s + WAYPOINT_MIN_AHEAD_M, else the goal
+        j = np.minimum((wp[:, :, 0] <= (station + C.WAYPOINT_MIN_AHEAD_M)[:, None]).sum(axis=1), self._wp_n[rows] - 1)
+        w = wp[np.arange(len(rows)), j]
+        cols = waypoint_observation(self.x[rows], self.y[rows], self.yaw[rows], w[:, 1], w[:, 2], w[:, 3])
+        return np.stack([cols[c] for c in GOAL_FIELDS], axis=1).astype(np.float32)
 
     def _bev(self, rows: np.ndarray) -> np.ndarray:
         from mdnex import constants as C

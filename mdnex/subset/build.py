@@ -200,11 +200,38 @@ def _swap_in(tmp: Path, out: Path) -> None:
         os.replace(tmp, out)
 
 
+def recipe_digest(sources: list[Source], selection: Selection, split: SplitSpec | None, mode: str,
+                  preset: str | None) -> str:
+    """sha256 identifying what a subset is built from (input fingerprints) and how."""
+    from mdnex import __version__
+
+    recipe = {"inputs": [s.manifest.get("fingerprint") for s in sources], "selection": selection.describe(),
+              "split": split.describe() if split else None, "mode": mode, "preset": preset,
+              "package_version": __version__}
+    return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()
+
+
+def _existing_recipe(out: Path) -> str | None:
+    try:
+        return json.loads((out / paths.MANIFEST).read_text()).get("subset", {}).get("recipe_sha256")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def make_subset(inputs: list[str | os.PathLike], out: str | os.PathLike, selection: Selection = Selection(),
                 split: SplitSpec | None = None, mode: str = "link", command: str = "mdnex subset",
-                preset: str | None = None, overwrite: bool = False) -> dict:
-    """Merge ``inputs``, select, optionally split, and write ``out``. Returns its manifest."""
+                preset: str | None = None, overwrite: bool = False, reuse: bool = False) -> dict:
+    """Merge ``inputs``, select, optionally split, and write ``out``. Returns its manifest.
+
+    ``reuse``: an existing ``out`` built by the same recipe from the same inputs is kept as is
+    (a rerun of a pipeline costs nothing); otherwise ``overwrite`` decides.
+    """
     sources = load_sources(list(inputs))
+    recipe = recipe_digest(sources, selection, split, mode, preset)
+    out = Path(out)
+    if reuse and _existing_recipe(out) == recipe:
+        from mdnex.io.manifest import read_manifest
+        return read_manifest(out)
     merged, merge_info = merge_sources(sources)
     chosen = select(merged, selection).reset_index(drop=True)
     extra: dict = {"subset": {
@@ -212,7 +239,7 @@ def make_subset(inputs: list[str | os.PathLike], out: str | os.PathLike, selecti
                     "format_version": s.manifest.get("format_version"), "episodes": int(len(s.episodes))}
                    for s in sources],
         "selection": selection.describe(), "preset": preset, "mode": mode,
-        "selected_episodes": int(len(chosen)), **merge_info,
+        "selected_episodes": int(len(chosen)), "recipe_sha256": recipe, **merge_info,
     }}
     if split is not None:
         res = assign_splits(chosen, split)

@@ -113,6 +113,9 @@ def _lineage_summary(df: pd.DataFrame) -> dict[str, dict[str, Counter]]:
         for k, v in lin.items():
             if isinstance(v, (str, int, float, bool)) or v is None:
                 out[src][k][str(v)[:80]] += 1
+            elif isinstance(v, dict) and len(v) <= 6 and all(
+                    isinstance(x, (str, int, float, bool)) or x is None for x in v.values()):
+                out[src][k][", ".join(f"{kk}={v[kk]}" for kk in sorted(v))[:120]] += 1
             elif isinstance(v, dict):
                 out[src][k][f"{{{', '.join(sorted(map(str, v))[:6])}}}"] += 1
             else:
@@ -148,6 +151,28 @@ def _stats_row(v: np.ndarray) -> list[str]:
     if not v.size:
         return ["-"] * 4
     return [f"{np.min(v):.2f}", f"{np.median(v):.2f}", f"{np.mean(v):.2f}", f"{np.max(v):.2f}"]
+
+
+def _leakage_section(df: pd.DataFrame) -> list[str]:
+    """Train-vs-val/test overlap summary (``mdnex check-overlap`` on the splits of this dataset)."""
+    from mdnex.subset.overlap import check_overlap
+
+    present = set(df["split"])
+    if "train" not in present or not ({"val", "test"} & present):
+        return []
+    rows = []
+    for other in ("val", "test"):
+        if other not in present:
+            continue
+        rep = check_overlap(df[df["split"] == "train"], df[df["split"] == other])
+        ground = {p["episode_b"] for p in rep["shared_ground"]}
+        rows.append([f"train vs {other}", len(rep["shared_logs"]), len(rep["shared_fingerprints"]),
+                     len(rep["shared_ground"]), f"{len(ground)} of {int((df['split'] == other).sum())}"])
+    return ["## Leakage checks", "",
+            "Between the splits of this dataset (`mdnex check-overlap DS DS --split-a train --split-b test`). "
+            "Shared ground compares only sources with one global frame per location (nuScenes).", "",
+            _md_table(["pair", "shared logs", "identical episodes", "overlapping-ground pairs",
+                       "episodes on train ground"], rows), ""]
 
 
 def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_files: dict[str, str]) -> str:
@@ -282,9 +307,13 @@ def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_fi
     lrows = []
     for s in sources:
         for k in sorted(lin.get(s, {})):
-            vals = lin[s][k].most_common(3)
-            lrows.append([s, f"`{k}`", "; ".join(f"{v} ({c})" for v, c in vals)
-                          + (" ..." if len(lin[s][k]) > 3 else "")])
+            vals = lin[s][k]
+            if len(vals) > 3:
+                # per-episode values (ids, counts): the spread says more than a few samples
+                text = f"varies per episode ({len(vals)} distinct values in {sum(vals.values())} episodes)"
+            else:
+                text = "; ".join(f"{v} ({c})" for v, c in vals.most_common())
+            lrows.append([s, f"`{k}`", text])
     if lrows:
         L += ["Lineage recorded by the converters (value (episodes)):", "",
               _md_table(["source", "lineage key", "values"], lrows), ""]
@@ -301,6 +330,7 @@ def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_fi
         L += [f"### {s}", "", _md_table(["source_class", "agent_class", "tracks"],
                                          [[sc, ac, c] for (sc, ac), c in sorted(pairs.items())]), ""]
 
+    L += _leakage_section(df)
     L += ["## Known gaps", ""]
     for s in sources:
         d = df[df.source == s]

@@ -249,12 +249,12 @@ def _column_kind(s: pd.Series) -> str:
         return "bool"
     if pd.api.types.is_numeric_dtype(s.dtype):
         return "num"
-    first = s.dropna()
-    first = first.iloc[0] if len(first) else None
-    if isinstance(first, (list, tuple, np.ndarray)):
+    present = s.dropna()
+    if len(present) and isinstance(present.iloc[0], (list, tuple, np.ndarray)):
         return "lists"
-    if first is None and s.dtype == object:
-        return "str"
+    # a nullable boolean column arrives as object dtype (True / False / None)
+    if len(present) and present.map(lambda v: isinstance(v, (bool, np.bool_))).all():
+        return "bool"
     return "str"
 
 
@@ -282,7 +282,7 @@ class Evaluator:
         s = self.df[name]
         kind = _column_kind(s)
         if kind == "bool":
-            val = s.fillna(False).to_numpy(dtype=bool)
+            val = s.astype(object).where(s.notna(), False).to_numpy(dtype=bool)
         elif kind == "num":
             val = s.to_numpy(dtype=np.float64, na_value=np.nan)
         elif kind == "lists":

@@ -62,12 +62,15 @@ def get_preset(name: str) -> Preset:
 
 def build_preset(inputs, out, name: str = "md-nex-outdoor-nw", seed: int = 0, min_test_episodes: int = 0,
                  mode: str = "link", where: str | None = None, overwrite: bool = False,
-                 command: str | None = None) -> dict:
-    """Build preset ``name`` from ``inputs`` into ``out``. Returns the manifest."""
+                 reuse: bool = False, command: str | None = None) -> dict:
+    """Build preset ``name`` from ``inputs`` into ``out``. Returns the manifest.
+
+    ``reuse=True`` keeps an ``out`` already built by the same recipe from the same inputs.
+    """
     from mdnex.subset.build import make_subset
 
     p = get_preset(name)
     cmd = command or (f"mdnex subset --preset {name} --seed {seed}"
                       + (f" --min-test-episodes {min_test_episodes}" if min_test_episodes else ""))
     return make_subset(inputs, out, p.selection(where=where, seed=seed), p.split(seed, min_test_episodes),
-                       mode=mode, command=cmd, preset=name, overwrite=overwrite)
+                       mode=mode, command=cmd, preset=name, overwrite=overwrite, reuse=reuse)

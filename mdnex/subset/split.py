@@ -1,8 +1,8 @@
 """Deterministic train/val/test splits that never cut a log (or other group) in two.
 
 Within each source (stratum) the groups are put in a seeded-hash order and each group
-goes to the split furthest below its episode target, so per-source proportions follow the
-ratios as closely as whole groups allow. An optional test floor then moves whole groups
+goes to the split whose episode-count error grows least (greedy L1 fit to the per-source
+targets), so per-source proportions follow the ratios as closely as whole groups allow. An optional test floor then moves whole groups
 from train to test and records the move.
 """
 
@@ -97,6 +97,19 @@ def _targets(n: int, fractions: dict[str, float]) -> dict[str, int]:
     return dict(zip(names, base.tolist()))
 
 
+def _best_split(have: np.ndarray, target: np.ndarray, size: int) -> int:
+    """Index of the split whose episode-count error |have - target| grows least by adding ``size``.
+
+    Ties go to the split furthest below its target relative to the target, so a small split
+    (test) gets a group as soon as it costs no more than giving it to train.
+    """
+    cost = np.abs(have + size - target) - np.abs(have - target)
+    cost[target <= 0] = np.inf
+    rel = np.where(target > 0, (target - have) / np.maximum(target, 1e-12), -np.inf)
+    best = np.flatnonzero(np.isclose(cost, cost.min()))
+    return int(best[np.argmax(rel[best])])
+
+
 def assign_splits(df: pd.DataFrame, spec: SplitSpec) -> SplitResult:
     """Split ``df`` (an episodes table) by whole groups, stratified, deterministically."""
     if df.empty:
@@ -125,15 +138,12 @@ def assign_splits(df: pd.DataFrame, spec: SplitSpec) -> SplitResult:
         order = np.argsort(seeded_rank(sizes.index.to_numpy(), spec.seed), kind="stable")
         target = _targets(int(sizes.sum()), fr)
         planned[str(stratum)] = target
-        have = dict.fromkeys(names, 0)
         tvec = np.array([target[n] for n in names], dtype=float)
+        hvec = np.zeros(len(names))
         for gi in order:
             key, size = sizes.index[gi], int(sizes.iloc[gi])
-            # deficit relative to the target: big splits do not starve small ones
-            deficit = np.array([(tvec[j] - have[n]) / max(tvec[j], 1.0) if tvec[j] > 0 else -np.inf
-                                for j, n in enumerate(names)])
-            j = int(np.argmax(deficit))
-            have[names[j]] += size
+            j = _best_split(hvec, tvec, size)
+            hvec[j] += size
             group_split[(str(stratum), key)] = names[j]
     split[:] = [group_split[(s, k)] for s, k in zip(groups["stratum"], groups["key"])]
     report = {"spec": spec.describe(), "planned_per_stratum": planned}

@@ -128,8 +128,12 @@ class _Ped:
         self.crossing = False
 
 
-def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float) -> SceneSim:
-    """Run one scene. Deterministic in (town, config, seed)."""
+def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_size=None) -> SceneSim:
+    """Run one scene. Deterministic in (town, config, seed).
+
+    ego_size: (length, width, rear_axle_to_centre) [m] of the ego box; nuScenes Renault Zoe by default.
+    """
+    ego_size = ego_size or (DEFAULT_VEHICLE_LENGTH_M, DEFAULT_VEHICLE_WIDTH_M, DEFAULT_REAR_AXLE_TO_CENTER_M)
     rng = np.random.default_rng([seed, 11])
     road_lanes = [l for l in town.lanes if l.junction < 0 and town.roads[l.road].kind != "bend"
                   and l.length_m > 70]
@@ -165,8 +169,6 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float) -> Sc
             kind = "bicycle" if bike else kinds[int(rng.choice(len(kinds), p=probs))]
             (l0, l1), (w0, w1), (h0, h1), vcap = KINDS[kind]
             seq = random_lane_walk(town, lane.id, 14.0 * total_s + 100, rng)
-            if bike:
-                seq = [seq[0]] + [c for c in seq[1:]]
             path = build_path(town, seq, vmax_mps=vcap)
             movers.append(dict(kind=kind, path=path, s=s0, v=float(min(path.vlim[int(s0 / 0.5)], 8.0)),
                                L=float(rng.uniform(l0, l1)), W=float(rng.uniform(w0, w1)),
@@ -196,7 +198,7 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float) -> Sc
                 for c in near_cw[:config.n_crossers]]
     cross_size = [[float(rng.uniform(*KINDS["pedestrian"][k])) for k in range(3)] for _ in crossers]
     return _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
-                movers, parked, walkers, crossers, cross_size)
+                movers, parked, walkers, crossers, cross_size, ego_size)
 
 
 def plan_ego_route(town: Town, start_lane: int, length_m: float, rng: np.random.Generator):
@@ -244,15 +246,16 @@ def plan_ego_route(town: Town, start_lane: int, length_m: float, rng: np.random.
 
 
 def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
-         movers, parked, walkers, crossers, cross_size) -> SceneSim:
+         movers, parked, walkers, crossers, cross_size, ego_size) -> SceneSim:
+    ego_len, ego_wid, ego_rc = ego_size
     n_steps = int(round((config.warmup_s + config.duration_s) / DT_S)) + 1
     warm = int(round(config.warmup_s / DT_S))
     n_mov = len(movers)
     n_ped = len(walkers) + len(crossers)
     n_all = 1 + n_mov + len(parked) + n_ped
-    L = np.array([DEFAULT_VEHICLE_LENGTH_M] + [m["L"] for m in movers] + [p["L"] for p in parked]
+    L = np.array([ego_len] + [m["L"] for m in movers] + [p["L"] for p in parked]
                  + [w["size"][0] for w in walkers] + [c[0] for c in cross_size])
-    W = np.array([DEFAULT_VEHICLE_WIDTH_M] + [m["W"] for m in movers] + [p["W"] for p in parked]
+    W = np.array([ego_wid] + [m["W"] for m in movers] + [p["W"] for p in parked]
                  + [w["size"][1] for w in walkers] + [c[1] for c in cross_size])
     s = np.array([s_ego] + [m["s"] for m in movers])
     v = np.array([v_ego] + [m["v"] for m in movers])
@@ -261,7 +264,7 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
     th = np.array([1.5] + [m["T"] for m in movers])
     s0 = np.array([3.0] + [m["s0"] for m in movers])
     fac = np.array([1.0] + [m["fac"] for m in movers])
-    front = np.array([EGO_FRONT_M] + [m["L"] / 2 for m in movers])
+    front = np.array([ego_rc + ego_len / 2] + [m["L"] / 2 for m in movers])
     paths = [ego_path] + [m["path"] for m in movers]
     active = np.ones(1 + n_mov, bool)
     px, py, pyaw = np.zeros(n_all), np.zeros(n_all), np.zeros(n_all)
@@ -280,21 +283,24 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
     cw_hist = np.zeros((n_steps, len(town.crosswalks)), bool)
     committed: set = set()
     kinds_all = ["ego"] + [m["kind"] for m in movers] + ["car"] * len(parked) + ["pedestrian"] * n_ped
-    look = np.arange(0, LOOKAHEAD_M + 1, 1.0)
+    look = np.arange(0, LOOKAHEAD_M + 1, 2.0)
+    bank = _PathBank(paths)
+    walk_h = [geom.headings(w["path"]) for w in walkers]
+    # agents a vehicle can meet on its path: movers and crossing pedestrians (parked cars and
+    # sidewalk walkers stay off the lanes)
+    det = np.concatenate([np.arange(1 + n_mov), np.arange(n_all - len(crossers), n_all)]).astype(int)
+    ext = np.clip(L[det] / 2 - W[det] / 2, 0.0, None)
     for step in range(n_steps):
         t = (step - warm) * DT_S
         # --- poses
-        for i in range(1 + n_mov):
-            if not active[i]:
-                continue
-            x, y, h, _ = paths[i].at(s[i])
-            if i == 0:
-                # ego (x, y) is the rear axle; the box centre is ahead of it
-                px[i] = x + np.cos(h) * DEFAULT_REAR_AXLE_TO_CENTER_M
-                py[i] = y + np.sin(h) * DEFAULT_REAR_AXLE_TO_CENTER_M
-            else:
-                px[i], py[i] = x, y
-            pyaw[i], pv[i] = h, v[i]
+        x, y, h = bank.gather(s[:, None])
+        h = h[:, 0]
+        px[:1 + n_mov] = x[:, 0]
+        py[:1 + n_mov] = y[:, 0]
+        # ego (x, y) is the rear axle; its box centre is ahead of it
+        px[0] += np.cos(h[0]) * ego_rc
+        py[0] += np.sin(h[0]) * ego_rc
+        pyaw[:1 + n_mov], pv[:1 + n_mov] = h, v
         for k, w in enumerate(walkers):
             i = 1 + n_mov + len(parked) + k
             total = w["s"][-1]
@@ -302,18 +308,17 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
             fwd = d < total
             dd = d if fwd else 2 * total - d
             xy = geom.interp_xy(dd, w["s"], w["path"])
-            hh = geom.headings(w["path"])[min(int(np.searchsorted(w["s"], dd)), len(w["s"]) - 1)]
+            hh = walk_h[k][min(int(np.searchsorted(w["s"], dd)), len(w["s"]) - 1)]
             px[i], py[i], pyaw[i], pv[i] = xy[0], xy[1], hh if fwd else hh + np.pi, w["speed"]
         _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov)
         for k, c in enumerate(crossers):
             i = 1 + n_mov + len(parked) + len(walkers) + k
-            a_, b_ = (c.cw.a, c.cw.b) if c.at_a ^ (c.crossing and False) else (c.cw.b, c.cw.a)
             # progress u runs from the side the pedestrian started on
-            start, end = (c.cw.a, c.cw.b) if c.at_a else (c.cw.b, c.cw.a)
-            xy = start + (end - start) * c.u
-            hh = np.arctan2(*(end - start)[::-1])
-            px[i], py[i], pyaw[i], pv[i] = xy[0], xy[1], hh, c.speed if c.crossing else 0.0
-            del a_, b_
+            a_end, b_end = (c.cw.a, c.cw.b) if c.at_a else (c.cw.b, c.cw.a)
+            xy = a_end + (b_end - a_end) * c.u
+            px[i], py[i] = xy
+            pyaw[i] = np.arctan2(*(b_end - a_end)[::-1])
+            pv[i] = c.speed if c.crossing else 0.0
         occupied = {c.cw.id for c in crossers if c.crossing}
         for c in occupied:
             cw_hist[step, c] = True
@@ -322,60 +327,59 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
         hist[step, :, 0], hist[step, :, 1], hist[step, :, 2], hist[step, :, 3] = px, py, pyaw, pv
         valid_hist[step, :1 + n_mov] = active
         s_hist[step] = s[0]
-        # --- controls
-        acc = np.empty(1 + n_mov)
-        pts_s = s[:, None] + look[None, :]
+        # --- controls: agents on the path ahead (vectorised over vehicles x points x agents)
+        ax_, ay_, ah_ = bank.gather(s[:, None] + look[None, :])
+        cxy = np.cos(pyaw[det]) * ext, np.sin(pyaw[det]) * ext
+        qx = np.concatenate([px[det], px[det] - cxy[0], px[det] + cxy[0]]).astype(np.float32)
+        qy = np.concatenate([py[det], py[det] - cxy[1], py[det] + cxy[1]]).astype(np.float32)
+        ax32, ay32 = ax_.astype(np.float32), ay_.astype(np.float32)
+        d2 = (ax32[:, :, None] - qx[None, None, :]) ** 2 + (ay32[:, :, None] - qy[None, None, :]) ** 2
+        thr = W[:1 + n_mov, None] / 2 + W[det][None, :] / 2 + 0.45
+        thr2 = np.tile(thr * thr, (1, 3)).astype(np.float32)
+        hit = (d2 < thr2[:, None, :]).reshape(len(s), len(look), 3, len(det)).any(2)
+        hit[np.arange(1 + n_mov), :, np.arange(1 + n_mov)] = False
+        alive = np.concatenate([active, np.ones(len(crossers), bool)])
+        hit &= alive[None, None, :]
+        hit[~active] = False
+        any_hit = hit.any(1)
+        kfirst = np.argmax(hit, axis=1)
+        gap = look[kfirst] - front[:, None]
+        hdg = np.take_along_axis(ah_, kfirst, axis=1)
+        lead_v = np.maximum(0.0, pv[det][None, :] * np.cos(pyaw[det][None, :] - hdg))
+        use = any_hit & (gap >= -1.0)
+        vlim_now = bank.vlim_at(s)
+        v0 = fac * vlim_now
+        a_lead = _idm(v[:, None], v0[:, None], gap, lead_v, a_max[:, None], bb[:, None], th[:, None], s0[:, None])
+        a_lead = np.where(use, a_lead, np.inf)
+        j_lead = np.argmin(a_lead, axis=1)
+        acc = np.minimum(_free_accel(v, v0, a_max), a_lead[np.arange(1 + n_mov), j_lead])
+        why = ["lead" if a_lead[0, j_lead[0]] <= _free_accel(v[0], v0[0], a_max[0]) else "free"]
+        why_kind = kinds_all[det[j_lead[0]]] if why[0] == "lead" else ""
+        if why[0] == "free" and vlim_now[0] < _posted(town, paths[0], s[0]) - 0.5:
+            why[0] = "curve"
         for i in range(1 + n_mov):
             if not active[i]:
-                acc[i] = 0.0
                 continue
             path = paths[i]
-            ahead_x, ahead_y, ahead_h, _ = path.at(pts_s[i])
-            v0 = fac[i] * np.interp(s[i], path.s, path.vlim)
-            cand = [(_free_accel(v[i], v0, a_max[i]), "free" if v0 >= path_speed_limit(path, s[i]) - 0.3
-                     else "curve", -1)]
-            # agents on the path ahead
-            dx = ahead_x[:, None] - px[None, :]
-            dy = ahead_y[:, None] - py[None, :]
-            dist = np.hypot(dx, dy)
-            thr = W[i] / 2 + W / 2 + 0.45
-            # long agents: also test their front and rear ends
-            for sign in (-1.0, 1.0):
-                ex = px + sign * np.cos(pyaw) * (L / 2 - W / 2).clip(0)
-                ey = py + sign * np.sin(pyaw) * (L / 2 - W / 2).clip(0)
-                dist = np.minimum(dist, np.hypot(ahead_x[:, None] - ex[None, :], ahead_y[:, None] - ey[None, :]))
-            hit = dist < thr[None, :]
-            hit[:, i] = False
-            hit[:, :1 + n_mov] &= active[None, :]
-            if i > 0:
-                hit[:, 0] &= True
-            cols = np.nonzero(hit.any(0))[0]
-            for a in cols:
-                k = int(np.argmax(hit[:, a]))
-                gap = look[k] - front[i]
-                if gap < -1.0 and a != 0 and i != 0:
-                    continue  # beside or behind us: not a leader
-                lead_v = max(0.0, pv[a] * np.cos(pyaw[a] - ahead_h[k]))
-                cand.append((_idm(v[i], v0, gap, lead_v, a_max[i], bb[i], th[i], s0[i]), "lead", a))
-            # signals
+            cand = []
             for s_stop, jid, app in path.stops:
-                gap = s_stop - (s[i] + front[i])
-                if gap < -0.5 or gap > LOOKAHEAD_M:
+                g = s_stop - (s[i] + front[i])
+                if g < -0.5:
                     continue
-                col = int(town.junctions[jid].signal.state(app, t))
-                if col == 0 or (col == 1 and gap > v[i] ** 2 / (2 * YELLOW_STOP_DECEL)):
-                    cand.append((_idm(v[i], v0, gap + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
-                                 "red" if col == 0 else "yellow", jid))
-                break
-            # occupied crosswalks
-            for c0, c1, cw in path.crosswalks:
-                gap = c0 - 1.0 - (s[i] + front[i])
-                if gap > LOOKAHEAD_M:
+                if g > LOOKAHEAD_M:
                     break
-                if cw in occupied and gap > -0.8:
-                    cand.append((_idm(v[i], v0, gap + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
-                                 "crosswalk", cw))
-            # the ego waits for a gap before a lane change it could not postpone
+                col = int(sig_hist[step, jid, app])
+                if col == 0 or (col == 1 and g > v[i] ** 2 / (2 * YELLOW_STOP_DECEL)):
+                    cand.append((_idm(v[i], v0[i], g + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
+                                 "red" if col == 0 else "yellow"))
+                break
+            for c0, c1, cw in path.crosswalks:
+                g = c0 - 1.0 - (s[i] + front[i])
+                if g > LOOKAHEAD_M:
+                    break
+                if cw in occupied and g > -0.8:
+                    cand.append((_idm(v[i], v0[i], g + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
+                                 "crosswalk"))
             if i == 0:
                 for idx, lc in list(changes.items()):
                     if idx in committed:
@@ -385,30 +389,32 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
                     if _lane_gap_free(town, lc, s[0], ego_path, px, py, n_mov, active):
                         committed.add(idx)
                         break
-                    room = lc.s_start + 5.0 + LANE_CHANGE_M <= _lane_end_station(ego_path, lc.src) - 30.0
-                    if room:
+                    if lc.s_start + 5.0 + LANE_CHANGE_M <= _lane_end_station(ego_path, lc.src) - 30.0:
                         changes[idx] = LaneChange(lc.src, lc.dst, lc.s_start + 5.0)
                         ego_path = build_path(town, ego_lanes, changes, smooth_sigma_m=EGO_SMOOTH_SIGMA_M,
                                               step_m=0.25)
                         paths[0] = ego_path
+                        bank.replace(0, ego_path)
                     else:
-                        gap = lc.s_start - 9.0 - s[0]
-                        cand.append((_idm(v[0], v0, gap + s0[0], 0.0, a_max[0], bb[0], th[0], s0[0]),
-                                     "lane_change_wait", idx))
+                        g = lc.s_start - 9.0 - s[0]
+                        cand.append((_idm(v[0], v0[0], g + s0[0], 0.0, a_max[0], bb[0], th[0], s0[0]),
+                                     "lane_change_wait"))
                     break
-            best = min(cand, key=lambda c: c[0])
-            acc[i] = best[0]
-            if i == 0:
-                reason.append(best[1])
-                reason_kind.append(kinds_all[best[2]] if best[1] == "lead" else "")
+            for a_c, w_c in cand:
+                if a_c < acc[i]:
+                    acc[i] = a_c
+                    if i == 0:
+                        why[0], why_kind = w_c, ""
+        reason.append(why[0])
+        reason_kind.append(why_kind)
         lo = np.full(1 + n_mov, -8.0)
         lo[0] = -7.5
         hi = np.full(1 + n_mov, 4.0)
         hi[0] = 3.5
-        acc = np.clip(acc, lo, hi)
+        acc = np.where(active, np.clip(acc, lo, hi), 0.0)
         v_new = v + acc * DT_S
         stop = v_new < 0
-        ds = np.where(stop, np.where(acc < 0, v ** 2 / np.maximum(-2 * acc, 1e-9), 0.0), (v + np.maximum(v_new, 0)) / 2 * DT_S)
+        ds = np.where(stop, v ** 2 / np.maximum(-2 * acc, 1e-9), (v + np.maximum(v_new, 0)) / 2 * DT_S)
         acc = np.where(stop, -v / DT_S, acc)
         a_hist[step] = acc[0]
         s = s + ds
@@ -434,10 +440,60 @@ def geom_wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def path_speed_limit(path: DrivePath, s: float) -> float:
-    """Posted (lane) speed limit ignoring curve anticipation; approximated by the path's max ahead."""
-    i = int(np.searchsorted(path.s, s))
-    return float(path.vlim[i:i + 400].max()) if i < len(path.vlim) else 0.0
+def _posted(town: Town, path: DrivePath, s: float) -> float:
+    """Posted speed limit [m/s] of the lane at station s."""
+    for lid, a, b in path.lanes:
+        if a <= s < b:
+            return town.lanes[lid].speed_limit_mps
+    return float(path.vlim[-1])
+
+
+class _PathBank:
+    """All movers' paths padded into one array for vectorised look-ups by station."""
+
+    def __init__(self, paths):
+        self.n_max = max(len(p.s) for p in paths) + 2000
+        n = len(paths)
+        self.xy = np.zeros((n, self.n_max, 2))
+        self.h = np.zeros((n, self.n_max))
+        self.vl = np.zeros((n, self.n_max))
+        self.step = np.zeros(n)
+        self.last = np.zeros(n, int)
+        for i, p in enumerate(paths):
+            self.replace(i, p)
+
+    def replace(self, i, p: DrivePath) -> None:
+        m = min(len(p.s), self.n_max)
+        self.xy[i, :m] = p.xy[:m]
+        self.xy[i, m:] = p.xy[m - 1]
+        hu = np.unwrap(p.heading)
+        self.h[i, :m] = hu[:m]
+        self.h[i, m:] = hu[m - 1]
+        self.vl[i, :m] = p.vlim[:m]
+        self.vl[i, m:] = 0.0
+        self.step[i] = p.s[1] - p.s[0]
+        self.last[i] = m - 1
+
+    def _idx(self, sq):
+        f = sq / self.step[:, None]
+        i0 = np.clip(np.floor(f).astype(int), 0, self.last[:, None])
+        i1 = np.minimum(i0 + 1, self.last[:, None])
+        w = np.clip(f - i0, 0.0, 1.0)
+        return i0, i1, w
+
+    def gather(self, sq):
+        """(x, y, heading) at stations sq (V, K); paths are evenly sampled, so this is an index lerp."""
+        i0, i1, w = self._idx(sq)
+        r = np.arange(len(self.step))[:, None]
+        x = self.xy[r, i0, 0] * (1 - w) + self.xy[r, i1, 0] * w
+        y = self.xy[r, i0, 1] * (1 - w) + self.xy[r, i1, 1] * w
+        h = self.h[r, i0] * (1 - w) + self.h[r, i1] * w
+        return x, y, h
+
+    def vlim_at(self, s):
+        i0, i1, w = self._idx(s[:, None])
+        r = np.arange(len(self.step))[:, None]
+        return (self.vl[r, i0] * (1 - w) + self.vl[r, i1] * w)[:, 0]
 
 
 def _height(i, movers, parked, walkers, cross_size, n_mov):

@@ -91,10 +91,10 @@ class SignalPlan:
     """Fixed-time protected phases, one per approach, then an exclusive pedestrian phase [s]."""
 
     n_approaches: int
-    green_s: float = 8.0
+    green_s: float = 7.0
     yellow_s: float = 3.0
-    clear_s: float = 2.0
-    ped_s: float = 8.0
+    clear_s: float = 1.5
+    ped_s: float = 6.0
     offset_s: float = 0.0
 
     def __post_init__(self) -> None:

@@ -180,13 +180,12 @@ def red_stop_distance_m(bev: np.ndarray, half_width_m: float = 1.2, resolution_m
     """Distance ahead of the rear axle [m] to the nearest red/yellow stop line in the ego corridor, or inf.
 
     ``bev`` is one (C, 256, 256) heading-up crop: row 0 far ahead, column 0 on the ego's left,
-    ego at the centre.
+    rear axle at pixel (127, 127).
     """
-    size = bev.shape[-1]
-    centre = (size - 1) / 2.0
+    centre = bev.shape[-1] // 2 - 1  # the rear axle is the centre of pixel (127, 127)
     half = int(round(half_width_m / resolution_mpp))
-    c0, c1 = int(centre) - half, int(centre) + half + 1
-    ahead = bev[[_RED, _YELLOW], : int(centre), c0:c1].any(axis=(0, 2))  # rows above the ego
+    c0, c1 = centre - half, centre + half + 1
+    ahead = bev[[_RED, _YELLOW], :centre, c0:c1].any(axis=(0, 2))  # rows ahead of the ego
     rows = np.nonzero(ahead)[0]
     if len(rows) == 0:
         return float("inf")

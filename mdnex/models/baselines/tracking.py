@@ -129,4 +129,4 @@ def cruise_speed_mps(route: DenseRoute, duration_s: float, initial_speed_mps: fl
                      v_max_mps: float) -> float:
     """Cruise target: the initial speed, or the mean speed that covers the route in the episode time."""
     needed = route.length_m / max(float(duration_s), 1.0)
-    return float(np.clip(max(initial_speed_mps, 1.1 * needed), 0.0, 0.9 * v_max_mps))
+    return float(np.clip(max(initial_speed_mps, needed), 0.0, 0.9 * v_max_mps))

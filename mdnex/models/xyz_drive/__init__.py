@@ -71,5 +71,13 @@ def info(config: XYZDriveConfig | str = "paper") -> dict:
                        "goal": config.goal_tokens}}
 
 
-__all__ = ["ABLATIONS", "Ablation", "PRESETS", "XYZDriveConfig", "apply_ablation", "build_model", "count_params",
+def __getattr__(name: str):
+    if name == "XYZDrivePlugin":  # lazy: importing the configs must not import torch
+        from mdnex.models.xyz_drive.plugin import XYZDrivePlugin
+
+        return XYZDrivePlugin
+    raise AttributeError(name)
+
+
+__all__ = ["XYZDrivePlugin", "ABLATIONS", "Ablation", "PRESETS", "XYZDriveConfig", "apply_ablation", "build_model", "count_params",
            "get_config", "info", "paper", "tiny", "DEFAULT_CHECKPOINT"]

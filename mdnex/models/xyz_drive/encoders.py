@@ -74,8 +74,22 @@ class VisionEncoder(nn.Module):
         return self.proj(h)
 
 
+def map_tile(bev: torch.Tensor, map_px: int) -> torch.Tensor:
+    """Stored 0.1 m/px crops (B, C, 256, 256) -> the 25.6 m tile at ``map_px`` (64: 0.4 m/px, 512: 0.05 m/px).
+
+    0.4 m/px is an any-coverage rasterisation (4 x 4 max-pool); 0.05 m/px repeats pixels, since
+    the simulator renders 0.1 m/px crops only (the same transform is used in training).
+    """
+    s = bev.shape[-1]
+    if map_px == s:
+        return bev
+    if map_px < s:
+        return nn.functional.max_pool2d(bev, s // map_px)
+    return nn.functional.interpolate(bev, scale_factor=map_px // s, mode="nearest")
+
+
 class MapEncoder(nn.Module):
-    """(B, C, S, S) binary BEV layers (heading-up, ego-centred) -> (B, N, d) map tokens."""
+    """(B, C, 256, 256) binary BEV layers (heading-up, ego-centred, 0.1 m/px) -> (B, N, d) map tokens."""
 
     def __init__(self, spec: MapSpec, n_layers: int, map_px: int, d_model: int):
         super().__init__()
@@ -93,5 +107,5 @@ class MapEncoder(nn.Module):
         nn.init.normal_(self.pos, std=0.02)
 
     def forward(self, bev: torch.Tensor) -> torch.Tensor:
-        h = self.net(pixel_values=bev).last_hidden_state
+        h = self.net(pixel_values=map_tile(bev, self.map_px)).last_hidden_state
         return self.proj(h) + self.pos

@@ -1,0 +1,190 @@
+"""BEV crops per second per core: cached region raster vs per-frame rasterisation vs nuscenes-devkit.
+
+Same map, same 200 poses along an ego track, same layers, one run. Map: a nuScenes map
+expansion (``--map PATH``, e.g. a ``mdnex synth`` location), else the minimal junction map.
+Methods:
+  * cached: one region raster (built once, timed separately), then per pose one
+    ``cv2.warpAffine(INTER_NEAREST | WARP_INVERSE_MAP)`` on the packed words (+ bit unpack);
+  * per-frame: shapely STRtree query + affine transform + ``cv2.fillPoly`` / ``polylines``;
+  * devkit: ``NuScenesMap.get_map_mask`` in the devkit venv (subprocess, timed inside it).
+Anchors (perf-anchors.md, 3 layers): devkit 76 ms, per-frame 0.90 ms, cached 0.25 ms per crop.
+Target: >= 5,000 cached multi-layer crops/s per core.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import shapely
+
+from mdnex import constants as C
+from mdnex.converters.nuscenes.maps import ExpansionMap
+from mdnex.converters.nuscenes.minimal import LOCATION, write_dataroot
+from mdnex.raster.draw import draw_geometries
+from mdnex.raster.region import MAP_TO_BEV, build_region
+
+REPO = Path(__file__).resolve().parents[1]
+N_POSES = 200
+REPEATS = 5
+THREE = {"drivable_area": "drivable_area", "lane": "lane_surface", "lane_divider": "lane_divider"}
+
+
+def _track(elements, n):
+    """Poses along the longest lane centreline (the ego drives it), yaw = its tangent."""
+    lanes = elements[elements["layer"] == "lane_centerline"]["geometry"].to_numpy()
+    line = lanes[int(np.argmax(shapely.length(lanes)))]
+    s = np.linspace(0.05, 0.95, n) * line.length
+    p = shapely.get_coordinates(shapely.line_interpolate_point(line, s))
+    q = shapely.get_coordinates(shapely.line_interpolate_point(line, np.minimum(s + 0.5, line.length)))
+    yaw = np.arctan2(q[:, 1] - p[:, 1], q[:, 0] - p[:, 0])
+    return np.column_stack([p, yaw])
+
+
+def _per_frame(tree, geoms, layer_of, poses, wanted, res=0.1):
+    """Reference per-frame rasteriser: query, move into crop pixels, draw; (256, 256) per layer."""
+    out = np.zeros((len(wanted), 256, 256), np.uint8)
+    line_px = 2
+    for x, y, yaw in poses:
+        c, s = np.cos(yaw), np.sin(yaw)
+        idx = tree.query(shapely.box(x - 18.2, y - 18.2, x + 18.2, y + 18.2))
+
+        def to_px(xy):
+            dx, dy = xy[:, 0] - x, xy[:, 1] - y
+            return np.column_stack([127 - (-s * dx + c * dy) / res, 127 - (c * dx + s * dy) / res])
+
+        out[:] = 0
+        for k, name in enumerate(wanted):
+            sel = idx[layer_of[idx] == name]
+            if len(sel):
+                draw_geometries(out[k], geoms[sel], to_px, line_px, 10)
+    return out
+
+
+def _devkit(root: Path, poses: np.ndarray, layers: list[str]) -> dict | None:
+    exe = REPO / ".venv-devkit" / "bin" / "python"
+    if not exe.exists():
+        return None
+    script = r"""
+import sys, time, json, numpy as np
+from nuscenes.map_expansion.map_api import NuScenesMap
+root, loc, poses_path = sys.argv[1:4]
+layers = sys.argv[4].split(",")
+poses = np.load(poses_path)
+m = NuScenesMap(dataroot=root, map_name=loc)
+out = {}
+for name, ls in (("3 layers", layers), ("polygon layers only", [l for l in layers if l != "lane_divider"])):
+    times, fails = [], 0
+    for x, y, yaw in poses:
+        t = time.perf_counter()
+        try:
+            m.get_map_mask((x, y, 25.6, 25.6), np.degrees(yaw), ls, canvas_size=(256, 256))
+        except TypeError:
+            fails += 1
+            continue
+        times.append(time.perf_counter() - t)
+    out[name] = {"median_ms": float(np.median(times)) * 1e3 if times else None, "failed_calls": fails}
+print(json.dumps(out))
+"""
+    with tempfile.TemporaryDirectory() as d:
+        np.save(Path(d) / "p.npy", poses)
+        r = subprocess.run([str(exe), "-c", script, str(root), LOCATION, str(Path(d) / "p.npy"), ",".join(layers)],
+                           capture_output=True, text=True, timeout=900)
+    if r.returncode != 0:
+        return {"error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else "failed"}
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _median_ms(fn, n, repeats=REPEATS) -> float:
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        runs.append((time.perf_counter() - t) / n * 1e3)
+    return float(np.median(runs))
+
+
+def main(argv=()) -> dict:
+    cv2.setNumThreads(1)
+    argv = list(argv)
+    tmp = None
+    if "--map" in argv:
+        map_path = Path(argv[argv.index("--map") + 1])
+        root = map_path.parents[2]
+    else:
+        tmp = tempfile.TemporaryDirectory()
+        root = write_dataroot(Path(tmp.name) / "nus")
+        map_path = root / "maps" / "expansion" / f"{LOCATION}.json"
+    em = ExpansionMap(map_path)
+    el = em.elements
+    poses = _track(el, N_POSES)
+    lo, hi = poses[:, :2].min(0) - C.REGION_MARGIN_M, poses[:, :2].max(0) + C.REGION_MARGIN_M
+    bounds = (lo[0], lo[1], hi[0], hi[1])
+
+    t = time.perf_counter()
+    region = build_region(el, bounds, 0.1, route_xy=poses[:, :2])
+    build_s = time.perf_counter() - t
+    x, y, yaw = poses.T
+    res = {}
+    def one_by_one():  # how a loader asks: one crop at a time, all 13 layers unpacked
+        for t in range(N_POSES):
+            region.crop(x[t], y[t], yaw[t])
+
+    res["cached_all_layers_ms"] = _median_ms(one_by_one, N_POSES)
+    res["cached_all_layers_batch_ms"] = _median_ms(lambda: region.crops(x, y, yaw), N_POSES)
+    res["cached_packed_words_ms"] = _median_ms(lambda: region.crops_words(x, y, yaw), N_POSES)
+    # the 3-layer variant of the anchor: the same warp, unpack of 3 bits only
+    idx3 = [C.BEV_LAYERS.index(v) for v in THREE.values()]
+
+    def three():
+        for t in range(N_POSES):
+            w = region.crop_words(x[t], y[t], yaw[t])
+            np.stack([(w >> k) & 1 for k in idx3]).astype(np.uint8)
+
+    res["cached_3_layers_ms"] = _median_ms(three, N_POSES)
+
+    layer_bev = np.array([MAP_TO_BEV.get(l, "") for l in el["layer"]], dtype=object)
+    geoms = el["geometry"].to_numpy()
+    tree = shapely.STRtree(geoms)
+    wanted3 = list(THREE.values())
+    res["per_frame_3_layers_ms"] = _median_ms(lambda: _per_frame(tree, geoms, layer_bev, poses, wanted3), N_POSES, 3)
+    all_static = [l for l in C.BEV_LAYERS if l in set(MAP_TO_BEV.values())]
+    res["per_frame_all_static_layers_ms"] = _median_ms(
+        lambda: _per_frame(tree, geoms, layer_bev, poses, all_static), N_POSES, 3)
+    dk = _devkit(root, poses, list(THREE))
+    if tmp is not None:
+        tmp.cleanup()
+
+    out = {
+        "map": str(map_path.name), "map_elements": int(len(el)), "poses": N_POSES,
+        "region": {"shape_px": list(region.words.shape), "build_s": round(build_s, 4),
+                   "mbytes": round(region.words.nbytes / 1e6, 2)},
+        "ms_per_crop": {k: round(v, 4) for k, v in res.items()},
+        "crops_per_s_per_core": {
+            "cached_all_13_layers": round(1e3 / res["cached_all_layers_ms"]),
+            "cached_packed_words": round(1e3 / res["cached_packed_words_ms"]),
+            "cached_3_layers": round(1e3 / res["cached_3_layers_ms"]),
+            "per_frame_3_layers": round(1e3 / res["per_frame_3_layers_ms"]),
+        },
+        "ratios": {"per_frame_3 / cached_3": round(res["per_frame_3_layers_ms"] / res["cached_3_layers_ms"], 2),
+                   "per_frame_all / cached_all": round(res["per_frame_all_static_layers_ms"]
+                                                       / res["cached_all_layers_ms"], 2)},
+        "devkit_get_map_mask": dk,
+        "anchors_ms": {"devkit": 76, "per_frame": 0.90, "cached": 0.25},
+    }
+    if dk and isinstance(dk.get("3 layers"), dict) and dk["3 layers"].get("median_ms"):
+        out["ratios"]["devkit_3 / cached_3"] = round(dk["3 layers"]["median_ms"] / res["cached_3_layers_ms"], 1)
+    if dk and isinstance(dk.get("polygon layers only"), dict) and dk["polygon layers only"].get("median_ms"):
+        out["ratios"]["devkit_polygons / cached_3"] = round(dk["polygon layers only"]["median_ms"]
+                                                            / res["cached_3_layers_ms"], 1)
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(sys.argv[1:]), indent=2))

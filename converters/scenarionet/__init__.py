@@ -1,0 +1,1 @@
+"""ScenarioNet "SD" importer: restricted unpickling and conversion to MD-NEX episodes."""

@@ -1,0 +1,143 @@
+"""``mdnex ablate``: train and evaluate the XYZ-Drive Table 1 ablations on the tiny config.
+
+For each ablation id (``Full`` plus the ids of ``mdnex.models.xyz_drive.ABLATIONS``):
+``mdnex train DS --model xyz-drive --config tiny [--ablation ID]`` then a closed-loop
+``mdnex evaluate`` of that checkpoint on the test split. Every run is a resumable stage
+(see :mod:`mdnex.leaderboard.stages`); the result folders get an ``ablation.json``
+sidecar, and Table 1 is written with measured SR / SPL / delta SR beside the reported values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from mdnex.errors import MdnexError
+from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
+from mdnex.leaderboard.reported import load_reported
+from mdnex.leaderboard.reproduce import _opt, _quiet, _require, model_spec
+from mdnex.leaderboard.stages import Stage, StageRecord, run_pipeline
+
+FULL = "Full"
+MODEL = "xyz-drive"
+CONFIG = "tiny"
+QUICK_STEPS = 8
+DEFAULT_STEPS = 300
+
+
+@dataclass(frozen=True)
+class AblateConfig:
+    """``steps``: training steps per run; ``eval_limit``: cap on test episodes (None = all)."""
+
+    dataset: Path
+    out: Path
+    ids: tuple[str, ...]
+    steps: int
+    eval_limit: int | None = None
+    quiet: bool = False
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.ids:
+            raise ValueError("AblateConfig: no ablation ids")
+        if self.steps < 1 or (self.eval_limit is not None and self.eval_limit < 1):
+            raise ValueError("AblateConfig: steps and eval_limit must be >= 1")
+
+
+def registry() -> dict[str, object]:
+    """The model's ablation registry {id: entry} (``Full`` is the unmodified config)."""
+    try:
+        from mdnex.models.xyz_drive import ABLATIONS
+    except ImportError as e:
+        raise MdnexError("ablate", f"the XYZ-Drive model is not installed ({e})") from None
+    return dict(ABLATIONS)
+
+
+def resolve_ids(only: tuple[str, ...] | None) -> tuple[str, ...]:
+    """Ablation ids in Table 1 order; ``only`` picks some (case-insensitive)."""
+    reg = registry()
+    known = {FULL.lower(): FULL, **{str(k).lower(): str(k) for k in reg}}
+    order = [r.id for r in load_reported("ablations")]
+    ids = [i for i in order if i.lower() in known] + sorted(set(known.values()) - set(order), key=str.lower)
+    if FULL not in ids:
+        ids.insert(0, FULL)
+    if not only:
+        return tuple(ids)
+    picked = []
+    for o in only:
+        if o.lower() not in known:
+            raise MdnexError("ablate", f"unknown ablation id {o!r}; known: {', '.join(ids)}")
+        picked.append(known[o.lower()])
+    if FULL not in picked:  # delta SR needs the full model on the same episodes
+        picked.insert(0, FULL)
+    return tuple(dict.fromkeys(picked))
+
+
+def _label(aid: str) -> str:
+    if aid == FULL:
+        return "full model"
+    entry = registry().get(aid)
+    for attr in ("label", "description"):
+        v = getattr(entry, attr, None) or (entry.get(attr) if isinstance(entry, dict) else None)
+        if v:
+            return str(v)
+    return aid
+
+
+def plan(cfg: AblateConfig) -> list[Stage]:
+    to = _require("train")
+    eo = _require("evaluate")
+    stages = []
+    for aid in cfg.ids:
+        slug = aid.lower()
+        ckpt = f"checkpoints/{slug}.safetensors"
+        argv = ["train", str(cfg.dataset), "--model", MODEL, *_opt(to, "--config", CONFIG)]
+        if aid != FULL:
+            argv += ["--ablation", aid]
+        argv += [*_opt(to, "--max-steps", cfg.steps), "--out", str(cfg.out / ckpt)]
+        stages.append(Stage(f"train-{slug}", tuple(argv + _quiet(to, cfg.quiet)), outputs=(ckpt,)))
+        res = f"eval/{slug}"
+        argv = ["evaluate", str(cfg.dataset), "--model", model_spec(MODEL), "--checkpoint", str(cfg.out / ckpt),
+                *_opt(eo, "--split", "test"), *_opt(eo, "--mode", "closed-loop"),
+                *_opt(eo, "--workers", cfg.workers)]
+        if cfg.eval_limit is not None:
+            argv += _opt(eo, "--limit", cfg.eval_limit)
+        argv += ["--out", str(cfg.out / res)]
+        stages.append(Stage(f"evaluate-{slug}", tuple(argv + _quiet(eo, cfg.quiet)),
+                            outputs=(f"{res}/summary.json",), after=(f"train-{slug}",)))
+    return stages
+
+
+def write_table(cfg: AblateConfig) -> list:
+    """Tag each result with its ablation id and write ``table1.{md,csv,json,tex}``."""
+    from mdnex.leaderboard.results import load_results
+    from mdnex.leaderboard.tables import ablation_table, render
+
+    dirs = []
+    for aid in cfg.ids:
+        d = cfg.out / "eval" / aid.lower()
+        if (d / "summary.json").exists():
+            write_json_atomic(d / "ablation.json", {"id": aid, "label": _label(aid), "config": CONFIG,
+                                                    "train_steps": cfg.steps})
+            dirs.append(d)
+    if not dirs:
+        raise MdnexError(cfg.out, "no ablation results to tabulate")
+    tables = ablation_table(load_results(dirs))
+    for fmt, ext in (("md", "md"), ("csv", "csv"), ("json", "json"), ("latex", "tex"), ("html", "html")):
+        write_bytes_atomic(cfg.out / f"table1.{ext}", render(tables, fmt).encode())
+    return tables
+
+
+def ablate(cfg: AblateConfig, echo=print) -> list[StageRecord]:
+    """Run (or resume) every train + evaluate pair, then write and print Table 1."""
+    stages = plan(cfg)
+    write_json_atomic(cfg.out / "ablate.json", manifest(cfg))
+    records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo)
+    write_table(cfg)
+    echo((cfg.out / "table1.md").read_text())
+    return records
+
+
+def manifest(cfg: AblateConfig) -> dict:
+    return {"dataset": str(cfg.dataset), "ids": list(cfg.ids), "config": CONFIG, "train_steps": cfg.steps,
+            "eval_limit": cfg.eval_limit}

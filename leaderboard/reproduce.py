@@ -1,0 +1,266 @@
+"""``mdnex reproduce``: the main job, end to end, resumable stage by stage.
+
+Stages (each a child process; markers under ``OUT/.stages``; timings in ``OUT/stages.json``)::
+
+    synth            mdnex synth --out OUT/raw                       (only without --data)
+    convert-*        mdnex convert nuscenes|waymo ... --window-s W --stride-s S   (rules' episode window)
+    subset           mdnex subset --preset md-nex-outdoor-nw ... (test floor: min_test_episodes)
+    evaluate-<model> mdnex evaluate DS --model M --split test --mode closed-loop --out OUT/eval/<model>
+    report           leaderboard tables (OUT/leaderboard.*), comparison table, HTML report (OUT/report/)
+
+Other parts are driven through their command lines, checked up front by introspecting
+the installed ``mdnex`` click commands, so a missing part fails before any work starts.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from mdnex.errors import MdnexError
+from mdnex.io.atomic import write_bytes_atomic
+from mdnex.leaderboard.stages import STAGES_JSON, Stage, StageRecord, run_pipeline
+
+DEFAULT_MODELS = ("expert", "pure-pursuit", "constant-velocity", "physnav-dg", "random", "xyz-drive")
+PRESET = "md-nex-outdoor-nw"
+COMPARE = ("physnav-dg", "xyz-drive")
+"""The measured models of the headline comparison (paper Table 2)."""
+DEFAULT_MIN_TEST_EPISODES = 50
+RAW, DATASETS, EVAL, REPORT = "raw", "datasets", "eval", "report"
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """What to run. ``data`` empty = the embedded default world (``mdnex synth``)."""
+
+    out: Path
+    data: tuple[Path, ...] = ()
+    models: tuple[str, ...] = DEFAULT_MODELS
+    quiet: bool = False
+    scenes: int | None = None
+    seed: int = 0
+    min_test_episodes: int = DEFAULT_MIN_TEST_EPISODES
+    workers: int = 1
+    rules: str = "v1"
+    split: str = "test"
+
+    def __post_init__(self) -> None:
+        if not self.models:
+            raise ValueError("ReproduceConfig: at least one model")
+        if len(set(self.models)) != len(self.models):
+            raise ValueError("ReproduceConfig: a model is listed twice")
+        if self.min_test_episodes < 0 or self.workers < 1:
+            raise ValueError("ReproduceConfig: min_test_episodes >= 0 and workers >= 1")
+        if self.scenes is not None and self.scenes < 1:
+            raise ValueError("ReproduceConfig: scenes must be >= 1")
+
+
+# --- CLI introspection ------------------------------------------------------------------------
+
+def cli_options(*path: str) -> set[str] | None:
+    """Option strings (``--out`` ...) of ``mdnex <path>``, or None when the command is missing."""
+    import click
+
+    from mdnex.cli import main
+
+    cmd: click.Command | None = main
+    ctx = click.Context(main)
+    for name in path:
+        if not isinstance(cmd, click.Group):
+            return None
+        cmd = cmd.get_command(ctx, name)
+        if cmd is None:
+            return None
+    return {o for p in cmd.params for o in (*getattr(p, "opts", ()), *getattr(p, "secondary_opts", ()))}
+
+
+def _require(*path: str) -> set[str]:
+    opts = cli_options(*path)
+    if opts is None:
+        raise MdnexError("reproduce", f"'mdnex {' '.join(path)}' is not available in this installation")
+    return opts
+
+
+def _opt(opts: set[str], name: str, value) -> list[str]:
+    """``[name, value]`` when the command has that option, else nothing."""
+    return [name, str(value)] if name in opts else []
+
+
+def _quiet(opts: set[str], quiet: bool) -> list[str]:
+    return ["-q"] if quiet and ("-q" in opts or "--quiet" in opts) else []
+
+
+BUNDLED = {"xyz-drive": "mdnex.models.xyz_drive:XYZDrivePlugin"}
+"""Where a bundled model lives when its entry point is not registered in this installation."""
+
+
+def model_spec(name: str) -> str:
+    """The ``--model`` value for ``name``: the installed entry point, else the bundled class path."""
+    try:
+        from mdnex.plugin import installed_models
+
+        if name in installed_models():
+            return name
+    except ImportError:
+        pass
+    return BUNDLED.get(name, name)
+
+
+# --- source discovery (--data) ------------------------------------------------------------------
+
+def discover(paths: tuple[Path, ...]) -> dict[str, list]:
+    """Find nuScenes dataroots (with their versions) and Waymo TFRecord/Parquet inputs.
+
+    Returns ``{"nuscenes": [(dataroot, version), ...], "waymo": [path, ...]}``.
+    """
+    found: dict[str, list] = {"nuscenes": [], "waymo": []}
+    for p in paths:
+        p = Path(p)
+        if not p.exists():
+            raise MdnexError(p, "no such data folder")
+        roots = [p] + ([c for c in sorted(p.iterdir()) if c.is_dir()] if p.is_dir() else [])
+        for r in roots:
+            if not r.is_dir():
+                continue
+            for v in sorted(r.glob("v1.0-*")):
+                if (v / "scene.json").is_file() and (v / "sample.json").is_file():
+                    found["nuscenes"].append((r, v.name))
+        tf = sorted({Path(f) for f in glob.glob(str(p / "**" / "*.tfrecord*"), recursive=True)}) if p.is_dir() \
+            else ([p] if ".tfrecord" in p.name else [])
+        found["waymo"] += [f for f in tf if f not in found["waymo"]]
+    if not found["nuscenes"] and not found["waymo"]:
+        raise MdnexError(", ".join(map(str, paths)), "no nuScenes dataroot (v1.0-*/scene.json, sample.json) "
+                         "or Waymo TFRecord found")
+    return found
+
+
+# --- plan ----------------------------------------------------------------------------------------
+
+def _window(rules_name: str) -> tuple[float | None, float | None]:
+    from mdnex.metrics.rules import load_rules
+
+    ep = load_rules(rules_name).raw.get("episode") or {}
+    return ep.get("window_s"), ep.get("stride_s")
+
+
+def plan(cfg: ReproduceConfig) -> list[Stage]:
+    """The stage list for ``cfg``; raises MdnexError when a needed command is missing."""
+    out = Path(cfg.out)
+    stages: list[Stage] = []
+    window_s, stride_s = _window(cfg.rules)
+    conv_deps: tuple[str, ...] = ()
+    if not cfg.data:
+        so = _require("synth")
+        raw = out / RAW
+        argv = ["synth", "--out", str(raw), *_opt(so, "--seed", cfg.seed)]
+        if cfg.scenes is not None:
+            argv += _opt(so, "--scenes", cfg.scenes)
+        stages.append(Stage("synth", tuple(argv + _quiet(so, cfg.quiet)), outputs=(f"{RAW}/nuscenes",)))
+        sources = {"nuscenes": [(raw / "nuscenes", "v1.0-synth")], "waymo": [raw / "waymo"]}
+        conv_deps = ("synth",)
+    else:
+        sources = discover(cfg.data)
+    converted: list[str] = []
+    for i, (root, version) in enumerate(sources["nuscenes"]):
+        co = _require("convert", "nuscenes")
+        name = f"convert-nuscenes{'' if i == 0 else f'-{i}'}"
+        ds = f"{DATASETS}/{name.removeprefix('convert-')}"
+        argv = ["convert", "nuscenes", "--dataroot", str(root), "--version", version, "--out", str(out / ds),
+                *_opt(co, "--window-s", window_s), *_opt(co, "--stride-s", stride_s),
+                *_opt(co, "--workers", cfg.workers)]
+        stages.append(Stage(name, tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps))
+        converted.append(ds)
+    if sources["waymo"]:
+        co = _require("convert", "waymo")
+        ds = f"{DATASETS}/waymo"
+        inputs = [str(p) for p in sources["waymo"]]
+        argv = ["convert", "waymo", "--input", *inputs, "--out", str(out / ds),
+                *_opt(co, "--window-s", window_s), *_opt(co, "--stride-s", stride_s),
+                *_opt(co, "--workers", cfg.workers)]
+        stages.append(Stage("convert-waymo", tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps))
+        converted.append(ds)
+    conv_names = tuple(s.name for s in stages if s.name.startswith("convert-"))
+    so = _require("subset")
+    bench = f"{DATASETS}/{PRESET}"
+    argv = ["subset"]
+    for ds in converted:
+        argv += ["--from", str(out / ds)]
+    argv += ["--to", str(out / bench), "--preset", PRESET]
+    argv += _opt(so, "--min-test-episodes", cfg.min_test_episodes)
+    if "--overwrite" in so:  # the stage marker, not the folder, decides whether to rebuild
+        argv.append("--overwrite")
+    stages.append(Stage("subset", tuple(argv + _quiet(so, cfg.quiet)), outputs=(bench,), after=conv_names))
+    eo = _require("evaluate")
+    evals = []
+    for m in cfg.models:
+        res = f"{EVAL}/{m}"
+        argv = ["evaluate", str(out / bench), "--model", model_spec(m), *_opt(eo, "--split", cfg.split),
+                *_opt(eo, "--mode", "closed-loop"), *_opt(eo, "--rules", cfg.rules),
+                *_opt(eo, "--workers", cfg.workers), "--out", str(out / res)]
+        stages.append(Stage(f"evaluate-{m}", tuple(argv + _quiet(eo, cfg.quiet)),
+                            outputs=(f"{res}/summary.json",), after=("subset",)))
+        evals.append(f"evaluate-{m}")
+    stages.append(Stage("report", func="mdnex.leaderboard.reproduce:finish",
+                        kwargs={"out": str(out), "data": str(out / bench), "models": list(cfg.models)},
+                        outputs=(f"{REPORT}/index.html", "leaderboard.md"), after=tuple(evals)))
+    return stages
+
+
+# --- final stage -----------------------------------------------------------------------------------
+
+def comparison_tables(results):
+    """PhysNav-DG vs XYZ-Drive (measured) beside their reported rows (paper Table 2)."""
+    from mdnex.leaderboard.tables import sota_tables
+
+    pick = [r for r in results if r.model in COMPARE] or results
+    tables = sota_tables(pick, title="PhysNav-DG vs XYZ-Drive")
+    keep = {"PhysNav-DG", "XYZ-Drive"}
+    out = []
+    for t in tables:
+        idx = [i for i, rec in enumerate(t.records) if rec["kind"] == "measured" or rec["model"] in keep]
+        out.append(type(t)(t.title, t.columns, tuple(t.cells[i] for i in idx), tuple(t.records[i] for i in idx),
+                           t.notes, t.kind, t.meta))
+    return out
+
+
+def finish(out: str, data: str | None, models: list[str]) -> None:
+    """Leaderboard files, the comparison table and the HTML report from ``OUT/eval/*``."""
+    from mdnex.leaderboard.report import write_report
+    from mdnex.leaderboard.results import load_results
+    from mdnex.leaderboard.tables import full_tables, render, sota_tables
+
+    o = Path(out)
+    dirs = [o / EVAL / m for m in models if (o / EVAL / m / "summary.json").exists()]
+    if not dirs:
+        raise MdnexError(o / EVAL, "no evaluation results")
+    results = load_results(dirs)
+    sota, full = sota_tables(results), full_tables(results)
+    write_bytes_atomic(o / "leaderboard.md", (render(sota, "md") + "\n" + render(full, "md")).encode())
+    write_bytes_atomic(o / "leaderboard.json", render(sota + full, "json").encode())
+    write_bytes_atomic(o / "leaderboard.csv", render(full, "csv").encode())
+    write_bytes_atomic(o / "leaderboard.tex", render(sota, "latex").encode())
+    write_bytes_atomic(o / "comparison.md", render(comparison_tables(results), "md").encode())
+    stages = []
+    if (o / STAGES_JSON).exists():
+        stages = json.loads((o / STAGES_JSON).read_text()).get("stages", [])
+    write_report(results, o / REPORT, data=data if data and Path(data).is_dir() else None,
+                 title="MD-NEX Outdoor-Driving: mdnex reproduce",
+                 intro="Measured rows: closed-loop evaluation by mdnex on the test split of the "
+                       f"{PRESET} subset. Reported rows: published numbers, shown for reference only.",
+                 stages=stages)
+
+
+def reproduce(cfg: ReproduceConfig, echo=print) -> list[StageRecord]:
+    """Run (or resume) the whole job; prints the comparison table at the end."""
+    stages = plan(cfg)
+    records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo)
+    comp = Path(cfg.out) / "comparison.md"
+    if comp.exists():
+        echo(comp.read_text())
+    total = sum(r.wall_s for r in records if r.status == "done")
+    peak = max((r.peak_rss_mb for r in records), default=0.0)
+    echo(f"report: {Path(cfg.out) / REPORT / 'index.html'}; stages: {Path(cfg.out) / STAGES_JSON} "
+         f"(this run {total:.1f} s, peak {peak:.0f} MB)")
+    return records

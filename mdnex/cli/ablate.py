@@ -1,0 +1,32 @@
+"""``mdnex ablate``: the XYZ-Drive Table 1 ablation suite on the tiny configuration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from mdnex.cli import main
+
+
+@main.command("ablate")
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Checkpoints, evaluations and table1.* go here (a rerun resumes).")
+@click.option("--quick", is_flag=True, help="A few-minute version: few training steps, few test episodes.")
+@click.option("--only", multiple=True, help="Ablation id(s) to run (Full is always added); repeatable.")
+@click.option("--steps", type=click.IntRange(min=1), default=None,
+              help="Training steps per ablation [default: 300, or 8 with --quick].")
+@click.option("--limit", type=click.IntRange(min=1), default=None,
+              help="Evaluate at most this many test episodes [default: all, or 12 with --quick].")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+def ablate_cmd(dataset, out, quick, only, steps, limit, workers, quiet) -> None:
+    """Train + evaluate each ablation; writes Table 1 (measured beside reported) to OUT/table1.*."""
+    from mdnex.leaderboard.ablate import DEFAULT_STEPS, QUICK_STEPS, AblateConfig, ablate, resolve_ids
+
+    only_ids = tuple(i for o in only for i in o.split(",") if i.strip())
+    cfg = AblateConfig(dataset=dataset, out=out, ids=resolve_ids(only_ids),
+                       steps=steps or (QUICK_STEPS if quick else DEFAULT_STEPS),
+                       eval_limit=limit or (12 if quick else None), quiet=quiet, workers=workers)
+    ablate(cfg, echo=click.echo)

@@ -1,0 +1,83 @@
+"""``mdnex evaluate``: closed-loop or open-loop evaluation of a model plugin."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+import yaml
+
+from mdnex.cli import main, quiet_option
+from mdnex.errors import MdnexError
+
+
+def parse_model_args(pairs: tuple[str, ...]) -> dict:
+    """``KEY=VALUE`` pairs into constructor kwargs (values parsed as YAML scalars)."""
+    out = {}
+    for p in pairs:
+        key, sep, value = p.partition("=")
+        if not sep or not key.strip().isidentifier():
+            raise MdnexError("--model-arg", f"expected KEY=VALUE, got {p!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(value) if value != "" else ""
+        except yaml.YAMLError:
+            out[key.strip()] = value
+    return out
+
+
+@main.command("evaluate")
+@click.argument("dataset", type=click.Path())
+@click.option("--model", "model", required=True,
+              help="Installed model name (mdnex models), module:Class or path/to/file.py:Class.")
+@click.option("--checkpoint", type=click.Path(), default=None, help="Checkpoint passed to the model's from_checkpoint.")
+@click.option("--model-arg", "model_args", multiple=True, metavar="KEY=VALUE", help="Model constructor argument (repeatable).")
+@click.option("--split", default="test", show_default=True, help="Split to evaluate ('all' for every episode).")
+@click.option("--mode", type=click.Choice(["closed-loop", "open-loop"]), default="closed-loop", show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
+@click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
+@click.option("--rules", default="v1", show_default=True, help="Rules version or path to a rules YAML.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True,
+              help="Episodes stepped together per work item.")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N episodes (sorted ids).")
+@click.option("--out", "out", required=True, type=click.Path(), help="Results folder (resumable).")
+@click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the headline.")
+@quiet_option
+def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, executor, address, rules,
+                 batch_size, limit, out, as_json, quiet):
+    """Evaluate MODEL on DATASET and write OUT/summary.json plus per-episode results."""
+    from mdnex.eval.runner import evaluate
+
+    summary = evaluate(dataset, model, out, checkpoint=checkpoint, model_kwargs=parse_model_args(model_args),
+                       split=split, mode=mode, workers=workers, executor=executor, address=address, rules=rules,
+                       batch_size=batch_size, quiet=quiet, limit=limit)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2, sort_keys=True))
+    else:
+        click.echo(headline(summary))
+    errors = summary.get("not_evaluated", {}).get("errors", {})
+    if errors:
+        first = next(iter(errors.values()))
+        click.echo(f"error: {len(errors)} episode(s) could not be evaluated; first: {first}", err=True)
+        sys.exit(1)
+
+
+def headline(s: dict) -> str:
+    """One line per run: the main numbers with their CIs."""
+    name = s.get("model_id") or s.get("model", {}).get("name")
+    if s.get("mode") == "open-loop":
+        ol = s.get("open_loop", {})
+        parts = [f"{k}={ol[k]:.4g}" for k in ("steer_mae_rad", "speed_mae_mps", "l2_stp3_3s_m", "l2_uniad_3s_m")
+                 if isinstance(ol.get(k), (int, float))]
+        return f"{name} open-loop on {s.get('episodes_scored', s.get('episodes'))} episodes: " + ", ".join(parts)
+
+    def ci(k: str) -> str:
+        v, c = s.get(k), s.get(f"{k}_ci95")
+        if not isinstance(v, (int, float)):
+            return f"{k}=n/a"
+        return f"{k}={v:.3f}" + (f" [{c[0]:.3f}, {c[1]:.3f}]" if isinstance(c, (list, tuple)) and len(c) == 2
+                                 and all(isinstance(x, (int, float)) for x in c) else "")
+    faults = s.get("plugin_faults", {}).get("episodes", 0)
+    return (f"{name} closed-loop on {s.get('episodes')} episodes: {ci('sr')}, {ci('spl')}, {ci('collision_rate')}"
+            + (f", {faults} plugin fault(s)" if faults else ""))

@@ -1,0 +1,38 @@
+"""``mdnex reproduce``: synth (or real data) -> convert -> subset -> evaluate -> tables -> report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from mdnex.cli import main
+
+
+@main.command("reproduce")
+@click.option("--data", "data", multiple=True, type=click.Path(exists=True, path_type=Path),
+              help="Real nuScenes dataroot(s) and/or Waymo file folders; default: the embedded synth world.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("mdnex-reproduce"),
+              show_default=True, help="Work and output folder (a rerun resumes it).")
+@click.option("--models", default=",".join(("expert", "pure-pursuit", "constant-velocity", "physnav-dg",
+                                             "random", "xyz-drive")),
+              show_default=True, help="Comma-separated model names to evaluate.")
+@click.option("--scenes", type=click.IntRange(min=1), default=None, help="Scenes per format for mdnex synth.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Synth seed.")
+@click.option("--min-test-episodes", type=click.IntRange(min=0), default=None,
+              help="Test-split floor for the preset subset [default: 50 for synth, 1 with --data].")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars (stage lines still print).")
+def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, workers, quiet) -> None:
+    """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""
+    from mdnex.leaderboard.reproduce import DEFAULT_MIN_TEST_EPISODES, ReproduceConfig, reproduce
+
+    names = tuple(m.strip() for m in models.split(",") if m.strip())
+    if min_test_episodes is None:
+        min_test_episodes = 1 if data else DEFAULT_MIN_TEST_EPISODES
+    try:
+        cfg = ReproduceConfig(out=out, data=tuple(data), models=names, quiet=quiet, scenes=scenes, seed=seed,
+                              min_test_episodes=min_test_episodes, workers=workers)
+    except ValueError as e:
+        raise click.UsageError(str(e)) from None
+    reproduce(cfg, echo=lambda s: click.echo(s, err=False))

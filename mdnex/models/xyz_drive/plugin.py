@@ -1,0 +1,129 @@
+"""``xyz-drive``: the XYZ-Drive model as an mdnex model plugin (default: the shipped tiny checkpoint)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from mdnex.errors import MdnexError
+from mdnex.plugin import EpisodeInfo, ModelPlugin
+from mdnex.sim.observation import Actions, Observations
+
+OVERRIDE_TEXT = {
+    "steer": "the safety monitor steers away from the road edge",
+    "slow": "the safety monitor slows down before the road edge",
+    "brake": "the safety monitor stops the car because contact is imminent",
+}
+
+
+class XYZDrivePlugin(ModelPlugin):
+    """Goal-centred cross-attention VLM planner (arXiv 2507.23064) with explanations and a collision monitor."""
+
+    name = "xyz-drive"
+    description = "XYZ-Drive: goal-centred cross-attention of camera, BEV map and waypoint into an Mllama backbone"
+    inputs = frozenset({"camera", "bev", "goal", "ego"})
+
+    def __init__(self, checkpoint: str | None = None, monitor: bool = True, explain: bool = True,
+                 device: str = "cpu", threads: int | None = None, p_contact: float = 0.5,
+                 min_confidence: float = 0.8, **_: Any) -> None:
+        from mdnex.models.xyz_drive import DEFAULT_CHECKPOINT
+        from mdnex.models.xyz_drive.checkpoint import load_checkpoint
+
+        super().__init__(monitor=monitor, explain=explain, p_contact=p_contact, min_confidence=min_confidence)
+        path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        if path.is_dir():  # a checkpoint folder written by mdnex train --out DIR
+            path = path / "model.safetensors"
+        if not path.exists():
+            raise MdnexError(path, "XYZ-Drive checkpoint not found (train one with mdnex train)")
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.model, self.sidecar, _ = load_checkpoint(path, device=device)
+        self.model.eval()
+        self._checkpoint = str(path)
+        self.device = device
+        self.monitor, self.explain = bool(monitor), bool(explain)
+        self.p_contact, self.min_confidence = float(p_contact), float(min_confidence)
+        self._episodes: dict[str, EpisodeInfo] = {}
+        self._rollout = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, **config: Any) -> "XYZDrivePlugin":
+        return cls(checkpoint=str(path), **config)
+
+    @classmethod
+    def info(cls, config: str | None = None) -> dict:
+        from mdnex.models.xyz_drive import info as model_info
+
+        out = super().info(config)
+        out["parameters"] = model_info(config or "tiny")
+        return out
+
+    def reset(self, episodes: Sequence[EpisodeInfo]) -> None:
+        for ep in episodes:
+            self._episodes[ep.episode_id] = ep
+            if self._rollout is None and getattr(ep, "rules", None) is not None:
+                self._rollout = ep.rules.rollout
+
+    def _camera(self, jpegs, n: int) -> np.ndarray:
+        px = self.model.config.vision.image_px
+        out = np.zeros((n, 3, px, px), np.float32)
+        if jpegs is None:
+            return out
+        from mdnex.io.torch_dataset import decode_camera
+
+        for i, j in enumerate(jpegs):
+            if j is not None:
+                try:
+                    out[i] = decode_camera(j, px)
+                except cv2.error:
+                    pass  # an undecodable frame is seen as a black image, like a missing one
+        return out
+
+    def act(self, observations: Observations) -> Actions:
+        obs = observations
+        n = len(obs)
+        if n == 0:
+            return Actions(np.zeros(0), np.zeros(0))
+        for name in ("bev", "goal", "ego"):
+            if getattr(obs, name) is None:
+                raise MdnexError(self.name, f"observations lack {name!r}")
+        goal = np.nan_to_num(np.asarray(obs.goal, np.float32))
+        ego = np.nan_to_num(np.asarray(obs.ego, np.float32))
+        bev = np.asarray(obs.bev, np.uint8)
+        batch = {"camera": torch.from_numpy(self._camera(obs.camera_jpeg, n)),
+                 "bev": torch.from_numpy(bev.astype(np.float32)),
+                 "goal": torch.from_numpy(goal), "ego": torch.from_numpy(ego)}
+        batch = {k: v.to(self.device) for k, v in batch.items()}
+        with torch.no_grad():
+            if self.explain:
+                out, texts = self.model.generate(batch)
+            else:
+                out, texts = self.model(batch), [None] * n
+        steer = out["steer_rad"].double().cpu().numpy()
+        speed = out["speed_norm"].double().cpu().numpy()
+        conf = torch.sigmoid(out["conf_logit"]).double().cpu().numpy()
+        if self.monitor:
+            steer, speed, texts = self._override(obs, bev, ego, steer, speed, conf, texts)
+        return Actions(steer_rad=steer, speed_norm=speed, explanation=tuple(texts), confidence=conf)
+
+    def _override(self, obs, bev, ego, steer, speed, conf, texts):
+        from mdnex.format.records import VehicleSpec
+        from mdnex.metrics.rules import load_rules
+        from mdnex.models.xyz_drive.monitor import override_actions
+
+        rollout = self._rollout or load_rules().rollout
+        geo, wb = [], []
+        for eid in obs.episode_ids:
+            info = self._episodes.get(eid)
+            v = info.vehicle if info is not None else VehicleSpec()
+            geo.append((v.length_m, v.width_m, v.rear_axle_to_center_m))
+            wb.append(v.wheelbase_m)
+        s2, u2, _, kind = override_actions(self.model.monitor, bev, ego[:, 0].astype(np.float64), steer, speed,
+                                           conf, np.array(geo), np.array(wb), rollout, self.p_contact,
+                                           self.min_confidence)
+        texts = [OVERRIDE_TEXT.get(k, t) for k, t in zip(kind, texts)]
+        return s2, u2, texts

@@ -1,0 +1,396 @@
+"""Flat-shaded pinhole renderer of the town for the front cameras.
+
+The static town is turned once into 3-D quads (road surface, walkways, kerbs, lane markings,
+crosswalk stripes, stop lines) and boxes (buildings, signal poles and heads). A frame projects
+them through the same intrinsics and extrinsics written to the dataset tables: world -> ego
+(rear axle, z up) -> camera optical frame (x right, y down, z forward) -> pixels. Quads that
+cross the near plane are clipped (Sutherland-Hodgman against z = near); ground layers are
+painted in layer order, boxes far to near (painter's algorithm) with per-face shading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mdnex.synth import geom
+from mdnex.synth.world import CROSSWALK_DEPTH_M, LANE_WIDTH_M, WALKWAY_M, Town
+
+NEAR_M = 0.3
+FAR_M = 160.0
+
+# BGR colours (day, clear); weather and time of day scale them
+COLORS = {
+    "ground": (78, 112, 98), "road": (92, 92, 96), "walkway": (150, 158, 162), "kerb": (190, 192, 195),
+    "white": (232, 236, 236), "yellow": (40, 190, 230), "carpark": (110, 110, 112),
+    "building": (150, 165, 185), "pole": (60, 60, 60), "head": (30, 30, 30),
+    "car": (160, 60, 40), "truck": (200, 200, 205), "bus": (40, 140, 220), "bicycle": (40, 40, 160),
+    "pedestrian": (60, 80, 150), "ego": (0, 0, 0), "glass": (70, 55, 45), "tyre": (25, 25, 25),
+    "skin": (140, 170, 210),
+}
+LAMP = {0: (40, 40, 255), 1: (40, 200, 255), 2: (90, 230, 60)}
+SKY = {"day": (235, 200, 150), "dusk": (120, 150, 220), "night": (50, 25, 20)}
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera: intrinsic K (3, 3) [px], camera->ego rotation R (3, 3) of the optical frame, translation t (3,) [m]."""
+
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        if self.K.shape != (3, 3) or self.R.shape != (3, 3) or self.t.shape != (3,):
+            raise ValueError("Camera needs K (3,3), R (3,3), t (3,)")
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError("Camera size must be positive")
+
+
+def optical_to_body() -> np.ndarray:
+    """Rotation taking optical axes (x right, y down, z forward) to body axes (x forward, y left, z up)."""
+    return np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def _quads_along(center: np.ndarray, left: float, right: float, step_pts: int, z: float = 0.0) -> np.ndarray:
+    """Quads (K, 4, 3) tiling the strip between lateral offsets ``right`` < ``left`` of a polyline."""
+    lo, hi = geom.offset(center, right), geom.offset(center, left)
+    idx = np.arange(0, len(center) - 1, step_pts)
+    idx = np.append(idx, len(center) - 1) if idx[-1] != len(center) - 1 else idx
+    a, b = idx[:-1], idx[1:]
+    q = np.stack([lo[a], lo[b], hi[b], hi[a]], axis=1)
+    return np.concatenate([q, np.full(q.shape[:2] + (1,), z)], axis=2)
+
+
+def _dashes(center: np.ndarray, width: float, dash_m: float, gap_m: float, z: float) -> np.ndarray:
+    s = geom.arc_length(center)
+    starts = np.arange(2.0, s[-1] - dash_m, dash_m + gap_m)
+    out = []
+    for s0 in starts:
+        pts = geom.interp_xy(np.linspace(s0, s0 + dash_m, 3), s, center)
+        out.append(_quads_along(pts, width / 2, -width / 2, 2, z)[0])
+    return np.array(out) if out else np.zeros((0, 4, 3))
+
+
+def _rect(cx, cy, ux, uy, half_l, half_w, z=0.0) -> np.ndarray:
+    u = np.array([ux, uy])
+    n = np.array([-uy, ux])
+    c = np.array([cx, cy])
+    pts = [c - u * half_l - n * half_w, c + u * half_l - n * half_w, c + u * half_l + n * half_w,
+           c - u * half_l + n * half_w]
+    return np.array([[p[0], p[1], z] for p in pts])
+
+
+@dataclass(frozen=True)
+class StaticScene:
+    """The town as render primitives: ground layers [(colour key, quads (K, 4, 3))] and boxes (B, 8) + colour keys."""
+
+    layers: tuple
+    boxes: np.ndarray        # (B, 7): cx, cy, z0, yaw, length, width, height
+    box_colors: tuple
+    lights: tuple            # ((junction, approach, head box index), ...)
+
+
+def static_scene(town: Town, seed: int) -> StaticScene:
+    """Build the render primitives of a town (deterministic)."""
+    rng = np.random.default_rng([seed, 3])
+    road, walk, kerb, white, yellow = [], [], [], [], []
+    for r in town.roads:
+        road.append(_quads_along(r.center, r.half_width_m, -r.half_width_m, 10))
+        for side in (-1.0, 1.0):
+            e = side * r.half_width_m
+            walk.append(_quads_along(r.center, max(e, e + side * WALKWAY_M), min(e, e + side * WALKWAY_M), 10, 0.12))
+            kerb.append(_quads_along(r.center, e + 0.15, e - 0.15, 10, 0.13))
+        if r.kind != "bend" or True:
+            yellow.append(_quads_along(r.center, 0.22, 0.08, 10, 0.01))
+            yellow.append(_quads_along(r.center, -0.08, -0.22, 10, 0.01))
+        for k in range(1, r.n_lanes):
+            for side in (-1.0, 1.0):
+                white.append(_dashes(geom.offset(r.center, side * k * LANE_WIDTH_M), 0.15, 3.0, 6.0, 0.01))
+        # kerb-side lane edge (solid) separates the parking strip
+        for side in (-1.0, 1.0):
+            e = side * r.n_lanes * LANE_WIDTH_M
+            white.append(_quads_along(r.center, e + 0.07, e - 0.07, 10, 0.01))
+    for j in town.junctions:
+        h = j.half_m
+        xs = np.linspace(-h, h, 5)
+        q = [[[j.center[0] + xs[a], j.center[1] + xs[b], 0.0], [j.center[0] + xs[a + 1], j.center[1] + xs[b], 0.0],
+              [j.center[0] + xs[a + 1], j.center[1] + xs[b + 1], 0.0], [j.center[0] + xs[a], j.center[1] + xs[b + 1], 0.0]]
+             for a in range(4) for b in range(4)]
+        road.append(np.array(q))
+        for ap in j.approaches:
+            p0, p1 = ap.stop_line
+            u = (p1 - p0) / np.linalg.norm(p1 - p0)
+            white.append(_rect(*(0.5 * (p0 + p1)), u[0], u[1], np.linalg.norm(p1 - p0) / 2, 0.25, 0.015)[None])
+    for cw, lane, seg in town.midblock_stops:
+        p0, p1 = seg
+        u = (p1 - p0) / np.linalg.norm(p1 - p0)
+        white.append(_rect(*(0.5 * (p0 + p1)), u[0], u[1], np.linalg.norm(p1 - p0) / 2, 0.2, 0.015)[None])
+    stripes = []
+    for c in town.crosswalks:
+        a, b = c.a, c.b
+        length = np.linalg.norm(b - a)
+        u = (b - a) / length
+        for t in np.arange(1.5, length - 1.0, 1.0):
+            p = a + u * t
+            stripes.append(_rect(p[0], p[1], u[0], u[1], 0.25, CROSSWALK_DEPTH_M / 2 - 0.3, 0.02))
+    white.append(np.array(stripes) if stripes else np.zeros((0, 4, 3)))
+    carpark = [np.concatenate([cp, np.full((4, 1), 0.005)], axis=1)[None] for cp in town.carparks]
+    layers = (("road", np.concatenate(road)), ("carpark", np.concatenate(carpark) if carpark else np.zeros((0, 4, 3))),
+              ("walkway", np.concatenate(walk)), ("kerb", np.concatenate(kerb)),
+              ("white", np.concatenate([w for w in white if len(w)])), ("yellow", np.concatenate(yellow)))
+    boxes, cols, lights = [], [], []
+    # buildings set back behind the walkways of every non-bend road
+    for r in town.roads:
+        if r.kind == "bend":
+            continue
+        s = geom.arc_length(r.center)
+        hd = geom.headings(r.center)
+        for side in (-1.0, 1.0):
+            st = 18.0 + rng.uniform(0, 6)
+            while st < s[-1] - 22.0:
+                length = rng.uniform(12, 26)
+                depth = rng.uniform(10, 18)
+                i = int(np.searchsorted(s, st + length / 2))
+                if i >= len(s):
+                    break
+                c = geom.offset(r.center[max(i - 1, 0):i + 2], side * (r.half_width_m + WALKWAY_M + 2.0 + depth / 2))
+                p = c[min(1, len(c) - 1)]
+                if not town.drivable.buffer(1.0).contains(_pt(p)) and rng.random() < 0.8:
+                    boxes.append((p[0], p[1], 0.0, hd[i], length, depth, rng.uniform(6, 22)))
+                    cols.append("building")
+                st += length + rng.uniform(3, 10)
+    for j in town.junctions:
+        for ap in j.approaches:
+            x, y, z = ap.light_xyz
+            yaw = float(np.arctan2(ap.out_dir[1], ap.out_dir[0]))
+            boxes.append((x, y, 0.0, yaw, 0.18, 0.18, z - 0.6))
+            cols.append("pole")
+            boxes.append((x, y, z - 0.6, yaw, 0.35, 0.35, 1.1))
+            cols.append("head")
+            lights.append((j.id, ap.index, len(boxes) - 1))
+    return StaticScene(layers=layers, boxes=np.array(boxes), box_colors=tuple(cols), lights=tuple(lights))
+
+
+def _pt(p):
+    from shapely.geometry import Point
+    return Point(float(p[0]), float(p[1]))
+
+
+def _clip_near(poly: np.ndarray, near: float) -> np.ndarray:
+    """Clip a camera-frame polygon (M, 3) to z >= near (Sutherland-Hodgman, one plane)."""
+    out = []
+    m = len(poly)
+    for i in range(m):
+        a, b = poly[i], poly[(i + 1) % m]
+        ina, inb = a[2] >= near, b[2] >= near
+        if ina:
+            out.append(a)
+        if ina != inb:
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out)
+
+
+def box_faces(boxes: np.ndarray) -> np.ndarray:
+    """Faces (B, 5, 4, 3) of boxes (B, 7) = (cx, cy, z0, yaw, l, w, h): top, front, back, left, right."""
+    c = geom.box_corners(boxes[:, 0], boxes[:, 1], boxes[:, 3], boxes[:, 4], boxes[:, 5])  # (B, 4, 2)
+    z0 = np.broadcast_to(boxes[:, None, 2:3], (len(boxes), 4, 1))
+    lo = np.concatenate([c, z0], -1)
+    hi = np.concatenate([c, z0 + boxes[:, None, 6:7]], -1)
+    fl, fr, rr, rl = range(4)
+    return np.stack([hi[:, [0, 1, 2, 3]],
+                     np.stack([lo[:, fl], lo[:, fr], hi[:, fr], hi[:, fl]], 1),
+                     np.stack([lo[:, rr], lo[:, rl], hi[:, rl], hi[:, rr]], 1),
+                     np.stack([lo[:, rl], lo[:, fl], hi[:, fl], hi[:, rl]], 1),
+                     np.stack([lo[:, fr], lo[:, rr], hi[:, rr], hi[:, fr]], 1)], 1)
+
+
+SHADE = np.array([1.15, 0.95, 0.75, 0.85, 0.65])
+UV_LIMIT = 4e6
+"""Projected coordinates beyond this [px] are dropped (cv2 fixed-point range)."""
+
+
+class Renderer:
+    """Renders frames of one town for one camera."""
+
+    def __init__(self, scene: StaticScene, camera: Camera, time_of_day: str = "day", weather: str = "sunny"):
+        self.scene, self.cam = scene, camera
+        f = {"day": 1.0, "dusk": 0.75, "night": 0.35}[time_of_day]
+        if weather == "rain":
+            f *= 0.8
+        sky = np.array(SKY[time_of_day], float)
+        if weather in ("rain", "cloudy"):
+            sky = 0.5 * sky + 0.5 * np.array([150.0, 150.0, 150.0]) * f
+        self.sky = tuple(int(v) for v in sky)
+        self.colors = {k: tuple(int(min(255, c * f)) for c in v) for k, v in COLORS.items()}
+        self.light = f
+        self.wet = weather == "rain"
+        self._cent = [q.mean(1)[:, :2] for _, q in scene.layers]
+        sb = scene.boxes if len(scene.boxes) else np.zeros((0, 7))
+        self._sfaces = box_faces(sb) if len(sb) else np.zeros((0, 5, 4, 3))
+        self._scol = np.array([self.colors[k] for k in scene.box_colors], float).reshape(-1, 3)
+        self._slight = -np.ones(len(sb), int)
+        self._light_keys = []
+        for n, (j, a, b) in enumerate(scene.lights):
+            self._slight[b] = n
+            self._light_keys.append((j, a))
+
+    def _to_cam(self, pts: np.ndarray, ego: tuple) -> np.ndarray:
+        x, y, yaw = ego
+        c, s = np.cos(yaw), np.sin(yaw)
+        dx, dy = pts[..., 0] - x, pts[..., 1] - y
+        body = np.stack([c * dx + s * dy, -s * dx + c * dy, pts[..., 2]], -1)
+        # camera optical frame: p_cam = R^T (p_body - t)
+        return (body - self.cam.t) @ self.cam.R
+
+    def _project(self, pc: np.ndarray) -> np.ndarray:
+        K = self.cam.K
+        z = np.maximum(pc[..., 2], 1e-6)
+        return np.stack([K[0, 0] * pc[..., 0] / z + K[0, 2], K[1, 1] * pc[..., 1] / z + K[1, 2]], -1)
+
+    def _polys(self, quads_cam: np.ndarray):
+        """Pixel polygons (int32, 2 fractional bits) of camera-frame quads (K, 4, 3), near-clipped."""
+        z = quads_cam[..., 2]
+        front = z >= NEAR_M
+        full = front.all(1)
+        part = front.any(1) & ~full
+        out = []
+        if full.any():
+            uv = self._project(quads_cam[full])
+            ok = (np.abs(uv) < UV_LIMIT).all((1, 2))
+            out.extend(list(np.round(uv[ok] * 4).astype(np.int32)))
+        for q in quads_cam[part]:
+            cq = _clip_near(q, NEAR_M)
+            if len(cq) >= 3:
+                uv = self._project(cq)
+                if (np.abs(uv) < UV_LIMIT).all():
+                    out.append(np.round(uv * 4).astype(np.int32))
+        return out
+
+    def render(self, ego: tuple, agents: np.ndarray, agent_kinds: list, signals: dict,
+               agent_colors: np.ndarray | None = None) -> np.ndarray:
+        """BGR image (H, W, 3) uint8.
+
+        ego: (x, y, yaw) of the rear axle in the map frame; agents: (N, 7) boxes
+        (cx, cy, z0, yaw, length, width, height); signals: {(junction, approach): colour code};
+        agent_colors: optional (N, 3) BGR body colours.
+        """
+        W, H = self.cam.width, self.cam.height
+        img = np.empty((H, W, 3), np.uint8)
+        img[:] = self.sky
+        # a level camera over flat ground sees the ground plane below the principal row
+        horizon = int(np.ceil(self.cam.K[1, 2]))
+        img[horizon:] = self.colors["ground"]
+        x, y, yaw = ego
+        exy = np.array([x, y])
+        fwd = np.array([np.cos(yaw), np.sin(yaw)])
+        for (key, quads), cent in zip(self.scene.layers, self._cent):
+            rel = cent - exy
+            keep = (rel @ fwd > -8.0) & (np.einsum("ij,ij->i", rel, rel) < FAR_M ** 2)
+            if not keep.any():
+                continue
+            polys = self._polys(self._to_cam(quads[keep], ego))
+            if polys:
+                color = self.colors[key]
+                if key == "road" and self.wet:
+                    color = tuple(int(c * 0.8) for c in color)
+                cv2.fillPoly(img, polys, color, cv2.LINE_8, 2)
+        # boxes: static (buildings, signals) and agents together, far to near
+        faces, cols, lights = [self._sfaces], [self._scol], [self._slight]
+        if len(agents):
+            parts, pcols = [], []
+            for i, (b, k) in enumerate(zip(agents, agent_kinds)):
+                base = agent_colors[i] if agent_colors is not None and k in ("car", "bus", "truck") else None
+                for pb, key in _agent_parts(b, k):
+                    parts.append(pb)
+                    c = base if (base is not None and key == "car") else np.array(COLORS.get(key, (128, 128, 128)))
+                    pcols.append(np.asarray(c, float) * self.light)
+            pb = np.array(parts)
+            faces.append(box_faces(pb))
+            cols.append(np.array(pcols))
+            lights.append(-np.ones(len(pb), int))
+        F = np.concatenate(faces)
+        C = np.concatenate(cols)
+        LI = np.concatenate(lights)
+        if not len(F):
+            return img
+        rel = F[:, 0, 0, :2] - exy
+        near = (rel @ fwd > -15.0) & (np.einsum("ij,ij->i", rel, rel) < FAR_M ** 2)
+        F, C, LI = F[near], C[near], LI[near]
+        fc = self._to_cam(F, ego)
+        fcent = fc.mean(2)
+        centre = fcent.mean(1)
+        visible = np.einsum("bfk,bfk->bf", fcent - centre[:, None], fcent) < 0
+        front = (fc[..., 2] >= NEAR_M)
+        visible &= front.any(-1)
+        full = front.all(-1)
+        uvf = self._project(fc)
+        # cull boxes entirely outside the image (only meaningful when all vertices are in front)
+        allfront = full.all(-1)
+        umin, umax = uvf[..., 0].min((1, 2)), uvf[..., 0].max((1, 2))
+        vmin, vmax = uvf[..., 1].min((1, 2)), uvf[..., 1].max((1, 2))
+        onscreen = ~allfront | ((umax > 0) & (umin < W) & (vmax > 0) & (vmin < H))
+        visible &= onscreen[:, None]
+        uv = np.round(uvf * 4)
+        ok = (np.abs(uv) < UV_LIMIT * 4).all((-1, -2))
+        uv = uv.astype(np.int64).astype(np.int32)
+        shaded = np.minimum(C[:, None, :] * SHADE[None, :, None], 255).astype(int).tolist()
+        order = np.argsort(-np.einsum("bk,bk->b", centre, centre))
+        order = order[visible[order].any(1)]
+        for b in order.tolist():
+            vis = visible[b]
+            for f in range(5):
+                if not vis[f]:
+                    continue
+                col = shaded[b][f]
+                if full[b, f]:
+                    if ok[b, f]:
+                        cv2.fillPoly(img, [uv[b, f]], col, cv2.LINE_8, 2)
+                else:
+                    polys = self._polys(fc[b, f][None])
+                    if polys:
+                        cv2.fillPoly(img, polys, col, cv2.LINE_8, 2)
+            if LI[b] >= 0 and vis[1]:
+                self._draw_lamps(img, F[b], signals.get(self._light_keys[LI[b]], -1), ego)
+        return img
+
+    def _draw_lamps(self, img, faces, state, ego) -> None:
+        """Three lamps on the head's front face (index 1), the active one lit."""
+        front = faces[1]
+        mid = front.mean(0)
+        half_ax = (front[1] - front[0]) / 2 * 0.6
+        out = (front.mean(0) - faces[2].mean(0))
+        out[2] = 0.0
+        out = out / max(np.linalg.norm(out), 1e-9) * 0.02
+        z0, z1 = front[:, 2].min(), front[:, 2].max()
+        quads = []
+        for k in range(3):
+            zc = z1 - (z1 - z0) * (0.2 + 0.3 * k)
+            q = np.array([mid - half_ax, mid + half_ax, mid + half_ax, mid - half_ax]) + out
+            q[:, 2] = [zc - 0.12, zc - 0.12, zc + 0.12, zc + 0.12]
+            quads.append(q)
+        qc = self._to_cam(np.array(quads), ego)
+        for k, code in enumerate((0, 1, 2)):
+            polys = self._polys(qc[k:k + 1])
+            if polys:
+                col = LAMP[code] if state == code else tuple(int(c * 0.22) for c in LAMP[code])
+                cv2.fillPoly(img, polys, col, cv2.LINE_8, 2)
+
+
+def _agent_parts(b: np.ndarray, kind: str):
+    """Render boxes of one agent: cars get a body and a cabin, pedestrians a body and a head."""
+    cx, cy, z0, yaw, l, w, h = b
+    if kind in ("car", "ego"):
+        return [(np.array([cx, cy, z0 + 0.25, yaw, l, w, h * 0.45]), "car"),
+                (np.array([cx - 0.1 * l * np.cos(yaw), cy - 0.1 * l * np.sin(yaw), z0 + 0.25 + h * 0.45, yaw,
+                           l * 0.5, w * 0.9, h * 0.55 - 0.25]), "glass"),
+                (np.array([cx, cy, z0, yaw, l * 0.8, w * 0.85, 0.3]), "tyre")]
+    if kind == "pedestrian":
+        return [(np.array([cx, cy, z0, yaw, l * 0.6, w, h * 0.85]), "pedestrian"),
+                (np.array([cx, cy, z0 + h * 0.85, yaw, 0.22, 0.22, h * 0.15]), "skin")]
+    return [(np.array([cx, cy, z0, yaw, l, w, h]), kind)]

@@ -1,0 +1,113 @@
+"""Scene specifications and the simulate-and-explain step shared by both writers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mdnex.synth.explain import Explanation, explain, scene_tags
+from mdnex.synth.traffic import SceneSim, SimConfig, simulate
+from mdnex.synth.world import LOCATIONS, Town, build_town
+
+WEATHERS = ("sunny", "cloudy", "rain")
+TIMES_OF_DAY = ("day", "dusk", "night")
+MIN_TRAVEL_M = 30.0
+"""A scene whose ego travels less than this is re-drawn (up to a few times) so most scenes move."""
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """One scene to generate: where, how long [s], when (t0_us, Unix microseconds), conditions."""
+
+    index: int
+    name: str
+    location: str
+    seed: int
+    duration_s: float
+    t0_us: int
+    weather: str
+    time_of_day: str
+
+    def __post_init__(self) -> None:
+        if self.location not in LOCATIONS:
+            raise ValueError(f"unknown location {self.location!r}")
+        if self.weather not in WEATHERS or self.time_of_day not in TIMES_OF_DAY:
+            raise ValueError("unknown weather or time of day")
+        if not self.duration_s > 0 or self.t0_us <= 0:
+            raise ValueError("scene needs a positive duration and start time")
+
+
+@dataclass(frozen=True)
+class GeneratedScene:
+    spec: SceneSpec
+    sim: SceneSim
+    explanations: tuple
+    tags: tuple
+
+
+def scene_specs(kind: str, n: int, seed: int, duration_s: float, t_base_us: int) -> list[SceneSpec]:
+    """``n`` scene specs of one product ("nuscenes", "waymo_segment", "womd"), deterministic in seed."""
+    rng = np.random.default_rng([seed, {"nuscenes": 1, "waymo_segment": 2, "womd": 3}[kind]])
+    out = []
+    for i in range(n):
+        w = WEATHERS[int(rng.choice(3, p=[0.6, 0.25, 0.15]))]
+        tod = TIMES_OF_DAY[int(rng.choice(3, p=[0.65, 0.15, 0.2]))]
+        loc = LOCATIONS[i % len(LOCATIONS)]
+        out.append(SceneSpec(index=i, name=f"{kind}-{i:04d}", location=loc, seed=int(rng.integers(2 ** 31)),
+                             duration_s=duration_s, t0_us=int(t_base_us + i * 1_800_000_000 + rng.integers(1e6)),
+                             weather=w, time_of_day=tod))
+    return out
+
+
+_TOWNS: dict = {}
+
+
+def town_for(location: str, seed: int) -> Town:
+    key = (location, seed)
+    if key not in _TOWNS:
+        _TOWNS[key] = build_town(location, seed)
+    return _TOWNS[key]
+
+
+def generate(spec: SceneSpec, town: Town, wheelbase_m: float, ego_size=None, config: SimConfig | None = None,
+             tries: int = 4) -> GeneratedScene:
+    """Simulate a scene, re-drawing a few times when the ego barely moves; explain it."""
+    cfg = config or SimConfig(duration_s=spec.duration_s)
+    best = None
+    for k in range(tries):
+        sim = simulate(town, cfg, spec.seed * 7 + k, wheelbase_m, ego_size=ego_size)
+        travel = float(sim.ego.s[-1] - sim.ego.s[0])
+        if best is None or travel > best[0]:
+            best = (travel, sim)
+        if travel >= MIN_TRAVEL_M:
+            break
+    sim = best[1]
+    ex = explain(town, sim.ego)
+    tags = scene_tags(town, sim.ego, ex)
+    return GeneratedScene(spec=spec, sim=sim, explanations=tuple(ex), tags=tuple(tags))
+
+
+def description(g: GeneratedScene) -> str:
+    """A nuScenes-style scene description: conditions first, then manoeuvre tags."""
+    parts = []
+    if g.spec.time_of_day != "day":
+        parts.append(g.spec.time_of_day.capitalize())
+    if g.spec.weather == "rain":
+        parts.append("Rain" if not parts else "rain")
+    elif g.spec.weather == "cloudy":
+        parts.append("Cloudy" if not parts else "cloudy")
+    parts.extend(g.tags)
+    text = ", ".join(parts)
+    return text[:1].upper() + text[1:]
+
+
+def explanation_records(g: GeneratedScene, source_id: str, t0_us: int) -> list[dict]:
+    """JSON-lines records of a scene's explanations (times absolute, microseconds)."""
+    return [{"source_id": source_id, "start_us": int(t0_us + round(e.start_s * 1e6)),
+             "end_us": int(t0_us + round(e.end_s * 1e6)), "maneuver": e.maneuver, "action": e.action,
+             "justification": e.justification} for e in g.explanations]
+
+
+__all__ = ["SceneSpec", "GeneratedScene", "scene_specs", "town_for", "generate", "description",
+           "explanation_records", "Explanation"]

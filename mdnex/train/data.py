@@ -1,0 +1,233 @@
+"""Training samples for XYZ-Drive, read through the dataset reader API.
+
+One sample per query frame (a frame with a camera image, or every frame of an episode
+without camera). Each carries the model inputs, the expert label, the next query frame of
+the same episode (for the smoothness term), the agents' future discs in the ego frame
+(for the collision term) and an explanation target.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+from mdnex import constants as C
+from mdnex.errors import MdnexError
+from mdnex.io.torch_dataset import decode_camera
+from mdnex.models.xyz_drive.explain_score import AUTO_RATIONALE, executed_maneuvers
+from mdnex.raster.codec import decode_bev, pack_layers, unpack_layers
+from mdnex.sim.observation import GOAL_FIELDS
+
+N_OBSTACLES = 6
+"""Nearest agents kept per sample for the collision term (3 discs each)."""
+PAIR_MAX_GAP = 5
+"""Consecutive query frames further apart than this (frames, 0.5 s) form no smoothness pair."""
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """What to extract: camera size [px], horizon [steps], frame stride. BEV crops are the stored
+    0.1 m/px ones; the model derives other map resolutions from them (see MapEncoder)."""
+
+    image_px: int = 224
+    horizon_steps: int = 20
+    frame_stride: int = 1
+    auto_rationales: bool = True
+
+    def __post_init__(self) -> None:
+        if self.image_px < 16 or self.horizon_steps < 1 or self.frame_stride < 1:
+            raise ValueError("SampleSpec: sizes, horizon and stride must be positive")
+
+
+class SampleSet:
+    """All samples of a set of episodes, held in memory as compact arrays (uint8 images, packed BEV)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], texts: list[str], has_reference: np.ndarray,
+                 episode_ids: list[str], spec: SampleSpec):
+        self.a = arrays
+        self.texts = texts
+        self.has_reference = has_reference
+        self.episode_ids = episode_ids
+        self.spec = spec
+
+    def __len__(self) -> int:
+        return len(self.a["action"])
+
+    def batch(self, idx: np.ndarray, device: str = "cpu") -> dict:
+        """Tensors for samples ``idx``: camera (B,3,S,S) [0,1], bev (B,C,256,256) {0,1}, goal, ego, action,
+        obstacles (B,T,K,3) x, y, radius [m] in the ego frame, vehicle (B,4), plus numpy bev_full."""
+        a = self.a
+        words = a["bev_words"][idx]
+        bev_full = unpack_layers_batch(words)
+        out = {
+            "camera": torch.from_numpy(a["camera"][idx].astype(np.float32) / 255.0).to(device),
+            "bev": torch.from_numpy(bev_full.astype(np.float32)).to(device),
+            "goal": torch.from_numpy(a["goal"][idx]).to(device),
+            "ego": torch.from_numpy(a["ego"][idx]).to(device),
+            "action": torch.from_numpy(a["action"][idx]).to(device),
+            "obstacles": torch.from_numpy(a["obstacles"][idx]).to(device),
+            "vehicle": torch.from_numpy(a["vehicle"][idx]).to(device),
+            "bev_full": bev_full,
+        }
+        return out
+
+
+def unpack_layers_batch(words: np.ndarray) -> np.ndarray:
+    """(B, H, W) uint16 -> (B, C, H, W) uint8."""
+    n = len(C.BEV_LAYERS)
+    return np.stack([unpack_layers(w, n) for w in words]) if len(words) else np.zeros((0, n, 1, 1), np.uint8)
+
+
+def _explanation_targets(ep, frame_idx: np.ndarray, fr, auto: bool) -> tuple[list[str], np.ndarray]:
+    texts = [""] * len(frame_idx)
+    has = np.zeros(len(frame_idx), bool)
+    ex = ep.explanations()
+    for row in ex.itertuples(index=False):
+        sel = (frame_idx >= row.start_frame) & (frame_idx <= row.end_frame)
+        text = " ".join(str(t) for t in (row.action, row.justification) if isinstance(t, str) and t).strip()
+        for i in np.nonzero(sel)[0]:
+            if text:
+                texts[i] = text
+                has[i] = True
+    if auto:
+        done = executed_maneuvers(fr["speed_mps"].to_numpy(float), fr["yaw_rad"].to_numpy(float))
+        for i, f in enumerate(frame_idx):
+            if not has[i]:
+                texts[i] = AUTO_RATIONALE[done[f]]
+    return texts, has
+
+
+def _agent_discs(agents, frames, frame_idx: np.ndarray, horizon: int) -> np.ndarray:
+    """(Q, T, K*3, 3) future agent discs (x, y, r) in the ego frame at each query frame; padding r = 0 at 1e3 m."""
+    q = len(frame_idx)
+    out = np.zeros((q, horizon, N_OBSTACLES * 3, 3), np.float32)
+    out[..., :2] = 1e3
+    if agents is None or len(agents) == 0:
+        return out
+    ag = agents[agents["valid"].astype(bool)]
+    if len(ag) == 0:
+        return out
+    n = len(frames)
+    tracks, tix = np.unique(ag["track_id"].to_numpy(), return_inverse=True)
+    dense = np.full((len(tracks), n, 5), np.nan)
+    fi = ag["frame_index"].to_numpy().astype(int)
+    ok = (fi >= 0) & (fi < n)
+    dense[tix[ok], fi[ok]] = ag[["x_m", "y_m", "yaw_rad", "length_m", "width_m"]].to_numpy(float)[ok]
+    ex, ey, eyaw = (frames[c].to_numpy(float) for c in ("x_m", "y_m", "yaw_rad"))
+    steps = np.arange(1, horizon + 1)
+    for qi, f in enumerate(frame_idx):
+        fut = dense[:, np.minimum(f + steps, n - 1)].copy()          # (A, T, 5)
+        fut[:, f + steps > n - 1] = np.nan                           # no agent knowledge past the log end
+        c, s = np.cos(eyaw[f]), np.sin(eyaw[f])
+        dx, dy = fut[..., 0] - ex[f], fut[..., 1] - ey[f]
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        lyaw = fut[..., 2] - eyaw[f]
+        dist = np.where(np.isnan(lx), np.inf, np.hypot(lx, ly)).min(1)
+        order = np.argsort(dist)[:N_OBSTACLES]
+        order = order[np.isfinite(dist[order]) & (dist[order] < 60.0)]
+        for k, a in enumerate(order):
+            L, W = fut[a, :, 3], fut[a, :, 4]
+            r = np.sqrt((L / 6) ** 2 + (W / 2) ** 2)
+            for j, off in enumerate((-L / 3, 0 * L, L / 3)):
+                px = lx[a] + np.cos(lyaw[a]) * off
+                py = ly[a] + np.sin(lyaw[a]) * off
+                valid = ~np.isnan(px)
+                slot = k * 3 + j
+                out[qi, valid, slot, 0] = px[valid]
+                out[qi, valid, slot, 1] = py[valid]
+                out[qi, valid, slot, 2] = r[valid]
+    return out
+
+
+def episode_samples(ep, spec: SampleSpec) -> tuple[dict[str, np.ndarray], list[str], np.ndarray]:
+    """Arrays of one episode's query frames (see :class:`SampleSet`)."""
+    where = f"episode {ep.episode_id}"
+    fr = ep.frames()
+    n = len(fr)
+    if n < 2:
+        raise MdnexError(where, "needs at least 2 frames")
+    has_img = fr["has_image"].fillna(False).to_numpy(bool)
+    q = np.nonzero(has_img)[0] if has_img.any() else np.arange(n)
+    q = q[::spec.frame_stride]
+    cols = ["steer_rad", "speed_norm"] + list(GOAL_FIELDS) + ["speed_mps", "accel_mps2", "yaw_rate_radps"]
+    vals = fr[cols].to_numpy(np.float64)
+    bad = ~np.isfinite(vals[q]).all(1)
+    if bad.any():
+        raise MdnexError(where, f"frame {int(q[np.argmax(bad)])} has a NaN label or input")
+    prev_steer = np.concatenate([[0.0], fr["steer_rad"].to_numpy(float)[:-1]])
+    arrays = {
+        "action": fr[["steer_rad", "speed_norm"]].to_numpy(np.float32)[q],
+        "goal": fr[list(GOAL_FIELDS)].to_numpy(np.float32)[q],
+        "ego": np.c_[fr[["speed_mps", "accel_mps2", "yaw_rate_radps"]].to_numpy(np.float32), prev_steer][q]
+        .astype(np.float32),
+        "frame_index": q.astype(np.int32),
+    }
+    jpeg = ep.camera_jpeg(q) if has_img.any() else {}
+    cam = np.zeros((len(q), 3, spec.image_px, spec.image_px), np.uint8)
+    for i, f in enumerate(q):
+        if int(f) in jpeg:
+            try:
+                cam[i] = np.round(decode_camera(jpeg[int(f)], spec.image_px) * 255).astype(np.uint8)
+            except cv2.error:
+                raise MdnexError(where, f"camera JPEG of frame {int(f)} does not decode") from None
+    arrays["camera"] = cam
+    idx, blobs = ep.bev_blobs(q)
+    by_frame = dict(zip(idx.tolist(), blobs))
+    words = np.zeros((len(q), C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint16)
+    for i, f in enumerate(q):
+        b = by_frame.get(int(f))
+        if b is not None:
+            try:
+                words[i] = pack_layers(decode_bev(b))
+            except ValueError as e:
+                raise MdnexError(where, f"BEV crop of frame {int(f)}: {e}") from None
+    arrays["bev_words"] = words
+    arrays["obstacles"] = _agent_discs(ep.agents(), fr, q, spec.horizon_steps)
+    v = ep.vehicle
+    arrays["vehicle"] = np.tile(np.array([[v.length_m, v.width_m, v.rear_axle_to_center_m, v.wheelbase_m]],
+                                         np.float32), (len(q), 1))
+    nxt = np.full(len(q), -1, np.int64)
+    gap = np.diff(q)
+    nxt[:-1] = np.where(gap <= PAIR_MAX_GAP, np.arange(1, len(q)), -1)
+    arrays["next_local"] = nxt
+    texts, has = _explanation_targets(ep, q, fr, spec.auto_rationales)
+    return arrays, texts, has
+
+
+def select_episodes(ds, split: str | None, fraction: float, seed: int) -> list[str]:
+    """Episode ids of ``split`` (all when the split is empty or None), a deterministic ``fraction`` of them."""
+    ids = ds.episode_ids(split) if split else ds.episode_ids()
+    if split and not ids:
+        raise MdnexError(ds.root, f"no episodes in split {split!r} (run mdnex split first or pass --split all)")
+    ids = sorted(ids)
+    if fraction < 1.0:
+        rng = np.random.default_rng(seed)
+        k = max(1, int(round(fraction * len(ids))))
+        ids = sorted(rng.choice(ids, size=k, replace=False).tolist())
+    return ids
+
+
+def build_samples(ds, episode_ids: list[str], spec: SampleSpec, progress=None) -> SampleSet:
+    """Concatenate the samples of ``episode_ids``; next-frame links become global indices."""
+    chunks, texts, has, eps = [], [], [], []
+    base = 0
+    for eid in episode_ids:
+        arrays, t, h = episode_samples(ds.episode(eid), spec)
+        nl = arrays.pop("next_local")
+        arrays["next"] = np.where(nl >= 0, nl + base, -1)
+        arrays["episode"] = np.full(len(nl), len(eps), np.int32)
+        base += len(nl)
+        chunks.append(arrays)
+        texts += t
+        has.append(h)
+        eps.append(eid)
+        if progress is not None:
+            progress(eid, len(nl))
+    if not chunks:
+        raise MdnexError(getattr(ds, "root", "dataset"), "no training samples")
+    keys = chunks[0].keys()
+    merged = {k: np.concatenate([c[k] for c in chunks]) for k in keys}
+    return SampleSet(merged, texts, np.concatenate(has), eps, spec)

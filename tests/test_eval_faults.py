@@ -1,0 +1,119 @@
+"""A deliberately broken plugin is contained: its faulty episodes fail as INVALID_OUTPUT, the rest score."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from mdnex.cli import main
+from mdnex.errors import MdnexError
+from mdnex.eval import evaluate
+from test_eval_world import world_ds  # noqa: F401  (fixture)
+
+BROKEN = textwrap.dedent('''
+    import time
+    import numpy as np
+    from mdnex.models.baselines.pure_pursuit import PurePursuitModel
+    from mdnex.sim.observation import Actions
+
+    class Broken(PurePursuitModel):
+        """Pure pursuit that misbehaves on chosen episodes at chosen frames."""
+        name = "broken"
+        description = "Pure pursuit with faults injected per episode."
+
+        def act(self, obs):
+            a = super().act(obs)
+            steer, speed = a.steer_rad.copy(), a.speed_norm.copy()
+            for i, (eid, fi) in enumerate(zip(obs.episode_ids, obs.frame_index)):
+                if eid == "straight-0-w00" and fi >= 3:
+                    raise RuntimeError("deliberate crash")
+                if eid == "left-1-w00" and fi == 4:
+                    steer[i] = np.nan
+                if eid == "right-2-w00" and fi == 2:
+                    speed[i] = 1.5
+                if eid == "straight-0-w01" and fi == 6:
+                    time.sleep(0.6)
+            return Actions(steer, speed)
+''')
+
+FAULTY = {"straight-0-w00": "RuntimeError: deliberate crash", "left-1-w00": "non-finite",
+          "right-2-w00": "outside [0, 1]", "straight-0-w01": "latency"}
+
+
+@pytest.fixture()
+def broken_plugin(tmp_path) -> str:
+    f = tmp_path / "broken_model.py"
+    f.write_text(BROKEN)
+    return f"{f}:Broken"
+
+
+@pytest.fixture()
+def tight_rules(tmp_path) -> str:
+    from mdnex.metrics.rules import RULES_DIR
+
+    text = (RULES_DIR / "v1.yaml").read_text()
+    assert "latency_budget_s: 1.0" in text
+    p = tmp_path / "v1-tight.yaml"
+    p.write_text(text.replace("latency_budget_s: 1.0", "latency_budget_s: 0.1"))
+    return str(p)
+
+
+def _episode_json(out: Path, eid: str) -> dict:
+    return json.loads((out / "episodes" / f"{eid}.json").read_text())
+
+
+def test_broken_plugin_is_contained(world_ds, broken_plugin, tight_rules, tmp_path):
+    out = tmp_path / "out"
+    s = evaluate(world_ds, broken_plugin, out, rules=tight_rules, quiet=True)
+    assert s["episodes"] == 9
+    assert s["plugin_faults"]["episodes"] == len(FAULTY)
+    for eid, needle in FAULTY.items():
+        rec = _episode_json(out, eid)
+        assert rec["status"] == "failed" and needle in rec["reason"], rec["reason"]
+        assert rec["summary"]["termination"] == "invalid_output"
+        assert any(i["name"] == "INVALID_OUTPUT" for i in rec["summary"]["infractions"])
+        assert needle in s["plugin_faults"]["reasons"][eid]
+    others = sorted(set(s_ep.stem for s_ep in (out / "episodes").glob("*.json")) - set(FAULTY))
+    assert len(others) == 5
+    for eid in others:  # the batch mates of the faulty episodes drove on and scored
+        rec = _episode_json(out, eid)
+        assert rec["status"] == "ok" and rec["summary"]["success"], rec["summary"]
+    assert s["infractions"]["INVALID_OUTPUT"] == pytest.approx(4 / 9)
+    assert s["sr"] == pytest.approx(5 / 9)
+
+
+def test_resume_skips_finished_episodes(world_ds, tmp_path):
+    out = tmp_path / "out"
+    first = evaluate(world_ds, "pure-pursuit", out, limit=4, quiet=True, batch_size=2)
+    assert first["episodes"] == 4
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "episodes").glob("*.json")}
+    assert len(stamps) == 4
+    full = evaluate(world_ds, "pure-pursuit", out, quiet=True, batch_size=2)
+    assert full["episodes"] == 9
+    for name, t in stamps.items():  # untouched: read back, not recomputed
+        assert (out / "episodes" / name).stat().st_mtime_ns == t
+    again = evaluate(world_ds, "pure-pursuit", tmp_path / "fresh", quiet=True, batch_size=2)
+    for k in ("sr", "spl", "collision_rate", "sr_ci95"):
+        assert full[k] == again[k]
+
+
+def test_results_of_another_run_are_refused(world_ds, tmp_path):
+    out = tmp_path / "out"
+    evaluate(world_ds, "constant-velocity", out, limit=1, quiet=True)
+    with pytest.raises(MdnexError, match="different run"):
+        evaluate(world_ds, "pure-pursuit", out, limit=1, quiet=True)
+
+
+def test_cli_errors_are_one_line(world_ds, tmp_path):
+    r = CliRunner().invoke(main, ["evaluate", str(world_ds), "--model", "nope", "--out", str(tmp_path / "o")])
+    assert r.exit_code != 0 and r.output.strip().count("\n") == 0 and "unknown model" in r.output
+    r = CliRunner().invoke(main, ["evaluate", str(tmp_path / "missing"), "--model", "expert",
+                                  "--out", str(tmp_path / "o")])
+    assert r.exit_code != 0 and "no such dataset" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(main, ["evaluate", str(world_ds), "--model", "expert", "--split", "train",
+                                  "--out", str(tmp_path / "o")])
+    assert r.exit_code != 0 and "no episodes in split 'train'" in r.output

@@ -1,0 +1,117 @@
+"""Differential test: BEV crops from the region raster vs nuscenes-devkit ``get_map_mask``.
+
+The devkit runs in its own venv (numpy < 2) through a subprocess. Its mask has the ego
+heading along +column; ``np.rot90(np.flipud(mask), 1)`` makes it heading-up like ours.
+Line layers are compared with a per-frame shapely rasterisation instead (the devkit's
+line masks break under shapely 2 when a clipped line becomes a MultiLineString).
+"""
+
+from __future__ import annotations
+
+import subprocess
+
+import cv2
+import numpy as np
+import pytest
+import shapely
+
+from mdnex import constants as C
+from mdnex.converters.nuscenes.maps import ExpansionMap
+from mdnex.converters.nuscenes.minimal import LOCATION, write_dataroot
+from mdnex.raster.region import build_region
+
+PAIRS = {"drivable_area": "drivable_area", "lane": "lane_surface", "ped_crossing": "crosswalk",
+         "walkway": "walkway", "stop_line": "stop_line"}
+L = {name: k for k, name in enumerate(C.BEV_LAYERS)}
+
+DEVKIT_SCRIPT = r"""
+import sys, numpy as np
+from nuscenes.map_expansion.map_api import NuScenesMap
+root, loc, poses_path, out = sys.argv[1:5]
+layers = sys.argv[5].split(",")
+poses = np.load(poses_path)
+m = NuScenesMap(dataroot=root, map_name=loc)
+masks = np.stack([m.get_map_mask((x, y, 25.6, 25.6), np.degrees(yaw), layers, canvas_size=(256, 256))
+                  for x, y, yaw in poses])
+np.save(out, masks)
+"""
+
+
+def _poses(n=50, seed=11):
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(440, 560, n), rng.uniform(1185, 1215, n), rng.uniform(-np.pi, np.pi, n)])
+
+
+def test_polygon_layers_match_devkit_get_map_mask(tmp_path, devkit_python):
+    root = write_dataroot(tmp_path / "nus")
+    poses = _poses()
+    np.save(tmp_path / "poses.npy", poses)
+    r = subprocess.run([str(devkit_python), "-c", DEVKIT_SCRIPT, str(root), LOCATION, str(tmp_path / "poses.npy"),
+                        str(tmp_path / "masks.npy"), ",".join(PAIRS)], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    masks = np.load(tmp_path / "masks.npy")   # (P, layers, 256, 256), devkit orientation
+    emap = ExpansionMap(root / "maps" / "expansion" / f"{LOCATION}.json")
+    region = build_region(emap.elements, (400, 1150, 600, 1250), 0.1)
+    inter = {k: 0 for k in PAIRS}
+    union = {k: 0 for k in PAIRS}
+    far = {k: 0 for k in PAIRS}
+    kernel = np.ones((3, 3), np.uint8)
+    for p, (x, y, yaw) in enumerate(poses):
+        crop = region.crop(x, y, yaw)
+        for li, (dk, ours) in enumerate(PAIRS.items()):
+            theirs = np.ascontiguousarray(np.rot90(np.flipud(masks[p, li]), 1)).astype(np.uint8)
+            mine = crop[L[ours]]
+            inter[dk] += int((theirs & mine).sum())
+            union[dk] += int((theirs | mine).sum())
+            # disagreement more than one pixel away from the other mask
+            far[dk] += int((mine & ~cv2.dilate(theirs, kernel).astype(bool)).sum())
+            far[dk] += int((theirs & ~cv2.dilate(mine, kernel).astype(bool)).sum())
+    for dk in PAIRS:
+        iou = inter[dk] / union[dk]
+        assert union[dk] > 2000, f"{dk} barely appears in the test poses"
+        # the devkit rounds every vertex to a whole pixel, so thin polygons (stop areas a few
+        # metres deep) lose a little IoU to edge pixels; nothing disagrees by more than a pixel
+        assert iou >= (0.97 if dk == "stop_line" else 0.98), f"{dk}: IoU {iou:.4f}"
+        assert far[dk] <= 1e-4 * union[dk], f"{dk}: {far[dk]} pixels off by more than 1 px"
+
+
+def _reference_lines(lines, x, y, yaw, res=0.1):
+    """Per-frame rasterisation: clip to the crop, move into crop pixels, draw 2 px lines."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    patch = shapely.Polygon([(x + c * a - s * b, y + s * a + c * b) for a, b in
+                             ((-20, -20), (20, -20), (20, 20), (-20, 20))])
+    out = np.zeros((256, 256), np.uint8)
+    for g in lines:
+        g = g.intersection(patch)
+        for part in shapely.get_parts(g):
+            if part.is_empty or part.geom_type != "LineString":
+                continue
+            xy = np.asarray(part.coords)[:, :2]
+            dx, dy = xy[:, 0] - x, xy[:, 1] - y
+            xe, ye = c * dx + s * dy, -s * dx + c * dy
+            px = np.column_stack([127 - ye / res, 127 - xe / res])
+            cv2.polylines(out, [np.round(px * 16).astype(np.int32)], False, 1, 2, cv2.LINE_8, 4)
+    return out
+
+
+def test_line_layers_match_per_frame_shapely_rasterisation(tmp_path):
+    root = write_dataroot(tmp_path / "nus")
+    emap = ExpansionMap(root / "maps" / "expansion" / f"{LOCATION}.json")
+    el = emap.elements
+    region = build_region(el, (400, 1150, 600, 1250), 0.1)
+    groups = {"lane_divider": el[el["layer"] == "lane_divider"]["geometry"].tolist(),
+              "road_edge": el[el["layer"].isin(["road_edge", "road_divider"])]["geometry"].tolist()}
+    kernel = np.ones((3, 3), np.uint8)
+    seen = {k: 0 for k in groups}
+    for x, y, yaw in _poses(50, seed=5):
+        crop = region.crop(x, y, yaw)
+        for name, lines in groups.items():
+            ref = _reference_lines(lines, x, y, yaw)
+            got = crop[L[name]]
+            if not ref.any() and not got.any():
+                continue
+            seen[name] += 1
+            # lines on two rotated grids: compare with a 1-pixel tolerance both ways
+            assert (got & cv2.dilate(ref, kernel)).sum() >= 0.99 * got.sum()
+            assert (ref & cv2.dilate(got, kernel)).sum() >= 0.99 * ref.sum()
+    assert min(seen.values()) >= 10

@@ -1,0 +1,96 @@
+"""The resumable stage runner behind ``mdnex reproduce``: markers, reuse, timings, peak memory."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mdnex.errors import MdnexError
+from mdnex.leaderboard.reproduce import discover
+from mdnex.leaderboard.stages import Stage, run_pipeline
+
+
+def write_token(path: str, text: str, alloc_mb: int = 0) -> None:
+    """Stage function used by the tests (runs in the child process)."""
+    if alloc_mb:
+        a = np.ones(alloc_mb * 2**20 // 8)
+        a.sum()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with open(p, "a") as f:
+        f.write(text + "\n")
+
+
+def fail_stage(path: str) -> None:
+    raise MdnexError(path, "input is truncated")
+
+
+FN = "test_reproduce_stages:write_token"
+
+
+def _stages(out: Path, alloc=(0, 0)):
+    return [Stage("a", func=FN, kwargs={"path": str(out / "a.txt"), "text": "a", "alloc_mb": alloc[0]},
+                  outputs=("a.txt",)),
+            Stage("b", func=FN, kwargs={"path": str(out / "b.txt"), "text": "b", "alloc_mb": alloc[1]},
+                  outputs=("b.txt",), after=("a",))]
+
+
+@pytest.fixture
+def env(monkeypatch):
+    import os
+
+    tests = str(Path(__file__).parent)
+    monkeypatch.setenv("PYTHONPATH", tests + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return None
+
+
+def test_stages_run_once_and_are_reused(tmp_path, env):
+    out = tmp_path / "out"
+    lines = []
+    recs = run_pipeline(_stages(out, alloc=(0, 300)), out, quiet=True, echo=lines.append)
+    assert [r.status for r in recs] == ["done", "done"]
+    st = json.loads((out / "stages.json").read_text())
+    assert [s["name"] for s in st["stages"]] == ["a", "b"]
+    # peak memory is per stage: b allocated 300 MB more than a
+    assert st["stages"][1]["peak_rss_mb"] > st["stages"][0]["peak_rss_mb"] + 250
+    assert all(s["wall_s"] > 0 for s in st["stages"])
+    recs = run_pipeline(_stages(out, alloc=(0, 300)), out, quiet=True, echo=lines.append)
+    assert [r.status for r in recs] == ["reused", "reused"]
+    assert (out / "a.txt").read_text() == "a\n" and (out / "b.txt").read_text() == "b\n"
+    assert any("reused" in ln for ln in lines) and any("[2/2] b: done" in ln for ln in lines)
+
+
+def test_changed_or_missing_upstream_reruns_downstream(tmp_path, env):
+    out = tmp_path / "out"
+    run_pipeline(_stages(out), out, quiet=True, echo=lambda s: None)
+    (out / "a.txt").unlink()  # output gone -> a reruns -> b (depends on a) reruns too
+    recs = run_pipeline(_stages(out), out, quiet=True, echo=lambda s: None)
+    assert [r.status for r in recs] == ["done", "done"]
+    assert (out / "b.txt").read_text() == "b\nb\n"
+    st = _stages(out)
+    st[1] = Stage("b", func=FN, kwargs={"path": str(out / "b.txt"), "text": "B"}, outputs=("b.txt",), after=("a",))
+    recs = run_pipeline(st, out, quiet=True, echo=lambda s: None)
+    assert [r.status for r in recs] == ["reused", "done"]
+
+
+def test_failed_stage_is_one_line_and_not_marked(tmp_path, env):
+    out = tmp_path / "out"
+    st = [_stages(out)[0], Stage("bad", func="test_reproduce_stages:fail_stage",
+                                 kwargs={"path": "scene-0001.json"}, after=("a",))]
+    with pytest.raises(MdnexError) as e:
+        run_pipeline(st, out, quiet=True, echo=lambda s: None)
+    msg = str(e.value)
+    assert "\n" not in msg and "stage bad" in msg and "scene-0001.json: input is truncated" in msg
+    assert not (out / ".stages" / "bad.json").exists() and (out / ".stages" / "a.json").exists()
+    st_json = json.loads((out / "stages.json").read_text())
+    assert st_json["stages"][-1]["status"] == "failed"
+
+
+def test_discover_real_inputs(realdata, tmp_path):
+    found = discover((realdata,))
+    assert any(p.name == "womd_scenario_input.tfrecord" for p in found["waymo"])
+    with pytest.raises(MdnexError, match="no nuScenes dataroot"):
+        discover((tmp_path,))
