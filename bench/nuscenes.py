@@ -28,11 +28,17 @@ from mdnex.io.writer import DatasetWriter
 CHILD = r"""
 import json, resource, sys, time
 from mdnex.converters.nuscenes import convert_nuscenes
+from mdnex.io.writer import DatasetWriter
 root, version, out = sys.argv[1:4]
+peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 t = time.perf_counter()
-s = convert_nuscenes(root, version, out)
-print(json.dumps({"seconds": time.perf_counter() - t, "converted": s["converted"], "failed": len(s["failed"]),
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+s = convert_nuscenes(root, version, out, finalize=False)
+conv_s, conv_rss = time.perf_counter() - t, peak()
+t = time.perf_counter()
+DatasetWriter(out, "bench").finalize()
+print(json.dumps({"seconds": conv_s, "converted": s["converted"], "failed": len(s["failed"]),
+                  "peak_rss_mb_converting": conv_rss, "finalize_s": time.perf_counter() - t,
+                  "peak_rss_mb_with_finalize": peak()}))
 """
 
 

@@ -50,6 +50,40 @@ def synth_episodes(n: int = N_EPISODES, seed: int = 0) -> pd.DataFrame:
     return S.conform(pa.Table.from_pandas(df, preserve_index=False), S.EPISODES, "bench")
 
 
+def _link_subset_10k(table: pa.Table) -> tuple[float, float]:
+    """Seconds for ``make_subset --link`` of the WHERE matches of a 10k-episode dataset, and for its card.
+
+    Episode folders hold only ``meta.json`` (the link mode reads nothing else), so the card's
+    per-episode scan finds no tables and only the table-level sections cost time.
+    """
+    import json
+
+    from mdnex.io.manifest import build_manifest, write_episodes_table
+    from mdnex.subset.build import make_subset
+    from mdnex.subset.card import write_data_card
+    from mdnex.subset.select import Selection
+
+    rows = table.to_pylist()
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "src"
+        metas = []
+        for r in rows:
+            d = src / "episodes" / r["episode_id"]
+            d.mkdir(parents=True)
+            meta = {"row": r, "stats": {"n_agent_tracks": 10, "map_layers": {"lane_centerline": 20}}}
+            (d / "meta.json").write_text(json.dumps(meta, default=str))
+            metas.append(meta)
+        write_episodes_table(src, rows)
+        (src / "mdnex.json").write_text(json.dumps(build_manifest(metas, "bench")))
+        t = time.perf_counter()
+        make_subset([src], Path(tmp) / "out", Selection(where=WHERE), mode="link")
+        t_link = time.perf_counter() - t
+        t = time.perf_counter()
+        write_data_card(Path(tmp) / "out")
+        t_card = time.perf_counter() - t
+    return t_link, t_card
+
+
 def _best(fn, repeat: int = 5) -> float:
     best = np.inf
     for _ in range(repeat):
@@ -99,8 +133,11 @@ def main() -> dict:
     a, b = df.iloc[:half], df.iloc[half:]
     rep = check_overlap(a, b)
     t_overlap = _best(lambda: check_overlap(a, b), repeat=2)
+    t_link, t_card = _link_subset_10k(table)
     return {
         "episodes": len(df), "where": WHERE, "matches": int(mask.sum()),
+        "make_subset_link_10k_s": round(t_link, 3),
+        "data_card_alone_s": round(t_card, 3),
         "load_episodes_parquet_s": round(t_load, 4),
         "where_eval_s": round(t_where, 4),
         "load_plus_where_s": round(t_load + t_where, 4),

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import resource
-import shutil
 import statistics
 import subprocess
 import sys
@@ -97,6 +96,11 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 def _rss(tmp: Path, src: Path, counts=(1, 2, 4)) -> dict:
+    """Peak RSS of a fresh conversion process over n files, each a distinct copy of the real scenario."""
+    from mdnex.io import tfrecord
+    from mdnex.io import waymo_protos as wp
+
+    base = wp.Scenario.FromString(tfrecord.read_records(src)[0])
     out = {}
     for n in counts:
         d = tmp / f"in{n}"
@@ -104,7 +108,10 @@ def _rss(tmp: Path, src: Path, counts=(1, 2, 4)) -> dict:
         files = []
         for i in range(n):
             f = d / f"scenario_{i}.tfrecord"
-            shutil.copy(src, f)
+            sc = wp.Scenario()
+            sc.CopyFrom(base)
+            sc.scenario_id = f"{base.scenario_id}-{i}"
+            tfrecord.write_records(f, [sc.SerializeToString()])
             files.append(str(f))
         t = time.perf_counter()
         res = subprocess.run([sys.executable, "-c", _RSS_CHILD, str(tmp / f"rss{n}")] + files,

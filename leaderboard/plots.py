@@ -150,13 +150,18 @@ LAYER_COLORS = {  # BGR, painted in this order (later on top)
 }
 
 
-def colorize_bev(bev: np.ndarray) -> np.ndarray:
-    """(C, H, W) {0,1} crop in ``BEV_LAYERS`` order -> (H, W, 3) BGR picture."""
+def colorize_bev(bev: np.ndarray, ego_marker: bool = True) -> np.ndarray:
+    """(C, H, W) {0,1} heading-up crop in ``BEV_LAYERS`` order -> (H, W, 3) BGR picture,
+    with the ego (rear axle at the centre, heading up) as a red triangle."""
     c, h, w = bev.shape
     img = np.full((h, w, 3), 250, np.uint8)
     for name in LAYER_COLORS:
         if name in BEV_LAYERS and BEV_LAYERS.index(name) < c:
             img[bev[BEV_LAYERS.index(name)] > 0] = LAYER_COLORS[name]
+    if ego_marker:
+        cx, cy, r = w / 2, h / 2, max(4, h // 32)
+        tri = np.array([[cx, cy - 2 * r], [cx - r, cy + r], [cx + r, cy + r]], np.int32)
+        cv2.fillPoly(img, [tri], (0, 0, 230), cv2.LINE_AA)
     return img
 
 
@@ -209,13 +214,23 @@ def _draw_geom(img, view, geom, color, filled, thick) -> None:
         cv2.circle(img, (int(p[0]), int(p[1])), 3, color, -1, cv2.LINE_AA)
 
 
+def box_corners(x: float, y: float, yaw: float, length_m: float, width_m: float,
+                center_ahead_m: float) -> np.ndarray:
+    """(4, 2) corners of the ego box whose rear axle is at (x, y) [m], heading yaw [rad]."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    cx, cy = x + center_ahead_m * c, y + center_ahead_m * s
+    hl, hw = length_m / 2, width_m / 2
+    local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
+    return np.c_[cx + local[:, 0] * c - local[:, 1] * s, cy + local[:, 0] * s + local[:, 1] * c]
+
+
 def trajectory_figure(map_df, expert_xy: np.ndarray, model_xy: np.ndarray,
                       marks: list[tuple[float, float, str]], size_px: int = 560,
-                      title: str = "") -> np.ndarray:
+                      title: str = "", ego_box: np.ndarray | None = None) -> np.ndarray:
     """Model (red) vs expert (green) paths over the vector map; infractions as labelled crosses.
 
     map_df: map table with a shapely ``geometry`` column (episode-local metres) or None.
-    expert_xy, model_xy: (N, 2) episode-local [m].
+    expert_xy, model_xy: (N, 2) episode-local [m]; ego_box: (4, 2) box at the infraction.
     """
     pts = [a for a in (expert_xy, model_xy) if a is not None and len(a)]
     allp = np.concatenate(pts) if pts else np.zeros((1, 2))
@@ -234,12 +249,18 @@ def trajectory_figure(map_df, expert_xy: np.ndarray, model_xy: np.ndarray,
             p = np.round(view.px(arr[:, 0], arr[:, 1]) * 8).astype(np.int32)
             cv2.polylines(img, [p], False, color, 2, cv2.LINE_AA, shift=3)
             cv2.circle(img, tuple(int(v) for v in p[0] // 8), 4, color, -1)
+    if ego_box is not None and np.isfinite(ego_box).all():
+        p = np.round(view.px(ego_box[:, 0], ego_box[:, 1]) * 8).astype(np.int32)
+        cv2.polylines(img, [p], True, (0, 0, 160), 2, cv2.LINE_AA, shift=3)
     for x, y, label in marks:
         if not (np.isfinite(x) and np.isfinite(y)):
             continue
         p = view.px(x, y).astype(int)
         cv2.drawMarker(img, (int(p[0]), int(p[1])), (0, 0, 255), cv2.MARKER_TILTED_CROSS, 18, 3)
-        _text(img, label, (p[0] + 10, p[1] - 8), 0.45, (0, 0, 200), 1)
+        w = _text_w(label, 0.45)
+        tx = p[0] + 10 if p[0] + 10 + w < size_px - 4 else p[0] - 10 - w  # keep the label inside
+        ty = p[1] - 8 if p[1] > 40 else p[1] + 20
+        _text(img, label, (tx, ty), 0.45, (0, 0, 200), 1)
     # scale bar (10 m) and legend
     bar = int(10 * view.s)
     cv2.line(img, (12, size_px - 14), (12 + bar, size_px - 14), INK, 2)

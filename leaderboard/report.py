@@ -225,9 +225,14 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
         except (MdnexError, OSError) as e:
             notes.append(f"map unavailable: {e}")
     marks = [(pose[0], pose[1], name)] if pose else []
+    box = None
+    if pose and ep is not None:
+        m = ep.meta
+        box = plots.box_corners(*pose, float(m["vehicle_length_m"]), float(m["vehicle_width_m"]),
+                                float(m["rear_axle_to_center_m"]))
     traj_png = out / f"{_slug(eid)}_traj.png"
     plots.write_png(traj_png, plots.trajectory_figure(map_df, expert_xy, model_xy, marks,
-                                                      title=f"{eid} ({r.label})"))
+                                                      title=f"{eid} ({r.label})", ego_box=box))
     imgs.append((f"{rel_dir}/{traj_png.name}", "model vs expert path, infraction marked"))
     if ep is not None:
         jpegs = ep.camera_jpeg()

@@ -111,7 +111,7 @@ def model_spec(name: str) -> str:
 # --- source discovery (--data) ------------------------------------------------------------------
 
 def discover(paths: tuple[Path, ...]) -> dict[str, list]:
-    """Find nuScenes dataroots (with their versions) and Waymo TFRecord/Parquet inputs.
+    """Find nuScenes dataroots (with their versions) and Waymo inputs (TFRecords, v2 Parquet roots).
 
     Returns ``{"nuscenes": [(dataroot, version), ...], "waymo": [path, ...]}``.
     """
@@ -129,7 +129,10 @@ def discover(paths: tuple[Path, ...]) -> dict[str, list]:
                     found["nuscenes"].append((r, v.name))
         tf = sorted({Path(f) for f in glob.glob(str(p / "**" / "*.tfrecord*"), recursive=True)}) if p.is_dir() \
             else ([p] if ".tfrecord" in p.name else [])
-        found["waymo"] += [f for f in tf if f not in found["waymo"]]
+        # Perception v2: a root holding component folders of Parquet files (vehicle_pose/ ...)
+        v2 = sorted({Path(f).parent.parent for f in glob.glob(str(p / "**" / "vehicle_pose" / "*.parquet"),
+                                                              recursive=True)}) if p.is_dir() else []
+        found["waymo"] += [f for f in tf + v2 if f not in found["waymo"]]
     if not found["nuscenes"] and not found["waymo"]:
         raise MdnexError(", ".join(map(str, paths)), "no nuScenes dataroot (v1.0-*/scene.json, sample.json) "
                          "or Waymo TFRecord found")
@@ -147,7 +150,7 @@ def _window(rules_name: str) -> tuple[float | None, float | None]:
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:
     """The stage list for ``cfg``; raises MdnexError when a needed command is missing."""
-    out = Path(cfg.out)
+    out = Path(cfg.out).resolve()  # stage keys and child commands must not depend on the cwd
     stages: list[Stage] = []
     window_s, stride_s = _window(cfg.rules)
     conv_deps: tuple[str, ...] = ()
@@ -170,16 +173,18 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
         argv = ["convert", "nuscenes", "--dataroot", str(root), "--version", version, "--out", str(out / ds),
                 *_opt(co, "--window-s", window_s), *_opt(co, "--stride-s", stride_s),
                 *_opt(co, "--workers", cfg.workers)]
-        stages.append(Stage(name, tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps))
+        stages.append(Stage(name, tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps,
+                            partial_ok=(f"{ds}/mdnex.json",)))
         converted.append(ds)
     if sources["waymo"]:
         co = _require("convert", "waymo")
         ds = f"{DATASETS}/waymo"
-        inputs = [str(p) for p in sources["waymo"]]
-        argv = ["convert", "waymo", "--input", *inputs, "--out", str(out / ds),
+        inputs = [a for p in sources["waymo"] for a in ("--input", str(p))]
+        argv = ["convert", "waymo", *inputs, "--out", str(out / ds),
                 *_opt(co, "--window-s", window_s), *_opt(co, "--stride-s", stride_s),
                 *_opt(co, "--workers", cfg.workers)]
-        stages.append(Stage("convert-waymo", tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps))
+        stages.append(Stage("convert-waymo", tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps,
+                            partial_ok=(f"{ds}/mdnex.json",)))
         converted.append(ds)
     conv_names = tuple(s.name for s in stages if s.name.startswith("convert-"))
     so = _require("subset")

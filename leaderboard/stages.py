@@ -37,7 +37,9 @@ class Stage:
     kwargs: dict = field(default_factory=dict)
     outputs: tuple[str, ...] = ()
     after: tuple[str, ...] = ()
-    log_lines: int = 3
+    partial_ok: tuple[str, ...] = ()
+    """Paths whose presence makes a non-zero exit a partial success (e.g. a converter that wrote
+    a dataset but failed some inputs): the stage counts as done, with the error as a warning."""
 
     def __post_init__(self) -> None:
         if bool(self.argv) == bool(self.func):
@@ -68,6 +70,7 @@ class StageRecord:
     key: str
     command: str
     error: str = ""
+    warning: str = ""
 
     def __post_init__(self) -> None:
         if self.status not in ("done", "reused", "failed"):
@@ -104,6 +107,18 @@ def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, floa
     return p.returncode, time.perf_counter() - t0, ru.ru_maxrss / 1024.0, tail.decode(errors="replace")
 
 
+def _usable(path: Path) -> bool:
+    """A partial output counts only if it exists and, for a dataset manifest, holds episodes."""
+    if not path.exists():
+        return False
+    if path.name == "mdnex.json":
+        try:
+            return int(json.loads(path.read_text()).get("counts", {}).get("episodes", 0)) > 0
+        except (OSError, ValueError, TypeError, AttributeError):
+            return False
+    return True
+
+
 def _last_error(text: str) -> str:
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     errs = [ln for ln in lines if ln.startswith("error:")]
@@ -127,7 +142,7 @@ def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print
             if prev and prev.get("key") == key and prev.get("status") == "done" and outputs_ok:
                 keys[st.name] = prev["run_id"]
                 rec = StageRecord(st.name, "reused", float(prev["wall_s"]), float(prev["peak_rss_mb"]), key,
-                                  prev.get("command", ""))
+                                  prev.get("command", ""), warning=prev.get("warning", ""))
                 records.append(rec)
                 write_stages_json(out, records)
                 echo(f"[{i}/{total}] {st.name}: reused (finished earlier in {rec.wall_s:.1f} s)")
@@ -136,6 +151,11 @@ def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print
             echo(f"[{i}/{total}] {st.name}: running")
             cmd_text = "mdnex " + " ".join(st.argv) if st.argv else f"{st.func}({json.dumps(st.kwargs)})"
             rc, wall, rss, text = _run_child(st.command(), quiet, env)
+            warning = ""
+            if rc != 0 and st.partial_ok and all(_usable(out / p) for p in st.partial_ok):
+                warning = _last_error(text) or f"exit code {rc}"
+                echo(f"[{i}/{total}] {st.name}: partial: {warning}")
+                rc = 0
             if rc != 0:
                 err = _last_error(text)
                 records.append(StageRecord(st.name, "failed", wall, rss, key, cmd_text, err))
@@ -143,8 +163,9 @@ def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print
             run_id = f"{key}-{time.time_ns()}"
             keys[st.name] = run_id
             write_json_atomic(marker, {"name": st.name, "status": "done", "key": key, "run_id": run_id,
-                                       "wall_s": wall, "peak_rss_mb": rss, "command": cmd_text})
-            records.append(StageRecord(st.name, "done", wall, rss, key, cmd_text))
+                                       "wall_s": wall, "peak_rss_mb": rss, "command": cmd_text,
+                                       "warning": warning})
+            records.append(StageRecord(st.name, "done", wall, rss, key, cmd_text, warning=warning))
             write_stages_json(out, records)
             echo(f"[{i}/{total}] {st.name}: done in {wall:.1f} s, peak {rss:.0f} MB")
     finally:

@@ -103,6 +103,8 @@ class RuleChecker:
         self.log_over = _pad([s.log_overspeed for s in scenes], (tmax,), False, bool)
         self.ego_log = _pad([s.ego_log for s in scenes], (tmax, 4), 0.0, np.float64)
         self.maps = MapBatch([s.maps for s in scenes])
+        self.any_stop = bool(self.stop_on.any())
+        self.any_limit = any(s.maps.has_limits for s in scenes)
         self.goal_frame = np.array([s.goal_frame for s in scenes], np.int64)
         self.goal_station = np.array([s.goal_station_m for s in scenes])
         self.goal_gate = self.goal_frame - int(round(cfg.goal_earliest_before_s / cfg.dt_s))
@@ -139,8 +141,8 @@ class RuleChecker:
             self.terminate(i, "invalid_output", t)
 
     # --- one step ----------------------------------------------------------------------------
-    def check(self, t: int, x, y, yaw, v, px, py, active: np.ndarray) -> None:
-        """Test frame t for the active episodes; (x, y, yaw, v) now, (px, py) the previous position.
+    def check(self, t: int, x, y, yaw, v, px, py, active: np.ndarray, pyaw=None) -> None:
+        """Test frame t for the active episodes; (x, y, yaw, v) now, (px, py, pyaw) the previous pose.
 
         All state arrays are (B,); only rows with ``active`` are read. Terminated episodes get
         ``termination`` set; the caller deactivates them.
@@ -149,7 +151,8 @@ class RuleChecker:
         idx = np.nonzero(active)[0]
         if not len(idx):
             return
-        x, y, yaw, v, px, py = (np.asarray(a)[idx] for a in (x, y, yaw, v, px, py))
+        pyaw = yaw if pyaw is None else pyaw
+        x, y, yaw, v, px, py, pyaw = (np.asarray(a)[idx] for a in (x, y, yaw, v, px, py, pyaw))
         tt = np.minimum(t, self.n_frames[idx] - 1)
         self.steps[idx] += 1
         step_len = np.hypot(x - px, y - py)
@@ -210,30 +213,12 @@ class RuleChecker:
         self.ww_open[idx[ww <= 0]] = False
 
         # red light: the front bumper crosses a red stop line along its lane
-        fp0 = front_point(px, py, yaw, self.rac[idx], self.length[idx])
-        fp1 = front_point(x, y, yaw, self.rac[idx], self.length[idx])
-        sl = self.stop_lines[idx]
-        cross = segments_cross(fp0[:, None], fp1[:, None], sl[:, :, 0], sl[:, :, 1])
-        mv = fp1 - fp0
-        h = self.stop_heading[idx]
-        along = mv[:, None, 0] * np.cos(h) + mv[:, None, 1] * np.sin(h) > 0
-        red = self.stop_red[idx, tt] & self.stop_red[idx, np.maximum(tt - 1, 0)]
-        ran = cross & along & red & self.stop_on[idx]
-        for r, s in zip(*np.nonzero(ran)):
-            i = int(idx[r])
-            self._event(i, "RED_LIGHT", t, MAJOR, detail=self.scenes[i].stop_ids[s])
-            major[r] = True
-            self.terminate(i, "red_light", t)
+        if self.any_stop:
+            major |= self._red_light(idx, t, tt, x, y, yaw, px, py, pyaw)
 
         # overspeed against the lane limit; one event per stretch
-        lim = self.maps.speed_limit_at(idx, cx, cy)
-        over = (lim > 0) & (v - lim > cfg.overspeed_margin_mps)
-        excused = over & self.log_over[idx, tt]
-        self.inconsistent[idx] += excused
-        over &= ~excused
-        for r in np.nonzero(over & ~self.over_open[idx])[0]:
-            self._event(int(idx[r]), "OVERSPEED", t, MINOR, value=float(v[r] - lim[r]))
-        self.over_open[idx] = over
+        if self.any_limit:
+            self._overspeed(idx, t, tt, v, cx, cy)
 
         # off route: too far from the logged path
         for r in np.nonzero(np.abs(lateral) > cfg.off_route_m)[0]:
@@ -261,6 +246,36 @@ class RuleChecker:
                 else:
                     self._event(i, "TIMEOUT", t, MAJOR, value=ratio)
                     self.terminate(i, "timeout", t)
+
+    def _red_light(self, idx, t, tt, x, y, yaw, px, py, pyaw) -> np.ndarray:
+        """Front-bumper crossings of red stop lines along their lane; returns the major mask (k,)."""
+        major = np.zeros(len(idx), bool)
+        fp0 = front_point(px, py, pyaw, self.rac[idx], self.length[idx])
+        fp1 = front_point(x, y, yaw, self.rac[idx], self.length[idx])
+        sl = self.stop_lines[idx]
+        cross = segments_cross(fp0[:, None], fp1[:, None], sl[:, :, 0], sl[:, :, 1])
+        mv = fp1 - fp0
+        h = self.stop_heading[idx]
+        along = mv[:, None, 0] * np.cos(h) + mv[:, None, 1] * np.sin(h) > 0
+        red = self.stop_red[idx, tt] & self.stop_red[idx, np.maximum(tt - 1, 0)]
+        ran = cross & along & red & self.stop_on[idx]
+        for r, s in zip(*np.nonzero(ran)):
+            i = int(idx[r])
+            self._event(i, "RED_LIGHT", t, MAJOR, detail=self.scenes[i].stop_ids[s])
+            major[r] = True
+            self.terminate(i, "red_light", t)
+        return major
+
+    def _overspeed(self, idx, t, tt, v, cx, cy) -> None:
+        cfg = self.cfg
+        lim = self.maps.speed_limit_at(idx, cx, cy)
+        over = (lim > 0) & (v - lim > cfg.overspeed_margin_mps)
+        excused = over & self.log_over[idx, tt]
+        self.inconsistent[idx] += excused
+        over &= ~excused
+        for r in np.nonzero(over & ~self.over_open[idx])[0]:
+            self._event(int(idx[r]), "OVERSPEED", t, MINOR, value=float(v[r] - lim[r]))
+        self.over_open[idx] = over
 
     def _contact(self, i, a, t, x, y, yaw, v, cx, cy, lateral, box) -> bool:
         """Record a first contact with agent a; classify it; return whether it is a major event."""

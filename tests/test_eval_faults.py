@@ -117,3 +117,24 @@ def test_cli_errors_are_one_line(world_ds, tmp_path):
     r = CliRunner().invoke(main, ["evaluate", str(world_ds), "--model", "expert", "--split", "train",
                                   "--out", str(tmp_path / "o")])
     assert r.exit_code != 0 and "no episodes in split 'train'" in r.output
+
+
+def test_damaged_results_are_recomputed(world_ds, tmp_path):
+    out = tmp_path / "out"
+    first = evaluate(world_ds, "pure-pursuit", out, limit=3, quiet=True)
+    js = sorted((out / "episodes").glob("*.json"))
+    js[0].write_text("{not json")
+    rec = json.loads(js[1].read_text())
+    rec["outcome"] = {"__dataclass__": "os:system", "fields": {}}  # must never be imported
+    js[1].write_text(json.dumps(rec))
+    again = evaluate(world_ds, "pure-pursuit", out, limit=3, quiet=True)
+    assert again["sr"] == first["sr"] and again["episodes"] == 3
+    for p in js[:2]:
+        assert json.loads(p.read_text())["outcome"]["__dataclass__"].startswith("mdnex.")
+
+
+def test_codec_refuses_foreign_classes():
+    from mdnex.eval.codec import decode
+
+    with pytest.raises(MdnexError, match="outside mdnex"):
+        decode({"__dataclass__": "subprocess:Popen", "fields": {"args": ["true"]}})

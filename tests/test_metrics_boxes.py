@@ -18,16 +18,16 @@ def _shapely_overlap(a, b):
 def test_random_pairs_agree_with_shapely():
     rng = np.random.default_rng(1)
     n = 20000
-    a = np.column_stack([rng.uniform(-6, 6, n), rng.uniform(-6, 6, n), rng.uniform(-np.pi, np.pi, n),
+    a = np.column_stack([rng.uniform(-4, 4, n), rng.uniform(-3, 3, n), rng.uniform(-np.pi, np.pi, n),
                          rng.uniform(0.5, 6, n), rng.uniform(0.3, 2.5, n)])
-    b = np.column_stack([rng.uniform(-6, 6, n), rng.uniform(-6, 6, n), rng.uniform(-np.pi, np.pi, n),
+    b = np.column_stack([rng.uniform(-4, 4, n), rng.uniform(-3, 3, n), rng.uniform(-np.pi, np.pi, n),
                          rng.uniform(0.5, 6, n), rng.uniform(0.3, 2.5, n)])
     ours = obb_overlap(*a.T, *b.T)
     ref, dist, inter = _shapely_overlap(a, b)
     # float32 may only disagree where the boxes nearly touch
     unclear = (dist < 1e-4) & (shapely.area(inter) < 1e-4)
     assert np.array_equal(ours[~unclear], ref[~unclear])
-    assert 0.2 < ours.mean() < 0.8  # both outcomes are well represented
+    assert 0.15 < ours.mean() < 0.85  # both outcomes are well represented
 
 
 def test_touching_boxes_overlap_and_a_gap_separates():

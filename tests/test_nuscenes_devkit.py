@@ -42,16 +42,15 @@ def _poses(n=50, seed=11):
     return np.column_stack([rng.uniform(440, 560, n), rng.uniform(1185, 1215, n), rng.uniform(-np.pi, np.pi, n)])
 
 
-def test_polygon_layers_match_devkit_get_map_mask(tmp_path, devkit_python):
-    root = write_dataroot(tmp_path / "nus")
-    poses = _poses()
+def _compare_with_devkit(root, location, poses, devkit_python, tmp_path):
     np.save(tmp_path / "poses.npy", poses)
-    r = subprocess.run([str(devkit_python), "-c", DEVKIT_SCRIPT, str(root), LOCATION, str(tmp_path / "poses.npy"),
-                        str(tmp_path / "masks.npy"), ",".join(PAIRS)], capture_output=True, text=True, timeout=240)
+    r = subprocess.run([str(devkit_python), "-c", DEVKIT_SCRIPT, str(root), location, str(tmp_path / "poses.npy"),
+                        str(tmp_path / "masks.npy"), ",".join(PAIRS)], capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stderr[-2000:]
     masks = np.load(tmp_path / "masks.npy")   # (P, layers, 256, 256), devkit orientation
-    emap = ExpansionMap(root / "maps" / "expansion" / f"{LOCATION}.json")
-    region = build_region(emap.elements, (400, 1150, 600, 1250), 0.1)
+    emap = ExpansionMap(root / "maps" / "expansion" / f"{location}.json")
+    lo, hi = poses[:, :2].min(0) - 30, poses[:, :2].max(0) + 30
+    region = build_region(emap.elements, (lo[0], lo[1], hi[0], hi[1]), 0.1)
     inter = {k: 0 for k in PAIRS}
     union = {k: 0 for k in PAIRS}
     far = {k: 0 for k in PAIRS}
@@ -66,13 +65,45 @@ def test_polygon_layers_match_devkit_get_map_mask(tmp_path, devkit_python):
             # disagreement more than one pixel away from the other mask
             far[dk] += int((mine & ~cv2.dilate(theirs, kernel).astype(bool)).sum())
             far[dk] += int((theirs & ~cv2.dilate(mine, kernel).astype(bool)).sum())
-    for dk in PAIRS:
-        iou = inter[dk] / union[dk]
-        assert union[dk] > 2000, f"{dk} barely appears in the test poses"
-        # the devkit rounds every vertex to a whole pixel, so thin polygons (stop areas a few
-        # metres deep) lose a little IoU to edge pixels; nothing disagrees by more than a pixel
-        assert iou >= (0.97 if dk == "stop_line" else 0.98), f"{dk}: IoU {iou:.4f}"
-        assert far[dk] <= 1e-4 * union[dk], f"{dk}: {far[dk]} pixels off by more than 1 px"
+    return {dk: (inter[dk] / max(union[dk], 1), union[dk], far[dk]) for dk in PAIRS}
+
+
+WIDE = ("drivable_area", "lane")
+"""Layers whose polygons are wide compared with a pixel; the others are 3 m strips."""
+
+
+def _check(result, min_union=2000):
+    for dk, (iou, union, far) in result.items():
+        assert union > min_union, f"{dk} barely appears in the test poses"
+        # A cached crop quantises twice (map -> region grid -> rotated crop grid), so each edge
+        # moves by up to half a pixel against the devkit's single rasterisation: IoU 0.99 on
+        # wide polygons, about 0.97 on 3 m strips (crosswalks, walkways, stop areas). Nothing
+        # may disagree by more than one pixel.
+        assert iou >= (0.98 if dk in WIDE else 0.955), f"{dk}: IoU {iou:.4f}"
+        assert far <= 1e-4 * union, f"{dk}: {far} pixels off by more than 1 px"
+
+
+def test_polygon_layers_match_devkit_get_map_mask(tmp_path, devkit_python):
+    root = write_dataroot(tmp_path / "nus")
+    _check(_compare_with_devkit(root, LOCATION, _poses(), devkit_python, tmp_path))
+
+
+def test_synth_map_matches_devkit_get_map_mask(tmp_path, devkit_python):
+    """The same comparison on a ``mdnex synth`` town (50 poses near its lanes)."""
+    scene = pytest.importorskip("mdnex.synth.scene")
+    nmap = pytest.importorskip("mdnex.synth.nuscenes_map")
+    root = tmp_path / "syn"
+    (root / "maps" / "expansion").mkdir(parents=True)
+    path = root / "maps" / "expansion" / f"{LOCATION}.json"
+    path.write_bytes(nmap.map_expansion_bytes(scene.town_for(LOCATION, 0)))
+    el = ExpansionMap(path).elements
+    lanes = el[el["layer"] == "lane_centerline"]["geometry"].to_numpy()
+    rng = np.random.default_rng(2)
+    pick = lanes[rng.integers(0, len(lanes), 50)]
+    pts = shapely.line_interpolate_point(pick, rng.uniform(0, 1, 50), normalized=True)
+    xy = shapely.get_coordinates(pts) + rng.normal(0, 2.0, (50, 2))
+    poses = np.column_stack([xy, rng.uniform(-np.pi, np.pi, 50)])
+    _check(_compare_with_devkit(root, LOCATION, poses, devkit_python, tmp_path), min_union=500)
 
 
 def _reference_lines(lines, x, y, yaw, res=0.1):

@@ -84,3 +84,33 @@ def test_real_scene_table(nus):
     assert not any(canbus.scene_number(r["name"]) in canbus.NO_CAN_SCENES for r in rows)
     assert [canbus.scene_number(r["name"]) in canbus.ROUTE_MISALIGNED_SCENES for r in rows] == [False, False, False]
     assert len(canbus.ROUTE_MISALIGNED_SCENES) == 87 and len(canbus.NO_CAN_SCENES) == 21
+
+
+def test_real_can_and_image_through_the_converter(nus, tmp_path):
+    """The real scene-0061 CAN files and CAM_FRONT frame inside a minimal dataroot on their clock."""
+    import shutil
+
+    import mdnex
+    from mdnex.converters.nuscenes import convert_nuscenes
+    from mdnex.converters.nuscenes.minimal import write_dataroot
+
+    root = write_dataroot(tmp_path / "nus", n_scenes=1, duration_s=19.0, names=["scene-0061"],
+                          start_us=1532402927647951 - 2_000)
+    for msg in ("vehicle_monitor", "steeranglefeedback"):
+        shutil.copy(nus / "can_bus" / f"scene-0061_{msg}.json", root / "can_bus" / f"scene-0061_{msg}.json")
+    sd = json.loads((root / "v1.0-mini" / "sample_data.json").read_text())
+    first_cam = next(r for r in sd if "CAM_FRONT" in r["filename"] and r["is_key_frame"])
+    (root / first_cam["filename"]).write_bytes((nus / CAM).read_bytes())
+    s = convert_nuscenes(root, "v1.0-mini", tmp_path / "ds")
+    assert s["converted"] == 1, s["failed"]
+    e = mdnex.open_dataset(tmp_path / "ds").episode("scene-0061")
+    f = e.frames()
+    t = f["timestamp_us"].to_numpy()
+    vm = json.loads((nus / "can_bus" / "scene-0061_vehicle_monitor.json").read_text())
+    inside = (t >= vm[0]["utime"]) & (t <= vm[-1]["utime"])
+    speed = f["can_speed_mps"].to_numpy()
+    assert np.isnan(speed[~inside]).all() and not np.isnan(speed[inside]).any()
+    assert 1.69 <= np.nanmin(speed) and np.nanmax(speed) <= 8.74
+    assert np.nanmean(f["can_steering_wheel_rad"]) > 0
+    cam = e.table("camera").to_pandas()
+    assert cam["jpeg"].iloc[0] == (nus / CAM).read_bytes()

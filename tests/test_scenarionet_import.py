@@ -68,6 +68,7 @@ def test_classes_map_and_signals(logs):
     assert wl["road_edge"] == 33 and wl["crosswalk"] == 5
     assert wl["driveway"] == 9 and wl["speed_bump"] == 1 and wl["stop_sign"] == 1
     assert wl["lane_divider"] == 45 and wl["road_divider"] == 8
+    assert wl["lane_polygon"] == 102 and w.lineage["map_features"]["lane_polygons_derived"] == 102
     assert w.signals["lane_id"].nunique() == 14
     assert Counter(w.signals["state"]) == {"green": 780, "red": 414 + 60, "unknown": 237}
 

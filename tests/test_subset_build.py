@@ -181,3 +181,13 @@ def test_failure_leaves_nothing_behind(two, tmp_path):
         make_subset([broken], out, Selection(sources=("waymo",)), mode="copy")
     assert not out.exists()
     assert [p.name for p in tmp_path.iterdir()] == ["broken"]
+
+
+def test_dry_run_writes_nothing(two, tmp_path):
+    base, a, _ = two
+    r = run("subset", "--from", a, "--dry-run", "--preset", "md-nex-outdoor-nw")
+    assert r.exit_code == 0, r.output
+    assert r.output.strip().splitlines()[-1].startswith("27 episodes would be selected (9 logs)")
+    assert "bddx" not in r.output
+    r = run("subset", "--from", a)
+    assert r.exit_code != 0 and "an output folder is required" in r.output

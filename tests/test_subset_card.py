@@ -66,3 +66,21 @@ def test_preset_card_records_split_and_deviation(tmp_path):
     assert str(m["counts"]["episodes"]) in counts_line
     img = cv2.imread(str(out / PLOTS["sources"]))
     assert img is not None and np.unique(img.reshape(-1, 3), axis=0).shape[0] > 3   # several colours: splits
+
+
+def test_synthetic_sources_are_flagged(tmp_path):
+    import pandas as pd
+    from mdnex.subset.card import synthetic_sources
+
+    raw = tmp_path / "raw"
+    (raw / "waymo" / "scenario").mkdir(parents=True)
+    (raw / "synth.json").write_text("{}")
+    df = pd.DataFrame({
+        "source": ["nuscenes", "waymo", "waymo", "scenarionet"],
+        "source_dataset": ["v1.0-synth", "womd-scenario", "womd-scenario", "sn"],
+        "tags": [[], [], [], ["synthetic"]],
+        "source_files": [["v1.0-synth/scene.json"], [str(raw / "waymo" / "scenario" / "a.tfrecord")],
+                         [str(tmp_path / "elsewhere.tfrecord")], []],
+    })
+    assert synthetic_sources(df) == ["nuscenes", "scenarionet", "waymo"]
+    assert synthetic_sources(df.iloc[2:3]) == []

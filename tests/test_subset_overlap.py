@@ -81,3 +81,38 @@ def test_bad_check_name_is_one_line(dsets):
     base, a, _ = dsets
     r = CliRunner().invoke(main, ["check-overlap", str(a), str(a), "--checks", "log,colour"])
     assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1 and "colour" in r.output
+
+
+def test_path_buffer_refines_box_overlaps():
+    import pandas as pd
+
+    # two L-shaped drives whose boxes intersect though the paths stay 40 m apart, and one real crossing
+    paths = {"a1": np.array([[0, 0], [100, 0], [100, 100]], float),
+             "b1": np.array([[0, 40], [60, 40], [60, 100]], float),
+             "b2": np.array([[50, -20], [50, 20]], float)}
+
+    def row(eid, log):
+        xy = paths[eid]
+        return {"episode_id": eid, "source": "nuscenes", "log_id": log, "location": "boston-seaport",
+                "fingerprint": eid, "global_min_x_m": xy[:, 0].min(), "global_min_y_m": xy[:, 1].min(),
+                "global_max_x_m": xy[:, 0].max(), "global_max_y_m": xy[:, 1].max()}
+
+    a = pd.DataFrame([row("a1", "L1")])
+    b = pd.DataFrame([row("b1", "L2"), row("b2", "L3")])
+    boxes = check_overlap(a, b)
+    assert {p["episode_b"] for p in boxes["shared_ground"]} == {"b1", "b2"}
+    load = lambda eid: paths[eid]
+    refined = check_overlap(a, b, OverlapOptions(path_buffer_m=10.0), load, load)
+    assert [(p["episode_b"], p["path_distance_m"]) for p in refined["shared_ground"]] == [("b2", 0.0)]
+    assert refined["geography"]["box_pairs"] == 2
+    wide = check_overlap(a, b, OverlapOptions(path_buffer_m=45.0), load, load)
+    assert {p["episode_b"] for p in wide["shared_ground"]} == {"b1", "b2"}
+
+
+def test_cli_path_buffer(dsets):
+    base, a, b = dsets
+    r = CliRunner().invoke(main, ["check-overlap", str(a), str(b), "--path-buffer-m", "5", "--json"])
+    rep = json.loads(r.output)
+    assert r.exit_code == (1 if rep["shared_ground"] else 0)
+    assert rep["geography"]["path_buffer_m"] == 5.0
+    assert all(p["path_distance_m"] <= 5.0 for p in rep["shared_ground"])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
 from click.testing import CliRunner
 
 from mdnex.cli import main
@@ -30,6 +29,14 @@ def test_corrupt_file_fails_alone_and_resume(realdata, tmp_path):
     assert sorted(e["status"] for e in ledger) == ["done", "failed", "failed"]
     r2 = CliRunner().invoke(main, ["convert", "waymo", "--input", str(good), "--out", str(out), "-q"])
     assert r2.exit_code == 0 and "1 already done" in r2.output
+    # Repairing the damaged file and rerunning converts it and clears its failure.
+    bad.write_bytes(good.read_bytes())
+    junk.unlink()
+    r3 = CliRunner().invoke(main, ["convert", "waymo", "--input", str(tmp_path / "*.tfrecord"), "--out", str(out), "-q"])
+    assert r3.exit_code == 0, r3.output
+    from mdnex.io.writer import DatasetWriter
+
+    assert set(DatasetWriter(out, "t").failures()) == {str(junk)}
 
 
 def test_missing_input_is_one_line(tmp_path):

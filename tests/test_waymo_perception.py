@@ -135,7 +135,8 @@ def test_segment_map_features_and_pose_offset(raw, realdata, tmp_path):
     p = tmp_path / "seg_map.tfrecord"
     tfrecord.write_records(p, frames)
     log = segment_to_log(p)
-    assert len(log.map) == 215 and Counter(log.map["layer"])["lane_centerline"] == 114
+    layers = Counter(log.map["layer"])
+    assert len(log.map) == 215 + 114 and layers["lane_centerline"] == 114 and layers["lane_polygon"] == 114
     pose = np.array(wp.Frame.FromString(raw).pose.transform).reshape(4, 4)
     assert log.ego_x_m[0] == pytest.approx(pose[0, 3] + 1.5) and log.ego_y_m[0] == pytest.approx(pose[1, 3] - 2.0)
     assert log.lineage["map_pose_offset_applied"] == [1.5, -2.0, 0.25]

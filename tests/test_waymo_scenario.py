@@ -7,8 +7,10 @@ from collections import Counter
 
 import numpy as np
 import pytest
+import shapely
 
 from mdnex import constants as C
+from mdnex.errors import MdnexError
 from mdnex.io import tfrecord
 from mdnex.io import waymo_protos as wp
 
@@ -86,13 +88,22 @@ def test_decoded_log(scenario):
     now = log.agents[log.agents.frame_index == 10]
     assert Counter(now.agent_class) == {"vehicle": 54, "pedestrian": 29}
     layers = Counter(log.map["layer"])
-    assert layers == {"lane_centerline": 114, "road_divider": 10, "lane_divider": 2, "road_edge": 75,
-                      "crosswalk": 4, "stop_sign": 4, "speed_bump": 6}
+    assert layers == {"lane_centerline": 114, "lane_polygon": 114, "road_divider": 10, "lane_divider": 2,
+                      "road_edge": 75, "crosswalk": 4, "stop_sign": 4, "speed_bump": 6}
     lanes = log.map[log.map.layer == "lane_centerline"]
     assert np.allclose(lanes["speed_limit_mps"], 15 * 0.44704)
     assert (lanes["lane_type"] == "surface_street").all()
     assert (lanes["entry_ids"].map(len) > 0).sum() == 105 and (lanes["exit_ids"].map(len) > 0).sum() == 104
     assert (lanes["left_neighbor_ids"].map(len) > 0).sum() == 41
+    polys = log.map[log.map.layer == "lane_polygon"]
+    assert shapely.is_valid(polys["geometry"].to_numpy()).all()
+    widths = polys["attributes_json"].map(lambda a: json.loads(a)["mean_width_m"])
+    assert 3.0 < widths.median() < 5.5  # boundary distances (wide SF lanes, curbs), clipped to 6 m
+    # Each derived surface contains its own centreline.
+    cl = lanes.set_index("element_id")["geometry"]
+    inside = [shapely.intersection(cl[eid.split("#")[0]], g).length / cl[eid.split("#")[0]].length
+              for eid, g in zip(polys["element_id"], polys["geometry"])]
+    assert np.median(inside) > 0.99
     assert len(log.signals) == 0
     assert log.lineage["labels"] == "inverse-rollout-model"
 
@@ -115,8 +126,10 @@ def test_convert_validate_and_bev(converted):
     assert (fr["steer_rad"].iloc[5:80] < 0).mean() > 0.8  # right turn: steering right (negative)
     bev = ep.bev([0, 45])
     assert bev.shape == (2, len(C.BEV_LAYERS), 256, 256)
-    for layer in ("lane_centerline", "road_edge"):
+    for layer in ("lane_centerline", "road_edge", "lane_surface", "drivable_area"):
         assert bev[0, C.BEV_LAYERS.index(layer)].sum() > 100, layer
+    # The ego stands on a lane surface at the logged pose (crop centre pixel 127, 127).
+    assert bev[:, C.BEV_LAYERS.index("drivable_area"), 120:135, 120:135].any(axis=(1, 2)).all()
     assert ep.map()["layer"].isin(C.MAP_LAYERS).all()
 
 
@@ -164,3 +177,19 @@ def test_fast_track_path_handles_other_layouts(scenario):
     blob = head + b"\x12" + bytes([len(body)]) + body
     assert wp.Scenario.FromString(blob).tracks[0].states[0].center_x == 1.5
     assert track_arrays_fast(blob, 3) is None
+
+
+def test_nan_states_are_missing_not_poses(scenario):
+    from mdnex.converters.waymo.scenario import scenario_to_log
+
+    bad = wp.Scenario()
+    bad.CopyFrom(scenario)
+    bad.tracks[256].states[40].center_x = float("nan")
+    bad.tracks[0].states[5].heading = float("inf")
+    log = scenario_to_log(bad, "nan-test")
+    assert np.isfinite(log.ego_x_m).all() and log.ego_interpolated[40] and log.ego_interpolated.sum() == 1
+    assert np.isfinite(log.agents[["x_m", "y_m", "yaw_rad"]].to_numpy()).all()
+    for t in bad.tracks[256].states:
+        t.valid = False
+    with pytest.raises(MdnexError, match="ego track has 0 valid states"):
+        scenario_to_log(bad, "nan-test")

@@ -50,8 +50,12 @@ def scene_names(dataroot: str | Path, version: str) -> list[str]:
 def convert_nuscenes(dataroot: str | Path, version: str, out: str | Path, scenes: list[str] | None = None,
                      workers: int = 1, window_s: float | None = None, stride_s: float | None = None,
                      executor: str = "local", address: str | None = None, command: str = "convert nuscenes",
-                     quiet: bool = True) -> dict:
-    """Convert scenes; returns a summary ``{converted, skipped, failed: {scene: error}, episodes, manifest}``."""
+                     quiet: bool = True, finalize: bool = True) -> dict:
+    """Convert scenes; returns a summary ``{converted, skipped, failed: {scene: error}, episodes, manifest}``.
+
+    ``finalize=False`` leaves ``episodes.parquet`` / ``mdnex.json`` for a later
+    ``DatasetWriter.finalize()`` (manifest None).
+    """
     if version not in VERSIONS:
         raise MdnexError("--version", f"unknown nuScenes version {version!r}; choose one of {', '.join(VERSIONS)}")
     dataroot = str(Path(dataroot).resolve())
@@ -76,6 +80,6 @@ def convert_nuscenes(dataroot: str | Path, version: str, out: str | Path, scenes
             writer.record_failure(name, failed[name])
         else:
             episodes += len(result)
-    manifest = writer.finalize()
+    manifest = writer.finalize() if finalize else None
     return {"converted": len(todo) - len(failed), "skipped": len(names) - len(todo), "failed": failed,
             "episodes": episodes, "manifest": manifest}

@@ -169,11 +169,13 @@ def _jpeg(k: int) -> bytes:
 
 
 def write_dataroot(root: str | Path, version: str = "v1.0-mini", n_scenes: int = 2,
-                   duration_s: float | None = None) -> Path:
+                   duration_s: float | None = None, names: list[str] | None = None,
+                   start_us: int = 1_700_000_000_000_000) -> Path:
     """Write the minimal dataroot under ``root``; returns its path.
 
     Scenes alternate the left-turn (with CAN) and westbound (no CAN) drives; ``duration_s``
-    overrides their lengths (12 s and 8 s).
+    overrides their lengths (12 s and 8 s); ``names`` their names (``scene-0001``, ...);
+    scene k starts at ``start_us + k * 100 s``.
     """
     root = Path(root)
     (root / version).mkdir(parents=True, exist_ok=True)
@@ -205,8 +207,9 @@ def write_dataroot(root: str | Path, version: str = "v1.0-mini", n_scenes: int =
     specs = []
     for k in range(n_scenes):
         turn = k % 2 == 0
-        specs.append((f"scene-{k + 1:04d}", "left_turn" if turn else "straight", 6.0 if turn else 5.0,
-                      duration_s or (12.0 if turn else 8.0), 1_700_000_000_000_000 + k * 100_000_000, turn))
+        name = names[k] if names else f"scene-{k + 1:04d}"
+        specs.append((name, "left_turn" if turn else "straight", 6.0 if turn else 5.0,
+                      duration_s or (12.0 if turn else 8.0), start_us + k * 100_000_000, turn))
     for name, kind, v, dur, t0, with_can in specs:
         _write_scene(root, T, name, kind, v, dur, t0, with_can, log_tok, cs_tok, cats, expl)
     for k, rows in T.items():

@@ -124,10 +124,15 @@ def _map_elements(features: dict, nuscenes_derived: bool) -> tuple[pd.DataFrame,
                     speed = float(kmh) * KMH_TO_MPS
             ids = lambda xs: [str(x) for x in (xs or [])]  # noqa: E731
             nbr = lambda xs: [str(n.get("feature_id")) for n in (xs or []) if isinstance(n, dict)]  # noqa: E731
+            bnd = lambda xs: [{"feature_id": str(b.get("boundary_feature_id")), "start": int(b.get("lane_start_index", 0)),  # noqa: E731
+                               "end": int(b.get("lane_end_index", 0)), "type": str(b.get("boundary_type", ""))}
+                              for b in (xs or []) if isinstance(b, dict)]
             add(fid, "lane_centerline", shapely.linestrings(pts), speed_limit_mps=speed,
                 lane_type=typ[len("LANE_"):].lower() or "undefined", entry_ids=ids(f.get("entry_lanes")),
                 exit_ids=ids(f.get("exit_lanes")), left=nbr(f.get("left_neighbor")), right=nbr(f.get("right_neighbor")),
-                attributes={"interpolating": bool(f.get("interpolating", False)), "sd_type": typ})
+                attributes={"interpolating": bool(f.get("interpolating", False)), "sd_type": typ,
+                            "left_boundaries": bnd(f.get("left_boundaries")),
+                            "right_boundaries": bnd(f.get("right_boundaries"))})
             poly = _xy(f.get("polygon", []))
             if len(poly) >= 3:
                 report["lane_polygons"] += 1
@@ -158,7 +163,12 @@ def _map_elements(features: dict, nuscenes_derived: bool) -> tuple[pd.DataFrame,
                 attributes={"controlled_lane_ids": [str(x) for x in f.get("lane", []) or []]})
         else:
             report["skipped"] += 1
-    return pd.DataFrame(rows, columns=WM.MAP_COLUMNS), report
+    df = pd.DataFrame(rows, columns=WM.MAP_COLUMNS)
+    if not nuscenes_derived and report["lane_polygons"] == 0:
+        # Waymo-derived SD maps have no lane polygons; derive them as for WOMD Scenarios.
+        df = WM.add_lane_polygons(df)
+        report["lane_polygons_derived"] = int((df["layer"] == "lane_polygon").sum())
+    return df, report
 
 
 def _signals(dyn: dict, t_src: np.ndarray, grid: np.ndarray) -> pd.DataFrame:

@@ -45,8 +45,7 @@ def _expand(inputs: list[str]) -> list[Path]:
             p = Path(m)
             if p.is_dir() and not is_v2_root(p):
                 found = sorted({f for pat in TFRECORD_PATTERNS for f in p.rglob(pat) if f.is_file()})
-                found += sorted({r for r in p.rglob("vehicle_pose") if r.is_dir() and is_v2_root(r.parent)
-                                 for r in [r.parent]})
+                found += sorted({d.parent for d in p.rglob("vehicle_pose") if is_v2_root(d.parent)})
                 if not found:
                     raise MdnexError(p, "folder holds no TFRecord files and no v2 Parquet components")
                 out += found
@@ -61,6 +60,11 @@ def _expand(inputs: list[str]) -> list[Path]:
             seen.add(key)
             uniq.append(p.resolve())
     return uniq
+
+
+def _is_gzip(path: str | Path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(2) == b"\x1f\x8b"
 
 
 def plan_items(inputs: list[str]) -> list[WorkItem]:
@@ -84,16 +88,16 @@ def plan_items(inputs: list[str]) -> list[WorkItem]:
             if kind == "frame":
                 items.append(WorkItem(str(p), "frame", str(p)))
             else:
-                gz = open(p, "rb").read(2) == b"\x1f\x8b"
-                offsets = [o for o, _ in tfrecord.iter_records(p, verify=False)] if gz else tfrecord.record_offsets(p)
+                offsets = ([o for o, _ in tfrecord.iter_records(p, verify=False)] if _is_gzip(p)
+                           else tfrecord.record_offsets(p))
                 items += [WorkItem(f"{p}@{o}", kind, str(p), offset=o) for o in offsets]
         except MdnexError as e:
-            items.append(WorkItem(str(p), "bad", str(p), error=str(e)))
+            items.append(WorkItem(str(p), "bad", str(p), error=e.what))
     return items
 
 
 def _read_record(item: WorkItem) -> bytes:
-    if open(item.path, "rb").read(2) == b"\x1f\x8b":
+    if _is_gzip(item.path):
         for off, payload in tfrecord.iter_records(item.path):
             if off == item.offset:
                 return payload
@@ -104,7 +108,7 @@ def _read_record(item: WorkItem) -> bytes:
 def decode_item(item: WorkItem):
     """The :class:`WaymoLog` of one work item (raises MdnexError on bad input)."""
     if item.kind == "bad":
-        raise MdnexError(item.path, item.error.split(": ", 1)[-1] if item.error else "unreadable")
+        raise MdnexError(item.path, item.error or "unreadable")
     if item.kind == "scenario":
         from mdnex.converters.waymo.scenario import parse_scenario, scenario_to_log
 
@@ -156,6 +160,10 @@ def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 
 
     writer = DatasetWriter(out_dir, command)
     items = plan_items(inputs)
+    # A file that failed as a whole before and now splits into records is resolved at file level.
+    stale = writer.failures()
+    for path in {it.path for it in items if it.kind in ("scenario", "tf_example") and it.path in stale}:
+        writer.write_item(path, [])
     todo = [it for it in items if not writer.is_done(it.item_id)]
     fn = functools.partial(convert_item, out_dir=str(out_dir), command=command, window_s=window_s,
                            stride_s=stride_s)

@@ -85,6 +85,9 @@ def resample_tracks(t_src_us: np.ndarray, t_dst_us: np.ndarray, values: dict[str
     for name, arr in values.items():
         a0, a1 = arr[:, idx0], arr[:, idx1]
         if name in angles:
+            # Non-finite angles only occur on invalid samples; keep them out of the modulo.
+            a0 = np.where(np.isfinite(a0), a0, 0.0)
+            a1 = np.where(np.isfinite(a1), a1, 0.0)
             r = wrap_angle(a0 + w * wrap_angle(a1 - a0))
         else:
             r = a0 + w * (a1 - a0)
@@ -103,7 +106,8 @@ AGENT_VALUES = ("x_m", "y_m", "z_m", "yaw_rad", "length_m", "width_m", "height_m
 def agents_frame(track_ids: list[str], classes: list[tuple[str, str]], t_src_us: np.ndarray,
                  t_dst_us: np.ndarray, values: dict[str, np.ndarray], valid: np.ndarray) -> pd.DataFrame:
     """Long agents table (valid rows only) on the grid, from (K, T) source tracks (source frame)."""
-    res, ok = resample_tracks(t_src_us, t_dst_us, values, valid)
+    finite = np.isfinite(values["x_m"]) & np.isfinite(values["y_m"]) & np.isfinite(values["yaw_rad"])
+    res, ok = resample_tracks(t_src_us, t_dst_us, values, np.asarray(valid, bool) & finite)
     k, m = np.nonzero(ok)
     cls = np.array([c[0] for c in classes], dtype=object)
     src = np.array([c[1] for c in classes], dtype=object)
@@ -167,6 +171,16 @@ class WaymoLog:
         return len(self.timestamps_us)
 
 
+def _interp_extrapolate(t: np.ndarray, ts: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """np.interp, continued linearly past the last sample (the grid may end up to 30 ms after it)."""
+    out = np.interp(t, ts, v)
+    late = t > ts[-1]
+    if late.any() and len(ts) > 1 and ts[-1] > ts[-2]:
+        rate = (v[-1] - v[-2]) / (ts[-1] - ts[-2])
+        out[late] = v[-1] + rate * (t[late] - ts[-1])
+    return out
+
+
 def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarray, yaw: np.ndarray,
               valid: np.ndarray, rear_axle_to_center_m: float, where: str):
     """Grid times and the rear-axle ego track from source box centres (or rear-axle poses with offset 0).
@@ -176,7 +190,9 @@ def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarr
     """
     from mdnex.errors import MdnexError
 
-    valid = np.asarray(valid, bool)
+    # Non-finite states count as missing (bridged below), never as poses.
+    valid = np.asarray(valid, bool) & np.isfinite(cx) & np.isfinite(cy) & np.isfinite(yaw)
+    cz = np.where(np.isfinite(cz), cz, 0.0)
     if valid.sum() < 2:
         raise MdnexError(where, f"ego track has {int(valid.sum())} valid states, need at least 2")
     idx = np.nonzero(valid)[0]
@@ -186,12 +202,16 @@ def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarr
     ay = cy[idx] - off * np.sin(yaw[idx])
     grid = grid_times(ts)
     vals = {"x": ax[None], "y": ay[None], "z": cz[idx][None], "yaw_rad": yaw[idx][None]}
-    res, ok = resample_tracks(ts, grid, vals, np.ones((1, len(ts)), bool))
+    if len(ts) > 1:
+        # Finite-difference rates move a lone end sample onto a grid time a few ms away.
+        for k in ("x", "y"):
+            vals["v" + k] = np.gradient(vals[k][0], ts * 1e-6)[None]
+    res, ok = resample_tracks(ts, grid, vals, np.ones((1, len(ts)), bool), rates={"x": "vx", "y": "vy"})
     # Bridging a dropout of the ego is allowed (flagged), unlike for other agents.
     if not ok.all():
         uy = np.unwrap(yaw[idx])
         for name, src in (("x", ax), ("y", ay), ("z", cz[idx]), ("yaw_rad", uy)):
-            res[name] = np.interp(grid, ts, src)[None]
+            res[name] = _interp_extrapolate(grid, ts, src)[None]
         res["yaw_rad"] = wrap_angle(res["yaw_rad"])
     return grid, res["x"][0], res["y"][0], res["z"][0], res["yaw_rad"][0], ~ok[0]
 

@@ -34,6 +34,104 @@ ROAD_LINE_TYPES = {0: "unknown", 1: "broken_single_white", 2: "solid_single_whit
 ROAD_EDGE_TYPES = {0: "unknown", 1: "boundary", 2: "median"}
 
 
+LANE_HALF_WIDTH_DEFAULT_M = 1.8
+LANE_HALF_WIDTH_RANGE_M = (0.9, 3.0)
+"""Half lane width [m] where a lane has no boundary (junctions, tf.Example maps), and the range
+boundary distances are clipped to (a boundary beyond a shoulder or parking strip is not the lane edge)."""
+
+
+def lane_polygon(xy: np.ndarray, half_left_m: np.ndarray, half_right_m: np.ndarray):
+    """Lane surface polygon: the centreline (N, 2) offset left/right per vertex [m]; None if degenerate."""
+    if len(xy) < 2:
+        return None
+    tangent = np.gradient(xy, axis=0)
+    norm = np.linalg.norm(tangent, axis=1)
+    if not (norm > 0).any():
+        return None
+    good = norm > 0
+    idx = np.arange(len(xy))
+    for k in (0, 1):
+        tangent[:, k] = np.interp(idx, idx[good], tangent[good, k] / norm[good])
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1), 1e-9)[:, None]
+    left_n = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    ring = np.vstack([xy + left_n * half_left_m[:, None], (xy - left_n * half_right_m[:, None])[::-1]])
+    poly = shapely.polygons(ring)
+    if not shapely.is_valid(poly):
+        # Tight curves fold the offset ring; keep its area.
+        poly = shapely.union_all([g for g in shapely.get_parts(shapely.make_valid(poly))
+                                  if g.geom_type in ("Polygon", "MultiPolygon")])
+    return None if poly.is_empty else poly
+
+
+def half_widths_from_boundaries(xy: np.ndarray, segments: list[dict], boundaries: dict) -> np.ndarray:
+    """(N,) distance [m] from each centreline vertex to the boundary covering it; NaN where none does."""
+    out = np.full(len(xy), np.nan)
+    for seg in segments:
+        geom = boundaries.get(seg["feature_id"])
+        if geom is None:
+            continue
+        i0, i1 = max(0, int(seg["start"])), min(len(xy) - 1, int(seg["end"]))
+        if i1 < i0:
+            continue
+        out[i0:i1 + 1] = shapely.distance(shapely.points(xy[i0:i1 + 1]), geom)
+    return out
+
+
+def _fill_half_widths(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    idx = np.arange(len(left))
+
+    def fill(w):
+        ok = np.isfinite(w)
+        return np.interp(idx, idx[ok], w[ok]) if ok.any() else None
+
+    fl, fr = fill(left), fill(right)
+    source = "boundaries" if fl is not None and fr is not None else "mixed" if (fl is not None or fr is not None) \
+        else "default"
+    if fl is None and fr is None:
+        fl = fr = np.full(len(left), LANE_HALF_WIDTH_DEFAULT_M)
+    fl = fr if fl is None else fl
+    fr = fl if fr is None else fr
+    lo, hi = LANE_HALF_WIDTH_RANGE_M
+    return np.clip(fl, lo, hi), np.clip(fr, lo, hi), source
+
+
+def add_lane_polygons(map_df: pd.DataFrame) -> pd.DataFrame:
+    """Append a derived ``lane_polygon`` (id ``<lane>#polygon``) for every lane centreline.
+
+    Half widths are the distances to the lane's left/right boundary features (road lines or
+    edges, from the lane's boundary segments in ``attributes_json``), interpolated along the
+    lane where a stretch has none, else LANE_HALF_WIDTH_DEFAULT_M. Waymo maps carry no lane or
+    drivable-area polygons; the rasteriser drives on these surfaces.
+    """
+    if not len(map_df):
+        return map_df
+    lines = map_df[map_df["layer"].isin(["lane_divider", "road_divider", "road_edge"])]
+    boundaries = dict(zip(lines["element_id"], lines["geometry"]))
+    rows = []
+    lanes = map_df[map_df["layer"] == "lane_centerline"]
+    for lane in lanes[["element_id", "source_id", "geometry", "speed_limit_mps", "lane_type",
+                       "attributes_json"]].to_dict("records"):
+        xy = shapely.get_coordinates(lane["geometry"])
+        attrs = json.loads(lane["attributes_json"] or "{}")
+        hl = half_widths_from_boundaries(xy, attrs.get("left_boundaries", []), boundaries)
+        hr = half_widths_from_boundaries(xy, attrs.get("right_boundaries", []), boundaries)
+        hl, hr, source = _fill_half_widths(hl, hr)
+        poly = lane_polygon(xy, hl, hr)
+        if poly is None:
+            continue
+        rows.append({"element_id": f"{lane['element_id']}#polygon", "layer": "lane_polygon",
+                     "source_id": lane["source_id"], "geometry": poly, "speed_limit_mps": lane["speed_limit_mps"],
+                     "lane_type": lane["lane_type"], "line_type": None, "entry_ids": [], "exit_ids": [],
+                     "left_neighbor_ids": [], "right_neighbor_ids": [],
+                     "attributes_json": json.dumps({"derived": "centreline offset by half widths",
+                                                    "width_source": source,
+                                                    "mean_width_m": round(float(np.mean(hl + hr)), 3)},
+                                                   sort_keys=True)})
+    if not rows:
+        return map_df
+    return pd.concat([map_df, pd.DataFrame(rows, columns=MAP_COLUMNS)], ignore_index=True)
+
+
 def road_line_layer(line_type: str) -> str:
     """Yellow lines separate opposing traffic (road_divider); white and unknown ones lanes (lane_divider)."""
     return "road_divider" if "yellow" in line_type else "lane_divider"

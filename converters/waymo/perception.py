@@ -85,14 +85,16 @@ def labels_table(labels) -> pd.DataFrame:
                                        "length_m", "width_m", "height_m", "vx_mps", "vy_mps", "num_lidar_points"])
 
 
-def frame_contents(frame, where: str) -> FrameContents:
-    """Decode the parts of a Frame that mdnex uses."""
+def frame_contents(frame, where: str, cameras: tuple[str, ...] | None = None) -> FrameContents:
+    """Decode the parts of a Frame that mdnex uses; ``cameras`` limits the images kept (None: all)."""
     ctx = frame.context
     fc = FrameContents(timestamp_us=int(frame.timestamp_micros),
                        world_from_vehicle=transform_matrix(frame.pose, f"{where}: Frame.pose"),
                        context_name=ctx.name)
     for img in frame.images:
-        fc.images[CAMERA_NAMES.get(img.name, str(img.name))] = (float(img.pose_timestamp), bytes(img.image))
+        name = CAMERA_NAMES.get(img.name, str(img.name))
+        if cameras is None or name in cameras:
+            fc.images[name] = (float(img.pose_timestamp), bytes(img.image))
     fc.labels = labels_table(frame.laser_labels)
     fc.map_features = list(frame.map_features)
     if frame.HasField("map_pose_offset"):
@@ -114,11 +116,11 @@ def parse_frame(payload: bytes, where: str):
         raise MdnexError(where, f"not a valid Frame proto ({type(e).__name__})") from None
 
 
-def read_segment(path: str | Path) -> list[FrameContents]:
-    """All frames of a segment file, in time order."""
+def read_segment(path: str | Path, cameras: tuple[str, ...] | None = ("FRONT",)) -> list[FrameContents]:
+    """All frames of a segment file, in time order, keeping only the images of ``cameras``."""
     out = []
     for off, payload in tfrecord.iter_records(path):
-        out.append(frame_contents(parse_frame(payload, f"{path}@{off}"), f"{path}@{off}"))
+        out.append(frame_contents(parse_frame(payload, f"{path}@{off}"), f"{path}@{off}", cameras))
     if not out:
         raise MdnexError(path, "empty TFRecord file (no frames)")
     out.sort(key=lambda f: f.timestamp_us)
@@ -182,6 +184,7 @@ def segment_to_log(path: str | Path) -> WaymoLog:
     ids, classes, values, valid = _labels_world(frames, off)
     agents = agents_frame(ids, classes, t_src, grid, values, valid)
     map_df, map_report = M.map_features_table(map_feats)
+    map_df = M.add_lane_polygons(map_df)
     cams = []
     for f in frames:
         if "FRONT" in f.images:

@@ -181,7 +181,9 @@ def scenario_to_log(scenario, where: str, source_file: str = "", payload: bytes 
     t_src = np.round(np.asarray(scenario.timestamps_seconds, np.float64) * 1e6).astype(np.int64)
     if np.any(np.diff(t_src) <= 0):
         raise MdnexError(where, f"scenario {sid}: timestamps are not increasing")
-    ok = valid[sdc]
+    ok = valid[sdc] & np.isfinite(values["length_m"][sdc]) & (values["length_m"][sdc] > 0)
+    if ok.sum() < 2:
+        raise MdnexError(where, f"scenario {sid}: ego track has {int(ok.sum())} valid states, need at least 2")
     vehicle = waymo_vehicle(np.nanmedian(values["length_m"][sdc][ok]), np.nanmedian(values["width_m"][sdc][ok]),
                             np.nanmedian(values["height_m"][sdc][ok]))
     grid, ex, ey, ez, eyaw, einterp = ego_track(
@@ -192,6 +194,7 @@ def scenario_to_log(scenario, where: str, source_file: str = "", payload: bytes 
     agents = agents_frame([str(i) for i in ids[keep]], classes, t_src, grid,
                           {k: v[keep] for k, v in values.items()}, valid[keep])
     map_df, map_report = M.map_features_table(scenario.map_features)
+    map_df = M.add_lane_polygons(map_df)
     signals = M.signals_table(scenario.dynamic_map_states)
     # Signals are per source step; the grid step nearest in time takes them.
     if len(signals):

@@ -140,8 +140,7 @@ def _traffic_lights(F: _Features, n_steps: int) -> pd.DataFrame:
             return M.signals_table([])
         for k in parts:
             dtype = np.float64 if k in ("x", "y") else np.int64
-            parts[k].append(F.get(f"traffic_light_state/{seg}/{k}", dtype, (-1, N_TL) if k != "x" and k != "y"
-                                  else (-1, N_TL)))
+            parts[k].append(F.get(f"traffic_light_state/{seg}/{k}", dtype, (-1, N_TL)))
     arr = {k: np.concatenate(v, axis=0)[:n_steps] for k, v in parts.items()}
     step, slot = np.nonzero((arr["valid"] > 0) & (arr["id"] >= 0))
     st = arr["state"][step, slot]
@@ -169,9 +168,9 @@ def example_to_log(example, where: str, source_file: str = "") -> WaymoLog:
     ts = _states(F, "timestamp_micros", A, np.int64)
     T = valid.shape[1]
     # One time base for all slots: per step, the median over valid slots.
-    masked = np.where(valid, ts, np.iinfo(np.int64).max).astype(np.float64)
-    masked[~valid] = np.nan
-    t_src = np.nanmedian(masked, axis=0) if valid.any() else np.full(T, np.nan)
+    masked = np.where(valid, ts.astype(np.float64), np.nan)
+    with np.errstate(all="ignore"):
+        t_src = np.nanmedian(masked, axis=0) if valid.any() else np.full(T, np.nan)
     if np.isnan(t_src).any():
         good = ~np.isnan(t_src)
         if good.sum() < 2:
@@ -196,6 +195,7 @@ def example_to_log(example, where: str, source_file: str = "") -> WaymoLog:
     map_df, report = roadgraph_table(xyz, F.get("roadgraph_samples/type", np.int64),
                                      F.get("roadgraph_samples/id", np.int64),
                                      F.get("roadgraph_samples/valid", np.int64))
+    map_df = M.add_lane_polygons(map_df)
     signals = _traffic_lights(F, T)
     if len(signals):
         step_t = t_src[signals["step"].to_numpy()]
@@ -212,7 +212,8 @@ def example_to_log(example, where: str, source_file: str = "") -> WaymoLog:
         lineage={"labels": "inverse-rollout-model",
                  "ego_reference": "SDC box centre shifted back 0.3 x box length to the rear axle",
                  "sdc_slot": sdc, "n_slots": A, "n_source_steps": T, "map_features": report,
-                 "map_gaps": "no lane topology or speed limits in the fixed-size format",
+                 "map_gaps": "no lane topology or speed limits in the fixed-size format; "
+                             "lane polygons use the default half width",
                  "source_time_offset_us": int(grid[0])})
 
 

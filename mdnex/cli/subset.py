@@ -43,7 +43,7 @@ def _summary(out: str, manifest: dict) -> str:
 @main.command("subset")
 @click.option("--from", "inputs", multiple=True, required=True, type=click.Path(),
               help="Input dataset (repeat to merge several).")
-@click.option("--to", "out", required=True, type=click.Path(), help="Output dataset folder.")
+@click.option("--to", "out", default=None, type=click.Path(), help="Output dataset folder.")
 @click.option("--where", default=None, help="Selection expression, e.g. \"has_camera and route_length > 30\".")
 @click.option("--sources", default=None, help="Keep only these sources (comma separated).")
 @click.option("--exclude-sources", default=None, help="Drop these sources (comma separated).")
@@ -59,10 +59,11 @@ def _summary(out: str, manifest: dict) -> str:
               help="Test floor: move whole logs from train to test until met (recorded in manifest and card).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output dataset.")
 @click.option("--reuse", is_flag=True, help="Keep an existing output built by the same recipe from the same inputs.")
+@click.option("--dry-run", is_flag=True, help="Print what would be selected (per source and split); write nothing.")
 def subset_cmd(inputs, out, where, sources, exclude_sources, splits, limit, fraction, seed, mode, preset,
-               ratios, by, min_test_episodes, overwrite, reuse) -> None:
+               ratios, by, min_test_episodes, overwrite, reuse, dry_run) -> None:
     """Select, merge and (optionally) re-split datasets into a new dataset."""
-    from mdnex.subset.build import make_subset
+    from mdnex.subset.build import load_sources, make_subset, plan_subset
     from mdnex.subset.presets import get_preset
     from mdnex.subset.select import Selection
     from mdnex.subset.split import SplitSpec, parse_ratios
@@ -83,6 +84,15 @@ def subset_cmd(inputs, out, where, sources, exclude_sources, splits, limit, frac
             split_spec = SplitSpec(parse_ratios(ratios), seed=seed, by=by, min_test_episodes=min_test_episodes)
         elif min_test_episodes:
             raise MdnexError("--min-test-episodes", "needs --ratios or --preset")
+    if dry_run:
+        chosen, extra = plan_subset(load_sources(list(inputs)), sel, split_spec, mode, preset)
+        counts = chosen.groupby(["source", "split"]).size()
+        for (src, sp), n in counts.items():
+            click.echo(f"{src:12s} {sp:10s} {n}")
+        click.echo(f"{len(chosen)} episodes would be selected ({chosen['log_id'].nunique()} logs)")
+        return
+    if out is None:
+        raise MdnexError("--to", "an output folder is required (or use --dry-run)")
     manifest = make_subset(list(inputs), out, sel, split_spec, mode=mode, command=_command_line(),
                            preset=preset, overwrite=overwrite, reuse=reuse)
     click.echo(_summary(out, manifest))
@@ -123,16 +133,18 @@ def split_cmd(dataset, out, ratios, seed, by, stratify, min_test_episodes, mode,
               help="Sources whose global frame is shared per location (geography check).")
 @click.option("--min-overlap-m2", type=float, default=0.0, show_default=True,
               help="Shared box area that counts as overlapping ground [m^2].")
+@click.option("--path-buffer-m", type=float, default=None,
+              help="Refine box overlaps: ego paths must come this close [m] (reads the frames of candidates).")
 @click.option("--max-listed", type=int, default=50, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the full report as one JSON object.")
-def check_overlap_cmd(dataset_a, dataset_b, split_a, split_b, checks, geo_sources, min_overlap_m2, max_listed,
-                      as_json) -> None:
+def check_overlap_cmd(dataset_a, dataset_b, split_a, split_b, checks, geo_sources, min_overlap_m2, path_buffer_m,
+                      max_listed, as_json) -> None:
     """Leakage between two datasets by log id, episode fingerprint and geography (exit 1 on overlap)."""
     from mdnex.io.reader import Dataset
     from mdnex.subset.overlap import OverlapOptions, check_overlap, format_report
 
     def table(path, splits):
-        df = Dataset(path).episodes
+        df = datasets[path].episodes
         if splits:
             want = _csv(splits)
             df = df[df["split"].isin(want)]
@@ -140,12 +152,20 @@ def check_overlap_cmd(dataset_a, dataset_b, split_a, split_b, checks, geo_source
                 raise MdnexError(path, f"no episodes in split {','.join(want)}")
         return df
 
+    def path_loader(ds):
+        def load(eid: str):
+            fr = ds.episode(eid).frames(columns=["global_x_m", "global_y_m"])
+            return fr[["global_x_m", "global_y_m"]].to_numpy(float)
+        return load
+
     try:
         opts = OverlapOptions(checks=_csv(checks), geo_sources=_csv(geo_sources) or (),
-                              min_overlap_m2=min_overlap_m2, max_listed=max_listed)
+                              min_overlap_m2=min_overlap_m2, max_listed=max_listed, path_buffer_m=path_buffer_m)
     except ValueError as e:
-        raise MdnexError("--checks", str(e)) from None
-    report = check_overlap(table(dataset_a, split_a), table(dataset_b, split_b), opts)
+        raise MdnexError("check-overlap", str(e)) from None
+    datasets = {p: Dataset(p) for p in (dataset_a, dataset_b)}
+    report = check_overlap(table(dataset_a, split_a), table(dataset_b, split_b), opts,
+                           path_loader(datasets[dataset_a]), path_loader(datasets[dataset_b]))
     if as_json:
         click.echo(json.dumps(report, sort_keys=True, default=str))
     else:

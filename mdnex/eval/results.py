@@ -117,7 +117,8 @@ def outcome_summary(outcome: Any) -> dict:
 
 
 def read_result(out: Path, episode_id: str, run_id: dict | None = None) -> EpisodeResult | None:
-    """The stored result of an episode, or None when absent, torn, or from another run."""
+    """The stored result of an episode, or None when absent, unreadable or from another run
+    (the episode is then evaluated again and its files replaced)."""
     pq_path, js_path = _paths(out, episode_id)
     if not js_path.exists() or not pq_path.exists():
         return None
@@ -131,8 +132,8 @@ def read_result(out: Path, episode_id: str, run_id: dict | None = None) -> Episo
         return EpisodeResult(episode_id=data["episode_id"], mode=data["mode"], outcome=codec.decode(data["outcome"]),
                              steps=steps, status=data["status"], reason=data.get("reason"),
                              record=codec.decode(data.get("record") or {}))
-    except (OSError, ValueError, KeyError, TypeError, pa.ArrowException) as e:
-        raise MdnexError(js_path, f"unreadable episode result ({type(e).__name__}: {e}); delete it to rerun") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, MdnexError, pa.ArrowException):
+        return None
 
 
 def check_run(out: Path, run_id: dict) -> None:

@@ -246,7 +246,7 @@ class BatchRollout:
         act = self.active
         if not act.any():
             return
-        px, py = self.x.copy(), self.y.copy()
+        px, py, pyaw = self.x.copy(), self.y.copy(), self.yaw.copy()
         self.prev_v[act], self.prev_yaw[act] = self.v[act], self.yaw[act]
         nx, ny, nyaw, nv = bicycle.step(self.x[act], self.y[act], self.yaw[act], self.v[act], self.steer[act],
                                         self.speed_cmd[act], self.wheelbase[act], self.model)
@@ -254,7 +254,7 @@ class BatchRollout:
         self.t += 1
         t = min(self.t, self.trajectory.shape[1] - 1)
         self.trajectory[act, t] = np.stack([nx, ny, nyaw, nv], axis=1)
-        self.checker.check(self.t, self.x, self.y, self.yaw, self.v, px, py, act)
+        self.checker.check(self.t, self.x, self.y, self.yaw, self.v, px, py, act, pyaw)
         ended = np.array([r is not None for r in self.checker.termination])
         self.active &= ~ended
 

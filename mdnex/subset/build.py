@@ -218,6 +218,29 @@ def _existing_recipe(out: Path) -> str | None:
         return None
 
 
+def plan_subset(sources: list[Source], selection: Selection, split: SplitSpec | None, mode: str = "link",
+                preset: str | None = None) -> tuple[pd.DataFrame, dict]:
+    """The selected (and split) episodes rows with ``_root``, and the manifest record; writes nothing."""
+    merged, merge_info = merge_sources(sources)
+    chosen = select(merged, selection).reset_index(drop=True)
+    extra: dict = {"subset": {
+        "inputs": [{"path": str(s.root), "fingerprint": s.manifest.get("fingerprint"),
+                    "format_version": s.manifest.get("format_version"), "episodes": int(len(s.episodes))}
+                   for s in sources],
+        "selection": selection.describe(), "preset": preset, "mode": mode,
+        "selected_episodes": int(len(chosen)),
+        "recipe_sha256": recipe_digest(sources, selection, split, mode, preset), **merge_info,
+    }}
+    if split is not None:
+        res = assign_splits(chosen, split)
+        chosen = chosen.assign(split=res.split)
+        extra["split"] = res.report
+    bad = set(chosen["split"]) - set(C.SPLITS)
+    if bad:
+        raise MdnexError("split", f"unknown split value {sorted(bad)[0]!r}")
+    return chosen, extra
+
+
 def make_subset(inputs: list[str | os.PathLike], out: str | os.PathLike, selection: Selection = Selection(),
                 split: SplitSpec | None = None, mode: str = "link", command: str = "mdnex subset",
                 preset: str | None = None, overwrite: bool = False, reuse: bool = False) -> dict:
@@ -227,25 +250,9 @@ def make_subset(inputs: list[str | os.PathLike], out: str | os.PathLike, selecti
     (a rerun of a pipeline costs nothing); otherwise ``overwrite`` decides.
     """
     sources = load_sources(list(inputs))
-    recipe = recipe_digest(sources, selection, split, mode, preset)
     out = Path(out)
-    if reuse and _existing_recipe(out) == recipe:
+    if reuse and _existing_recipe(out) == recipe_digest(sources, selection, split, mode, preset):
         from mdnex.io.manifest import read_manifest
         return read_manifest(out)
-    merged, merge_info = merge_sources(sources)
-    chosen = select(merged, selection).reset_index(drop=True)
-    extra: dict = {"subset": {
-        "inputs": [{"path": str(s.root), "fingerprint": s.manifest.get("fingerprint"),
-                    "format_version": s.manifest.get("format_version"), "episodes": int(len(s.episodes))}
-                   for s in sources],
-        "selection": selection.describe(), "preset": preset, "mode": mode,
-        "selected_episodes": int(len(chosen)), "recipe_sha256": recipe, **merge_info,
-    }}
-    if split is not None:
-        res = assign_splits(chosen, split)
-        chosen = chosen.assign(split=res.split)
-        extra["split"] = res.report
-    bad = set(chosen["split"]) - set(C.SPLITS)
-    if bad:
-        raise MdnexError("split", f"unknown split value {sorted(bad)[0]!r}")
-    return write_dataset(chosen, Path(out), mode, command, extra, overwrite=overwrite)
+    chosen, extra = plan_subset(sources, selection, split, mode, preset)
+    return write_dataset(chosen, out, mode, command, extra, overwrite=overwrite)

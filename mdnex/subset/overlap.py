@@ -3,14 +3,15 @@
 * log: the same ``(source, log_id)`` appears on both sides;
 * fingerprint: byte-identical episode content on both sides;
 * geography: same ``location`` and intersecting global extents (``global_min_x_m`` ...),
-  only for sources whose global frame is a shared map frame (nuScenes: one frame per
-  location). Waymo poses live in a per-segment frame, so boxes from two segments are not
+  optionally refined to ego paths within a buffer distance, only for sources whose global
+  frame is a shared map frame (nuScenes: one frame per location). Waymo poses live in a per-segment frame, so boxes from two segments are not
   comparable and are skipped (and the report says so).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -30,8 +31,14 @@ class OverlapOptions:
     geo_sources: tuple[str, ...] = GEO_SOURCES_DEFAULT
     min_overlap_m2: float = 0.0
     max_listed: int = 50
+    path_buffer_m: float | None = None
+    """When set (and path loaders are given), a box pair counts only if the two ego paths come
+    within this distance [m] of each other (the boxes of two L-shaped drives can intersect
+    while the roads they drove are a block apart)."""
 
     def __post_init__(self) -> None:
+        if self.path_buffer_m is not None and not (np.isfinite(self.path_buffer_m) and self.path_buffer_m >= 0):
+            raise ValueError("path_buffer_m must be >= 0")
         bad = set(self.checks) - {"log", "fingerprint", "geography"}
         if bad:
             raise ValueError(f"unknown overlap check {sorted(bad)[0]!r}")
@@ -75,6 +82,36 @@ def _box_pairs(ea: np.ndarray, eb: np.ndarray, min_area: float) -> tuple[np.ndar
     return np.concatenate(ii), np.concatenate(jj), np.concatenate(aa)
 
 
+PathLoader = Callable[[str], np.ndarray]
+"""episode_id -> (N, 2) global ego path [m] (source frame)."""
+
+
+def _refine_by_path(pairs: list[dict], opts: OverlapOptions, paths_a: PathLoader, paths_b: PathLoader) -> list[dict]:
+    """Keep the box pairs whose ego paths come within ``opts.path_buffer_m``; adds ``path_distance_m``."""
+    import shapely
+
+    if not pairs:
+        return pairs
+    cache: dict[tuple[str, str], object] = {}
+
+    def line(side: str, eid: str):
+        key = (side, eid)
+        if key not in cache:
+            xy = np.asarray((paths_a if side == "a" else paths_b)(eid), float).reshape(-1, 2)
+            xy = xy[np.isfinite(xy).all(axis=1)]
+            cache[key] = shapely.linestrings(xy) if len(xy) >= 2 else (shapely.points(xy[0]) if len(xy) else None)
+        return cache[key]
+
+    ga = np.array([line("a", p["episode_a"]) for p in pairs], dtype=object)
+    gb = np.array([line("b", p["episode_b"]) for p in pairs], dtype=object)
+    dist = shapely.distance(ga, gb)   # NaN where a path is missing: such a pair is kept (cannot rule it out)
+    out = []
+    for p, d in zip(pairs, dist):
+        if not np.isfinite(d) or d <= opts.path_buffer_m:
+            out.append({**p, "path_distance_m": None if not np.isfinite(d) else round(float(d), 2)})
+    return out
+
+
 def _shared_ground(a: pd.DataFrame, b: pd.DataFrame, opts: OverlapOptions) -> tuple[list[dict], dict]:
     pairs: list[dict] = []
     info = {"compared_sources": list(opts.geo_sources), "skipped_episodes": {}}
@@ -100,8 +137,12 @@ def _shared_ground(a: pd.DataFrame, b: pd.DataFrame, opts: OverlapOptions) -> tu
     return pairs, info
 
 
-def check_overlap(a: pd.DataFrame, b: pd.DataFrame, opts: OverlapOptions = OverlapOptions()) -> dict:
-    """Leakage report between episodes tables ``a`` and ``b``; ``report["overlap"]`` is the verdict."""
+def check_overlap(a: pd.DataFrame, b: pd.DataFrame, opts: OverlapOptions = OverlapOptions(),
+                  paths_a: PathLoader | None = None, paths_b: PathLoader | None = None) -> dict:
+    """Leakage report between episodes tables ``a`` and ``b``; ``report["overlap"]`` is the verdict.
+
+    ``paths_a`` / ``paths_b`` load ego paths for the ``opts.path_buffer_m`` refinement.
+    """
     report: dict = {"episodes_a": int(len(a)), "episodes_b": int(len(b)), "checks": list(opts.checks)}
     total = 0
     if "log" in opts.checks:
@@ -114,6 +155,10 @@ def check_overlap(a: pd.DataFrame, b: pd.DataFrame, opts: OverlapOptions = Overl
         total += len(fps)
     if "geography" in opts.checks:
         geo, info = _shared_ground(a, b, opts)
+        if opts.path_buffer_m is not None and paths_a is not None and paths_b is not None:
+            info["box_pairs"] = len(geo)
+            geo = _refine_by_path(geo, opts, paths_a, paths_b)
+            info["path_buffer_m"] = opts.path_buffer_m
         report["shared_ground"] = geo
         report["geography"] = info
         total += len(geo)
@@ -132,7 +177,8 @@ def format_report(report: dict, max_listed: int = 50) -> list[str]:
          f"A {','.join(r['episodes_a'])} | B {','.join(r['episodes_b'])}"),
         ("shared_ground", "overlapping ground (same location, intersecting extents)",
          lambda r: f"ground {r['source']}/{r['location']}: A {r['episode_a']} x B {r['episode_b']} "
-         f"({r['shared_area_m2']} m^2)"),
+         f"({r['shared_area_m2']} m^2 shared box"
+         + (f", paths {r['path_distance_m']} m apart)" if r.get("path_distance_m") is not None else ")")),
     )
     for key, title, fmt in sections:
         if key not in report:

@@ -59,7 +59,8 @@ def bar_chart(title: str, labels: list[str], series: dict[str, list[float]], y_l
     """Grouped bars: one group per label, one bar per series. Returns PNG bytes."""
     img = _canvas(title)
     vals = np.array([series[k] for k in series], dtype=float).reshape(len(series), len(labels))
-    y_max = _count_max(float(vals.max()) if vals.size else 1.0)
+    # headroom above the tallest bar keeps the legend clear of it
+    y_max = _count_max(1.25 * float(vals.max()) if vals.size else 1.0)
     _axes(img, y_max, y_label)
     x0, y0, x1, y1 = _M_LEFT, H_PX - _M_BOTTOM, W_PX - _M_RIGHT, _M_TOP
     n_g, n_s = max(len(labels), 1), max(len(series), 1)
@@ -87,7 +88,7 @@ def histogram(title: str, values: dict[str, np.ndarray], x_label: str, bins: int
         hi = lo + 1.0
     edges = np.linspace(lo, hi, bins + 1)
     counts = {k: np.histogram(v, edges)[0] for k, v in finite.items()}
-    y_max = _count_max(float(max((c.max() for c in counts.values()), default=1)))
+    y_max = _count_max(1.25 * float(max((c.max() for c in counts.values()), default=1)))
     _axes(img, y_max, "episodes")
     x0, y0, x1, y1 = _M_LEFT, H_PX - _M_BOTTOM, W_PX - _M_RIGHT, _M_TOP
     bw = (x1 - x0) / bins

@@ -231,6 +231,7 @@ class Renderer:
         self.light = f
         self.wet = weather == "rain"
         self._cent = [q.mean(1)[:, :2] for _, q in scene.layers]
+        self._background = None
         sb = scene.boxes if len(scene.boxes) else np.zeros((0, 7))
         self._sfaces = box_faces(sb) if len(sb) else np.zeros((0, 5, 4, 3))
         self._scol = np.array([self.colors[k] for k in scene.box_colors], float).reshape(-1, 3)
@@ -281,11 +282,13 @@ class Renderer:
         agent_colors: optional (N, 3) BGR body colours.
         """
         W, H = self.cam.width, self.cam.height
-        img = np.empty((H, W, 3), np.uint8)
-        img[:] = self.sky
-        # a level camera over flat ground sees the ground plane below the principal row
-        horizon = int(np.ceil(self.cam.K[1, 2]))
-        img[horizon:] = self.colors["ground"]
+        if self._background is None:
+            bg = np.empty((H, W, 3), np.uint8)
+            bg[:, :] = np.array(self.sky, np.uint8)
+            # a level camera over flat ground sees the ground plane below the principal row
+            bg[int(np.ceil(self.cam.K[1, 2])):, :] = np.array(self.colors["ground"], np.uint8)
+            self._background = bg
+        img = self._background.copy()
         x, y, yaw = ego
         exy = np.array([x, y])
         fwd = np.array([np.cos(yaw), np.sin(yaw)])
@@ -303,17 +306,18 @@ class Renderer:
         # boxes: static (buildings, signals) and agents together, far to near
         faces, cols, lights = [self._sfaces], [self._scol], [self._slight]
         if len(agents):
-            parts, pcols = [], []
-            for i, (b, k) in enumerate(zip(agents, agent_kinds)):
-                base = agent_colors[i] if agent_colors is not None and k in ("car", "bus", "truck") else None
-                for pb, key in _agent_parts(b, k):
-                    parts.append(pb)
-                    c = base if (base is not None and key == "car") else np.array(COLORS.get(key, (128, 128, 128)))
-                    pcols.append(np.asarray(c, float) * self.light)
-            pb = np.array(parts)
-            faces.append(box_faces(pb))
-            cols.append(np.array(pcols))
-            lights.append(-np.ones(len(pb), int))
+            rel = agents[:, :2] - exy
+            keep = (rel @ fwd > -10.0) & (np.einsum("ij,ij->i", rel, rel) < FAR_M ** 2)
+            kinds = np.array(agent_kinds, dtype=object)[keep]
+            base = np.array([COLORS.get(k, (128, 128, 128)) for k in kinds], float).reshape(-1, 3)
+            if agent_colors is not None:
+                veh = np.isin(kinds, ("car", "truck", "bus"))
+                base[veh] = np.asarray(agent_colors, float)[keep][veh]
+            pb, pc = _agent_parts(agents[keep], kinds, base)
+            if len(pb):
+                faces.append(box_faces(pb))
+                cols.append(pc * self.light)
+                lights.append(-np.ones(len(pb), int))
         F = np.concatenate(faces)
         C = np.concatenate(cols)
         LI = np.concatenate(lights)
@@ -355,7 +359,7 @@ class Renderer:
                     polys = self._polys(fc[b, f][None])
                     if polys:
                         cv2.fillPoly(img, polys, col, cv2.LINE_8, 2)
-            if LI[b] >= 0 and vis[1]:
+            if LI[b] >= 0 and vis[1] and centre[b] @ centre[b] < 90.0 ** 2:
                 self._draw_lamps(img, F[b], signals.get(self._light_keys[LI[b]], -1), ego)
         return img
 
@@ -382,15 +386,31 @@ class Renderer:
                 cv2.fillPoly(img, polys, col, cv2.LINE_8, 2)
 
 
-def _agent_parts(b: np.ndarray, kind: str):
-    """Render boxes of one agent: cars get a body and a cabin, pedestrians a body and a head."""
-    cx, cy, z0, yaw, l, w, h = b
-    if kind in ("car", "ego"):
-        return [(np.array([cx, cy, z0 + 0.25, yaw, l, w, h * 0.45]), "car"),
-                (np.array([cx - 0.1 * l * np.cos(yaw), cy - 0.1 * l * np.sin(yaw), z0 + 0.25 + h * 0.45, yaw,
-                           l * 0.5, w * 0.9, h * 0.55 - 0.25]), "glass"),
-                (np.array([cx, cy, z0, yaw, l * 0.8, w * 0.85, 0.3]), "tyre")]
-    if kind == "pedestrian":
-        return [(np.array([cx, cy, z0, yaw, l * 0.6, w, h * 0.85]), "pedestrian"),
-                (np.array([cx, cy, z0 + h * 0.85, yaw, 0.22, 0.22, h * 0.15]), "skin")]
-    return [(np.array([cx, cy, z0, yaw, l, w, h]), kind)]
+def _agent_parts(b: np.ndarray, kinds: np.ndarray, base: np.ndarray):
+    """Render boxes (M, 7) and colours (M, 3) of agents: cars get body, cabin and wheels, pedestrians a head."""
+    if not len(b):
+        return np.zeros((0, 7)), np.zeros((0, 3))
+    cx, cy, z0, yaw, l, w, h = b.T
+    car = np.asarray(kinds == "car")
+    ped = np.asarray(kinds == "pedestrian")
+    other = ~car & ~ped
+    parts, cols = [], []
+    if car.any():
+        c = b[car]
+        cl, cw, ch, cyaw = c[:, 4], c[:, 5], c[:, 6], c[:, 3]
+        body = np.stack([c[:, 0], c[:, 1], c[:, 2] + 0.25, cyaw, cl, cw, ch * 0.45], 1)
+        cabin = np.stack([c[:, 0] - 0.1 * cl * np.cos(cyaw), c[:, 1] - 0.1 * cl * np.sin(cyaw),
+                          c[:, 2] + 0.25 + ch * 0.45, cyaw, cl * 0.5, cw * 0.9, ch * 0.55 - 0.25], 1)
+        wheels = np.stack([c[:, 0], c[:, 1], c[:, 2], cyaw, cl * 0.8, cw * 0.85, np.full(len(c), 0.3)], 1)
+        parts += [body, cabin, wheels]
+        cols += [base[car], np.tile(COLORS["glass"], (len(c), 1)), np.tile(COLORS["tyre"], (len(c), 1))]
+    if ped.any():
+        p = b[ped]
+        parts += [np.stack([p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 4] * 0.6, p[:, 5], p[:, 6] * 0.85], 1),
+                  np.stack([p[:, 0], p[:, 1], p[:, 2] + p[:, 6] * 0.85, p[:, 3], np.full(len(p), 0.22),
+                            np.full(len(p), 0.22), p[:, 6] * 0.15], 1)]
+        cols += [base[ped], np.tile(COLORS["skin"], (len(p), 1))]
+    if other.any():
+        parts.append(b[other])
+        cols.append(base[other])
+    return np.concatenate(parts), np.concatenate(cols).astype(float)

@@ -33,20 +33,21 @@ def messages(ego: EgoTrack, t0_us: int, duration_s: float, signals: dict | None 
     """All message lists of one scene. ``signals``: {"left": (T,) bool, "right": (T,) bool} at 10 Hz."""
     out = {}
     # pose: 50 Hz, first message a few ms after the scene start like the real logs
-    t = np.arange(0.0, duration_s + 1e-9, 1.0 / POSE_HZ)
+    # every value is sampled at its own message time (utime - t0)
+    t = 0.003 + np.arange(0.0, duration_s - 0.003, 1.0 / POSE_HZ)
     p = _sample(ego, t)
     kappa_v2 = p["v"] * p["yaw_rate"]
     half = p["yaw"] / 2
     out["pose"] = [{
         "accel": [float(a), float(c), 9.81], "orientation": [float(np.cos(h)), 0.0, 0.0, float(np.sin(h))],
         "pos": [float(x), float(y), 0.0], "rotation_rate": [0.0, 0.0, float(w)],
-        "utime": int(t0_us + 3_000 + round(ti * 1e6)), "vel": [float(v), 0.0, 0.0]}
+        "utime": int(t0_us + round(ti * 1e6)), "vel": [float(v), 0.0, 0.0]}
         for ti, x, y, h, v, a, c, w in zip(t, p["x"], p["y"], half, p["v"], p["a"], kappa_v2, p["yaw_rate"])]
-    t = np.arange(0.0, duration_s + 1e-9, 1.0 / STEER_HZ)
+    t = 0.0015 + np.arange(0.0, duration_s - 0.0015, 1.0 / STEER_HZ)
     p = _sample(ego, t)
-    out["steeranglefeedback"] = [{"utime": int(t0_us + 1_500 + round(ti * 1e6)), "value": float(sv * STEERING_RATIO)}
+    out["steeranglefeedback"] = [{"utime": int(t0_us + round(ti * 1e6)), "value": float(sv * STEERING_RATIO)}
                                  for ti, sv in zip(t, p["steer"])]
-    t = np.arange(0.5, duration_s + 1e-9, 1.0 / MONITOR_HZ)
+    t = np.arange(0.48, duration_s, 1.0 / MONITOR_HZ)
     p = _sample(ego, t)
     sw_deg = np.degrees(p["steer"] * STEERING_RATIO)
     sw_speed = np.gradient(np.degrees(np.interp(t, ego.hi["t"], ego.hi["steer"]) * STEERING_RATIO), t) if len(t) > 1 \
@@ -63,7 +64,7 @@ def messages(ego: EgoTrack, t0_us: int, duration_s: float, signals: dict | None 
         "available_distance": 118, "battery_level": 88, "brake": int(b), "brake_switch": 2 if b > 0 else 1,
         "gear_position": 7, "left_signal": int(ls), "rear_left_rpm": round(float(r - dr), 4),
         "rear_right_rpm": round(float(r + dr), 4), "right_signal": int(rs), "steering": round(float(sd), 1),
-        "steering_speed": float(ss), "throttle": int(th), "utime": int(t0_us + 480_000 + round((ti - 0.5) * 1e6)),
+        "steering_speed": float(ss), "throttle": int(th), "utime": int(t0_us + round(ti * 1e6)),
         "vehicle_speed": round(float(v * 3.6), 2), "yaw_rate": round(float(np.degrees(w)), 1)}
         for ti, b, ls, rs, r, dr, sd, ss, th, v, w in zip(
             t, brake, left, right, rpm, d_rpm, sw_deg, sw_speed, throttle, p["v"], p["yaw_rate"])]

@@ -127,7 +127,7 @@ def scenario_proto(g: GeneratedScene, scenario_id: str, n_steps: int = 91, curre
     return sc
 
 
-def write_scenarios(root: Path, scenes: list[GeneratedScene], seed: int) -> dict:
+def write_scenarios(root: Path, scenes: list[GeneratedScene], seed: int, n_steps: int = 91) -> dict:
     """Scenario shards under ``root/scenario``; returns bytes and the ids written."""
     out_dir = ensure_dir(Path(root) / "scenario")
     n_shards = max(1, -(-len(scenes) // SCENARIOS_PER_SHARD))
@@ -137,7 +137,7 @@ def write_scenarios(root: Path, scenes: list[GeneratedScene], seed: int) -> dict
         with TFRecordWriter(path) as w:
             for g in scenes[i * SCENARIOS_PER_SHARD:(i + 1) * SCENARIOS_PER_SHARD]:
                 sid = _hex_id("womd", seed, g.spec.name)
-                payload = scenario_proto(g, sid).SerializeToString()
+                payload = scenario_proto(g, sid, n_steps=n_steps, current_index=min(10, n_steps - 1)).SerializeToString()
                 w.write(payload)
                 size += len(payload) + 16
                 ids.append(sid)
@@ -256,8 +256,8 @@ class WaymoWriter:
         self.segments.append(info["name"])
         self.explanations += explanation_records(g, info["name"], g.spec.t0_us)
 
-    def add_scenarios(self, scenes: list[GeneratedScene]) -> None:
-        info = write_scenarios(self.root, scenes, self.seed)
+    def add_scenarios(self, scenes: list[GeneratedScene], n_steps: int = 91) -> None:
+        info = write_scenarios(self.root, scenes, self.seed, n_steps)
         self.bytes["scenario"] += info["bytes"]
         self.explanations += info["explanations"]
 

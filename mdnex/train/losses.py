@@ -12,8 +12,8 @@ from torch.nn import functional as F
 
 from mdnex.sim.bicycle import RolloutModel
 
-COLL_TAU_M = 0.25
-"""Softness of the contact indicator [m]: sigma(-clearance / tau) -> 1 inside contact, 0 when clear."""
+COLL_TAU_M = 0.5
+"""Softness of the clearance term [m]: sigma(-clearance / tau) rises from 0 (clear) to 1 (deep overlap)."""
 
 
 def action_vector(steer_rad: torch.Tensor, speed_norm: torch.Tensor, max_steer_rad: float) -> torch.Tensor:
@@ -87,16 +87,20 @@ def clearance(poses: torch.Tensor, vehicle: torch.Tensor, obstacles: torch.Tenso
 
 def collision_loss(steer_rad, speed_norm, ego, vehicle, obstacles, model: RolloutModel,
                    tau_m: float = COLL_TAU_M) -> tuple[torch.Tensor, torch.Tensor]:
-    """Soft fixed cost of the predicted 2 s trajectory meeting an agent, and the hard contact flag (B,).
+    """Collision penalty of the predicted 2 s trajectory, and the hard contact flag (B,).
 
-    The predicted action is held for ``obstacles.shape[1]`` steps from the logged speed; the
-    cost per sample is max_t sigmoid(-clearance_t / tau) (-> 1 on contact, a fixed cost),
-    averaged over the batch.
+    The predicted action is held for ``obstacles.shape[1]`` steps from the logged speed.
+    ``h_i`` = 1 when any ego disc overlaps any agent disc at any step (the paper's fixed
+    cost). The fixed cost has no gradient, so it is applied as ``h_i * (1 + speed_norm_i +
+    max_t sigmoid(-clearance_t / tau))``: on a colliding sample, commanding less speed and
+    steering towards more clearance both lower the cost; non-colliding samples cost 0.
     """
     poses = rollout_torch(ego[:, 0], steer_rad, speed_norm, vehicle[:, 3], model, obstacles.shape[1])
     gap = clearance(poses, vehicle, obstacles)
+    hard = (gap.amin(1) < 0).detach()
     soft = torch.sigmoid(-gap / tau_m).amax(1)
-    return soft.mean(), (gap.amin(1) < 0).detach()
+    cost = hard.float() * (1.0 + speed_norm + soft)
+    return cost.mean(), hard
 
 
 def explain_loss(logits: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -16,9 +16,9 @@ What fills the gaps the paper leaves (standard techniques, chosen here):
   (night, rain, fog): an inferred mapping, not the paper's;
 * the action comes from the filter's one-step-ahead prediction (the rollout applies a
   command one step later): pure pursuit (Coulter 1992) to a point on a cubic Hermite curve
-  into the next waypoint (observed ``goal``), speed from the curve's curvature and the
-  route/time budget, and a stop for red signal stop lines seen in the BEV corridor ahead
-  (standing in for the paper's VLM semantic cues);
+  into the next waypoint (observed ``goal``); speed from the route/time budget, the route's
+  curvature ahead and a ramp to rest at the destination, and a stop for red signal stop
+  lines seen in the BEV corridor ahead (standing in for the paper's VLM semantic cues);
 * the explanation is a template filled from the chosen manoeuvre and its cause.
 """
 
@@ -31,7 +31,7 @@ import numpy as np
 
 from mdnex import constants as C
 from mdnex.geometry.se2 import to_local, wrap_angle
-from mdnex.models.baselines.tracking import DenseRoute, cruise_speed_mps
+from mdnex.models.baselines.tracking import DenseRoute, cruise_speed_mps, curvature_speed_limit
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import CAN_FIELDS, EGO_FIELDS, GOAL_FIELDS, Actions, Observations
 
@@ -148,6 +148,7 @@ class _Episode:
     route: DenseRoute
     duration_s: float
     cruise_mps: float | None = None
+    station_m: float | None = None
 
 
 def _copy_kf(kf: AdaptiveKF) -> AdaptiveKF:
@@ -251,11 +252,15 @@ class PhysNavDGModel(ModelPlugin):
         wyaw = float(wrap_angle(wyaw_w - s1[2]))
         v = float(s1[3])
         ld = float(np.clip(3.0 + 0.6 * v, 3.0, 15.0))
-        tx, ty, kappa = hermite_point(float(wx), float(wy), wyaw, ld)
+        tx, ty, _ = hermite_point(float(wx), float(wy), wyaw, ld)
         ld2 = tx * tx + ty * ty
         steer = float(np.arctan(2.0 * ep.wheelbase_m * ty / ld2)) if ld2 > 1e-6 else 0.0
-        v_cmd = min(ep.cruise_mps, float(np.sqrt(self.lat_accel_mps2 / max(kappa, 1e-6))))
-        reason = "curve" if v_cmd < ep.cruise_mps - 0.5 else "clear"
+        # speed: curvature of the road ahead and rest at the destination, from the filtered pose
+        ep.station_m = ep.route.project(float(s1[0]), float(s1[1]), ep.station_m)
+        v_curve = curvature_speed_limit(ep.route, ep.station_m, ep.cruise_mps, self.lat_accel_mps2,
+                                        stop_at_goal=False)
+        v_cmd = curvature_speed_limit(ep.route, ep.station_m, ep.cruise_mps, self.lat_accel_mps2)
+        reason = "curve" if v_curve < ep.cruise_mps - 0.5 else "goal" if v_cmd < v_curve - 0.5 else "clear"
         if bev is not None:
             d_stop = red_stop_distance_m(bev) - ep.front_m - 1.0
             if np.isfinite(d_stop) and v * v / (2.0 * 8.0) < d_stop + 0.5:  # stoppable: obey it
@@ -271,6 +276,9 @@ def _explain(steer_rad: float, v_cmd: float, v: float, reason: str, wp_dist_m: f
         return "The car stops because the light ahead is red."
     if reason == "red":
         return "The car slows down because the light ahead is red."
+    if reason == "goal":
+        return ("The car stops because it has reached its destination." if v_cmd < 0.5
+                else "The car slows down because it is close to its destination.")
     turn = "left" if steer_rad > 0.05 else "right" if steer_rad < -0.05 else None
     if turn:
         why = "the road curves ahead" if reason == "curve" else f"the next waypoint is {wp_dist_m:.0f} m ahead"

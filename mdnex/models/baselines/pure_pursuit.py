@@ -3,7 +3,8 @@
 Steering: Coulter's pure pursuit at the rear axle towards the point one speed-scheduled
 look-ahead ahead on the densified route. Speed: a cruise target (the initial speed, or
 the mean speed that covers the route within the episode time), capped by
-``v^2 |kappa| <= a_lat`` over the road ahead with a braking look-ahead. It sees the
+``v^2 |kappa| <= a_lat`` over the road ahead with a braking look-ahead, and ramped down
+to rest at the end of the route (``v <= sqrt(2 a d_end)``). It sees the
 simulated pose and ego speed only: no agents, no signals.
 """
 

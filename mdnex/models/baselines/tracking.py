@@ -5,7 +5,8 @@ episode-local ENU metres) densified by cubic Hermite curves that honour each
 waypoint's heading, so tracking it follows the logged path through turns instead
 of cutting the 10 m chords. :func:`pure_pursuit_steer` is Coulter's pure pursuit at
 the rear axle (CMU-RI-TR-92-01); :func:`curvature_speed_limit` is the usual
-lateral-acceleration speed cap with a braking look-ahead.
+lateral-acceleration speed cap with a braking look-ahead, ending at rest at the end of
+the route (the destination).
 """
 
 from __future__ import annotations
@@ -112,17 +113,21 @@ def lookahead_m(speed_mps: float, base_m: float = 3.0, gain_s: float = 0.6,
 
 def curvature_speed_limit(route: DenseRoute, station_m: float, cruise_mps: float,
                           lat_accel_mps2: float = 2.5, decel_mps2: float = 2.5,
-                          horizon_m: float = 60.0) -> float:
-    """Highest speed [m/s] that respects ``v^2 |kappa| <= a_lat`` ahead, braking at ``decel``."""
+                          horizon_m: float = 60.0, stop_at_goal: bool = True) -> float:
+    """Highest speed [m/s] that respects ``v^2 |kappa| <= a_lat`` ahead, braking at ``decel``,
+    and (``stop_at_goal``) comes to rest at the end of the route."""
+    cap = float(cruise_mps)
+    if stop_at_goal:
+        cap = min(cap, float(np.sqrt(2.0 * decel_mps2 * max(route.length_m - station_m, 0.0))))
     lo = int(np.searchsorted(route.station, station_m))
     hi = int(np.searchsorted(route.station, station_m + horizon_m)) + 1
     k = np.abs(route.curvature[lo:hi])
     if len(k) == 0:
-        return float(cruise_mps)
+        return cap
     v_curve = np.sqrt(lat_accel_mps2 / np.maximum(k, 1e-6))
     dist = np.maximum(route.station[lo:hi] - station_m, 0.0)
     v_allowed = np.sqrt(v_curve**2 + 2.0 * decel_mps2 * dist)
-    return float(min(cruise_mps, np.min(v_allowed)))
+    return float(min(cap, np.min(v_allowed)))
 
 
 def cruise_speed_mps(route: DenseRoute, duration_s: float, initial_speed_mps: float,

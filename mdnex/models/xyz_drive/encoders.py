@@ -24,10 +24,19 @@ def vision_tokens(spec: VisionSpec) -> int:
     return side * side
 
 
-def map_tokens(spec: MapSpec, map_px: int) -> int:
+def map_stages(spec: MapSpec, map_px: int) -> int:
+    """Swin stages used for a tile: stop before a stage would be smaller than the window
+    (transformers' Swin cannot shrink its window below the configured size)."""
     side = map_px // spec.patch_px
-    for _ in range(len(spec.depths) - 1):
-        side = -(-side // 2)
+    k = 1
+    while k < len(spec.depths) and side // 2 >= spec.window:
+        side //= 2
+        k += 1
+    return k
+
+
+def map_tokens(spec: MapSpec, map_px: int) -> int:
+    side = (map_px // spec.patch_px) >> (map_stages(spec, map_px) - 1)
     return side * side
 
 
@@ -95,13 +104,15 @@ class MapEncoder(nn.Module):
         super().__init__()
         from transformers import SwinConfig, SwinModel
 
+        k = map_stages(spec, map_px)
         cfg = SwinConfig(image_size=map_px, patch_size=spec.patch_px, num_channels=n_layers,
-                         embed_dim=spec.embed, depths=list(spec.depths), num_heads=list(spec.heads),
+                         embed_dim=spec.embed, depths=list(spec.depths[:k]), num_heads=list(spec.heads[:k]),
                          window_size=spec.window)
         self.net = SwinModel(cfg, add_pooling_layer=False)
         self.map_px = map_px
         self.n_tokens = map_tokens(spec, map_px)
-        self.proj = nn.Sequential(nn.LayerNorm(spec.out_dim), nn.Linear(spec.out_dim, d_model))
+        out_dim = spec.embed * 2 ** (k - 1)
+        self.proj = nn.Sequential(nn.LayerNorm(out_dim), nn.Linear(out_dim, d_model))
         # Swin's last stage has only relative positions; the mixer needs absolute ones (ahead/left)
         self.pos = nn.Parameter(torch.zeros(self.n_tokens, d_model))
         nn.init.normal_(self.pos, std=0.02)

@@ -1,0 +1,45 @@
+"""``mdnex synth``: write the embedded procedural world as raw nuScenes and Waymo files."""
+
+from __future__ import annotations
+
+import click
+
+from mdnex.cli import main
+
+
+def _formats(ctx, param, value: str) -> tuple:
+    from mdnex.synth.run import FORMATS
+
+    items = tuple(v.strip() for v in value.split(",") if v.strip())
+    bad = [v for v in items if v not in FORMATS]
+    if not items or bad:
+        raise click.BadParameter(f"choose from {','.join(FORMATS)} (got {value!r})")
+    return tuple(dict.fromkeys(items))
+
+
+@main.command("synth")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--scenes", default=24, show_default=True, type=click.IntRange(min=1, max=2000),
+              help="Scenes per product (nuScenes scenes, Waymo segments, WOMD scenarios).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="World seed.")
+@click.option("--formats", default="nuscenes,waymo", show_default=True, callback=_formats,
+              help="Comma-separated: nuscenes, waymo.")
+@click.option("--no-images", is_flag=True, help="Skip camera rendering (tables, CAN, maps and labels only).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress output.")
+def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool, quiet: bool) -> None:
+    """Generate the procedural town as DIR/nuscenes (v1.0-synth) and DIR/waymo (Scenario + Frame TFRecords)."""
+    from mdnex.synth.run import SynthConfig, synthesize
+
+    cfg = SynthConfig(scenes=scenes, seed=seed, formats=formats, render=not no_images)
+    done = [0]
+
+    def tick(product, name):
+        done[0] += 1
+        if not quiet:
+            click.echo(f"[{done[0]}] {product} {name}", err=True)
+
+    summary = synthesize(out_dir, cfg, progress=tick)
+    for fmt in formats:
+        part = summary[fmt]
+        total = sum(part["bytes"].values())
+        click.echo(f"{fmt}: {total / 1e6:.1f} MB in {part['seconds']:.1f} s")

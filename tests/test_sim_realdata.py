@@ -1,0 +1,59 @@
+"""Expert consistency on real episodes: WOMD scenario and ScenarioNet nuScenes / Waymo logs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mdnex.io.reader import Dataset
+from mdnex.metrics.aggregate import summarize
+from mdnex.metrics.rules import load_rules
+from mdnex.sim import bicycle
+from mdnex.sim.simulator import BatchRollout
+
+
+@pytest.fixture(scope="module")
+def real_episodes(realdata, tmp_path_factory):
+    from mdnex.converters.scenarionet.importer import convert_scenarionet
+    from mdnex.converters.waymo.convert import convert_waymo
+
+    out = tmp_path_factory.mktemp("real")
+    convert_waymo([str(realdata / "waymo" / "womd_scenario_input.tfrecord")], out / "womd")
+    convert_scenarionet(str(realdata / "scenarionet"), out / "sn")
+    return list(Dataset(out / "womd")) + list(Dataset(out / "sn"))
+
+
+def test_expert_scores_full_marks_on_real_logs(real_episodes):
+    rules = load_rules()
+    assert len(real_episodes) == 4
+    sim = BatchRollout(real_episodes, rules, frozenset({"goal", "ego"}))
+    outs = sim.run(lambda s, o: s.expert_actions())
+    s = summarize(outs, rules, "real", "expert")
+    assert s["sr"] == 1.0 and s["collision_rate"] == 0.0, [o.to_dict() for o in outs if not o.success]
+    assert all(o.log_inconsistent == 0 for o in outs)
+
+
+def test_label_replay_error_on_real_logs(real_episodes):
+    # open-loop replay of frames.steer_rad / speed_cmd_mps to the last frame; the logs carry pose
+    # noise (speed jumps beyond the rollout's accel limits), so this is a measured bound
+    rules = load_rules()
+    sim = BatchRollout(real_episodes, rules, frozenset())
+    final = []
+    for sc in sim.scenes:
+        lab = sc.labels
+        tr = bicycle.replay(*sc.ego_log[0], lab[:-1, 0], lab[:-1, 1] * rules.rollout.v_max_mps, sc.wheelbase_m,
+                            rules.rollout)
+        final.append(float(np.hypot(*(tr[-1, :2] - sc.ego_log[-1, :2]))))
+    assert max(final) < 1.5 and np.mean(final) < 1.0, final
+
+
+def test_bev_at_the_logged_pose_equals_the_stored_crop(real_episodes):
+    rules = load_rules()
+    ep = real_episodes[0]
+    sim = BatchRollout([ep], rules, frozenset({"bev"}))
+    assert np.array_equal(sim.observations().bev[0], ep.bev([0])[0])
+    for _ in range(10):
+        sim.step(sim.expert_actions())
+    # a pose within millimetres of the log: only single-pixel line edges may differ
+    diff = sim.observations().bev[0] != ep.bev([10])[0]
+    assert diff.mean() < 0.01
