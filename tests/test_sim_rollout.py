@@ -99,3 +99,33 @@ def test_wrong_batch_size_is_refused(rules, episodes):
         sim.step(Actions(steer_rad=[0.0], speed_norm=[0.2]))
     with pytest.raises(ValueError):
         BatchRollout(episodes, rules, frozenset({"lidar"}))
+
+
+def test_slow_camera_episodes_are_queried_on_camera_frames_only(rules):
+    import dataclasses
+
+    from mdnex.metrics import golden as G
+    from mdnex.metrics.config import metric_config
+    from mdnex.metrics.scene import query_frames
+
+    cfg = metric_config(rules)
+    every5 = np.zeros(81, bool)
+    every5[::5] = True
+    assert query_frames(every5, cfg).tolist() == every5.tolist()
+    ten_hz = np.ones(81, bool)
+    ten_hz[7] = False  # a dropped image in a 10 Hz stream: still queried every frame
+    assert query_frames(ten_hz, cfg).all()
+    late = np.zeros(81, bool)
+    late[3::5] = True
+    assert query_frames(late, cfg)[0]  # frame 0 always starts the episode with a query
+
+    scene = G.golden_scene("2hz", G.profile_path(np.full(81, 8.0)), cfg, rules.rollout)
+    scene = dataclasses.replace(scene, query=every5)
+    sim = BatchRollout.from_scenes([scene], rules)
+    asked = []
+    while not sim.done:
+        rows = sim.query_rows()
+        asked.append(len(rows))
+        sim.step(sim.expert_actions(rows) if len(rows) else None, rows)
+    o = sim.outcomes()[0]
+    assert o.success and o.queries == sum(asked) == len(range(0, o.termination_step, 5))

@@ -23,7 +23,7 @@ import shapely
 from mdnex import constants as C
 from mdnex.converters.scenarionet.unpickle import load
 from mdnex.converters.waymo import mapping as WM
-from mdnex.converters.waymo.log import agents_frame, ego_track, typed_empty_maps, waymo_vehicle
+from mdnex.converters.waymo.log import agents_frame, ego_track, waymo_vehicle
 from mdnex.errors import MdnexError
 from mdnex.format.records import VehicleSpec
 
@@ -298,7 +298,7 @@ def convert_file(path: str, out_dir: str, command: str, window_s: float | None, 
     if not isinstance(sd, dict):
         raise MdnexError(path, f"scenario pickle holds a {type(sd).__name__}, expected a dict")
     log = scenario_to_source_log(sd, path, path)
-    episodes = typed_empty_maps(assemble_episodes(log, window_s, stride_s))
+    episodes = assemble_episodes(log, window_s, stride_s)
     return DatasetWriter(out_dir, command).write_item(path, episodes)
 
 

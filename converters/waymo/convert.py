@@ -135,7 +135,7 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
                  stride_s: float | None) -> list[str]:
     """Decode, assemble and write one work item; returns the written episode ids."""
     from mdnex.converters.assemble import assemble_episodes
-    from mdnex.converters.waymo.log import to_source_log, typed_empty_maps
+    from mdnex.converters.waymo.log import to_source_log
     from mdnex.io.writer import DatasetWriter
 
     log = decode_item(item)
@@ -143,7 +143,7 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
         source_log = to_source_log(log)
     except ValueError as e:
         raise MdnexError(item.item_id, str(e)) from None
-    episodes = typed_empty_maps(assemble_episodes(source_log, window_s=window_s, stride_s=stride_s))
+    episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
     return DatasetWriter(out_dir, command).write_item(item.item_id, episodes)
 
 

@@ -258,18 +258,3 @@ def to_source_log(log: WaymoLog, source: str = "waymo"):
         camera=camera if len(camera) else None, camera_calibration=log.camera_calibration,
         tags=tuple(log.tags), source_files=tuple(log.source_files), lineage=dict(log.lineage))
 
-
-def typed_empty_maps(episodes: list) -> list:
-    """Replace a zero-row map table by the typed empty MAP table.
-
-    The assembler builds an empty map as a DataFrame whose ``geometry_wkb`` column is
-    float64, which the writer cannot cast to binary; logs without a map (most perception
-    segments, v2 folders) hit this.
-    """
-    from mdnex.format import schema as S
-
-    for ep in episodes:
-        m = ep.tables.get("map")
-        if m is not None and len(m) == 0:
-            ep.tables["map"] = S.MAP.empty_table()
-    return episodes

@@ -40,41 +40,35 @@ LANE_HALF_WIDTH_RANGE_M = (0.9, 3.0)
 boundary distances are clipped to (a boundary beyond a shoulder or parking strip is not the lane edge)."""
 
 
-def lane_polygon(xy: np.ndarray, half_left_m: np.ndarray, half_right_m: np.ndarray):
-    """Lane surface polygon: the centreline (N, 2) offset left/right per vertex [m]; None if degenerate."""
-    if len(xy) < 2:
-        return None
+def _left_normals(xy: np.ndarray) -> np.ndarray | None:
+    """(N, 2) unit left normals of a polyline (tangents interpolated over repeated vertices)."""
     tangent = np.gradient(xy, axis=0)
     norm = np.linalg.norm(tangent, axis=1)
-    if not (norm > 0).any():
-        return None
     good = norm > 0
+    if not good.any():
+        return None
     idx = np.arange(len(xy))
-    for k in (0, 1):
-        tangent[:, k] = np.interp(idx, idx[good], tangent[good, k] / norm[good])
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=1), 1e-9)[:, None]
-    left_n = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-    ring = np.vstack([xy + left_n * half_left_m[:, None], (xy - left_n * half_right_m[:, None])[::-1]])
-    poly = shapely.polygons(ring)
-    if not shapely.is_valid(poly):
-        # Tight curves fold the offset ring; keep its area.
-        poly = shapely.union_all([g for g in shapely.get_parts(shapely.make_valid(poly))
-                                  if g.geom_type in ("Polygon", "MultiPolygon")])
-    return None if poly.is_empty else poly
+    t = np.column_stack([np.interp(idx, idx[good], tangent[good, k] / norm[good]) for k in (0, 1)])
+    t /= np.maximum(np.linalg.norm(t, axis=1), 1e-9)[:, None]
+    return np.column_stack([-t[:, 1], t[:, 0]])
 
 
-def half_widths_from_boundaries(xy: np.ndarray, segments: list[dict], boundaries: dict) -> np.ndarray:
-    """(N,) distance [m] from each centreline vertex to the boundary covering it; NaN where none does."""
-    out = np.full(len(xy), np.nan)
-    for seg in segments:
-        geom = boundaries.get(seg["feature_id"])
-        if geom is None:
-            continue
-        i0, i1 = max(0, int(seg["start"])), min(len(xy) - 1, int(seg["end"]))
-        if i1 < i0:
-            continue
-        out[i0:i1 + 1] = shapely.distance(shapely.points(xy[i0:i1 + 1]), geom)
-    return out
+def _polygonal(geom):
+    """The area of a possibly folded offset polygon (tight curves fold the ring)."""
+    if shapely.is_valid(geom):
+        return geom
+    parts = [g for g in shapely.get_parts(shapely.make_valid(geom)) if g.geom_type in ("Polygon", "MultiPolygon")]
+    return shapely.union_all(parts) if parts else None
+
+
+def lane_polygon(xy: np.ndarray, half_left_m: np.ndarray, half_right_m: np.ndarray):
+    """Lane surface polygon: the centreline (N, 2) offset left/right per vertex [m]; None if degenerate."""
+    n = _left_normals(xy) if len(xy) >= 2 else None
+    if n is None:
+        return None
+    ring = np.vstack([xy + n * half_left_m[:, None], (xy - n * half_right_m[:, None])[::-1]])
+    poly = _polygonal(shapely.polygons(ring))
+    return None if poly is None or poly.is_empty else poly
 
 
 def _fill_half_widths(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
@@ -103,20 +97,36 @@ def add_lane_polygons(map_df: pd.DataFrame) -> pd.DataFrame:
     lane where a stretch has none, else LANE_HALF_WIDTH_DEFAULT_M. Waymo maps carry no lane or
     drivable-area polygons; the rasteriser drives on these surfaces.
     """
-    if not len(map_df):
+    lanes = map_df[map_df["layer"] == "lane_centerline"] if len(map_df) else map_df
+    if not len(lanes):
         return map_df
     lines = map_df[map_df["layer"].isin(["lane_divider", "road_divider", "road_edge"])]
     boundaries = dict(zip(lines["element_id"], lines["geometry"]))
+    xy_all, owner = shapely.get_coordinates(lanes["geometry"].to_numpy(), return_index=True)
+    first = np.searchsorted(owner, np.arange(len(lanes)))
+    count = np.bincount(owner, minlength=len(lanes))
+    # One vectorised distance query for every (vertex, covering boundary) pair of every lane.
+    pts, geoms, side = [], [], []
+    attrs = [json.loads(a or "{}") for a in lanes["attributes_json"]]
+    for k, a in enumerate(attrs):
+        for s_i, key in enumerate(("left_boundaries", "right_boundaries")):
+            for seg in a.get(key, []):
+                geom = boundaries.get(seg["feature_id"])
+                i0, i1 = max(0, int(seg["start"])), min(int(count[k]) - 1, int(seg["end"]))
+                if geom is None or i1 < i0:
+                    continue
+                pts.append(first[k] + np.arange(i0, i1 + 1))
+                geoms.append(np.full(i1 - i0 + 1, geom, dtype=object))
+                side.append(np.full(i1 - i0 + 1, s_i))
+    half = np.full((2, len(xy_all)), np.nan)
+    if pts:
+        p, g, sd = np.concatenate(pts), np.concatenate(geoms), np.concatenate(side)
+        half[sd, p] = shapely.distance(shapely.points(xy_all[p]), g)
     rows = []
-    lanes = map_df[map_df["layer"] == "lane_centerline"]
-    for lane in lanes[["element_id", "source_id", "geometry", "speed_limit_mps", "lane_type",
-                       "attributes_json"]].to_dict("records"):
-        xy = shapely.get_coordinates(lane["geometry"])
-        attrs = json.loads(lane["attributes_json"] or "{}")
-        hl = half_widths_from_boundaries(xy, attrs.get("left_boundaries", []), boundaries)
-        hr = half_widths_from_boundaries(xy, attrs.get("right_boundaries", []), boundaries)
-        hl, hr, source = _fill_half_widths(hl, hr)
-        poly = lane_polygon(xy, hl, hr)
+    for k, lane in enumerate(lanes[["element_id", "source_id", "speed_limit_mps", "lane_type"]].to_dict("records")):
+        sl = slice(first[k], first[k] + count[k])
+        hl, hr, source = _fill_half_widths(half[0, sl], half[1, sl])
+        poly = lane_polygon(xy_all[sl], hl, hr)
         if poly is None:
             continue
         rows.append({"element_id": f"{lane['element_id']}#polygon", "layer": "lane_polygon",

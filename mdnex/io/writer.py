@@ -111,7 +111,7 @@ def write_episode(root: Path, data: EpisodeData) -> str:
         pq.write_table(table, tmp / f"{name}.parquet", **PARQUET_OPTIONS)
     if data.region is not None:
         with open(tmp / paths.REGION_RASTER, "wb") as f:
-            np.savez(f, **data.region)
+            np.savez_compressed(f, **data.region)
     with open(tmp / paths.EPISODE_META, "w") as f:
         json.dump({"row": row, "stats": _stats(tables)}, f, indent=1, sort_keys=True, default=str)
     _replace_dir(tmp, final)

@@ -169,16 +169,23 @@ def explain(town: Town, ego: EgoTrack) -> list[Explanation]:
         t = town.lanes[lid].turn
         if t in ("left", "right"):
             turns_after.append((a, t))
+    n = len(labels)
+    # a segment [a, b) of steps spans [a, b] * dt; the last ends at the last step (n - 1)
+    while len(segs) > 1 and segs[-1][1] >= n - 1:
+        segs[-2][2] = segs[-1][2]
+        del segs[-1]
     out = []
     prev = None
-    n = len(labels)
     for lab, a, b in segs:
         nt = next((t for s0, t in turns_after if s0 >= ego.s[min(b, n - 1)]), None)
         action, why = _text(lab, causes[a:b], prev, nt)
-        out.append(Explanation(start_s=round(a * DT_S, 3), end_s=round(min(b, n - 1) * DT_S, 3) if b < n else
-                               round((n - 1) * DT_S, 3), maneuver=lab, action=action, justification=why))
+        end = min(b, n - 1)
+        if end <= a:
+            continue
+        out.append(Explanation(start_s=round(a * DT_S, 3), end_s=round(end * DT_S, 3), maneuver=lab,
+                               action=action, justification=why))
         prev = lab
-    return [e for e in out if e.end_s > e.start_s] if out else []
+    return out
 
 
 def scene_tags(town: Town, ego: EgoTrack, explanations: list[Explanation]) -> list[str]:

@@ -36,7 +36,7 @@ class SynthConfig:
     def __post_init__(self) -> None:
         if self.scenes < 1:
             raise ValueError("scenes must be >= 1")
-        if not (1.0 <= self.segment_s <= 60.0 and 1.0 <= self.scenario_s <= self.segment_s + 1e-9 + 60.0):
+        if not (1.0 <= self.segment_s <= 60.0 and 1.0 <= self.scenario_s <= 60.0):
             raise ValueError("segment_s and scenario_s must lie in [1, 60] s")
         if not self.formats or any(f not in FORMATS for f in self.formats):
             raise ValueError(f"formats must be a non-empty subset of {FORMATS}")

@@ -27,17 +27,20 @@ COMPATIBLE = {("follow", "accelerate"), ("accelerate", "follow"), ("slow", "stop
 
 _PATTERNS = (
     ("stop", r"\b(stop|stops|stopped|stopping|halt|halts|wait|waits|waiting|stay stopped|yield|yields)\b"),
+    ("follow", r"\bchang(e|es|ing) (to the )?(left|right) lane\b|\bchang(e|es|ing) lanes\b"),
     ("turn_left", r"\b(turn|turns|turning|steer|steers|steering|curve|curves|bend|bends)\b[^.]*?\bleft\b|\bleft turn\b"),
     ("turn_right", r"\b(turn|turns|turning|steer|steers|steering|curve|curves|bend|bends)\b[^.]*?\bright\b|\bright turn\b"),
     ("slow", r"\b(slow|slows|slowing|slowed|slower|brake|brakes|braking|decelerate|decelerates|decelerating)\b"),
-    ("accelerate", r"\b(accelerate|accelerates|accelerating|speeds? up|speeding up|faster)\b"),
+    ("accelerate", r"\b(accelerate|accelerates|accelerating|speeds? up|speeding up|faster|starts? moving|"
+                   r"moving again)\b"),
     ("follow", r"\b(follow|follows|following|keep|keeps|keeping|continue|continues|continuing|maintain|maintains|"
                r"straight|cruise|cruises|proceed|proceeds|go|goes|drive|drives|driving)\b"),
 )
 
 
 def stated_maneuver(text: str | None) -> str | None:
-    """The first maneuver an explanation states (patterns checked in MANEUVERS priority), or None."""
+    """The maneuver an explanation states, or None. Patterns are tried in order: stop, lane
+    change (counted as follow: the heading barely changes), turns, slow, accelerate, follow."""
     if not text:
         return None
     t = text.lower()
