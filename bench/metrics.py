@@ -84,9 +84,9 @@ def _table_policy(scenes, actions):
 def _run(scenes, actions, rules, overlap_fn):
     sim = BatchRollout.from_scenes(scenes, rules, overlap_fn=overlap_fn)
     policy = _table_policy(scenes, actions)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     outcomes = sim.run(policy)
-    return time.perf_counter() - t0, outcomes, sim
+    return (time.perf_counter() - t0, time.process_time() - c0), outcomes, sim
 
 
 def _key(o):
@@ -99,13 +99,13 @@ def main() -> dict:
     cfg = metric_config(rules)
     rng = np.random.default_rng(0)
     built = [_world(rng, k, cfg, rules.rollout) for k in range(N_EPISODES)]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     scenes = [scene_from_tables(*tables, cfg) for tables, _ in built]
-    build_s = time.perf_counter() - t0
+    build_s = time.process_time() - t0
     actions = {s.episode_id: a for s, (_, a) in zip(scenes, built)}
 
-    np_s, np_out, sim = _run(scenes, actions, rules, None)
-    sh_s, sh_out, _ = _run(scenes, actions, rules, shapely_overlap)
+    (np_s, np_cpu), np_out, sim = _run(scenes, actions, rules, None)
+    (sh_s, sh_cpu), sh_out, _ = _run(scenes, actions, rules, shapely_overlap)
     identical = [_key(a) for a in np_out] == [_key(b) for b in sh_out]
     steps = int(sum(o.termination_step for o in np_out))
 
@@ -116,7 +116,7 @@ def main() -> dict:
     cy = traj[..., 1] + np.sin(traj[..., 2]) * ck.rac[:, None]
     reps = {}
     for name, fn in (("numpy_sat", obb_overlap), ("shapely_vectorised", shapely_overlap)):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         hits = 0
         for t in range(1, N_FRAMES):
             bx = ck.boxes[:, t]
@@ -124,10 +124,10 @@ def main() -> dict:
             ov = fn(np.nan_to_num(cx[:, t, None]), np.nan_to_num(cy[:, t, None]), np.nan_to_num(traj[:, t, 2:3]),
                     ck.length[:, None], ck.width[:, None], bx[..., 0], bx[..., 1], bx[..., 2], bx[..., 3], bx[..., 4])
             hits += int((ov & ck.agent_valid[:, t] & ok[:, None]).sum())
-        reps[name] = (time.perf_counter() - t0, hits)
+        reps[name] = (time.process_time() - t0, hits)
     loop_s = None
     if True:  # per-pair shapely loop on a few episodes (the slowest anchor)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         few = 2
         longest = np.argsort(-np.isfinite(cx).sum(axis=1))[:few]
         for b in longest:
@@ -138,7 +138,7 @@ def main() -> dict:
                 for a in range(N_AGENTS):
                     box = ck.boxes[b, t, a]
                     ego.intersects(shapely.Polygon(box_corners(*box)))
-        loop_s = (time.perf_counter() - t0) / few * (N_FRAMES - 1) / max(np.isfinite(cx[longest]).sum() / few - 1, 1)
+        loop_s = (time.process_time() - t0) / few * (N_FRAMES - 1) / max(np.isfinite(cx[longest]).sum() / few - 1, 1)
 
     terms = {}
     for o in np_out:
@@ -146,11 +146,14 @@ def main() -> dict:
     return {
         "episodes": N_EPISODES, "frames_per_episode": N_FRAMES, "agents_per_episode": N_AGENTS,
         "simulated_steps": steps,
-        "rollout_numpy_eps_per_s": round(N_EPISODES / np_s, 1),
-        "rollout_numpy_200step_eps_per_s": round(steps / np_s / N_FRAMES, 1),
-        "rollout_shapely_eps_per_s": round(N_EPISODES / sh_s, 1),
-        "rollout_shapely_200step_eps_per_s": round(steps / sh_s / N_FRAMES, 1),
-        "rollout_speedup_vs_shapely": round(sh_s / np_s, 2),
+        "rollout_numpy_eps_per_s": round(N_EPISODES / np_cpu, 1),
+        "rollout_numpy_200step_eps_per_s": round(steps / np_cpu / N_FRAMES, 1),
+        "rollout_shapely_eps_per_s": round(N_EPISODES / sh_cpu, 1),
+        "rollout_shapely_200step_eps_per_s": round(steps / sh_cpu / N_FRAMES, 1),
+        "rollout_speedup_vs_shapely": round(sh_cpu / np_cpu, 2),
+        "rollout_numpy_wall_eps_per_s": round(N_EPISODES / np_s, 1),
+        "rollout_shapely_wall_eps_per_s": round(N_EPISODES / sh_s, 1),
+        "timing": "CPU time of this process (per core); *_wall_* = wall clock",
         "identical_outcomes": identical,
         "overlap_only_numpy_sat_eps_per_s": round(N_EPISODES / reps["numpy_sat"][0], 1),
         "overlap_only_shapely_vectorised_eps_per_s": round(N_EPISODES / reps["shapely_vectorised"][0], 1),

@@ -29,10 +29,11 @@ CHILD = r"""
 import json, resource, sys, time
 from mdnex.converters.nuscenes import convert_nuscenes
 from mdnex.io.writer import DatasetWriter
-root, version, out = sys.argv[1:4]
+from mdnex.converters.nuscenes import scene_names
+root, version, out, n = sys.argv[1:5]
 peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 t = time.perf_counter()
-s = convert_nuscenes(root, version, out, finalize=False)
+s = convert_nuscenes(root, version, out, scenes=scene_names(root, version)[:int(n)], finalize=False)
 conv_s, conv_rss = time.perf_counter() - t, peak()
 t = time.perf_counter()
 DatasetWriter(out, "bench").finalize()
@@ -46,9 +47,9 @@ def _arg(argv, name, default=None):
     return argv[argv.index(name) + 1] if name in argv else default
 
 
-def _rss(root: Path, version: str, out: Path) -> dict:
-    r = subprocess.run([sys.executable, "-c", CHILD, str(root), version, str(out)], capture_output=True, text=True,
-                       timeout=1800)
+def _rss(root: Path, version: str, out: Path, n: int) -> dict:
+    r = subprocess.run([sys.executable, "-c", CHILD, str(root), version, str(out), str(n)], capture_output=True,
+                       text=True, timeout=1800)
     if r.returncode != 0:
         return {"error": (r.stderr.strip().splitlines() or ["failed"])[-1]}
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -100,7 +101,7 @@ def main(argv=()) -> dict:
         if len(names) < n:
             rss[str(n)] = {"error": f"the dataroot has only {len(names)} scenes"}
             continue
-        rss[str(n)] = _rss(root, version, base / f"out{n}")
+        rss[str(n)] = _rss(root, version, base / f"out{n}", n)
         if "seconds" in rss[str(n)]:
             rss[str(n)]["seconds_per_scene"] = rss[str(n)]["seconds"] / max(rss[str(n)]["converted"], 1)
     tmp.cleanup()

@@ -67,7 +67,7 @@ def _per_frame(tree, geoms, layer_of, poses, wanted, res=0.1):
     return out
 
 
-def _devkit(root: Path, poses: np.ndarray, layers: list[str]) -> dict | None:
+def _devkit(root: Path, location: str, poses: np.ndarray, layers: list[str]) -> dict | None:
     exe = REPO / ".venv-devkit" / "bin" / "python"
     if not exe.exists():
         return None
@@ -94,7 +94,7 @@ print(json.dumps(out))
 """
     with tempfile.TemporaryDirectory() as d:
         np.save(Path(d) / "p.npy", poses)
-        r = subprocess.run([str(exe), "-c", script, str(root), LOCATION, str(Path(d) / "p.npy"), ",".join(layers)],
+        r = subprocess.run([str(exe), "-c", script, str(root), location, str(Path(d) / "p.npy"), ",".join(layers)],
                            capture_output=True, text=True, timeout=900)
     if r.returncode != 0:
         return {"error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else "failed"}
@@ -157,7 +157,7 @@ def main(argv=()) -> dict:
     all_static = [l for l in C.BEV_LAYERS if l in set(MAP_TO_BEV.values())]
     res["per_frame_all_static_layers_ms"] = _median_ms(
         lambda: _per_frame(tree, geoms, layer_bev, poses, all_static), N_POSES, 3)
-    dk = _devkit(root, poses, list(THREE))
+    dk = _devkit(root, map_path.stem, poses, list(THREE))
     if tmp is not None:
         tmp.cleanup()
 

@@ -101,7 +101,7 @@ def summarize(outcomes: Sequence[EpisodeOutcome], rules: Rules, dataset_fingerpr
         a = vals[name]
         out[name] = float(a.mean()) if n else float("nan")
         out[f"{name}_ci95" if cfg.ci_level == 0.95 else f"{name}_ci"] = ci[name]
-        out[f"{name}_std"] = float(a.std(ddof=1)) if n > 1 else float("nan")
+        out[f"{name}_std"] = float(a.std(ddof=1)) if n > 1 else None  # undefined for one episode
     out.update({
         "infractions": {name: (sum(o.has(name) for o in outcomes) / n if n else float("nan")) for name in INFRACTIONS},
         "infractions_major": {name: (sum(o.has(name, MAJOR) for o in outcomes) / n if n else float("nan"))
@@ -119,7 +119,18 @@ def summarize(outcomes: Sequence[EpisodeOutcome], rules: Rules, dataset_fingerpr
         "dataset_fingerprint": dataset_fingerprint,
         "model": model,
     })
-    return out
+    return _finite_or_none(out)
+
+
+def _finite_or_none(obj):
+    """Replace NaN/inf by None so the summary is strict JSON (an empty run has no rates)."""
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite_or_none(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
 
 
 def paired_bootstrap(a: Sequence[EpisodeOutcome], b: Sequence[EpisodeOutcome], rules: Rules,

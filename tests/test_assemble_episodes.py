@@ -42,7 +42,8 @@ def _log(**over) -> SourceLog:
                        "vx_mps": 5 * c, "vy_mps": 5 * sn, "valid": True, "interpolated": False})
     stop = along(60)
     sig = pd.DataFrame({"frame_index": np.arange(N, dtype=np.int32), "lane_id": "lane1",
-                        "state": np.where(np.arange(N) < 100, "red", "green"), "stop_x_m": stop[0], "stop_y_m": stop[1]})
+                        "state": np.where(np.arange(N) < 100, "red", "green"),
+                        "stop_x_m": stop[0], "stop_y_m": stop[1]})
     cam_fi = np.arange(0, N, 2, dtype=np.int32)
     cam = pd.DataFrame({"frame_index": cam_fi, "timestamp_us": t[cam_fi] + 12_000,
                         "source_file": [f"samples/CAM_FRONT/x__{v}.jpg" for v in t[cam_fi]],

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -51,6 +53,15 @@ def test_summary_fields_and_composition(rules):
     assert s["by_source"]["groups"]["waymo"]["sr"] == 0.0 and s["by_source"]["macro"]["sr"] == pytest.approx(1 / 3)
     assert s["by_tag"]["groups"]["night"]["episodes"] == 1
     assert s["terminations"] == {"at_fault_collision": 1, "goal": 2, "off_route": 1}
+    json.dumps(s, allow_nan=False)  # summary.json is strict JSON
+
+
+def test_single_and_empty_runs_are_strict_json(rules):
+    one = summarize([outcome("a", "L1", True)], rules, "fp", "m")
+    assert one["sr"] == 1.0 and one["sr_ci95"] == [1.0, 1.0] and one["sr_std"] is None
+    none = summarize([], rules, "fp", "m")
+    assert none["episodes"] == 0 and none["sr"] is None
+    json.dumps(one, allow_nan=False), json.dumps(none, allow_nan=False)
 
 
 def test_bootstrap_resamples_logs_not_episodes():

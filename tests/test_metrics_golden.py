@@ -246,3 +246,42 @@ def test_overspeed_is_minor_and_counts_toward_collision_rate(rules, cfg):
     assert o.success and collision_flag(o, cfg)
     # 10 m/s is within the 2.23 m/s margin
     assert not run(rules, scene, G.profile_path(np.full(N, 10.0))).has("OVERSPEED")
+
+
+def test_hit_from_behind_while_moving_is_active_rear(rules, cfg):
+    # the model drives 6 m/s where the log drove 8 m/s; the follower (8 m/s) catches up
+    log = G.profile_path(np.full(N, 8.0))
+    follower = G.Agent("follower", log + [-12.0 + 1.35, 0.0])
+    o = run(rules, G.golden_scene("rear", log, cfg, rules.rollout, agents=[follower]),
+            G.profile_path(np.full(N, 6.0)))
+    contact = [i for i in o.infractions if i.name == "CONTACT"]
+    assert [c.detail for c in contact] == ["ACTIVE_REAR"] and not o.has("AT_FAULT_COLLISION")
+    assert 3.5 < contact[0].time_s < 4.2
+
+
+@pytest.mark.parametrize("drift_m, at_fault", [(0.0, False), (1.2, True)])
+def test_side_contact_is_active_lateral(rules, cfg, drift_m, at_fault):
+    # a cyclist crosses south into the ego's left flank at 4.0 s (the log, at 10 m/s, is past);
+    # the ego is at fault only when it has left its lane position by more than 1.0 m
+    t = np.arange(N) * 0.1
+    log = G.profile_path(np.full(N, 10.0))
+    yc = 1.70 + drift_m + 2.0 * (4.0 - t)
+    cyclist = G.Agent("cyclist", np.column_stack([np.full(N, 33.35), yc]), -np.pi / 2, "cyclist", 1.8, 0.7)
+    path = G.profile_path(np.full(N, 8.0))
+    path[:, 1] = G.lane_change(path[:, 0], 5.0, 20.0, drift_m)
+    o = run(rules, G.golden_scene("side", log, cfg, rules.rollout, agents=[cyclist]), path)
+    contact = [i for i in o.infractions if i.name == "CONTACT"]
+    assert len(contact) == 1 and contact[0].detail == "ACTIVE_LATERAL" and contact[0].step in (39, 40)
+    assert o.has("AT_FAULT_COLLISION", "major") == at_fault
+    assert (o.termination == "at_fault_collision") == at_fault
+
+
+def test_one_object_is_minor_two_are_major(rules, cfg):
+    # two cones on the lane centre at 20 m and 30 m: the first bump is minor, the second ends the episode
+    log = G.profile_path(G.stop_profile(N, 8.0, 4.0))  # the log stops at 16 m, before the cones
+    cones = [G.Agent(f"cone{k}", np.tile([x, 0.0], (N, 1)), 0.0, "traffic_cone", 0.4, 0.4)
+             for k, x in enumerate((22.0, 32.0))]
+    o = run(rules, G.golden_scene("cones", log, cfg, rules.rollout, agents=cones), G.profile_path(np.full(N, 8.0)))
+    fault = [(i.agent_id, i.severity, i.detail) for i in o.infractions if i.name == "AT_FAULT_COLLISION"]
+    assert fault == [("cone0", "minor", "STOPPED_TRACK"), ("cone1", "major", "STOPPED_TRACK")]
+    assert o.termination == "at_fault_collision"

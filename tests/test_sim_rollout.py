@@ -129,3 +129,21 @@ def test_slow_camera_episodes_are_queried_on_camera_frames_only(rules):
         sim.step(sim.expert_actions(rows) if len(rows) else None, rows)
     o = sim.outcomes()[0]
     assert o.success and o.queries == sum(asked) == len(range(0, o.termination_step, 5))
+
+
+def test_bad_episode_is_a_one_line_error(rules, tiny_dataset):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from mdnex import paths
+    from mdnex.errors import MdnexError
+    from mdnex.format import schema as S
+
+    ep = list(Dataset(tiny_dataset))[0]
+    p = paths.table_path(tiny_dataset, ep.episode_id, "frames")
+    t = pq.read_table(p).to_pandas()
+    t.loc[3, "x_m"] = np.nan  # a lost pose in the middle of the log
+    pq.write_table(S.conform(pa.Table.from_pandas(t, preserve_index=False), S.FRAMES, "frames"), p)
+    with pytest.raises(MdnexError) as e:
+        BatchRollout([ep], rules, frozenset({"goal"}))
+    assert ep.episode_id in str(e.value) and "frame 3" in str(e.value) and "\n" not in str(e.value)

@@ -151,7 +151,8 @@ def test_map_expansion_layout(root):
         assert set(c["incoming"]) | set(c["outgoing"]) <= lanes
     tl = {t["token"] for t in m["traffic_light"]}
     assert all(set(s["traffic_light_tokens"]) <= tl for s in m["stop_line"])
-    assert {s["stop_line_type"] for s in m["stop_line"]} <= {"TRAFFIC_LIGHT", "PED_CROSSING"}
+    assert {s["stop_line_type"] for s in m["stop_line"]} <= {"TRAFFIC_LIGHT", "PED_CROSSING", "STOP_SIGN"}
+    assert all(s["traffic_light_tokens"] for s in m["stop_line"] if s["stop_line_type"] == "TRAFFIC_LIGHT")
 
 
 def test_explanations_jsonl(root):

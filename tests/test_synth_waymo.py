@@ -109,3 +109,25 @@ def test_waymo_explanations(root):
         mine = sorted((r for r in recs if r["source_id"] == sid), key=lambda r: r["start_us"])
         for a, b in zip(mine[:-1], mine[1:]):
             assert a["end_us"] == b["start_us"]
+
+
+def test_map_features_of_a_whole_town():
+    from mdnex.synth.waymo_map import LANE_ID0, map_features, signal_lanes
+    from mdnex.synth.world import build_town
+
+    town = build_town("boston-seaport", 0)
+    feats = map_features(town, np.zeros(2))
+    by_kind: dict = {}
+    for f in feats:
+        by_kind.setdefault(f.WhichOneof("feature_data"), []).append(f)
+    assert len(by_kind["lane"]) == len(town.lanes)
+    lane_ids = {f.id for f in by_kind["lane"]}
+    stops = by_kind.get("stop_sign", [])
+    n_stop_arms = sum(len(j.approaches) for j in town.junctions if j.control == "stop")
+    assert len(stops) == n_stop_arms > 0
+    assert all(set(f.stop_sign.lane) <= lane_ids and f.stop_sign.lane for f in stops)
+    controlled = {fid for fid, *_ in signal_lanes(town)}
+    assert controlled <= lane_ids
+    stop_lanes = {LANE_ID0 + l.id for l in town.lanes if l.junction >= 0 and town.junctions[l.junction].control == "stop"}
+    assert stop_lanes and not (stop_lanes & controlled), "stop-sign junction lanes must not carry signal states"
+    assert len(by_kind["crosswalk"]) == len(town.crosswalks)

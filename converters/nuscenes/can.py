@@ -113,10 +113,12 @@ def _nearest(t_dst, t_src, v, max_dt_us):
     out = np.full(len(t_dst), np.nan)
     if t_src is None or len(t_src) == 0:
         return out
-    j = np.clip(np.searchsorted(t_src, t_dst), 1, max(len(t_src) - 1, 1)) if len(t_src) > 1 else np.zeros(len(t_dst), int)
     if len(t_src) > 1:
+        j = np.clip(np.searchsorted(t_src, t_dst), 1, len(t_src) - 1)
         left = np.abs(t_dst - t_src[j - 1]) <= np.abs(t_src[j] - t_dst)
         j = np.where(left, j - 1, j)
+    else:
+        j = np.zeros(len(t_dst), int)
     ok = np.abs(t_src[j] - t_dst) <= max_dt_us
     out[ok] = v[j][ok]
     return out

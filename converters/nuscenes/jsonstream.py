@@ -13,7 +13,7 @@ from pathlib import Path
 
 from mdnex.errors import MdnexError
 
-CHUNK_CHARS = 1 << 22
+CHUNK_CHARS = 1 << 20
 _WS = " \t\r\n"
 
 

@@ -297,7 +297,8 @@ def _write_agents(T, name, kind, v, t0, samples, samp_t, cats):
             elif aname == "ped":
                 x, y, yaw = 460.0 + 1.2 * tt, Y_EW - LANE_W - 1.5, 0.0
             else:
-                x, y, yaw = (470.0, Y_EW - LANE_W - 0.5, 0.3) if kind == "left_turn" else (620.0, Y_EW + LANE_W + 0.5, 0.3)
+                on_left_turn = kind == "left_turn"
+                x, y, yaw = (470.0, Y_EW - LANE_W - 0.5, 0.3) if on_left_turn else (620.0, Y_EW + LANE_W + 0.5, 0.3)
             anns.append({"token": _tok(name, aname, i), "sample_token": samples[i]["token"], "instance_token": inst,
                          "attribute_tokens": [], "visibility_token": "4", "translation": [x, y, size[2] / 2],
                          "size": size, "rotation": _quat(yaw), "num_lidar_pts": 10, "num_radar_pts": 0})

@@ -99,7 +99,7 @@ def _camera(index: NuScenesIndex, scene_row: int, grid: np.ndarray, dataroot: Pa
     cache: dict[str, bytes | None] = {}
     rows, missing = [], 0
     for fi in np.flatnonzero(ok):
-        name = str(files[j[fi]])
+        name = files[j[fi]].decode()
         if name not in cache:
             try:
                 cache[name] = (dataroot / name).read_bytes()

@@ -38,6 +38,40 @@ def _load(path: Path) -> list[dict]:
     return list(iter_records(path))
 
 
+class _Columns:
+    """Rows appended as tuples become numpy columns every ``chunk`` rows, so a table of
+    millions of records never lives as Python objects. ``spec``: name -> (dtype, width or None)."""
+
+    def __init__(self, spec: dict[str, tuple], chunk: int = 8192, keep=None):
+        self.spec, self.chunk, self.keep = spec, chunk, keep
+        self.rows: list[tuple] = []
+        self.parts: dict[str, list[np.ndarray]] = {n: [] for n in spec}
+
+    def add(self, *values) -> None:
+        self.rows.append(values)
+        if len(self.rows) >= self.chunk:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self.rows:
+            chunk = {}
+            for (name, (dtype, width)), col in zip(self.spec.items(), zip(*self.rows)):
+                a = np.asarray(col, dtype=dtype)
+                chunk[name] = a.reshape(-1, width) if width else a
+            mask = self.keep(chunk) if self.keep is not None else None
+            for name, a in chunk.items():
+                self.parts[name].append(a if mask is None else a[mask])
+            self.rows = []
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        self._flush()
+        out = {}
+        for name, (dtype, width) in self.spec.items():
+            empty = np.zeros((0, width) if width else (0,), dtype=dtype)
+            out[name] = np.concatenate(self.parts[name]) if self.parts[name] else empty
+        return out
+
+
 def _need(rec: dict, keys: tuple[str, ...], path: Path) -> None:
     missing = [k for k in keys if k not in rec]
     if missing:
@@ -53,7 +87,7 @@ class SampleDataRows:
     timestamp_us: np.ndarray    # (K,) int64
     ego_pose: np.ndarray        # (K,) S32 ego_pose token
     calibrated_sensor: np.ndarray  # (K,) S32
-    filename: np.ndarray        # (K,) object (str)
+    filename: np.ndarray        # (K,) bytes (S), relative to the dataroot
     is_key_frame: np.ndarray    # (K,) bool
     size_px: np.ndarray         # (K, 2) int32 width, height (0 where the table gives none)
 
@@ -125,8 +159,9 @@ class NuScenesIndex:
         p = self.table_dir / "sample_data.json"
         wanted = {tok: ch for tok in self.calibrated
                   if (ch := self._channel_of(tok)) in (CAMERA_CHANNEL, POSE_CHANNEL)}
-        cols: dict[str, dict[str, list]] = {ch: {k: [] for k in ("token", "scene", "ts", "ego", "cs", "fn", "key", "wh")}
-                                            for ch in (CAMERA_CHANNEL, POSE_CHANNEL)}
+        spec = {"token": ("S32", None), "scene": (np.int32, None), "ts": (np.int64, None), "ego": ("S32", None),
+                "cs": ("S32", None), "fn": ("S", None), "key": (bool, None), "wh": (np.int32, 2)}
+        cols = {ch: _Columns(spec) for ch in (CAMERA_CHANNEL, POSE_CHANNEL)}
         for r in iter_records(p):
             ch = wanted.get(r.get("calibrated_sensor_token"))
             if ch is None:
@@ -135,42 +170,34 @@ class NuScenesIndex:
             if i is None:
                 continue
             _need(r, ("token", "timestamp", "ego_pose_token", "filename"), p)
-            c = cols[ch]
-            c["token"].append(r["token"])
-            c["scene"].append(self.sample_scene[i])
-            c["ts"].append(int(r["timestamp"]))
-            c["ego"].append(r["ego_pose_token"])
-            c["cs"].append(r["calibrated_sensor_token"])
-            c["fn"].append(r["filename"])
-            c["key"].append(bool(r.get("is_key_frame", False)))
-            c["wh"].append((int(r.get("width") or 0), int(r.get("height") or 0)))
+            cols[ch].add(r["token"], self.sample_scene[i], int(r["timestamp"]), r["ego_pose_token"],
+                         r["calibrated_sensor_token"], str(r["filename"]).encode(), bool(r.get("is_key_frame", False)),
+                         (int(r.get("width") or 0), int(r.get("height") or 0)))
         self.sample_data = {}
-        for ch, c in cols.items():
-            sc, ts = np.asarray(c["scene"], np.int32), np.asarray(c["ts"], np.int64)
-            o = np.lexsort((ts, sc))
+        for ch, cc in cols.items():
+            c = cc.arrays()
+            o = np.lexsort((c["ts"], c["scene"]))
             self.sample_data[ch] = SampleDataRows(
-                token=np.asarray(c["token"], "S32")[o], scene=sc[o], timestamp_us=ts[o],
-                ego_pose=np.asarray(c["ego"], "S32")[o], calibrated_sensor=np.asarray(c["cs"], "S32")[o],
-                filename=np.asarray(c["fn"], dtype=object)[o], is_key_frame=np.asarray(c["key"], bool)[o],
-                size_px=np.asarray(c["wh"], np.int32).reshape(-1, 2)[o])
+                token=c["token"][o], scene=c["scene"][o], timestamp_us=c["ts"][o], ego_pose=c["ego"][o],
+                calibrated_sensor=c["cs"][o], filename=c["fn"][o], is_key_frame=c["key"][o], size_px=c["wh"][o])
 
     def _load_ego_poses(self) -> None:
         p = self.table_dir / "ego_pose.json"
-        need = set(self.sample_data[POSE_CHANNEL].ego_pose.tolist()) | set(
-            self.sample_data[CAMERA_CHANNEL].ego_pose.tolist())
-        need = {t.decode() for t in need}
-        tok, ts, pose = [], [], []
+        need = np.unique(np.concatenate([self.sample_data[POSE_CHANNEL].ego_pose,
+                                         self.sample_data[CAMERA_CHANNEL].ego_pose]))
+        # membership is tested per chunk against a sorted token array: no set of 2.6 M strings
+        cols = _Columns({"token": ("S32", None), "ts": (np.int64, None), "pose": (np.float64, 7)},
+                        keep=lambda c: np.isin(c["token"], need, assume_unique=False))
         for r in iter_records(p):
-            if r.get("token") not in need:
-                continue
-            _need(r, ("translation", "rotation", "timestamp"), p)
-            tok.append(r["token"])
-            ts.append(int(r["timestamp"]))
-            pose.append(list(r["translation"])[:3] + list(r["rotation"])[:4])
-        o = np.argsort(np.asarray(tok, dtype="S32"))
-        self.ego_token = np.asarray(tok, dtype="S32")[o]
-        self.ego_ts = np.asarray(ts, dtype=np.int64)[o]
-        self.ego_pose = np.asarray(pose, dtype=np.float64).reshape(-1, 7)[o]   # x y z qw qx qy qz
+            _need(r, ("token", "translation", "rotation", "timestamp"), p)
+            pose = list(r["translation"])[:3] + list(r["rotation"])[:4]
+            if len(pose) != 7:
+                raise MdnexError(p, f"ego_pose {r['token']} has a malformed pose")
+            cols.add(r["token"], int(r["timestamp"]), pose)
+        c = cols.arrays()
+        o = np.argsort(c["token"])
+        self.ego_token, self.ego_ts = c["token"][o], c["ts"][o]
+        self.ego_pose = c["pose"][o]   # x y z qw qx qy qz
 
     def ego_poses_for(self, tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(timestamps (K,), poses (K, 7)) of ego_pose tokens; unknown tokens are an error."""
@@ -185,16 +212,18 @@ class NuScenesIndex:
         inst_cat = {}
         for r in iter_records(self.table_dir / "instance.json"):
             inst_cat[r["token"]] = r.get("category_token")
-        samp, inst, box = [], [], []
+        cols = _Columns({"sample": (np.int64, None), "inst": ("S32", None), "box": (np.float64, 10)})
         for r in iter_records(p):
             i = self._sample_lookup.get(r.get("sample_token"))
             if i is None:
                 continue
             _need(r, ("instance_token", "translation", "size", "rotation"), p)
-            samp.append(i)
-            inst.append(r["instance_token"])
-            box.append(list(r["translation"])[:3] + list(r["size"])[:3] + list(r["rotation"])[:4])
-        samp = np.asarray(samp, dtype=np.int64)
+            box = list(r["translation"])[:3] + list(r["size"])[:3] + list(r["rotation"])[:4]
+            if len(box) != 10:
+                raise MdnexError(p, f"annotation {r.get('token', '?')} has a malformed box")
+            cols.add(i, r["instance_token"], box)
+        c = cols.arrays()
+        samp, inst, box = c["sample"], c["inst"], c["box"]
         scene = self.sample_scene[samp] if len(samp) else np.zeros(0, np.int32)
         o = np.lexsort((samp, scene)) if len(samp) else np.zeros(0, int)
         self.ann_sample = samp[o]

@@ -14,8 +14,9 @@ from mdnex.parallel import EXECUTORS
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False), help="nuScenes dataroot folder.")
 @click.option("--version", "version", default="v1.0-mini", show_default=True,
               type=click.Choice(["v1.0-mini", "v1.0-trainval", "v1.0-test", "v1.0-synth"]))
-@click.option("--out", required=True, type=click.Path(file_okay=False), help="Output dataset folder (created or resumed).")
-@click.option("--scenes", multiple=True, help="Scene names to convert (repeatable); default: all.")
+@click.option("--out", required=True, type=click.Path(file_okay=False),
+              help="Output dataset folder (created or resumed).")
+@click.option("--scenes", multiple=True, help="Scene names to convert (repeatable or comma-separated); default: all.")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1))
 @click.option("--window-s", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Cut windows of this length [s] (default: one episode per scene).")
@@ -31,7 +32,8 @@ def convert_nuscenes_cmd(dataroot, version, out, scenes, workers, window_s, stri
     if stride_s is not None and window_s is None:
         raise click.UsageError("--stride-s needs --window-s")
     command = " ".join(["mdnex", "convert", "nuscenes", *sys.argv[3:]]) if len(sys.argv) > 3 else "convert nuscenes"
-    s = convert_nuscenes(dataroot, version, out, scenes=list(scenes) or None, workers=workers, window_s=window_s,
+    names = [n.strip() for item in scenes for n in item.split(",") if n.strip()]
+    s = convert_nuscenes(dataroot, version, out, scenes=names or None, workers=workers, window_s=window_s,
                          stride_s=stride_s, executor=executor, address=address, command=command, quiet=quiet)
     click.echo(f"nuscenes {version}: {s['converted']} scenes converted ({s['episodes']} episodes), "
                f"{s['skipped']} already done, {len(s['failed'])} failed -> {out}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import click
 
 from mdnex.cli import main
@@ -25,8 +27,10 @@ def _formats(ctx, param, value: str) -> tuple:
 @click.option("--formats", default="nuscenes,waymo", show_default=True, callback=_formats,
               help="Comma-separated: nuscenes, waymo.")
 @click.option("--no-images", is_flag=True, help="Skip camera rendering (tables, CAN, maps and labels only).")
+@click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1, max=256),
+              help="Processes; the files are identical for any worker count.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress output.")
-def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool, quiet: bool) -> None:
+def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool, workers: int, quiet: bool) -> None:
     """Generate the procedural town as DIR/nuscenes (v1.0-synth) and DIR/waymo (Scenario + Frame TFRecords)."""
     from mdnex.synth.run import SynthConfig, synthesize
 
@@ -38,8 +42,7 @@ def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool,
         if not quiet:
             click.echo(f"[{done[0]}] {product} {name}", err=True)
 
-    summary = synthesize(out_dir, cfg, progress=tick)
-    for fmt in formats:
-        part = summary[fmt]
-        total = sum(part["bytes"].values())
-        click.echo(f"{fmt}: {total / 1e6:.1f} MB in {part['seconds']:.1f} s")
+    t = time.perf_counter()
+    summary = synthesize(out_dir, cfg, progress=tick, workers=workers)
+    sizes = ", ".join(f"{fmt} {sum(summary[fmt]['bytes'].values()) / 1e6:.1f} MB" for fmt in formats)
+    click.echo(f"synth: {scenes} scenes per product ({sizes}) in {time.perf_counter() - t:.1f} s -> {out_dir}")

@@ -55,6 +55,7 @@ class LoggedEpisode:
     episode_id: str
     frame_index: np.ndarray      # (N,) int32
     pose: np.ndarray             # (N, 3) x_m, y_m, yaw_rad
+    speed: np.ndarray            # (N,) logged speed [m/s]
     goal: np.ndarray | None      # (N, 5) float32
     ego: np.ndarray | None       # (N, 4) float32
     can: np.ndarray | None       # (N, 4) float32
@@ -89,7 +90,7 @@ def load_logged(ep, inputs: frozenset[str]) -> LoggedEpisode:
         bev = {int(i): b for i, b in zip(idx, blobs)}
     return LoggedEpisode(
         episode_id=ep.episode_id, frame_index=fr["frame_index"].to_numpy(np.int32),
-        pose=fr[["x_m", "y_m", "yaw_rad"]].to_numpy(np.float64),
+        pose=fr[["x_m", "y_m", "yaw_rad"]].to_numpy(np.float64), speed=fr["speed_mps"].to_numpy(np.float64),
         goal=_f32(fr, GOAL_FIELDS) if "goal" in inputs else None, ego=ego,
         can=_f32(fr, CAN_FIELDS) if "can" in inputs else None,
         jpeg=ep.camera_jpeg() if "camera" in inputs else None, bev_blobs=bev, labels=labels)

@@ -19,7 +19,6 @@ from mdnex.plugin import LoadedModel
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
 
 _SPEED = EGO_FIELDS.index("speed_mps")
-INVALID = "INVALID_OUTPUT"
 
 
 class _StepLog:
@@ -29,9 +28,13 @@ class _StepLog:
         self.rows: dict[str, list[dict]] = {e: [] for e in episode_ids}
         self.labels = labels
 
-    def add(self, obs: Observations, res, batch_index: dict[str, int]) -> None:
+    def add(self, obs: Observations, res, speed_mps: np.ndarray | None = None) -> None:
+        """Record one query step; ``speed_mps`` (B,) is the ego speed (else taken from ``obs.ego``)."""
         n = len(obs)
-        speed = obs.ego[:, _SPEED].astype(np.float64) if obs.ego is not None else np.full(n, np.nan)
+        if speed_mps is not None:
+            speed = np.asarray(speed_mps, dtype=np.float64)
+        else:
+            speed = obs.ego[:, _SPEED].astype(np.float64) if obs.ego is not None else np.full(n, np.nan)
         for r, eid in enumerate(obs.episode_ids):
             lab = self.labels.get(eid)
             es, ev = lab.at(int(obs.frame_index[r])) if lab is not None else (np.nan, np.nan)
@@ -78,7 +81,7 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules) -> list[Episo
             continue
         obs = sim.observations(rows)
         res = guard.act(obs)
-        log.add(obs, res, index)
+        log.add(obs, res, sim.v[rows] if hasattr(sim, "v") else None)  # simulated speed
         for r, reason in res.failures.items():
             eid = obs.episode_ids[r]
             faults.setdefault(eid, reason)
@@ -100,7 +103,6 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules) -> list[Episo
 def run_open_loop(episodes: Sequence, model: LoadedModel, rules) -> list[EpisodeResult]:
     """Query ``model`` at every logged frame (logged pose and inputs); returns one result per episode."""
     ids = [ep.episode_id for ep in episodes]
-    index = {e: i for i, e in enumerate(ids)}
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
     logs = [load_logged(ep, model.inputs) for ep in episodes]
@@ -114,7 +116,7 @@ def run_open_loop(episodes: Sequence, model: LoadedModel, rules) -> list[Episode
             break
         obs = logged_observations([logs[k] for k in live], [row] * len(live), model.inputs, n_layers)
         res = guard.act(obs)
-        log.add(obs, res, index)
+        log.add(obs, res, np.array([logs[k].speed[row] for k in live]))
         for r, reason in res.failures.items():
             faults.setdefault(obs.episode_ids[r], reason)
     from mdnex.eval.openloop import FRAME_COLUMNS, episode_metrics, pooled

@@ -148,7 +148,15 @@ class RegionRaster:
 
     def crops(self, x_m, y_m, yaw_rad, signal_states_per_frame=None) -> np.ndarray:
         """(N, C, 256, 256) uint8 {0, 1} crops at N episode-local poses."""
-        return unpack_words(self.crops_words(x_m, y_m, yaw_rad, signal_states_per_frame), len(self.layers))
+        x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
+        if signal_states_per_frame is not None and len(signal_states_per_frame) != len(x):
+            raise ValueError(f"{len(signal_states_per_frame)} signal-state dicts for {len(x)} poses")
+        n_layers = len(self.layers)
+        out = np.empty((len(x), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint8)
+        for t in range(len(x)):  # frame by frame: the packed crop stays in cache while it is unpacked
+            st = signal_states_per_frame[t] if signal_states_per_frame is not None else None
+            unpack_words(self.crop_words(x[t], y[t], yaw[t], st), n_layers, out=out[t])
+        return out
 
     def _signal_lut(self, states: dict[str, str]) -> np.ndarray | None:
         key = tuple(sorted(states.items()))
@@ -199,10 +207,11 @@ class RegionRaster:
             raise ValueError(f"region raster lacks the array {err}") from None
 
 
-def unpack_words(words: np.ndarray, n_layers: int) -> np.ndarray:
-    """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 {0, 1}."""
+def unpack_words(words: np.ndarray, n_layers: int, out: np.ndarray | None = None) -> np.ndarray:
+    """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 {0, 1} (into ``out`` if given)."""
     words = np.asarray(words, dtype=np.uint16)
-    out = np.empty(words.shape[:-2] + (n_layers,) + words.shape[-2:], dtype=np.uint8)
+    if out is None:
+        out = np.empty(words.shape[:-2] + (n_layers,) + words.shape[-2:], dtype=np.uint8)
     shifts = np.arange(n_layers, dtype=np.uint16).reshape(n_layers, 1, 1)
     # shift in uint16, keep the low byte, mask bit 0: two passes, no uint16 temporary
     np.right_shift(words[..., None, :, :], shifts, out=out, casting="unsafe")

@@ -28,7 +28,7 @@ COLORS = {
     "building": (150, 165, 185), "pole": (60, 60, 60), "head": (30, 30, 30),
     "car": (160, 60, 40), "truck": (200, 200, 205), "bus": (40, 140, 220), "bicycle": (40, 40, 160),
     "pedestrian": (60, 80, 150), "ego": (0, 0, 0), "glass": (70, 55, 45), "tyre": (25, 25, 25),
-    "skin": (140, 170, 210),
+    "skin": (140, 170, 210), "stop_sign": (30, 30, 200),
 }
 LAMP = {0: (40, 40, 255), 1: (40, 200, 255), 2: (90, 230, 60)}
 SKY = {"day": (235, 200, 150), "dusk": (120, 150, 220), "night": (50, 25, 20)}
@@ -166,6 +166,14 @@ def static_scene(town: Town, seed: int) -> StaticScene:
                 st += length + rng.uniform(3, 10)
     for j in town.junctions:
         for ap in j.approaches:
+            if j.control == "stop":
+                sx, sy = ap.sign_xy
+                yaw = float(np.arctan2(ap.out_dir[1], ap.out_dir[0]))
+                boxes.append((sx, sy, 0.0, yaw, 0.08, 0.08, 2.0))
+                cols.append("pole")
+                boxes.append((sx, sy, 2.0, yaw, 0.05, 0.75, 0.75))
+                cols.append("stop_sign")
+                continue
             x, y, z = ap.light_xyz
             yaw = float(np.arctan2(ap.out_dir[1], ap.out_dir[0]))
             boxes.append((x, y, 0.0, yaw, 0.18, 0.18, z - 0.6))

@@ -25,7 +25,7 @@ META_KEYS = {"pose": "POSE", "steeranglefeedback": "SteerAngleFeedback", "vehicl
 def _sample(ego: EgoTrack, t_s: np.ndarray) -> dict:
     hi = ego.hi
     out = {k: np.interp(t_s, hi["t"], hi[k]) for k in ("x", "y", "v", "a", "steer", "yaw_rate")}
-    out["yaw"] = np.interp(t_s, hi["t"], np.unwrap(hi["yaw"]))
+    out["yaw"] = np.interp(t_s, hi["t"], hi["yaw_u"])
     return out
 
 

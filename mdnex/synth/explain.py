@@ -69,7 +69,7 @@ def step_labels(town: Town, ego: EgoTrack) -> tuple[list[str], list[str]]:
         elif a < DECEL_MPS2:
             if r == "crosswalk" or (r == "lead" and kind == "pedestrian"):
                 lab = "yield"
-            elif r in ("red", "yellow") or ego.v[min(k + 15, n - 1)] < STOPPED_MPS:
+            elif r in ("red", "yellow", "stop_sign") or ego.v[min(k + 15, n - 1)] < STOPPED_MPS:
                 lab = "stop"
             else:
                 lab = "slow"
@@ -111,8 +111,9 @@ def _segments(labels: list[str]) -> list[list]:
     return segs
 
 
-def _text(lab: str, causes: list[str], prev: str | None, next_turn: str | None) -> tuple[str, str]:
-    main = max(set(causes), key=causes.count)
+def _text(lab: str, causes: list[str], prev: str | None, next_turn: str | None,
+          prev_main: str = "") -> tuple[str, str]:
+    main = max(sorted(set(causes)), key=causes.count)
     what = main.split(":")[1] if main.startswith("lead:") else ""
     who = _lead_word(what)
     if lab == "stop":
@@ -122,12 +123,16 @@ def _text(lab: str, causes: list[str], prev: str | None, next_turn: str | None) 
             return "the car slows to a stop", "because the light ahead turned yellow"
         if "crosswalk" in causes:
             return "the car slows to a stop", "because pedestrians are crossing ahead"
+        if "stop_sign" in causes:
+            return "the car slows to a stop", "because there is a stop sign at the intersection ahead"
         return "the car slows to a stop", f"because the {who} ahead is stopping"
     if lab == "wait":
         if main == "red":
             return "the car is stopped", "because the traffic light is red"
         if main == "crosswalk":
             return "the car is stopped", "because pedestrians are crossing in front of it"
+        if main == "stop_sign":
+            return "the car is stopped", "because it waits its turn at the stop sign"
         if main == "lane_change_wait":
             return "the car waits", "because the adjacent lane is occupied and it needs to change lanes"
         return "the car is stopped", f"because the {who} in front of it is stopped"
@@ -140,6 +145,8 @@ def _text(lab: str, causes: list[str], prev: str | None, next_turn: str | None) 
             return "the car slows down", "because the light ahead is not green"
         return "the car slows down", f"because the {who} ahead is slower"
     if lab == "accelerate":
+        if prev == "wait" and prev_main == "stop_sign":
+            return "the car pulls away", "because it is its turn to cross the intersection"
         if prev in ("wait", "stop") and "red" in causes or prev == "wait" and main == "free":
             return "the car accelerates", "because the light turned green and the way is clear"
         if prev in ("wait", "stop"):
@@ -175,10 +182,11 @@ def explain(town: Town, ego: EgoTrack) -> list[Explanation]:
         segs[-2][2] = segs[-1][2]
         del segs[-1]
     out = []
-    prev = None
+    prev, prev_main = None, ""
     for lab, a, b in segs:
         nt = next((t for s0, t in turns_after if s0 >= ego.s[min(b, n - 1)]), None)
-        action, why = _text(lab, causes[a:b], prev, nt)
+        action, why = _text(lab, causes[a:b], prev, nt, prev_main)
+        prev_main = max(sorted(set(causes[a:b])), key=causes[a:b].count)
         end = min(b, n - 1)
         if end <= a:
             continue
@@ -200,6 +208,8 @@ def scene_tags(town: Town, ego: EgoTrack, explanations: list[Explanation]) -> li
         tags.append("lane change")
     if "red" in ego.reason:
         tags.append("stop at red light")
+    if "stop_sign" in ego.reason:
+        tags.append("stop sign")
     if "crosswalk" in ego.reason:
         tags.append("yield to pedestrians")
     if any(r == "lead" for r in ego.reason):

@@ -14,7 +14,6 @@ import json
 import cv2
 import numpy as np
 import shapely
-from shapely.geometry import Polygon
 
 from mdnex.synth import geom
 from mdnex.synth.world import LANE_WIDTH_M, Town
@@ -188,29 +187,33 @@ def map_expansion(town: Town) -> dict:
         L["walkway"].append({"token": m.tok("walkway", i), "polygon_token": m.polygon(_thin(w, 4), ("ww", i))})
     for j in town.junctions:
         for ap in j.approaches:
-            tl = m.tok("traffic_light", j.id, ap.index)
-            x, y, z = ap.light_xyz
-            yaw = float(np.arctan2(ap.out_dir[1], ap.out_dir[0]))
-            nrm = np.array([-np.sin(yaw), np.cos(yaw)]) * 0.175
             road = town.roads[ap.road]
             inbound_fwd = any(lid in road.fwd_lanes for lid in ap.in_lanes)
-            L["traffic_light"].append({
-                "token": tl, "line_token": m.line(np.array([[x, y] - nrm, [x, y] + nrm]), ("tl", j.id, ap.index)),
-                "traffic_light_type": "VERTICAL",
-                "from_road_block_token": block_tok[(ap.road, inbound_fwd)],
-                "items": [{"color": col, "shape": "CIRCLE",
-                           "rel_pos": {"tx": 0.0, "ty": 0.0, "tz": round(0.35 - 0.3 * k, 2), "rx": 0.0, "ry": 0.0,
-                                       "rz": 0.0}, "to_road_block_tokens": []}
-                          for k, col in enumerate(("RED", "YELLOW", "GREEN"))],
-                "pose": {"tx": round(float(x), 3), "ty": round(float(y), 3), "tz": round(float(z), 3),
-                         "rx": 0.0, "ry": 0.0, "rz": round(yaw, 6)}})
+            tl_tokens = []
+            if j.control == "signal":
+                tl = m.tok("traffic_light", j.id, ap.index)
+                tl_tokens = [tl]
+                x, y, z = ap.light_xyz
+                yaw = float(np.arctan2(ap.out_dir[1], ap.out_dir[0]))
+                nrm = np.array([-np.sin(yaw), np.cos(yaw)]) * 0.175
+                L["traffic_light"].append({
+                    "token": tl, "line_token": m.line(np.array([[x, y] - nrm, [x, y] + nrm]), ("tl", j.id, ap.index)),
+                    "traffic_light_type": "VERTICAL",
+                    "from_road_block_token": block_tok[(ap.road, inbound_fwd)],
+                    "items": [{"color": col, "shape": "CIRCLE",
+                               "rel_pos": {"tx": 0.0, "ty": 0.0, "tz": round(0.35 - 0.3 * k, 2), "rx": 0.0,
+                                           "ry": 0.0, "rz": 0.0}, "to_road_block_tokens": []}
+                              for k, col in enumerate(("RED", "YELLOW", "GREEN"))],
+                    "pose": {"tx": round(float(x), 3), "ty": round(float(y), 3), "tz": round(float(z), 3),
+                             "rx": 0.0, "ry": 0.0, "rz": round(yaw, 6)}})
             p0, p1 = ap.stop_line
             u = (p1 - p0) / np.linalg.norm(p1 - p0)
             n = np.array([-u[1], u[0]]) * 0.25
             L["stop_line"].append({
                 "token": m.tok("stop_line", j.id, ap.index),
                 "polygon_token": m.polygon(np.array([p0 - n, p1 - n, p1 + n, p0 + n]), ("sl", j.id, ap.index)),
-                "stop_line_type": "TRAFFIC_LIGHT", "ped_crossing_tokens": [], "traffic_light_tokens": [tl],
+                "stop_line_type": "TRAFFIC_LIGHT" if j.control == "signal" else "STOP_SIGN",
+                "ped_crossing_tokens": [], "traffic_light_tokens": tl_tokens,
                 "road_block_token": block_tok[(ap.road, inbound_fwd)]})
     for i, (cw, lid, segm) in enumerate(town.midblock_stops):
         p0, p1 = segm
@@ -281,4 +284,4 @@ def drivable_contains(town: Town, x, y) -> np.ndarray:
 
 
 __all__ = ["map_expansion", "map_expansion_bytes", "semantic_prior_png", "basemap_png", "token", "arcline_paths",
-           "SEMANTIC_PRIOR_HASH", "Polygon"]
+           "SEMANTIC_PRIOR_HASH", "drivable_contains"]

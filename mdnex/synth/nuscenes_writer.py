@@ -110,20 +110,33 @@ def _rot_to_quat(R: np.ndarray) -> list[float]:
     return [float(w), float(x), float(y), float(z)]
 
 
+_RENDERERS: dict = {}
+
+
+def cached_renderer(town, seed: int, cam: Camera, time_of_day: str, weather: str) -> Renderer:
+    """One renderer per (town, camera size, conditions) and process; the static scene is shared."""
+    skey = ("static", town.location, town.seed, seed)
+    if skey not in _RENDERERS:
+        _RENDERERS[skey] = static_scene(town, seed)
+    key = (town.location, town.seed, seed, cam.width, cam.height, time_of_day, weather)
+    if key not in _RENDERERS:
+        _RENDERERS[key] = Renderer(_RENDERERS[skey], cam, time_of_day, weather)
+    return _RENDERERS[key]
+
+
 class NuScenesWriter:
     """Streams scenes into a dataroot; :meth:`close` writes the tables and maps."""
 
     def __init__(self, root: Path, seed: int, render: bool = True):
-        self.root = ensure_dir(Path(root))
+        self.root = Path(root)
         self.seed, self.render = seed, render
         self.t = {k: [] for k in ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "log",
                                   "map", "sample_annotation", "instance", "category", "attribute", "visibility")}
         self.towns = {}
-        self.renderers = {}
         self.explanations = []
         self.bytes = {"camera": 0, "tables": 0, "can_bus": 0, "maps": 0}
-        for sub in ("samples/CAM_FRONT", "sweeps/CAM_FRONT", "samples/LIDAR_TOP", "maps/expansion", "maps/basemap",
-                    "can_bus", VERSION):
+        for sub in ("", "samples/CAM_FRONT", "sweeps/CAM_FRONT", "samples/LIDAR_TOP", "maps/expansion",
+                    "maps/basemap", "can_bus", VERSION):
             ensure_dir(self.root / sub)
         self.cat_tok = {name: self.tok("category", name) for name, _ in CATEGORIES}
         self.attr_tok = {name: self.tok("attribute", name) for name, _ in ATTRIBUTES}
@@ -214,12 +227,23 @@ class NuScenesWriter:
         self.explanations += explanation_records(g, name, spec.t0_us)
 
     def _renderer(self, town, spec) -> Renderer:
-        key = (town.location, spec.time_of_day, spec.weather)
-        if key not in self.renderers:
-            if town.location not in self.renderers:
-                self.renderers[town.location] = static_scene(town, self.seed)
-            self.renderers[key] = Renderer(self.renderers[town.location], camera(), spec.time_of_day, spec.weather)
-        return self.renderers[key]
+        return cached_renderer(town, self.seed, camera(), spec.time_of_day, spec.weather)
+
+    def part(self) -> dict:
+        """What :meth:`add_scene` collected (rows, explanations, byte counts), for :meth:`merge`."""
+        return {"t": self.t, "explanations": self.explanations, "bytes": self.bytes, "towns": sorted(self.towns)}
+
+    def merge(self, part: dict) -> None:
+        """Append the rows of scenes written by another writer (e.g. in a worker process)."""
+        for k, rows in part["t"].items():
+            self.t[k] += rows
+        self.explanations += part["explanations"]
+        for k, v in part["bytes"].items():
+            self.bytes[k] += v
+        from mdnex.synth.scene import town_for
+        for loc in part["towns"]:
+            # towns are deterministic in (location, seed): rebuilt here rather than shipped between processes
+            self.towns.setdefault(loc, town_for(loc, self.seed))
 
     def _ego_pose(self, tok_: str, sim, t_s: float, ts: int) -> None:
         x, y, yaw, _ = ego_pose(sim, t_s)

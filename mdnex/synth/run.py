@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 
 from mdnex.errors import MdnexError
+from mdnex.parallel import run_items
 from mdnex.synth.fileio import ensure_dir, write_json
 from mdnex.synth.nuscenes_writer import NuScenesWriter, scene_numbers
 from mdnex.synth.scene import generate, scene_specs, town_for
@@ -44,36 +45,67 @@ class SynthConfig:
             raise ValueError("seed must be >= 0")
 
 
-def synthesize(out: Path, cfg: SynthConfig, progress=None) -> dict:
-    """Write ``out/nuscenes`` and/or ``out/waymo``; returns a summary (counts, bytes, seconds)."""
+def _work(item: tuple):
+    """One scene of one product, run in-process or in a worker; returns what the merge step needs."""
+    kind, spec, number, out, seed, render, n_steps = item
+    cv2.setNumThreads(1)
+    town = town_for(spec.location, seed)
+    if kind == "nuscenes":
+        g = generate(spec, town, NUSCENES_WHEELBASE_M)
+        w = NuScenesWriter(out / "nuscenes", seed, render)
+        w.add_scene(g, number)
+        return w.part()
+    ego = (SDC_SIZE_M[0], SDC_SIZE_M[1], SDC_REAR_TO_CENTER_M)
+    g = generate(spec, town, SDC_WHEELBASE_M, ego_size=ego)
+    w = WaymoWriter(out / "waymo", seed, render)
+    return w.segment_part(g) if kind == "waymo" else w.scenario_part(g, n_steps)
+
+
+def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> dict:
+    """Write ``out/nuscenes`` and/or ``out/waymo``; returns a summary (counts, bytes, seconds).
+
+    ``workers`` > 1 spreads scenes over processes; the files are identical for any worker count.
+    """
     out = ensure_dir(Path(out))
     cv2.setNumThreads(1)
     summary: dict = {"seed": cfg.seed, "scenes": cfg.scenes, "formats": list(cfg.formats)}
     tick = progress or (lambda *a: None)
+    n_steps = int(round(cfg.scenario_s * 10)) + 1
+    items = []
+    if "nuscenes" in cfg.formats:
+        specs = scene_specs("nuscenes", cfg.scenes, cfg.seed, cfg.segment_s, T_BASE_US["nuscenes"])
+        items += [("nuscenes", sp, num, out, cfg.seed, cfg.render, n_steps)
+                  for sp, num in zip(specs, scene_numbers(cfg.scenes))]
+    if "waymo" in cfg.formats:
+        items += [("waymo", sp, None, out, cfg.seed, cfg.render, n_steps) for sp in
+                  scene_specs("waymo_segment", cfg.scenes, cfg.seed, cfg.segment_s, T_BASE_US["waymo_segment"])]
+        items += [("womd", sp, None, out, cfg.seed, cfg.render, n_steps) for sp in
+                  scene_specs("womd", cfg.scenes, cfg.seed, cfg.scenario_s, T_BASE_US["womd"])]
+    t0 = time.perf_counter()
+    results: dict = {}
+    for item, res in run_items(_work, items, workers=workers):
+        if isinstance(res, MdnexError):
+            raise res
+        if isinstance(res, Exception):
+            raise MdnexError(item[1].name, f"generation failed: {type(res).__name__}: {res}") from res
+        results[(item[0], item[1].index)] = res
+        tick(item[0], item[1].name)
+    gen_s = time.perf_counter() - t0
     if "nuscenes" in cfg.formats:
         t = time.perf_counter()
         w = NuScenesWriter(out / "nuscenes", cfg.seed, cfg.render)
-        for spec, num in zip(scene_specs("nuscenes", cfg.scenes, cfg.seed, cfg.segment_s, T_BASE_US["nuscenes"]),
-                             scene_numbers(cfg.scenes)):
-            g = generate(spec, town_for(spec.location, cfg.seed), NUSCENES_WHEELBASE_M)
-            w.add_scene(g, num)
-            tick("nuscenes", spec.name)
+        for i in range(cfg.scenes):
+            w.merge(results[("nuscenes", i)])
         summary["nuscenes"] = {"bytes": w.close(), "seconds": round(time.perf_counter() - t, 2)}
     if "waymo" in cfg.formats:
         t = time.perf_counter()
         w = WaymoWriter(out / "waymo", cfg.seed, cfg.render)
-        ego = (SDC_SIZE_M[0], SDC_SIZE_M[1], SDC_REAR_TO_CENTER_M)
-        for spec in scene_specs("waymo_segment", cfg.scenes, cfg.seed, cfg.segment_s, T_BASE_US["waymo_segment"]):
-            g = generate(spec, town_for(spec.location, cfg.seed), SDC_WHEELBASE_M, ego_size=ego)
-            w.add_segment(g)
-            tick("waymo", spec.name)
-        scen = []
-        for spec in scene_specs("womd", cfg.scenes, cfg.seed, cfg.scenario_s, T_BASE_US["womd"]):
-            scen.append(generate(spec, town_for(spec.location, cfg.seed), SDC_WHEELBASE_M, ego_size=ego))
-            tick("womd", spec.name)
-        w.add_scenarios(scen, n_steps=int(round(cfg.scenario_s * 10)) + 1)
-        summary["waymo"] = {"bytes": w.close(), "segments": len(w.segments), "scenarios": len(scen),
+        for i in range(cfg.scenes):
+            w.merge_segment(results[("waymo", i)])
+        w.write_shards([results[("womd", i)] for i in range(cfg.scenes)])
+        summary["waymo"] = {"bytes": w.close(), "segments": len(w.segments), "scenarios": cfg.scenes,
                             "seconds": round(time.perf_counter() - t, 2)}
+    summary["generate_seconds"] = round(gen_s, 2)
     # timings stay out of the file so that a seed gives byte-identical output
     write_json(out / "synth.json", _strip_seconds(summary), indent=2)
     return summary
@@ -81,7 +113,7 @@ def synthesize(out: Path, cfg: SynthConfig, progress=None) -> dict:
 
 def _strip_seconds(d):
     if isinstance(d, dict):
-        return {k: _strip_seconds(v) for k, v in d.items() if k != "seconds"}
+        return {k: _strip_seconds(v) for k, v in d.items() if "seconds" not in k}
     return d
 
 

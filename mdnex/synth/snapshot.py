@@ -36,37 +36,57 @@ def ego_pose(sim: SceneSim, t_s) -> tuple:
     hi = sim.ego.hi
     x = np.interp(t_s, hi["t"], hi["x"])
     y = np.interp(t_s, hi["t"], hi["y"])
-    yaw = np.interp(t_s, hi["t"], np.unwrap(hi["yaw"]))
+    yaw = np.interp(t_s, hi["t"], hi["yaw_u"])
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
     v = np.interp(t_s, hi["t"], hi["v"])
     return x, y, yaw, v
 
 
+_ARRAYS: dict = {}
+
+
+def _arrays(sim: SceneSim) -> dict:
+    """Tracks stacked as (N, T) arrays, cached per simulation."""
+    key = id(sim)
+    hit = _ARRAYS.get(key)
+    if hit is not None and hit["sim"] is sim:
+        return hit
+    tr = sim.tracks
+    a = {"sim": sim,
+         "x": np.array([t.x for t in tr]).reshape(len(tr), -1), "y": np.array([t.y for t in tr]).reshape(len(tr), -1),
+         "yaw": np.array([t.yaw for t in tr]).reshape(len(tr), -1),
+         "v": np.array([t.speed for t in tr]).reshape(len(tr), -1),
+         "valid": np.array([t.valid for t in tr]).reshape(len(tr), -1),
+         "size": np.array([(t.length_m, t.width_m, t.height_m) for t in tr]).reshape(-1, 3),
+         "ids": np.array([t.id for t in tr], int), "kinds": np.array([t.kind for t in tr], dtype=object),
+         "parked": np.array([t.parked for t in tr], bool)}
+    if len(_ARRAYS) > 8:
+        _ARRAYS.clear()
+    _ARRAYS[key] = a
+    return a
+
+
 def snapshot(sim: SceneSim, t_s: float) -> Snapshot:
     """Valid agents at time t_s, linearly interpolated (yaw along the shortest arc)."""
-    n = len(sim.tracks[0].x) if sim.tracks else 0
+    a = _arrays(sim)
+    n = a["x"].shape[1] if len(a["ids"]) else 0
+    if n == 0:
+        return Snapshot(t_s=float(t_s), boxes=np.zeros((0, 7)), speed=np.zeros(0), velocity=np.zeros((0, 2)),
+                        ids=np.zeros(0, int), kinds=(), parked=np.zeros(0, bool))
     f = t_s / DT_S
     i0 = int(np.clip(np.floor(f), 0, max(n - 2, 0)))
     w = float(np.clip(f - i0, 0.0, 1.0))
     i1 = min(i0 + 1, n - 1)
-    rows, spd, vel, ids, kinds, parked = [], [], [], [], [], []
-    for tr in sim.tracks:
-        if not (tr.valid[i0] and tr.valid[i1]):
-            continue
-        dyaw = (tr.yaw[i1] - tr.yaw[i0] + np.pi) % (2 * np.pi) - np.pi
-        yaw = tr.yaw[i0] + w * dyaw
-        x = tr.x[i0] + w * (tr.x[i1] - tr.x[i0])
-        y = tr.y[i0] + w * (tr.y[i1] - tr.y[i0])
-        v = tr.speed[i0] + w * (tr.speed[i1] - tr.speed[i0])
-        rows.append((x, y, 0.0, yaw, tr.length_m, tr.width_m, tr.height_m))
-        spd.append(v)
-        vel.append(((tr.x[i1] - tr.x[i0]) / DT_S, (tr.y[i1] - tr.y[i0]) / DT_S))
-        ids.append(tr.id)
-        kinds.append(tr.kind)
-        parked.append(tr.parked)
-    return Snapshot(t_s=float(t_s), boxes=np.array(rows).reshape(-1, 7), speed=np.array(spd),
-                    velocity=np.array(vel).reshape(-1, 2), ids=np.array(ids, int), kinds=tuple(kinds),
-                    parked=np.array(parked, bool))
+    ok = a["valid"][:, i0] & a["valid"][:, i1]
+    x0, x1 = a["x"][ok, i0], a["x"][ok, i1]
+    y0, y1 = a["y"][ok, i0], a["y"][ok, i1]
+    dyaw = (a["yaw"][ok, i1] - a["yaw"][ok, i0] + np.pi) % (2 * np.pi) - np.pi
+    boxes = np.column_stack([x0 + w * (x1 - x0), y0 + w * (y1 - y0), np.zeros(ok.sum()),
+                             a["yaw"][ok, i0] + w * dyaw, a["size"][ok]])
+    v = a["v"][ok, i0] + w * (a["v"][ok, i1] - a["v"][ok, i0])
+    vel = np.column_stack([(x1 - x0) / DT_S, (y1 - y0) / DT_S])
+    return Snapshot(t_s=float(t_s), boxes=boxes, speed=v, velocity=vel, ids=a["ids"][ok],
+                    kinds=tuple(a["kinds"][ok]), parked=a["parked"][ok])
 
 
 def signals_at(sim: SceneSim, t_s: float) -> dict:

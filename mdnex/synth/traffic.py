@@ -282,6 +282,9 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
     sig_hist = -np.ones((n_steps, n_j, max_app), np.int8)
     cw_hist = np.zeros((n_steps, len(town.crosswalks)), bool)
     committed: set = set()
+    arrive: dict = {}      # (vehicle, stop station) -> (arrival time, junction) at an all-way stop
+    granted: dict = {}     # (vehicle, stop station) -> (junction, station where it has cleared the box)
+    passed: set = set()
     kinds_all = ["ego"] + [m["kind"] for m in movers] + ["car"] * len(parked) + ["pedestrian"] * n_ped
     look = np.arange(0, LOOKAHEAD_M + 1, 2.0)
     bank = _PathBank(paths)
@@ -323,7 +326,15 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
         for c in occupied:
             cw_hist[step, c] = True
         for j in town.junctions:
-            sig_hist[step, j.id, :len(j.approaches)] = j.signal.state(np.arange(len(j.approaches)), t)
+            if j.control == "signal":
+                sig_hist[step, j.id, :len(j.approaches)] = j.signal.state(np.arange(len(j.approaches)), t)
+        # all-way stops: a junction is busy while a vehicle it let go has not cleared its connector
+        busy = set()
+        for key, (jid_, release) in list(granted.items()):
+            if active[key[0]] and s[key[0]] - L[key[0]] < release:
+                busy.add(jid_)
+            else:
+                del granted[key]
         hist[step, :, 0], hist[step, :, 1], hist[step, :, 2], hist[step, :, 3] = px, py, pyaw, pv
         valid_hist[step, :1 + n_mov] = active
         s_hist[step] = s[0]
@@ -367,6 +378,25 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
                 if g < -0.5:
                     continue
                 if g > LOOKAHEAD_M:
+                    break
+                if town.junctions[jid].control == "stop":
+                    key = (i, round(s_stop, 2))
+                    if key in passed:
+                        break
+                    if g < 2.0 and v[i] < 0.3:
+                        arrive.setdefault(key, (t, jid))
+                    mine = arrive.get(key)
+                    if mine is not None and t - mine[0] >= 1.0 and jid not in busy:
+                        first = min((a_t, k_) for k_, (a_t, j_) in arrive.items() if j_ == jid and active[k_[0]])
+                        if first[1] == key:
+                            release = next((b_ for lid_, a_, b_ in path.lanes if a_ >= s_stop - 0.5), s_stop + 30.0)
+                            granted[key] = (jid, release)
+                            passed.add(key)
+                            busy.add(jid)
+                            del arrive[key]
+                            break
+                    cand.append((_idm(v[i], v0[i], g + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
+                                 "stop_sign"))
                     break
                 col = int(sig_hist[step, jid, app])
                 if col == 0 or (col == 1 and g > v[i] ** 2 / (2 * YELLOW_STOP_DECEL)):
@@ -542,7 +572,8 @@ def _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov) -> No
             continue
         if t < c.t_ready:
             continue
-        if c.cw.junction >= 0 and town.junctions[c.cw.junction].signal.ped_time_left(t) < 3.0:
+        jn = town.junctions[c.cw.junction] if c.cw.junction >= 0 else None
+        if jn is not None and jn.control == "signal" and jn.signal.ped_time_left(t) < 3.0:
             continue
         safe = True
         for i in range(1 + n_mov):
@@ -577,7 +608,7 @@ def _ego_track(path: DrivePath, s10, v10, a10, wheelbase_m, warm, reason, reason
     x, y, h, k = path.at(s_hi)
     steer = np.arctan(wheelbase_m * k)
     t_hi = np.arange(len(s_hi)) * (DT_S / sub)
-    hi = dict(t=t_hi, x=x, y=y, yaw=geom_wrap(h), v=v_hi, a=a_hi, steer=steer, yaw_rate=v_hi * k, s=s_hi)
+    hi = dict(t=t_hi, x=x, y=y, yaw=geom_wrap(h), yaw_u=h, v=v_hi, a=a_hi, steer=steer, yaw_rate=v_hi * k, s=s_hi)
     idx = np.arange(n) * sub
     return EgoTrack(t_s=np.arange(n) * DT_S, x=x[idx], y=y[idx], yaw=geom_wrap(h[idx]), v=v_hi[idx], a=a_hi[idx],
                     steer=steer[idx], hi=hi, path=path, s=s10.copy(), reason=reason, reason_kind=reason_kind,

@@ -13,7 +13,7 @@ from mdnex.io import waymo_protos as wp
 from mdnex.synth import geom
 from mdnex.synth.world import CROSSWALK_DEPTH_M, LANE_WIDTH_M, STOP_GAP_M, Town
 
-LANE_ID0, LINE_ID0, EDGE_ID0, CROSSWALK_ID0 = 100, 100000, 200000, 300000
+LANE_ID0, LINE_ID0, EDGE_ID0, CROSSWALK_ID0, STOP_SIGN_ID0 = 100, 100000, 200000, 300000, 400000
 MPS_TO_MPH = 2.2369362920544
 
 
@@ -96,6 +96,17 @@ def map_features(town: Town, offset: np.ndarray, center: np.ndarray | None = Non
             f.road_edge.type = wp.RoadEdge.TYPE_ROAD_EDGE_BOUNDARY
             _points(f.road_edge.polyline, part, offset)
             feats.append(f)
+    for j in town.junctions:
+        if j.control != "stop":
+            continue
+        for ap in j.approaches:
+            if not _near(ap.sign_xy[None], center, radius_m):
+                continue
+            f = wp.MapFeature(id=STOP_SIGN_ID0 + j.id * 10 + ap.index)
+            f.stop_sign.lane.extend(LANE_ID0 + lid for lid in ap.in_lanes)
+            x, y = ap.sign_xy + offset
+            f.stop_sign.position.x, f.stop_sign.position.y, f.stop_sign.position.z = float(x), float(y), 0.0
+            feats.append(f)
     for c in town.crosswalks:
         if not _near(c.polygon, center, radius_m):
             continue
@@ -109,7 +120,7 @@ def signal_lanes(town: Town):
     """(lane feature id, junction, approach, is_left_turn, stop point (2,)) of every signal-controlled connector."""
     out = []
     for lane in town.lanes:
-        if lane.junction < 0 or lane.approach < 0:
+        if lane.junction < 0 or lane.approach < 0 or town.junctions[lane.junction].control != "signal":
             continue
         inl = town.lanes[lane.pred[0]]
         stop = geom.interp_xy(max(inl.length_m - CROSSWALK_DEPTH_M - STOP_GAP_M, 0.0), inl.s, inl.xy)

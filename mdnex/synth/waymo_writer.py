@@ -127,24 +127,6 @@ def scenario_proto(g: GeneratedScene, scenario_id: str, n_steps: int = 91, curre
     return sc
 
 
-def write_scenarios(root: Path, scenes: list[GeneratedScene], seed: int, n_steps: int = 91) -> dict:
-    """Scenario shards under ``root/scenario``; returns bytes and the ids written."""
-    out_dir = ensure_dir(Path(root) / "scenario")
-    n_shards = max(1, -(-len(scenes) // SCENARIOS_PER_SHARD))
-    ids, size, records = [], 0, []
-    for i in range(n_shards):
-        path = out_dir / f"training.tfrecord-{i:05d}-of-{n_shards:05d}"
-        with TFRecordWriter(path) as w:
-            for g in scenes[i * SCENARIOS_PER_SHARD:(i + 1) * SCENARIOS_PER_SHARD]:
-                sid = _hex_id("womd", seed, g.spec.name)
-                payload = scenario_proto(g, sid, n_steps=n_steps, current_index=min(10, n_steps - 1)).SerializeToString()
-                w.write(payload)
-                size += len(payload) + 16
-                ids.append(sid)
-                records += explanation_records(g, sid, g.spec.t0_us)
-    return {"bytes": size, "ids": ids, "explanations": records}
-
-
 def _context(g: GeneratedScene, name: str, labels_per_type: dict):
     ctx = wp.Context(name=name)
     cal = ctx.camera_calibrations.add(name=wp.CameraName.FRONT, width=FRONT_W, height=FRONT_H,
@@ -232,8 +214,6 @@ class WaymoWriter:
     def __init__(self, root: Path, seed: int, render: bool = True):
         self.root = ensure_dir(Path(root))
         self.seed, self.render = seed, render
-        self._static: dict = {}
-        self._renderers: dict = {}
         self.explanations: list = []
         self.bytes = {"perception": 0, "scenario": 0}
         self.segments: list = []
@@ -241,25 +221,41 @@ class WaymoWriter:
     def renderer(self, g: GeneratedScene) -> Renderer | None:
         if not self.render:
             return None
-        town = g.sim.town
-        key = (town.location, g.spec.time_of_day, g.spec.weather)
-        if key not in self._renderers:
-            if town.location not in self._static:
-                self._static[town.location] = static_scene(town, self.seed)
-            self._renderers[key] = Renderer(self._static[town.location], front_camera(), g.spec.time_of_day,
-                                            g.spec.weather)
-        return self._renderers[key]
+        from mdnex.synth.nuscenes_writer import cached_renderer
+        return cached_renderer(g.sim.town, self.seed, front_camera(), g.spec.time_of_day, g.spec.weather)
 
-    def add_segment(self, g: GeneratedScene) -> None:
+    def segment_part(self, g: GeneratedScene) -> dict:
+        """Write one perception segment; returns what :meth:`merge_segment` needs."""
         info = write_segment(self.root, g, self.seed, self.renderer(g))
+        info["explanations"] = explanation_records(g, info["name"], g.spec.t0_us)
+        return info
+
+    def merge_segment(self, info: dict) -> None:
         self.bytes["perception"] += info["bytes"]
         self.segments.append(info["name"])
-        self.explanations += explanation_records(g, info["name"], g.spec.t0_us)
+        self.explanations += info["explanations"]
+
+    def add_segment(self, g: GeneratedScene) -> None:
+        self.merge_segment(self.segment_part(g))
+
+    def scenario_part(self, g: GeneratedScene, n_steps: int = 91) -> dict:
+        """Serialised Scenario of one scene and its explanations (written later, in order, by :meth:`write_shards`)."""
+        sid = _hex_id("womd", self.seed, g.spec.name)
+        payload = scenario_proto(g, sid, n_steps=n_steps, current_index=min(10, n_steps - 1)).SerializeToString()
+        return {"id": sid, "payload": payload, "explanations": explanation_records(g, sid, g.spec.t0_us)}
+
+    def write_shards(self, parts: list[dict]) -> None:
+        out_dir = ensure_dir(self.root / "scenario")
+        n_shards = max(1, -(-len(parts) // SCENARIOS_PER_SHARD))
+        for i in range(n_shards):
+            with TFRecordWriter(out_dir / f"training.tfrecord-{i:05d}-of-{n_shards:05d}") as w:
+                for p in parts[i * SCENARIOS_PER_SHARD:(i + 1) * SCENARIOS_PER_SHARD]:
+                    w.write(p["payload"])
+                    self.bytes["scenario"] += len(p["payload"]) + 16
+                    self.explanations += p["explanations"]
 
     def add_scenarios(self, scenes: list[GeneratedScene], n_steps: int = 91) -> None:
-        info = write_scenarios(self.root, scenes, self.seed, n_steps)
-        self.bytes["scenario"] += info["bytes"]
-        self.explanations += info["explanations"]
+        self.write_shards([self.scenario_part(g, n_steps) for g in scenes])
 
     def close(self) -> dict:
         import json

@@ -84,6 +84,7 @@ class Approach:
     stop_line: np.ndarray        # (2, 2) segment across the incoming lanes
     crosswalk: int
     light_xyz: np.ndarray        # (3,) signal head position facing this approach
+    sign_xy: np.ndarray          # (2,) stop-sign post at the kerb beside the stop line
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,11 @@ class Junction:
     half_m: float
     approaches: tuple[Approach, ...]
     signal: SignalPlan
+    control: str = "signal"      # "signal" (traffic lights) | "stop" (all-way stop signs)
+
+    def __post_init__(self) -> None:
+        if self.control not in ("signal", "stop"):
+            raise ValueError(f"junction {self.id}: unknown control {self.control!r}")
 
 
 @dataclass(frozen=True)
@@ -351,7 +357,7 @@ class _Builder:
             stop_line = np.array([stop_c, stop_c + normal * rd["n"] * LANE_WIDTH_M])
             light = center - u * (half_m - 1.0) + normal * (rd["n"] * LANE_WIDTH_M * 0.5)
             approaches.append(dict(index=ai, u=u, road=r, inl=self.arriving(r, w), outl=self.departing(r, w),
-                                   stop_line=stop_line, cw=cw,
+                                   stop_line=stop_line, cw=cw, sign=stop_c + normal * (rd["half"] + 0.6),
                                    light=np.array([light[0], light[1], 5.2])))
         for a in approaches:
             for bb in approaches:
@@ -383,11 +389,12 @@ class _Builder:
                     self.link(la, cid)
                     self.link(cid, lb)
         plan = SignalPlan(len(approaches), offset_s=float(self.rng.uniform(0, 60)))
+        control = "stop" if len(approaches) == 3 and self.rng.random() < 0.25 else "signal"
         self.junctions.append(Junction(
-            id=jid, center=np.asarray(center, float), half_m=float(half_m), signal=plan,
+            id=jid, center=np.asarray(center, float), half_m=float(half_m), signal=plan, control=control,
             approaches=tuple(Approach(index=a["index"], out_dir=a["u"], road=a["road"], in_lanes=tuple(a["inl"]),
                                       out_lanes=tuple(a["outl"]), stop_line=a["stop_line"], crosswalk=a["cw"],
-                                      light_xyz=a["light"]) for a in approaches)))
+                                      light_xyz=a["light"], sign_xy=a["sign"]) for a in approaches)))
 
     def add_crosswalk(self, mid, u, half_width, junction, road) -> int:
         normal = np.array([-u[1], u[0]])

@@ -36,6 +36,7 @@ class SampleSpec:
     horizon_steps: int = 20
     frame_stride: int = 1
     auto_rationales: bool = True
+    recovery: bool = True          # keep region rasters for perturbed recovery samples (train.augment)
 
     def __post_init__(self) -> None:
         if self.image_px < 16 or self.horizon_steps < 1 or self.frame_stride < 1:
@@ -46,8 +47,9 @@ class SampleSet:
     """All samples of a set of episodes, held in memory as compact arrays (uint8 images, packed BEV)."""
 
     def __init__(self, arrays: dict[str, np.ndarray], texts: list[str], has_reference: np.ndarray,
-                 episode_ids: list[str], spec: SampleSpec):
+                 episode_ids: list[str], spec: SampleSpec, geometry: list | None = None):
         self.a = arrays
+        self.geometry = geometry or [None] * len(episode_ids)
         self.texts = texts
         self.has_reference = has_reference
         self.episode_ids = episode_ids
@@ -56,18 +58,37 @@ class SampleSet:
     def __len__(self) -> int:
         return len(self.a["action"])
 
-    def batch(self, idx: np.ndarray, device: str = "cpu") -> dict:
+    def batch(self, idx: np.ndarray, device: str = "cpu", shift: np.ndarray | None = None,
+              max_steer_rad: float = 0.6) -> dict:
         """Tensors for samples ``idx``: camera (B,3,S,S) [0,1], bev (B,C,256,256) {0,1}, goal, ego, action,
-        obstacles (B,T,K,3) x, y, radius [m] in the ego frame, vehicle (B,4), plus numpy bev_full."""
+        obstacles (B,T,K,3) x, y, radius [m] in the ego frame, vehicle (B,4), plus numpy bev_full.
+
+        ``shift`` (B, 2): per-sample (dy [m], dyaw [rad]) recovery perturbation (0 = as logged);
+        samples of episodes without a region raster stay as logged.
+        """
         a = self.a
         words = a["bev_words"][idx]
+        goal = a["goal"][idx]
+        action = a["action"][idx]
+        if shift is not None and np.any(shift != 0):
+            from mdnex.train.augment import perturb
+
+            words, goal, action = words.copy(), goal.copy(), action.copy()
+            for b in np.nonzero(np.any(shift != 0, axis=1))[0]:
+                i = idx[b]
+                g = self.geometry[a["episode"][i]]
+                if g is None:
+                    continue
+                words[b], goal[b], action[b, 0] = perturb(g, int(a["frame_index"][i]), float(shift[b, 0]),
+                                                          float(shift[b, 1]), float(a["ego"][i, 0]),
+                                                          float(action[b, 0]), max_steer_rad)
         bev_full = unpack_layers_batch(words)
         out = {
             "camera": torch.from_numpy(a["camera"][idx].astype(np.float32) / 255.0).to(device),
             "bev": torch.from_numpy(bev_full.astype(np.float32)).to(device),
-            "goal": torch.from_numpy(a["goal"][idx]).to(device),
+            "goal": torch.from_numpy(goal).to(device),
             "ego": torch.from_numpy(a["ego"][idx]).to(device),
-            "action": torch.from_numpy(a["action"][idx]).to(device),
+            "action": torch.from_numpy(action).to(device),
             "obstacles": torch.from_numpy(a["obstacles"][idx]).to(device),
             "vehicle": torch.from_numpy(a["vehicle"][idx]).to(device),
             "bev_full": bev_full,
@@ -212,10 +233,17 @@ def select_episodes(ds, split: str | None, fraction: float, seed: int) -> list[s
 
 def build_samples(ds, episode_ids: list[str], spec: SampleSpec, progress=None) -> SampleSet:
     """Concatenate the samples of ``episode_ids``; next-frame links become global indices."""
-    chunks, texts, has, eps = [], [], [], []
+    chunks, texts, has, eps, geoms = [], [], [], [], []
     base = 0
     for eid in episode_ids:
-        arrays, t, h = episode_samples(ds.episode(eid), spec)
+        ep = ds.episode(eid)
+        arrays, t, h = episode_samples(ep, spec)
+        if spec.recovery:
+            from mdnex.train.augment import load_geometry
+
+            geoms.append(load_geometry(ep, ep.frames()))
+        else:
+            geoms.append(None)
         nl = arrays.pop("next_local")
         arrays["next"] = np.where(nl >= 0, nl + base, -1)
         arrays["episode"] = np.full(len(nl), len(eps), np.int32)
@@ -230,4 +258,4 @@ def build_samples(ds, episode_ids: list[str], spec: SampleSpec, progress=None) -
         raise MdnexError(getattr(ds, "root", "dataset"), "no training samples")
     keys = chunks[0].keys()
     merged = {k: np.concatenate([c[k] for c in chunks]) for k in keys}
-    return SampleSet(merged, texts, np.concatenate(has), eps, spec)
+    return SampleSet(merged, texts, np.concatenate(has), eps, spec, geoms)

@@ -46,6 +46,9 @@ class TrainOptions:
     log_every: int = 10
     threads: int | None = None
     monitor_perturb_rad: float = 0.35
+    recovery_share: float = 0.5          # anchors (and their pair partners) shifted off the logged path
+    recovery_lateral_m: float = 1.5      # |dy| <= this
+    recovery_yaw_rad: float = 0.2        # |dyaw| <= this
 
     def __post_init__(self) -> None:
         if self.batch_size < 2 or self.lr <= 0 or self.epochs <= 0:
@@ -96,6 +99,14 @@ def _pick(samples: SampleSet, rng: np.random.Generator, batch_size: int) -> tupl
     return np.concatenate([anchors, nxt[anchors][has]]), len(anchors), has
 
 
+def _shifts(rng: np.random.Generator, n_anchor: int, has_pair: np.ndarray, opt: TrainOptions) -> np.ndarray:
+    """(B, 2) recovery shifts: a share of the anchors, copied to their pair partners."""
+    on = rng.random(n_anchor) < opt.recovery_share
+    sh = np.c_[rng.uniform(-opt.recovery_lateral_m, opt.recovery_lateral_m, n_anchor),
+               rng.uniform(-opt.recovery_yaw_rad, opt.recovery_yaw_rad, n_anchor)] * on[:, None]
+    return np.concatenate([sh, sh[has_pair]])
+
+
 def monitor_step(model, batch: dict, rng: np.random.Generator, rules, perturb_rad: float) -> torch.Tensor:
     """BCE of the collision monitor on the expert action and a perturbed one per sample."""
     act = batch["action"].cpu().numpy().astype(np.float64)
@@ -119,7 +130,8 @@ def monitor_step(model, batch: dict, rng: np.random.Generator, rules, perturb_ra
 def compute_losses(model, samples: SampleSet, idx: np.ndarray, n_anchor: int, has_pair: np.ndarray,
                    rules, rng: np.random.Generator, opt: TrainOptions) -> tuple[torch.Tensor, dict]:
     c: XYZDriveConfig = model.config
-    batch = samples.batch(idx)
+    shift = _shifts(rng, n_anchor, has_pair, opt) if opt.recovery_share > 0 else None
+    batch = samples.batch(idx, shift=shift, max_steer_rad=c.max_steer_rad)
     texts = [samples.texts[i] for i in idx]
     ids, mask = encode_batch(model.tokenizer, texts, c.explanation_max_tokens, add_eos=True)
     ids_t, mask_t = torch.from_numpy(ids), torch.from_numpy(mask)

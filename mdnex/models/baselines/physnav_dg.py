@@ -16,9 +16,10 @@ What fills the gaps the paper leaves (standard techniques, chosen here):
   (night, rain, fog): an inferred mapping, not the paper's;
 * the action comes from the filter's one-step-ahead prediction (the rollout applies a
   command one step later): pure pursuit (Coulter 1992) to a point on a cubic Hermite curve
-  into the next waypoint (observed ``goal``); speed from the route/time budget, the route's
-  curvature ahead and a ramp to rest at the destination, and a stop for red signal stop
-  lines seen in the BEV corridor ahead (standing in for the paper's VLM semantic cues);
+  into the next waypoint (observed ``goal``); speed from time keeping along the route, the
+  route's curvature ahead and a ramp to rest at the destination; a stop for red signal stop
+  lines seen in the BEV corridor ahead, for yellow ones only where comfortable braking can
+  still stop (standing in for the paper's VLM semantic cues);
 * the explanation is a template filled from the chosen manoeuvre and its cause.
 """
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from mdnex import constants as C
 from mdnex.geometry.se2 import to_local, wrap_angle
-from mdnex.models.baselines.tracking import DenseRoute, cruise_speed_mps, curvature_speed_limit
+from mdnex.models.baselines.tracking import DenseRoute, curvature_speed_limit, timed_speed_mps
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import CAN_FIELDS, EGO_FIELDS, GOAL_FIELDS, Actions, Observations
 
@@ -147,7 +148,6 @@ class _Episode:
     front_m: float
     route: DenseRoute
     duration_s: float
-    cruise_mps: float | None = None
     station_m: float | None = None
 
 
@@ -177,8 +177,10 @@ def hermite_point(wx: float, wy: float, wyaw: float, dist_m: float) -> tuple[flo
     return float(np.interp(s, st, px)), float(np.interp(s, st, py)), float(np.max(kappa))
 
 
-def red_stop_distance_m(bev: np.ndarray, half_width_m: float = 1.2, resolution_mpp: float = C.BEV_RESOLUTION_MPP) -> float:
-    """Distance ahead of the rear axle [m] to the nearest red/yellow stop line in the ego corridor, or inf.
+def red_stop_distance_m(bev: np.ndarray, half_width_m: float = 1.2, resolution_mpp: float = C.BEV_RESOLUTION_MPP,
+                        layer: int = _RED) -> float:
+    """Distance ahead of the rear axle [m] to the nearest stop line of ``layer`` (red by default)
+    in the ego corridor, or inf.
 
     ``bev`` is one (C, 256, 256) heading-up crop: row 0 far ahead, column 0 on the ego's left,
     rear axle at pixel (127, 127).
@@ -186,7 +188,7 @@ def red_stop_distance_m(bev: np.ndarray, half_width_m: float = 1.2, resolution_m
     centre = bev.shape[-1] // 2 - 1  # the rear axle is the centre of pixel (127, 127)
     half = int(round(half_width_m / resolution_mpp))
     c0, c1 = centre - half, centre + half + 1
-    ahead = bev[[_RED, _YELLOW], :centre, c0:c1].any(axis=(0, 2))  # rows ahead of the ego
+    ahead = bev[layer, :centre, c0:c1].any(axis=1)  # rows ahead of the ego
     rows = np.nonzero(ahead)[0]
     if len(rows) == 0:
         return float("inf")
@@ -233,16 +235,15 @@ class PhysNavDGModel(ModelPlugin):
             bev = observations.bev[i] if observations.bev is not None else None
             can_v = observations.can[i, _CAN_SPEED] if observations.can is not None else np.nan
             steer[i], speed[i], conf[i], text = self._one(ep, observations.pose[i], observations.ego[i],
-                                                         observations.goal[i], float(can_v), bev)
+                                                         observations.goal[i], float(can_v), bev,
+                                                         fi * ep.kf.dt_s)
             texts.append(text)
         return Actions(steer_rad=steer, speed_norm=speed, explanation=tuple(texts), confidence=conf)
 
-    def _one(self, ep: _Episode, pose, ego, goal, can_v: float, bev) -> tuple[float, float, float, str]:
+    def _one(self, ep: _Episode, pose, ego, goal, can_v: float, bev, t_s: float) -> tuple[float, float, float, str]:
         z = np.array([pose[0], pose[1], pose[2], ego[_E["speed_mps"]], ego[_E["yaw_rate_radps"]], can_v],
                      dtype=np.float64)
         s = ep.kf.step(z)
-        if ep.cruise_mps is None:
-            ep.cruise_mps = cruise_speed_mps(ep.route, ep.duration_s, float(s[3]), ep.v_max_mps)
         # the command takes effect one step later: act from the predicted pose
         s1, _ = ctrv_predict(s, ep.kf.P, np.zeros((5, 5)), ep.kf.dt_s)
         wx_w = float(pose[0]) + float(goal[_G["wp_east_m"]])
@@ -257,14 +258,18 @@ class PhysNavDGModel(ModelPlugin):
         steer = float(np.arctan(2.0 * ep.wheelbase_m * ty / ld2)) if ld2 > 1e-6 else 0.0
         # speed: curvature of the road ahead and rest at the destination, from the filtered pose
         ep.station_m = ep.route.project(float(s1[0]), float(s1[1]), ep.station_m)
-        v_curve = curvature_speed_limit(ep.route, ep.station_m, ep.cruise_mps, self.lat_accel_mps2,
-                                        stop_at_goal=False)
-        v_cmd = curvature_speed_limit(ep.route, ep.station_m, ep.cruise_mps, self.lat_accel_mps2)
-        reason = "curve" if v_curve < ep.cruise_mps - 0.5 else "goal" if v_cmd < v_curve - 0.5 else "clear"
+        cruise = timed_speed_mps(ep.route, ep.station_m, t_s + ep.kf.dt_s, ep.duration_s, ep.v_max_mps)
+        v_curve = curvature_speed_limit(ep.route, ep.station_m, cruise, self.lat_accel_mps2, stop_at_goal=False)
+        v_cmd = curvature_speed_limit(ep.route, ep.station_m, cruise, self.lat_accel_mps2)
+        reason = "curve" if v_curve < cruise - 0.5 else "goal" if v_cmd < v_curve - 0.5 else "clear"
         if bev is not None:
-            d_stop = red_stop_distance_m(bev) - ep.front_m - 1.0
-            if np.isfinite(d_stop) and v * v / (2.0 * 8.0) < d_stop + 0.5:  # stoppable: obey it
-                v_cmd = min(v_cmd, float(np.sqrt(2.0 * self.stop_decel_mps2 * max(d_stop, 0.0))))
+            # red: stop wherever braking (up to 8 m/s^2) still can; yellow: only with comfortable braking
+            d_red = red_stop_distance_m(bev, layer=_RED) - ep.front_m - 1.0
+            d_yellow = red_stop_distance_m(bev, layer=_YELLOW) - ep.front_m - 1.0
+            stops = [d for d, decel in ((d_red, 8.0), (d_yellow, self.stop_decel_mps2))
+                     if np.isfinite(d) and v * v / (2.0 * decel) < d + 0.5]
+            if stops:
+                v_cmd = min(v_cmd, float(np.sqrt(2.0 * self.stop_decel_mps2 * max(min(stops), 0.0))))
                 reason = "red"
         text = _explain(steer, v_cmd, v, reason, float(np.hypot(wx, wy)))
         conf = float(np.clip(1.0 / (1.0 + ep.kf.nis), 0.0, 1.0))
@@ -275,7 +280,7 @@ def _explain(steer_rad: float, v_cmd: float, v: float, reason: str, wp_dist_m: f
     if reason == "red" and v_cmd < 0.5:
         return "The car stops because the light ahead is red."
     if reason == "red":
-        return "The car slows down because the light ahead is red."
+        return "The car slows down because the light ahead is turning red."
     if reason == "goal":
         return ("The car stops because it has reached its destination." if v_cmd < 0.5
                 else "The car slows down because it is close to its destination.")

@@ -1,8 +1,9 @@
 """Pure pursuit on the episode route with a curvature speed profile.
 
 Steering: Coulter's pure pursuit at the rear axle towards the point one speed-scheduled
-look-ahead ahead on the densified route. Speed: a cruise target (the initial speed, or
-the mean speed that covers the route within the episode time), capped by
+look-ahead ahead on the densified route. Speed: a time-keeping cruise target (the mean
+speed that reaches the end of the route when the episode ends, recomputed at every
+query), capped by
 ``v^2 |kappa| <= a_lat`` over the road ahead with a braking look-ahead, and ramped down
 to rest at the end of the route (``v <= sqrt(2 a d_end)``). It sees the
 simulated pose and ego speed only: no agents, no signals.
@@ -15,8 +16,8 @@ from typing import Sequence
 
 import numpy as np
 
-from mdnex.models.baselines.tracking import (DenseRoute, cruise_speed_mps, curvature_speed_limit,
-                                             lookahead_m, pure_pursuit_steer)
+from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_m,
+                                             pure_pursuit_steer, timed_speed_mps)
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
 
@@ -29,8 +30,8 @@ class _Track:
     wheelbase_m: float
     v_max_mps: float
     duration_s: float
+    dt_s: float
     station_m: float | None = None
-    cruise_mps: float | None = None
 
 
 class PurePursuitModel(ModelPlugin):
@@ -49,7 +50,7 @@ class PurePursuitModel(ModelPlugin):
             self._tracks[info.episode_id] = _Track(
                 route=DenseRoute.from_route(info.route), wheelbase_m=info.vehicle.wheelbase_m,
                 v_max_mps=float(info.rules.rollout.v_max_mps),
-                duration_s=float(info.row.get("duration_s") or 0.0))
+                duration_s=float(info.row.get("duration_s") or 0.0), dt_s=float(info.rules.rollout.dt_s))
 
     def act(self, observations: Observations) -> Actions:
         n = len(observations)
@@ -57,14 +58,14 @@ class PurePursuitModel(ModelPlugin):
         for i, eid in enumerate(observations.episode_ids):
             x, y, yaw = (float(v) for v in observations.pose[i])
             v = float(observations.ego[i, _SPEED])
-            steer[i], speed[i] = self._control(self._tracks[eid], x, y, yaw, v)
+            tr = self._tracks[eid]
+            steer[i], speed[i] = self._control(tr, x, y, yaw, v, float(observations.frame_index[i]) * tr.dt_s)
         return Actions(steer_rad=steer, speed_norm=speed)
 
-    def _control(self, tr: _Track, x: float, y: float, yaw: float, v: float) -> tuple[float, float]:
-        if tr.cruise_mps is None:
-            tr.cruise_mps = cruise_speed_mps(tr.route, tr.duration_s, v, tr.v_max_mps)
+    def _control(self, tr: _Track, x: float, y: float, yaw: float, v: float, t_s: float) -> tuple[float, float]:
         tr.station_m = tr.route.project(x, y, tr.station_m)
         tx, ty = tr.route.point_at(tr.station_m + lookahead_m(v, gain_s=self.lookahead_gain_s))
         steer = pure_pursuit_steer(x, y, yaw, tx, ty, tr.wheelbase_m)
-        v_cmd = curvature_speed_limit(tr.route, tr.station_m, tr.cruise_mps, self.lat_accel_mps2)
+        cruise = timed_speed_mps(tr.route, tr.station_m, t_s, tr.duration_s, tr.v_max_mps)
+        v_cmd = curvature_speed_limit(tr.route, tr.station_m, cruise, self.lat_accel_mps2)
         return steer, float(np.clip(v_cmd / tr.v_max_mps, 0.0, 1.0))

@@ -130,8 +130,10 @@ def curvature_speed_limit(route: DenseRoute, station_m: float, cruise_mps: float
     return float(min(cap, np.min(v_allowed)))
 
 
-def cruise_speed_mps(route: DenseRoute, duration_s: float, initial_speed_mps: float,
-                     v_max_mps: float) -> float:
-    """Cruise target: the initial speed, or the mean speed that covers the route in the episode time."""
-    needed = route.length_m / max(float(duration_s), 1.0)
-    return float(np.clip(max(initial_speed_mps, needed), 0.0, 0.9 * v_max_mps))
+def timed_speed_mps(route: DenseRoute, station_m: float, t_s: float, duration_s: float,
+                    v_max_mps: float, arrive_before_s: float = 0.0) -> float:
+    """Cruise target [m/s]: the mean speed that reaches the end of the route ``arrive_before_s``
+    before the episode ends (the logged pace), recomputed every query (time keeping in closed loop)."""
+    remaining_m = max(route.length_m - station_m, 0.0)
+    remaining_s = max(float(duration_s) - arrive_before_s - float(t_s), 0.5)
+    return float(np.clip(remaining_m / remaining_s, 0.0, 0.9 * v_max_mps))

@@ -234,7 +234,7 @@ def tiny() -> XYZDriveConfig:
                       vision_hidden=32, vision_layers=2, vision_global_layers=1, vision_heads=4, vision_ffn=64,
                       vision_image_px=28, vision_patch_px=14, vision_intermediate=(0,), vision_output_dim=64)
     return XYZDriveConfig(name="tiny", vision_specs=TINY_VISION,
-                          map=MapSpec(embed=16, depths=(1, 1, 1, 1), heads=(1, 2, 4, 8)),
+                          map=MapSpec(embed=24, depths=(1, 1, 1, 1), heads=(1, 2, 4, 8), patch_px=8),
                           backbone=bb, d_model=128, mixer_heads=4, mixer_ffn=256, head_hidden=128,
                           monitor_width=16)
 
