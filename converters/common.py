@@ -13,7 +13,12 @@ import pandas as pd
 from mdnex.format.records import GlobalOrigin
 from mdnex.geometry.route import build_waypoints, next_waypoints, path_stations, project_stations, waypoint_observation
 from mdnex.geometry.se2 import to_local, wrap_angle
-from mdnex.sim.bicycle import RolloutModel, labels_from_path
+from mdnex.sim.bicycle import RolloutModel, labels_from_path, smooth_path
+
+LABEL_SMOOTHING_SIGMA_FRAMES = 2.0
+"""Positions are smoothed (Gaussian, sigma in 10 Hz frames) before deriving the expert labels:
+real logs jitter by ~0.1 m per step, which would ask for accelerations the rollout model
+cannot produce. The smoothed path stays within centimetres of the log."""
 
 
 def origin_of(gx: np.ndarray, gy: np.ndarray, gz: np.ndarray, gyaw: np.ndarray) -> GlobalOrigin:
@@ -40,7 +45,10 @@ def build_ego_frames(timestamps_us: np.ndarray, gx: np.ndarray, gy: np.ndarray, 
     speed = np.hypot(vx, vy)
     accel = np.gradient(speed, dt) if len(x) > 1 else np.zeros(len(x))
     yaw_rate = np.gradient(np.unwrap(yaw), dt) if len(x) > 1 else np.zeros(len(x))
-    labels = labels_from_path(x, y, float(yaw[0]), wheelbase_m, model)
+    xs, ys = smooth_path(x, LABEL_SMOOTHING_SIGMA_FRAMES), smooth_path(y, LABEL_SMOOTHING_SIGMA_FRAMES)
+    # the rollout starts at the logged first pose; anchor the smoothed path there
+    xs, ys = xs - xs[0] + x[0], ys - ys[0] + y[0]
+    labels = labels_from_path(xs, ys, float(yaw[0]), wheelbase_m, model, yaw=yaw)
 
     route = build_waypoints(x, y, labels["path_yaw_rad"])
     st = path_stations(x, y)

@@ -98,7 +98,10 @@ def bar_chart(labels: list[str], values: list[float | None], ci95: list[tuple[fl
                 for k in range(-hh, x1 - x0, 6):
                     cv2.line(roi, (k, hh), (k + hh, 0), WHITE, 1)
                 img[y:b, x0:x1] = roi
-            _text(img, f"{v:.3f}", (xc - bw / 2, y - 6), 0.38)
+            y_top = y
+            if ci is not None:
+                y_top = min(y, int(b - (b - t) * min(max(ci[1], 0), ymax) / ymax))
+            _text(img, f"{v:.3f}", (xc - bw / 2, max(t + 8, y_top - 6)), 0.38)
             if ci is not None:
                 y_lo = int(b - (b - t) * min(max(ci[0], 0), ymax) / ymax)
                 y_hi = int(b - (b - t) * min(max(ci[1], 0), ymax) / ymax)
@@ -226,11 +229,13 @@ def box_corners(x: float, y: float, yaw: float, length_m: float, width_m: float,
 
 def trajectory_figure(map_df, expert_xy: np.ndarray, model_xy: np.ndarray,
                       marks: list[tuple[float, float, str]], size_px: int = 560,
-                      title: str = "", ego_box: np.ndarray | None = None) -> np.ndarray:
+                      title: str = "", ego_box: np.ndarray | None = None,
+                      agent_boxes: list[tuple[np.ndarray, bool]] = ()) -> np.ndarray:
     """Model (red) vs expert (green) paths over the vector map; infractions as labelled crosses.
 
     map_df: map table with a shapely ``geometry`` column (episode-local metres) or None.
-    expert_xy, model_xy: (N, 2) episode-local [m]; ego_box: (4, 2) box at the infraction.
+    expert_xy, model_xy: (N, 2) episode-local [m]; ego_box: (4, 2) box at the infraction;
+    agent_boxes: logged agents at that moment as ((4, 2) corners, is_involved) pairs.
     """
     pts = [a for a in (expert_xy, model_xy) if a is not None and len(a)]
     allp = np.concatenate(pts) if pts else np.zeros((1, 2))
@@ -249,6 +254,10 @@ def trajectory_figure(map_df, expert_xy: np.ndarray, model_xy: np.ndarray,
             p = np.round(view.px(arr[:, 0], arr[:, 1]) * 8).astype(np.int32)
             cv2.polylines(img, [p], False, color, 2, cv2.LINE_AA, shift=3)
             cv2.circle(img, tuple(int(v) for v in p[0] // 8), 4, color, -1)
+    for corners, involved in agent_boxes:
+        p = np.round(view.px(corners[:, 0], corners[:, 1]) * 8).astype(np.int32)
+        cv2.fillPoly(img, [p], (0, 140, 255) if involved else (200, 170, 120), cv2.LINE_AA, shift=3)
+        cv2.polylines(img, [p], True, (60, 60, 60), 1, cv2.LINE_AA, shift=3)
     if ego_box is not None and np.isfinite(ego_box).all():
         p = np.round(view.px(ego_box[:, 0], ego_box[:, 1]) * 8).astype(np.int32)
         cv2.polylines(img, [p], True, (0, 0, 160), 2, cv2.LINE_AA, shift=3)
@@ -265,8 +274,8 @@ def trajectory_figure(map_df, expert_xy: np.ndarray, model_xy: np.ndarray,
     bar = int(10 * view.s)
     cv2.line(img, (12, size_px - 14), (12 + bar, size_px - 14), INK, 2)
     _text(img, "10 m", (14, size_px - 20), 0.4)
-    _text(img, "expert", (size_px - 120, 20), 0.45, (60, 170, 60))
-    _text(img, "model", (size_px - 60, 20), 0.45, (40, 40, 220))
+    _text(img, "expert", (size_px - 120, 40), 0.45, (60, 170, 60))
+    _text(img, "model", (size_px - 60, 40), 0.45, (40, 40, 220))
     if title:
         _text(img, title[:60], (10, 20), 0.45)
     return img

@@ -39,7 +39,7 @@ th{background:#eee}caption{font-weight:bold;text-align:left;padding:4px 0}
 tr.reported{font-style:italic;background:#f4f4f4;color:#555}ul.notes{font-size:12px;color:#555}
 .charts img{margin:6px;border:1px solid #ddd}.fail{border:1px solid #ccc;margin:12px 0;padding:8px}
 .fail img{margin:4px;vertical-align:top;border:1px solid #ddd}.expl{font-style:italic}
-.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}"""
+.wrap{overflow-x:auto}.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}"""
 
 
 def _slug(s: str) -> str:
@@ -191,6 +191,17 @@ def _bev_at(ep, frame: int, pose: tuple[float, float, float] | None) -> np.ndarr
     return crops[0] if len(crops) else None
 
 
+def _agent_boxes(ep, frame: int, agent_id) -> list[tuple[np.ndarray, bool]]:
+    """Logged agent boxes at ``frame`` (box centres), flagged when they are the infraction's agent."""
+    try:
+        ag = ep.agents(["frame_index", "track_id", "x_m", "y_m", "yaw_rad", "length_m", "width_m", "valid"])
+    except (MdnexError, OSError, KeyError):
+        return []
+    ag = ag[(ag["frame_index"] == frame) & ag["valid"].fillna(True).astype(bool)]
+    return [(plots.box_corners(a.x_m, a.y_m, a.yaw_rad, a.length_m, a.width_m, 0.0),
+             agent_id is not None and str(a.track_id) == str(agent_id)) for a in ag.itertuples()]
+
+
 def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
     rec = r.episode_record(eid) or {}
     inf = _first_infraction(rec)
@@ -230,9 +241,11 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
         m = ep.meta
         box = plots.box_corners(*pose, float(m["vehicle_length_m"]), float(m["vehicle_width_m"]),
                                 float(m["rear_axle_to_center_m"]))
+    agents = _agent_boxes(ep, frame, inf.get("agent_id")) if ep is not None else []
     traj_png = out / f"{_slug(eid)}_traj.png"
     plots.write_png(traj_png, plots.trajectory_figure(map_df, expert_xy, model_xy, marks,
-                                                      title=f"{eid} ({r.label})", ego_box=box))
+                                                      title=f"{eid} ({r.label})", ego_box=box,
+                                                      agent_boxes=agents))
     imgs.append((f"{rel_dir}/{traj_png.name}", "model vs expert path, infraction marked"))
     if ep is not None:
         jpegs = ep.camera_jpeg()
@@ -268,7 +281,7 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
 
 def _failure_page(results: list[ModelResult], ds, out: Path, max_per_model: int) -> tuple[str, int]:
     parts, count = [], 0
-    for r in results:
+    for r in (x for x in results if not x.open_loop_only):
         o = r.outcomes
         failed = o.loc[~o["success"].astype(bool), "episode_id"].tolist() if len(o) else []
         parts.append(f"<h2>{html.escape(r.label)}: {len(failed)} failed of {len(o)} episodes</h2>")
@@ -306,7 +319,7 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
         body.append("<h2>Ablations</h2>")
         body += [table_html(t) for t in ablation_table(results)]
     images = []
-    for gi, g in enumerate(group_compatible(results)):
+    for gi, g in enumerate(group_compatible([r for r in results if not r.open_loop_only])):
         sub = out if gi == 0 else out / f"group{gi}"
         charts = _charts(g, sub, sources)
         body.append(f"<h2>Charts{'' if gi == 0 else f' (group {gi + 1})'}</h2><div class='charts'>")

@@ -45,6 +45,8 @@ class ReproduceConfig:
     workers: int = 1
     rules: str = "v1"
     split: str = "test"
+    checkpoints: tuple[tuple[str, str], ...] = ()
+    """(model, checkpoint path) pairs passed to ``mdnex evaluate --checkpoint``."""
 
     def __post_init__(self) -> None:
         if not self.models:
@@ -55,6 +57,9 @@ class ReproduceConfig:
             raise ValueError("ReproduceConfig: min_test_episodes >= 0 and workers >= 1")
         if self.scenes is not None and self.scenes < 1:
             raise ValueError("ReproduceConfig: scenes must be >= 1")
+        unknown = {m for m, _ in self.checkpoints} - set(self.models)
+        if unknown:
+            raise ValueError(f"ReproduceConfig: checkpoint given for a model not evaluated: {sorted(unknown)}")
 
 
 # --- CLI introspection ------------------------------------------------------------------------
@@ -199,9 +204,11 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     stages.append(Stage("subset", tuple(argv + _quiet(so, cfg.quiet)), outputs=(bench,), after=conv_names))
     eo = _require("evaluate")
     evals = []
+    ckpts = dict(cfg.checkpoints)
     for m in cfg.models:
         res = f"{EVAL}/{m}"
-        argv = ["evaluate", str(out / bench), "--model", model_spec(m), *_opt(eo, "--split", cfg.split),
+        ck = ["--checkpoint", str(Path(ckpts[m]).resolve())] if m in ckpts else []
+        argv = ["evaluate", str(out / bench), "--model", model_spec(m), *ck, *_opt(eo, "--split", cfg.split),
                 *_opt(eo, "--mode", "closed-loop"), *_opt(eo, "--rules", cfg.rules),
                 *_opt(eo, "--workers", cfg.workers), "--out", str(out / res)]
         stages.append(Stage(f"evaluate-{m}", tuple(argv + _quiet(eo, cfg.quiet)),

@@ -27,8 +27,8 @@ EPISODES_DIR = "episodes"
 ABLATION_TAG = "ablation.json"
 """Optional sidecar written by ``mdnex ablate``: ``{"id": "A1", "label": ...}``."""
 
-REQUIRED_SUMMARY = ("sr", "spl", "collision_rate", "rules_version", "rules_hash",
-                    "dataset_fingerprint", "model")
+REQUIRED_SUMMARY = ("rules_version", "rules_hash", "dataset_fingerprint", "model")
+OPEN_LOOP = "open-loop"
 HEADLINE = ("sr", "spl", "collision_rate")
 
 _SUCCESS_KEYS = ("success", "succeeded", "is_success")
@@ -71,15 +71,21 @@ class ModelResult:
     label: str = ""
 
     def __post_init__(self) -> None:
-        missing = [k for k in REQUIRED_SUMMARY if k not in self.summary]
+        required = REQUIRED_SUMMARY + (() if self.open_loop_only else HEADLINE)
+        missing = [k for k in required if k not in self.summary]
         if missing:
             raise MdnexError(self.path / SUMMARY, f"missing keys {missing}")
-        for k in HEADLINE:
+        for k in () if self.open_loop_only else HEADLINE:
             v = _finite_or_none(self.summary[k])
             if v is None or not 0.0 <= v <= 1.0:
                 raise MdnexError(self.path / SUMMARY, f"{k} must be a number in [0, 1], got {self.summary[k]!r}")
         if not self.label:
             object.__setattr__(self, "label", self.model)
+
+    @property
+    def open_loop_only(self) -> bool:
+        """An open-loop run: open-loop metrics, no SR / SPL / collision rate."""
+        return self.summary.get("mode") == OPEN_LOOP
 
     @property
     def model(self) -> str:
@@ -292,6 +298,9 @@ def _outcomes_from_parquet(p: Path) -> dict | None:
     return t[0] if t else None
 
 
+_OUTCOME_COLUMNS = ["episode_id", "success", "spl", "collision", "source", "log_id", "infractions", "termination"]
+
+
 def load_result(path: str | Path, label: str | None = None) -> ModelResult:
     """Read one ``mdnex evaluate`` output folder. Bad or missing files raise MdnexError."""
     path = Path(path)
@@ -299,6 +308,9 @@ def load_result(path: str | Path, label: str | None = None) -> ModelResult:
         raise MdnexError(path, f"not an evaluation folder (no {SUMMARY})")
     summary = _read_json(path / SUMMARY)
     rows = []
+    if summary.get("mode") == OPEN_LOOP:  # per-episode records hold open-loop metrics, no outcome
+        return ModelResult(path=path, summary=summary, outcomes=pd.DataFrame(columns=_OUTCOME_COLUMNS),
+                           label=label or "")
     coll_names = _collision_names(summary)
     ep_dir = path / EPISODES_DIR
     if ep_dir.is_dir():
@@ -314,16 +326,39 @@ def load_result(path: str | Path, label: str | None = None) -> ModelResult:
                 continue  # not evaluated (harness error): reported by the evaluator, not scored
             eid = str(rec.get("episode_id", eid))
             rows.append(_outcome_row(eid, rec, jp if jp.exists() else pp, coll_names))
-    cols = ["episode_id", "success", "spl", "collision", "source", "log_id", "infractions", "termination"]
-    outcomes = pd.DataFrame(rows, columns=cols)
+    outcomes = pd.DataFrame(rows, columns=_OUTCOME_COLUMNS)
     if outcomes["episode_id"].duplicated().any():
         dup = outcomes.loc[outcomes["episode_id"].duplicated(), "episode_id"].iloc[0]
         raise MdnexError(ep_dir, f"episode {dup} appears twice")
     return ModelResult(path=path, summary=summary, outcomes=outcomes, label=label or "")
 
 
+def _identity(r: ModelResult) -> tuple:
+    m = r.summary["model"]
+    cfg = m.get("config_hash") if isinstance(m, dict) else r.summary.get("config_hash")
+    return (r.model, cfg, r.compat_key)
+
+
+def merge_open_loop(results: list[ModelResult]) -> list[ModelResult]:
+    """Fold each open-loop run into the closed-loop row of the same model, config, rules and
+    dataset (its ``open_loop`` metrics become that row's); unmatched open-loop runs stay rows."""
+    closed = {_identity(r): i for i, r in enumerate(results) if not r.open_loop_only}
+    out = list(results)
+    drop = set()
+    for j, r in enumerate(results):
+        if not r.open_loop_only or _identity(r) not in closed:
+            continue
+        i = closed[_identity(r)]
+        c = out[i]
+        summary = {**c.summary, "open_loop": r.summary.get("open_loop", {}), "open_loop_results": str(r.path)}
+        out[i] = ModelResult(c.path, summary, c.outcomes, c.label)
+        drop.add(j)
+    return [r for k, r in enumerate(out) if k not in drop]
+
+
 def load_results(paths) -> list[ModelResult]:
-    results = [load_result(p) for p in paths]
+    """Load folders; open-loop runs merge into their closed-loop rows; duplicate labels get the folder name."""
+    results = merge_open_loop([load_result(p) for p in paths])
     seen: dict[str, int] = {}
     out = []
     for r in results:  # two runs of one model stay distinguishable

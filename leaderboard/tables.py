@@ -32,7 +32,10 @@ _FAMILIES = (
     ("latency", ("latency.", "latency_")),
     ("params", ("param", "n_params", "parameters")),
 )
-_SKIP_SUFFIX = ("_ci95",)
+_SKIP_SUFFIX = ("_ci95", "_std", ".queries", ".steps", ".with_explanation", ".n_with_reference",
+                ".episodes", "_share")
+"""Counts and dispersion fields stay in summary.json; the table shows the metrics themselves."""
+_SUBRATES = {"cr_contact": "Contact rate", "cr_at_fault": "At-fault collision rate"}
 
 
 @dataclass(frozen=True)
@@ -115,14 +118,26 @@ def _check_mixed(groups, refuse_mixed: bool) -> None:
 
 
 def _ranked(g: list[ModelResult]):
-    if all(len(r.outcomes) for r in g):
-        rk = rank_models([r.label for r in g], [r.outcomes for r in g],
-                         pair=lambda i, j: metrics_paired(g[i], g[j]))
-        order = sorted(range(len(g)), key=lambda i: (rk.rank[i], -float(g[i].summary["sr"]), g[i].label))
-        return rk, order, f"ranks: paired log-clustered bootstrap on SR over {rk.n_common} common episodes; " \
-                          "'=' marks a statistical tie band"
-    order = sorted(range(len(g)), key=lambda i: (-float(g[i].summary["sr"]), g[i].label))
-    return None, order, "ranks unavailable: per-episode outcomes missing; sorted by SR"
+    """(Ranking over the closed-loop rows or None, display order of all rows, note).
+
+    ``rank_of(i)`` in the returned Ranking indexes the closed-loop subset; open-loop-only rows
+    come last, unranked.
+    """
+    closed = [i for i, r in enumerate(g) if not r.open_loop_only]
+    opened = [i for i, r in enumerate(g) if r.open_loop_only]
+    sub = [g[i] for i in closed]
+    if sub and all(len(r.outcomes) for r in sub):
+        rk = rank_models([r.label for r in sub], [r.outcomes for r in sub],
+                         pair=lambda i, j: metrics_paired(sub[i], sub[j]))
+        order = sorted(range(len(sub)), key=lambda i: (rk.rank[i], -float(sub[i].summary["sr"]), sub[i].label))
+        note = (f"ranks: paired log-clustered bootstrap on SR over {rk.n_common} common episodes; "
+                "'=' marks a statistical tie band")
+    else:
+        rk = None
+        order = sorted(range(len(sub)), key=lambda i: (-float(sub[i].summary["sr"]), sub[i].label))
+        note = "ranks unavailable: per-episode outcomes missing; sorted by SR" if sub else "open-loop runs only"
+    ranks = {closed[i]: (rk.rank[i] if rk else None, rk.rank_label(i) if rk else DASH) for i in range(len(sub))}
+    return ranks, [closed[i] for i in order] + opened, note
 
 
 def _reported_rows(table: str) -> list[ReportedResult]:
@@ -132,7 +147,7 @@ def _reported_rows(table: str) -> list[ReportedResult]:
 def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_mixed: bool = False,
                 title: str = "MD-NEX Outdoor-Driving") -> list[Table]:
     """Headline table(s): SR, SPL, Collision Rate with 95% CIs; reported rows beside measured."""
-    groups = group_compatible(results)
+    groups = group_compatible([r for r in results if not r.open_loop_only])
     _check_mixed(groups, refuse_mixed)
     cols = ("Rank", "Model", "Kind", "SR % [95% CI]", "SPL [95% CI]", "Collision rate [95% CI]",
             "Episodes", "Rules", "Dataset", "Source")
@@ -141,18 +156,18 @@ def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_m
     for gi, g in enumerate(groups or [[]]):
         cells, recs, notes = [], [], []
         if g:
-            rk, order, note = _ranked(g)
+            ranks, order, note = _ranked(g)
             notes.append(note)
             for i in order:
                 r = g[i]
                 s = r.summary
-                recs.append({"rank": rk.rank[i] if rk else None, "model": r.label, "kind": "measured",
+                recs.append({"rank": ranks[i][0], "model": r.label, "kind": "measured",
                              "sr": _num(s["sr"]), "sr_ci95": r.ci95("sr"), "spl": _num(s["spl"]),
                              "spl_ci95": r.ci95("spl"), "collision_rate": _num(s["collision_rate"]),
                              "collision_rate_ci95": r.ci95("collision_rate"), "episodes": r.n_episodes,
                              "rules_version": r.rules_version, "rules_hash": r.rules_hash,
                              "dataset_fingerprint": r.dataset_fingerprint, "source": str(r.path)})
-                cells.append((rk.rank_label(i) if rk else DASH, r.label, "measured",
+                cells.append((ranks[i][1], r.label, "measured",
                               fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
                               fmt_ci(_num(s["spl"]), r.ci95("spl")),
                               fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate")),
@@ -182,11 +197,13 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
     _check_mixed(groups, refuse_mixed)
     tables = []
     for g in groups:
-        rk, order, note = _ranked(g)
+        ranks, order, note = _ranked(g)
         infr = sorted({k for r in g for k in r.infraction_rates()})
+        subrates = [k for k in _SUBRATES if any(k in r.summary for r in g)]
         extras = [extra_metrics(r) for r in g]
         fam_keys = {fam: sorted({k for e in extras for k in e[fam]}) for fam, _ in _FAMILIES}
         cols = ["Rank", "Model", "SR % [95% CI]", "SPL [95% CI]", "Collision rate [95% CI]"]
+        cols += [f"{_SUBRATES[k]} [95% CI]" for k in subrates]
         cols += [f"{k} rate" for k in infr]
         for fam, _ in _FAMILIES:
             cols += fam_keys[fam]
@@ -195,11 +212,17 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
         for i in order:
             r, e = g[i], extras[i]
             s, rates = r.summary, r.infraction_rates()
-            row = [rk.rank_label(i) if rk else DASH, r.label, fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
-                   fmt_ci(_num(s["spl"]), r.ci95("spl")), fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate"))]
-            rec = {"rank": rk.rank[i] if rk else None, "model": r.label, "kind": "measured",
-                   "sr": _num(s["sr"]), "sr_ci95": r.ci95("sr"), "spl": _num(s["spl"]), "spl_ci95": r.ci95("spl"),
-                   "collision_rate": _num(s["collision_rate"]), "collision_rate_ci95": r.ci95("collision_rate")}
+            row = [ranks.get(i, (None, DASH))[1], r.label, fmt_ci(_num(s.get("sr")), r.ci95("sr"), pct=True),
+                   fmt_ci(_num(s.get("spl")), r.ci95("spl")),
+                   fmt_ci(_num(s.get("collision_rate")), r.ci95("collision_rate"))]
+            rec = {"rank": ranks.get(i, (None, DASH))[0], "model": r.label,
+                   "kind": "measured (open-loop)" if r.open_loop_only else "measured",
+                   "sr": _num(s.get("sr")), "sr_ci95": r.ci95("sr"), "spl": _num(s.get("spl")),
+                   "spl_ci95": r.ci95("spl"), "collision_rate": _num(s.get("collision_rate")),
+                   "collision_rate_ci95": r.ci95("collision_rate")}
+            for k in subrates:
+                row.append(fmt_ci(_num(s.get(k)), r.ci95(k)))
+                rec[k], rec[f"{k}_ci95"] = _num(s.get(k)), r.ci95(k)
             for k in infr:
                 row.append(fmt_value(rates.get(k)))
                 rec[f"infractions.{k}"] = rates.get(k)
@@ -226,7 +249,7 @@ def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
     Measured results are matched by their ablation id (``ablation.json`` sidecar); delta SR
     is measured SR minus the measured ``Full`` row, with a paired bootstrap 95% CI.
     """
-    tagged = [r for r in results if r.ablation]
+    tagged = [r for r in results if r.ablation and not r.open_loop_only]
     groups = group_compatible(tagged) if tagged else [[]]
     _check_mixed([g for g in groups if g], refuse_mixed)
     reported = _reported_rows("ablations")
@@ -363,13 +386,13 @@ def render_json(tables: list[Table]) -> str:
 def table_html(t: Table) -> str:
     """One table as an HTML fragment; reported rows carry class ``reported``."""
     kind_col = t.columns.index("Kind") if "Kind" in t.columns else None
-    h = [f'<table class="lb {t.kind}"><caption>{html.escape(t.title)}</caption><thead><tr>']
+    h = [f'<div class="wrap"><table class="lb {t.kind}"><caption>{html.escape(t.title)}</caption><thead><tr>']
     h += [f"<th>{html.escape(c)}</th>" for c in t.columns]
     h.append("</tr></thead><tbody>")
     for row in t.cells:
         cls = ' class="reported"' if kind_col is not None and row[kind_col] == "reported" else ""
         h.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
-    h.append("</tbody></table>")
+    h.append("</tbody></table></div>")
     if t.notes:
         h.append('<ul class="notes">' + "".join(f"<li>{html.escape(n)}</li>" for n in t.notes) + "</ul>")
     return "".join(h)

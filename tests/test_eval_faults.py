@@ -36,7 +36,7 @@ BROKEN = textwrap.dedent('''
                 if eid == "right-2-w00" and fi == 2:
                     speed[i] = 1.5
                 if eid == "straight-0-w01" and fi == 6:
-                    time.sleep(0.6)
+                    time.sleep(0.6)  # >= 0.067 s per episode of the batch, over 0.05 s
             return Actions(steer, speed)
 ''')
 
@@ -58,7 +58,7 @@ def tight_rules(tmp_path) -> str:
     text = (RULES_DIR / "v1.yaml").read_text()
     assert "latency_budget_s: 1.0" in text
     p = tmp_path / "v1-tight.yaml"
-    p.write_text(text.replace("latency_budget_s: 1.0", "latency_budget_s: 0.1"))
+    p.write_text(text.replace("latency_budget_s: 1.0", "latency_budget_s: 0.05"))
     return str(p)
 
 
@@ -138,3 +138,20 @@ def test_codec_refuses_foreign_classes():
 
     with pytest.raises(MdnexError, match="outside mdnex"):
         decode({"__dataclass__": "subprocess:Popen", "fields": {"args": ["true"]}})
+
+
+def test_broken_episode_file_is_reported_and_the_rest_scores(world_ds, tmp_path):
+    import shutil
+
+    ds = tmp_path / "ds"
+    shutil.copytree(world_ds, ds)
+    victim = ds / "episodes" / "left-1-w01" / "agents.parquet"
+    victim.write_bytes(victim.read_bytes()[:40])  # truncated
+    r = CliRunner().invoke(main, ["evaluate", str(ds), "--model", "pure-pursuit", "--batch-size", "3",
+                                  "--out", str(tmp_path / "o"), "-q"])
+    assert r.exit_code == 1
+    err = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
+    assert len(err) == 1 and ("left-1-w01" in err[0] or "agents.parquet" in err[0]), r.output
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["episodes"] == 8 and list(s["not_evaluated"]["errors"]) == ["left-1-w01"]
+    assert not (tmp_path / "o" / "episodes" / "left-1-w01.json").exists()

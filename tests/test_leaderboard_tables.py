@@ -218,3 +218,24 @@ def test_ranks_use_the_benchmarks_paired_bootstrap(tmp_path):
     assert metrics_paired(ra, load_result(make_result(tmp_path / "c", "c", a, rules_hash=h))) is None
     (t,) = build_tables([ra, rb], "sota")
     assert [r["rank"] for r in t.records if r["kind"] == "measured"] == [1, 2]
+
+
+def test_open_loop_runs_merge_into_their_closed_loop_row(tmp_path):
+    closed = make_result(tmp_path / "c", "xyz", [1, 1, 0, 1], extra={"model": {"name": "xyz", "config_hash": "h1"}})
+    ol = tmp_path / "ol"
+    (ol / "episodes").mkdir(parents=True)
+    base = {"rules_version": "1.0.0", "rules_hash": "a" * 64, "dataset_fingerprint": "f" * 64, "mode": "open-loop",
+            "episodes": 4, "open_loop": {"steer_mae_rad": 0.031, "l2_2s_m_uniad": 0.8}}
+    (ol / "summary.json").write_text(json.dumps({**base, "model": {"name": "xyz", "config_hash": "h1"}}))
+    other = tmp_path / "ol2"
+    (other / "episodes").mkdir(parents=True)
+    (other / "summary.json").write_text(json.dumps({**base, "model": {"name": "solo", "config_hash": "h9"}}))
+    rs = load_results([closed, ol, other])
+    assert [r.label for r in rs] == ["xyz", "solo"]
+    (full,) = build_tables(rs, "full")
+    rows = {r["model"]: r for r in full.records}
+    assert rows["xyz"]["open_loop.steer_mae_rad"] == 0.031 and rows["xyz"]["rank"] == 1
+    assert rows["solo"]["sr"] is None and rows["solo"]["kind"] == "measured (open-loop)"
+    assert rows["solo"]["open_loop.l2_2s_m_uniad"] == 0.8
+    (sota,) = build_tables(rs, "sota")
+    assert [r["model"] for r in sota.records if r["kind"] == "measured"] == ["xyz"]

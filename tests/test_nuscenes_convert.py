@@ -203,3 +203,12 @@ def test_arcline_discretisation_reaches_the_end_pose():
     s_path = {"start_pose": [0, 0, np.pi], "end_pose": [-8, 0, np.pi], "shape": "RSR", "radius": 999.0,
               "segment_length": [0.0, 8.0, 0.0]}
     assert np.allclose(discretize_arcline(s_path)[-1], [-8, 0], atol=1e-9)
+
+
+def test_two_workers_write_the_same_episodes(converted, tmp_path):
+    data, out, _ = converted
+    s = convert_nuscenes(data, "v1.0-mini", tmp_path / "ds", workers=2)
+    assert s["converted"] == 2 and not s["failed"]
+    a = mdnex.open_dataset(out).episodes.set_index("episode_id")["fingerprint"]
+    b = mdnex.open_dataset(tmp_path / "ds").episodes.set_index("episode_id")["fingerprint"]
+    assert a.to_dict() == b.to_dict()

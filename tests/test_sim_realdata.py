@@ -34,8 +34,8 @@ def test_expert_scores_full_marks_on_real_logs(real_episodes):
 
 
 def test_label_replay_error_on_real_logs(real_episodes):
-    # open-loop replay of frames.steer_rad / speed_cmd_mps to the last frame; the logs carry pose
-    # noise (speed jumps beyond the rollout's accel limits), so this is a measured bound
+    # open-loop replay of frames.steer_rad / speed_cmd_mps to the last frame (labels are derived
+    # from the lightly smoothed path, so pose jitter does not ask for impossible accelerations)
     rules = load_rules()
     sim = BatchRollout(real_episodes, rules, frozenset())
     final = []
@@ -44,7 +44,7 @@ def test_label_replay_error_on_real_logs(real_episodes):
         tr = bicycle.replay(*sc.ego_log[0], lab[:-1, 0], lab[:-1, 1] * rules.rollout.v_max_mps, sc.wheelbase_m,
                             rules.rollout)
         final.append(float(np.hypot(*(tr[-1, :2] - sc.ego_log[-1, :2]))))
-    assert max(final) < 1.5 and np.mean(final) < 1.0, final
+    assert max(final) < 0.5 and np.mean(final) < 0.1, final
 
 
 def test_bev_at_the_logged_pose_equals_the_stored_crop(real_episodes):

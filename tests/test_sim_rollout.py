@@ -147,3 +147,12 @@ def test_bad_episode_is_a_one_line_error(rules, tiny_dataset):
     with pytest.raises(MdnexError) as e:
         BatchRollout([ep], rules, frozenset({"goal"}))
     assert ep.episode_id in str(e.value) and "frame 3" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_bev_needs_a_valid_region_raster(rules, episodes):
+    from mdnex.errors import MdnexError
+
+    sim = BatchRollout(episodes, rules, frozenset({"bev"}))
+    with pytest.raises(MdnexError) as e:  # these test episodes store a placeholder region
+        sim.observations()
+    assert episodes[0].episode_id in str(e.value) and "region" in str(e.value)

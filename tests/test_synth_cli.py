@@ -20,8 +20,9 @@ def _digest(root: Path) -> dict[str, str]:
 
 def test_same_seed_gives_identical_files(tmp_path):
     # short scenes keep the test fast; every product and image path is still exercised
-    for name in ("a", "b"):
-        synthesize(tmp_path / name, SynthConfig(scenes=1, seed=7, segment_s=4.0, scenario_s=4.0))
+    cfg = SynthConfig(scenes=2, seed=7, segment_s=3.0, scenario_s=3.0)
+    synthesize(tmp_path / "a", cfg)
+    synthesize(tmp_path / "b", cfg, workers=2)   # the worker count must not change a byte
     a, b = _digest(tmp_path / "a"), _digest(tmp_path / "b")
     assert len(a) > 60 and a == b
     assert any(k.endswith(".jpg") for k in a) and any(".tfrecord" in k for k in a)

@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from mdnex.geometry.se2 import yaw_from_quaternion
 from mdnex.synth.can_bus import STEERING_RATIO
 from mdnex.synth.explain import MANEUVERS
 from mdnex.synth.run import SynthConfig, synthesize

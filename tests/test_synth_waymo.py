@@ -128,6 +128,7 @@ def test_map_features_of_a_whole_town():
     assert all(set(f.stop_sign.lane) <= lane_ids and f.stop_sign.lane for f in stops)
     controlled = {fid for fid, *_ in signal_lanes(town)}
     assert controlled <= lane_ids
-    stop_lanes = {LANE_ID0 + l.id for l in town.lanes if l.junction >= 0 and town.junctions[l.junction].control == "stop"}
+    stop_lanes = {LANE_ID0 + l.id for l in town.lanes
+                  if l.junction >= 0 and town.junctions[l.junction].control == "stop"}
     assert stop_lanes and not (stop_lanes & controlled), "stop-sign junction lanes must not carry signal states"
     assert len(by_kind["crosswalk"]) == len(town.crosswalks)

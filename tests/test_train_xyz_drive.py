@@ -141,3 +141,40 @@ def test_plugin_acts_with_explanations(tiny_dataset, tmp_path):
     assert all(isinstance(t, str) for t in act.explanation)
     with pytest.raises(MdnexError):
         XYZDrivePlugin(checkpoint=str(tmp_path / "missing.safetensors"))
+
+
+def test_recovery_samples_shift_pose_and_correct_steering(tmp_path):
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    import shapely
+    from episode_factory import make_episode
+
+    import mdnex
+    from mdnex.io.writer import DatasetWriter
+    from mdnex.raster.region import build_region
+    from mdnex.train.augment import load_geometry, perturb
+
+    ep = make_episode("ep-0000", n=80)
+    fr = ep.tables["frames"]
+    mp = ep.tables["map"].copy()
+    mp["geometry"] = shapely.from_wkb(mp["geometry_wkb"].to_numpy())
+    x, y = fr["x_m"].to_numpy(), fr["y_m"].to_numpy()
+    region = build_region(mp, (x.min() - 30, y.min() - 30, x.max() + 30, y.max() + 30),
+                          route_xy=np.c_[x, y])
+    ep.region = region.to_arrays()
+    w = DatasetWriter(tmp_path / "ds", "test")
+    w.write_item("a", [ep])
+    w.finalize()
+    e = mdnex.open_dataset(tmp_path / "ds").episode("ep-0000")
+    frames = e.frames()
+    g = load_geometry(e, frames)
+    f = 20
+    v, expert = float(frames["speed_mps"][f]), float(frames["steer_rad"][f])
+    words, goal, steer = perturb(g, f, 0.0, 0.0, v, expert, 0.6)
+    assert steer == pytest.approx(expert)
+    assert np.allclose(goal, frames.loc[f, ["wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m",
+                                            "wp_rel_yaw_rad"]].to_numpy(float), atol=1e-4)
+    assert np.array_equal(words, region.crop_words(x[f], y[f], float(frames["yaw_rad"][f])))
+    _, goal_l, steer_l = perturb(g, f, 1.0, 0.0, v, expert, 0.6)     # 1 m left of the path
+    assert goal_l[1] == pytest.approx(goal[1] - 1.0, abs=1e-3) and steer_l < expert - 0.02
+    _, _, steer_r = perturb(g, f, 0.0, -0.1, v, expert, 0.6)         # heading 0.1 rad to the right
+    assert steer_r > expert + 0.02

@@ -21,18 +21,28 @@ from mdnex.cli import main
 @click.option("--seed", type=int, default=0, show_default=True, help="Synth seed.")
 @click.option("--min-test-episodes", type=click.IntRange(min=0), default=None,
               help="Test-split floor for the preset subset [default: 50 for synth, 1 with --data].")
+@click.option("--checkpoint", "checkpoints", multiple=True, metavar="MODEL=PATH",
+              help="Evaluate MODEL from this checkpoint (repeatable), e.g. xyz-drive=ckpt.safetensors.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars (stage lines still print).")
-def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, workers, quiet) -> None:
+def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, checkpoints, workers, quiet) -> None:
     """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""
     from mdnex.leaderboard.reproduce import DEFAULT_MIN_TEST_EPISODES, ReproduceConfig, reproduce
 
     names = tuple(m.strip() for m in models.split(",") if m.strip())
     if min_test_episodes is None:
         min_test_episodes = 1 if data else DEFAULT_MIN_TEST_EPISODES
+    pairs = []
+    for c in checkpoints:
+        model, sep, path = c.partition("=")
+        if not sep or not model or not path:
+            raise click.BadParameter(f"expected MODEL=PATH, got {c!r}", param_hint="--checkpoint")
+        if not Path(path).exists():
+            raise click.BadParameter(f"no such checkpoint {path!r}", param_hint="--checkpoint")
+        pairs.append((model.strip(), path))
     try:
         cfg = ReproduceConfig(out=out, data=tuple(data), models=names, quiet=quiet, scenes=scenes, seed=seed,
-                              min_test_episodes=min_test_episodes, workers=workers)
+                              min_test_episodes=min_test_episodes, workers=workers, checkpoints=tuple(pairs))
     except ValueError as e:
         raise click.UsageError(str(e)) from None
     reproduce(cfg, echo=lambda s: click.echo(s, err=False))

@@ -64,7 +64,6 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules) -> list[Episo
     from mdnex.sim.simulator import BatchRollout
 
     ids = [ep.episode_id for ep in episodes]
-    index = {e: i for i, e in enumerate(ids)}
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
     guard = guard_for(model.plugin, rules)

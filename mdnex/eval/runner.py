@@ -78,16 +78,20 @@ def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
         return errors
     try:
         return errors + _run_group(episodes, item.model.build(), rules, item.mode)
-    except MdnexError as e:
+    except Exception as e:  # plugin faults are contained inside; this is bad input or a harness fault
         if len(episodes) == 1:
-            return errors + [ItemError(episodes[0].episode_id, str(e))]
+            return errors + [ItemError(episodes[0].episode_id, _message(e))]
     out: list = list(errors)
     for ep in episodes:  # isolate the episode that broke the group
         try:
             out += _run_group([ep], item.model.build(), rules, item.mode)
-        except MdnexError as e:
-            out.append(ItemError(ep.episode_id, str(e)))
+        except Exception as e:
+            out.append(ItemError(ep.episode_id, _message(e)))
     return out
+
+
+def _message(e: BaseException) -> str:
+    return " ".join((str(e) if isinstance(e, MdnexError) else f"{type(e).__name__}: {e}").split())
 
 
 def _items(dataset: str, ids: list[str], model: ModelSpec, rules: str, mode: str,
@@ -111,7 +115,6 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     from mdnex.eval.summary import build_summary
     from mdnex.metrics.rules import load_rules
     from mdnex.parallel import run_items
-    from mdnex.plugin import load_model
 
     if mode not in MODES:
         raise MdnexError("--mode", f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")

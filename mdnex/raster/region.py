@@ -263,7 +263,7 @@ def build_region(map_table: pd.DataFrame | None, bounds_m: tuple[float, float, f
         if "drivable_area" not in groups and "lane_polygon" in set(layer_col):
             # sources without drivable-area polygons (Waymo) drive on their lane surfaces
             groups["drivable_area"] = list(geoms[layer_col == "lane_polygon"])
-        centre = [g for g in groups.get("lane_centerline", [])]
+        centre = list(groups.get("lane_centerline", []))
         if centre:
             chev = lane_chevrons(centre)
             target = "lane_direction" if "lane_direction" in C.BEV_LAYERS else "lane_centerline"

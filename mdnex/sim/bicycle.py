@@ -55,17 +55,27 @@ def step(x, y, yaw, v, steer_rad, speed_cmd_mps, wheelbase_m, model: RolloutMode
     return x + c * fwd - s * lat, y + s * fwd + c * lat, wrap_angle(yaw + dpsi), v_next
 
 
-def path_headings(x: np.ndarray, y: np.ndarray, yaw0: float, moving_eps_m: float = 1e-3):
+CREEP_CHORD_M = 0.05
+"""Chords shorter than this (0.5 m/s at 10 Hz) take their direction from the logged yaw:
+position noise dominates their direction."""
+
+
+def path_headings(x: np.ndarray, y: np.ndarray, yaw0: float, moving_eps_m: float = 1e-3,
+                  yaw: np.ndarray | None = None):
     """Tangent heading at each path sample [rad], (N,), and the per-step chord data.
 
     H_0 = yaw0 (the logged start yaw, where the rollout starts); interior headings are the
     circular mean of the adjacent chord directions; the last is the last chord direction.
-    Stationary or reversing chords inherit the previous heading.
+    Stationary or reversing chords inherit the previous heading; creeping chords
+    (< ``CREEP_CHORD_M``) use the logged ``yaw`` (N,) when given.
     Returns (H, chord_len (N-1,), forward (N-1,) bool).
     """
     dx, dy = np.diff(x), np.diff(y)
     d = np.hypot(dx, dy)
     c = np.arctan2(dy, dx)
+    if yaw is not None:
+        creep = d < CREEP_CHORD_M
+        c = np.where(creep, np.asarray(yaw, dtype=np.float64)[:-1], c)
     forward = d > moving_eps_m
     # forward-fill chord directions over stationary steps, seeded by yaw0
     prev = yaw0
@@ -86,10 +96,11 @@ def path_headings(x: np.ndarray, y: np.ndarray, yaw0: float, moving_eps_m: float
 
 
 def labels_from_path(x: np.ndarray, y: np.ndarray, yaw0: float, wheelbase_m: float,
-                     model: RolloutModel):
+                     model: RolloutModel, yaw: np.ndarray | None = None):
     """Expert labels that reproduce a logged rear-axle path under :func:`step`.
 
-    Args: x, y (N,) episode-local rear-axle positions at ``model.dt_s``; yaw0 start yaw.
+    Args: x, y (N,) episode-local rear-axle positions at ``model.dt_s``; yaw0 start yaw;
+    yaw (N,) logged yaw, used for the direction of creeping steps.
     Returns dict of (N,) arrays: ``steer_rad``, ``speed_cmd_mps``, ``speed_norm``,
     ``path_yaw_rad`` (tangent heading) and ``reversing`` (bool). The last frame repeats
     the previous label.
@@ -99,7 +110,7 @@ def labels_from_path(x: np.ndarray, y: np.ndarray, yaw0: float, wheelbase_m: flo
         z = np.zeros(n)
         return {"steer_rad": z, "speed_cmd_mps": z, "speed_norm": z, "path_yaw_rad": np.full(n, yaw0),
                 "reversing": np.zeros(n, bool)}
-    H, d, forward = path_headings(x, y, yaw0)
+    H, d, forward = path_headings(x, y, yaw0, yaw=yaw)
     dpsi = wrap_angle(H[1:] - H[:-1])
     half = 0.5 * dpsi
     arc = np.where(np.abs(half) < 1e-9, d, d * half / np.where(np.abs(half) < 1e-9, 1.0, np.sin(half)))
@@ -131,6 +142,22 @@ def replay(x0: float, y0: float, yaw0: float, v0: float, steer_rad: np.ndarray,
     for t in range(len(steer_rad)):
         s = np.array(step(s[0], s[1], s[2], s[3], steer_rad[t], speed_cmd_mps[t], wheelbase_m, model))
         out[t + 1] = s
+    return out
+
+
+def smooth_path(v: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Gaussian smoothing of a (N,) track with edge-reflecting padding (no phase shift)."""
+    v = np.asarray(v, dtype=np.float64)
+    if sigma_frames <= 0 or len(v) < 3:
+        return v.copy()
+    r = int(np.ceil(3 * sigma_frames))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_frames) ** 2)
+    k /= k.sum()
+    pad = min(r, len(v) - 1)
+    padded = np.concatenate([2 * v[0] - v[pad:0:-1], v, 2 * v[-1] - v[-2:-pad - 2:-1]])
+    out = np.convolve(padded, k, mode="same")[pad:pad + len(v)]
+    if pad < r:  # very short tracks: fall back to the raw values
+        return v.copy()
     return out
 
 

@@ -178,7 +178,7 @@ class BatchRollout:
         for k, i in enumerate(rows):
             region = self._cached(i, "region")
             if region is None:
-                continue
+                raise MdnexError(f"episode {self.episode_ids[i]}", "has no region raster for BEV observations")
             states = self._cached(i, "signal_states").get(min(self.t, self.n_frames[i] - 1))
             crop = region.crops(self.x[i], self.y[i], self.yaw[i], [states or {}])[0]
             out[k, : crop.shape[0]] = crop

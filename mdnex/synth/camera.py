@@ -20,6 +20,8 @@ from mdnex.synth.world import CROSSWALK_DEPTH_M, LANE_WIDTH_M, WALKWAY_M, Town
 
 NEAR_M = 0.3
 FAR_M = 160.0
+LAYER_FAR_M = {"road": 160.0, "carpark": 120.0, "walkway": 110.0, "kerb": 90.0, "white": 80.0, "yellow": 100.0}
+"""Ground layers are drawn up to these distances [m]; beyond them their quads are a pixel or less."""
 
 # BGR colours (day, clear); weather and time of day scale them
 COLORS = {
@@ -36,7 +38,8 @@ SKY = {"day": (235, 200, 150), "dusk": (120, 150, 220), "night": (50, 25, 20)}
 
 @dataclass(frozen=True)
 class Camera:
-    """Pinhole camera: intrinsic K (3, 3) [px], camera->ego rotation R (3, 3) of the optical frame, translation t (3,) [m]."""
+    """Pinhole camera: intrinsic K (3, 3) [px]; R (3, 3) rotates optical-frame axes into the ego frame;
+    t (3,) is the camera position in the ego frame [m]."""
 
     K: np.ndarray
     R: np.ndarray
@@ -118,8 +121,9 @@ def static_scene(town: Town, seed: int) -> StaticScene:
     for j in town.junctions:
         h = j.half_m
         xs = np.linspace(-h, h, 5)
-        q = [[[j.center[0] + xs[a], j.center[1] + xs[b], 0.0], [j.center[0] + xs[a + 1], j.center[1] + xs[b], 0.0],
-              [j.center[0] + xs[a + 1], j.center[1] + xs[b + 1], 0.0], [j.center[0] + xs[a], j.center[1] + xs[b + 1], 0.0]]
+        cx, cy = j.center
+        q = [[[cx + xs[a], cy + xs[b], 0.0], [cx + xs[a + 1], cy + xs[b], 0.0],
+              [cx + xs[a + 1], cy + xs[b + 1], 0.0], [cx + xs[a], cy + xs[b + 1], 0.0]]
              for a in range(4) for b in range(4)]
         road.append(np.array(q))
         for ap in j.approaches:
@@ -302,7 +306,8 @@ class Renderer:
         fwd = np.array([np.cos(yaw), np.sin(yaw)])
         for (key, quads), cent in zip(self.scene.layers, self._cent):
             rel = cent - exy
-            keep = (rel @ fwd > -8.0) & (np.einsum("ij,ij->i", rel, rel) < FAR_M ** 2)
+            far = LAYER_FAR_M.get(key, FAR_M)
+            keep = (rel @ fwd > -8.0) & (np.einsum("ij,ij->i", rel, rel) < far * far)
             if not keep.any():
                 continue
             polys = self._polys(self._to_cam(quads[keep], ego))

@@ -150,8 +150,8 @@ def map_expansion(town: Town) -> dict:
                 lt = m.line(pts, ("ld", r.id, k, side))
                 nodes = next(x for x in L["line"] if x["token"] == lt)["node_tokens"]
                 L["lane_divider"].append({"token": m.tok("lane_divider", r.id, k, side), "line_token": lt,
-                                          "lane_divider_segments": [{"node_token": n, "segment_type": "SINGLE_DASHED_WHITE"}
-                                                                    for n in nodes],
+                                          "lane_divider_segments": [
+                                              {"node_token": n, "segment_type": "SINGLE_DASHED_WHITE"} for n in nodes],
                                           "road_segment_token": seg_tok[r.id]})
     for j in town.junctions:
         h = j.half_m

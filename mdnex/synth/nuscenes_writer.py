@@ -11,6 +11,7 @@ next sample in time; tokens are deterministic hashes of (seed, table, key).
 from __future__ import annotations
 
 import datetime as dt
+import json
 from pathlib import Path
 
 import cv2
@@ -19,7 +20,8 @@ import numpy as np
 from mdnex.synth import can_bus
 from mdnex.synth.camera import Camera, Renderer, optical_to_body, static_scene
 from mdnex.synth.fileio import ensure_dir, write_atomic, write_json
-from mdnex.synth.nuscenes_map import SEMANTIC_PRIOR_HASH, basemap_png, map_expansion_bytes, token
+from mdnex.synth.nuscenes_map import (SEMANTIC_PRIOR_HASH, basemap_png, map_expansion_bytes, semantic_prior_png,
+                                      token)
 from mdnex.synth.scene import GeneratedScene, description, explanation_records
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot
 
@@ -303,7 +305,6 @@ class NuScenesWriter:
             logs = [l["token"] for l in self.t["log"] if l["location"] == loc]
             self.t["map"].append({"token": SEMANTIC_PRIOR_HASH[loc], "log_tokens": logs, "category": "semantic_prior",
                                   "filename": f"maps/{SEMANTIC_PRIOR_HASH[loc]}.png"})
-            from mdnex.synth.nuscenes_map import semantic_prior_png
             self.bytes["maps"] += write_atomic(self.root / "maps" / f"{SEMANTIC_PRIOR_HASH[loc]}.png",
                                                semantic_prior_png(town))
             self.bytes["maps"] += write_atomic(self.root / "maps" / "basemap" / f"{loc}.png", basemap_png(town))
@@ -317,8 +318,7 @@ class NuScenesWriter:
 
 
 def _jsonl(rec: dict) -> str:
-    import json
-    return json.dumps(rec, sort_keys=False) + "\n"
+    return json.dumps(rec) + "\n"
 
 
 def write_nuscenes(root: Path, scenes: list[GeneratedScene], seed: int, render: bool = True) -> dict:

@@ -152,3 +152,95 @@ def build_path(town: Town, lanes: list[int], changes: dict[int, LaneChange] | No
                      crosswalks=tuple(sorted(set(cws))),
                      lanes=tuple((lid, a * scale, b * scale) for lid, a, b in lane_spans),
                      changes=tuple((a * scale, b * scale, d) for a, b, d in change_spans))
+
+
+def plan_ego_route(town: Town, start_lane: int, length_m: float, rng: np.random.Generator):
+    """Lane sequence and lane changes for the ego: random turns, the lane each turn needs."""
+    lanes = [start_lane]
+    changes: dict[int, LaneChange] = {}
+    s_acc = 0.0
+    first = True
+    while s_acc < length_m:
+        cur = town.lanes[lanes[-1]]
+        succ = cur.succ
+        if not succ:
+            break
+        if town.lanes[succ[0]].junction < 0:    # bend joint: just continue
+            s_acc += cur.length_m
+            lanes.append(succ[0])
+            first = False
+            continue
+        road = town.roads[cur.road]
+        group = road.fwd_lanes if cur.forward else road.bwd_lanes
+        options = [(town.lanes[c].turn, g, c) for g in group for c in town.lanes[g].succ]
+        turns = sorted({t for t, _, _ in options})
+        weights = np.array([{"straight": 0.4, "left": 0.3, "right": 0.3}[t] for t in turns])
+        turn = turns[int(rng.choice(len(turns), p=weights / weights.sum()))]
+        own = [c for t, g, c in options if t == turn and g == cur.id]
+        other = [(g, c) for t, g, c in options if t == turn and g != cur.id]
+        lc_start = s_acc + (12.0 if not first else 45.0)
+        room = lc_start + LANE_CHANGE_M <= s_acc + cur.length_m - 30.0
+        discretionary = own and other and room and rng.random() < 0.3
+        if (not own or discretionary) and other and room:
+            g, c = other[0]
+            changes[len(lanes) - 1] = LaneChange(src=cur.id, dst=g, s_start=lc_start)
+        elif not own:
+            pick = [c for t, g, c in options if g == cur.id]
+            c = pick[int(rng.integers(len(pick)))]
+        else:
+            c = own[int(rng.integers(len(own)))]
+        s_acc += cur.length_m
+        lanes.append(c)
+        conn = town.lanes[c]
+        s_acc += conn.length_m
+        lanes.append(conn.succ[0])
+        first = False
+    return lanes, changes
+
+
+class PathBank:
+    """All movers' paths padded into one array for vectorised look-ups by station."""
+
+    def __init__(self, paths):
+        self.n_max = max(len(p.s) for p in paths) + 2000
+        n = len(paths)
+        self.xy = np.zeros((n, self.n_max, 2))
+        self.h = np.zeros((n, self.n_max))
+        self.vl = np.zeros((n, self.n_max))
+        self.step = np.zeros(n)
+        self.last = np.zeros(n, int)
+        for i, p in enumerate(paths):
+            self.replace(i, p)
+
+    def replace(self, i, p: DrivePath) -> None:
+        m = min(len(p.s), self.n_max)
+        self.xy[i, :m] = p.xy[:m]
+        self.xy[i, m:] = p.xy[m - 1]
+        hu = np.unwrap(p.heading)
+        self.h[i, :m] = hu[:m]
+        self.h[i, m:] = hu[m - 1]
+        self.vl[i, :m] = p.vlim[:m]
+        self.vl[i, m:] = 0.0
+        self.step[i] = p.s[1] - p.s[0]
+        self.last[i] = m - 1
+
+    def _idx(self, sq):
+        f = sq / self.step[:, None]
+        i0 = np.clip(np.floor(f).astype(int), 0, self.last[:, None])
+        i1 = np.minimum(i0 + 1, self.last[:, None])
+        w = np.clip(f - i0, 0.0, 1.0)
+        return i0, i1, w
+
+    def gather(self, sq):
+        """(x, y, heading) at stations sq (V, K); paths are evenly sampled, so this is an index lerp."""
+        i0, i1, w = self._idx(sq)
+        r = np.arange(len(self.step))[:, None]
+        x = self.xy[r, i0, 0] * (1 - w) + self.xy[r, i1, 0] * w
+        y = self.xy[r, i0, 1] * (1 - w) + self.xy[r, i1, 1] * w
+        h = self.h[r, i0] * (1 - w) + self.h[r, i1] * w
+        return x, y, h
+
+    def vlim_at(self, s):
+        i0, i1, w = self._idx(s[:, None])
+        r = np.arange(len(self.step))[:, None]
+        return (self.vl[r, i0] * (1 - w) + self.vl[r, i1] * w)[:, 0]

@@ -13,12 +13,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from shapely.geometry import Polygon
-import shapely
 
 from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M, DEFAULT_VEHICLE_LENGTH_M, DEFAULT_VEHICLE_WIDTH_M
 from mdnex.synth import geom
-from mdnex.synth.paths import LANE_CHANGE_M, DrivePath, LaneChange, build_path, random_lane_walk
+from mdnex.synth.paths import (LANE_CHANGE_M, DrivePath, LaneChange, PathBank, build_path, plan_ego_route,
+                               random_lane_walk)
 from mdnex.synth.world import Town
 
 DT_S = 0.1
@@ -77,7 +76,8 @@ class Track:
 
 @dataclass(frozen=True)
 class EgoTrack:
-    """The ego over the scene window. 10 Hz arrays (T,) and 100 Hz arrays in ``hi`` (t, x, y, yaw, v, a, steer, yaw_rate).
+    """The ego over the scene window: 10 Hz arrays (T,), and 100 Hz arrays in ``hi``
+    (t, x, y, yaw, yaw_u (unwrapped), v, a, steer, yaw_rate, s).
 
     (x, y) is the rear-axle centre in the map frame [m]; steer is the front-wheel angle [rad, left +].
     ``reason`` names what limited the ego's speed at each 10 Hz step (see :mod:`mdnex.synth.explain`).
@@ -164,7 +164,8 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_s
                     continue
             s0 = float(rng.uniform(8.0, lane.length_m - 12.0))
             p = geom.interp_xy(s0, lane.s, lane.xy)
-            if min(np.linalg.norm(q - p) for q in placed) < (18.0 if bike else 16.0):
+            pa = np.asarray(placed)
+            if np.hypot(pa[:, 0] - p[0], pa[:, 1] - p[1]).min() < (18.0 if bike else 16.0):
                 continue
             kind = "bicycle" if bike else kinds[int(rng.choice(len(kinds), p=probs))]
             (l0, l1), (w0, w1), (h0, h1), vcap = KINDS[kind]
@@ -199,50 +200,6 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_s
     cross_size = [[float(rng.uniform(*KINDS["pedestrian"][k])) for k in range(3)] for _ in crossers]
     return _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
                 movers, parked, walkers, crossers, cross_size, ego_size)
-
-
-def plan_ego_route(town: Town, start_lane: int, length_m: float, rng: np.random.Generator):
-    """Lane sequence and lane changes for the ego: random turns, the lane each turn needs."""
-    lanes = [start_lane]
-    changes: dict[int, LaneChange] = {}
-    s_acc = 0.0
-    first = True
-    while s_acc < length_m:
-        cur = town.lanes[lanes[-1]]
-        succ = cur.succ
-        if not succ:
-            break
-        if town.lanes[succ[0]].junction < 0:    # bend joint: just continue
-            s_acc += cur.length_m
-            lanes.append(succ[0])
-            first = False
-            continue
-        road = town.roads[cur.road]
-        group = road.fwd_lanes if cur.forward else road.bwd_lanes
-        options = [(town.lanes[c].turn, g, c) for g in group for c in town.lanes[g].succ]
-        turns = sorted({t for t, _, _ in options})
-        weights = np.array([{"straight": 0.4, "left": 0.3, "right": 0.3}[t] for t in turns])
-        turn = turns[int(rng.choice(len(turns), p=weights / weights.sum()))]
-        own = [c for t, g, c in options if t == turn and g == cur.id]
-        other = [(g, c) for t, g, c in options if t == turn and g != cur.id]
-        lc_start = s_acc + (12.0 if not first else 45.0)
-        room = lc_start + LANE_CHANGE_M <= s_acc + cur.length_m - 30.0
-        discretionary = own and other and room and rng.random() < 0.3
-        if (not own or discretionary) and other and room:
-            g, c = other[0]
-            changes[len(lanes) - 1] = LaneChange(src=cur.id, dst=g, s_start=lc_start)
-        elif not own:
-            pick = [c for t, g, c in options if g == cur.id]
-            c = pick[int(rng.integers(len(pick)))]
-        else:
-            c = own[int(rng.integers(len(own)))]
-        s_acc += cur.length_m
-        lanes.append(c)
-        conn = town.lanes[c]
-        s_acc += conn.length_m
-        lanes.append(conn.succ[0])
-        first = False
-    return lanes, changes
 
 
 def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
@@ -287,8 +244,22 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
     passed: set = set()
     kinds_all = ["ego"] + [m["kind"] for m in movers] + ["car"] * len(parked) + ["pedestrian"] * n_ped
     look = np.arange(0, LOOKAHEAD_M + 1, 2.0)
-    bank = _PathBank(paths)
-    walk_h = [geom.headings(w["path"]) for w in walkers]
+    t_all = (np.arange(n_steps) - warm) * DT_S
+    for j in town.junctions:
+        if j.control == "signal":
+            na = len(j.approaches)
+            sig_hist[:, j.id, :na] = j.signal.state(np.arange(na)[None, :], t_all[:, None])
+    # sidewalk walkers shuttle along their path independently of everyone: precompute them
+    walk_pos = []
+    for w in walkers:
+        total = w["s"][-1]
+        d = (w["u0"] * 2 * total + w["speed"] * (np.arange(n_steps) * DT_S)) % (2 * total)
+        fwd = d < total
+        dd = np.where(fwd, d, 2 * total - d)
+        hh = np.interp(dd, w["s"], np.unwrap(geom.headings(w["path"])))
+        walk_pos.append((np.interp(dd, w["s"], w["path"][:, 0]), np.interp(dd, w["s"], w["path"][:, 1]),
+                         np.where(fwd, hh, hh + np.pi)))
+    bank = PathBank(paths)
     # agents a vehicle can meet on its path: movers and crossing pedestrians (parked cars and
     # sidewalk walkers stay off the lanes)
     det = np.concatenate([np.arange(1 + n_mov), np.arange(n_all - len(crossers), n_all)]).astype(int)
@@ -306,13 +277,8 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
         pyaw[:1 + n_mov], pv[:1 + n_mov] = h, v
         for k, w in enumerate(walkers):
             i = 1 + n_mov + len(parked) + k
-            total = w["s"][-1]
-            d = (w["u0"] * 2 * total + w["speed"] * (step * DT_S)) % (2 * total)
-            fwd = d < total
-            dd = d if fwd else 2 * total - d
-            xy = geom.interp_xy(dd, w["s"], w["path"])
-            hh = walk_h[k][min(int(np.searchsorted(w["s"], dd)), len(w["s"]) - 1)]
-            px[i], py[i], pyaw[i], pv[i] = xy[0], xy[1], hh if fwd else hh + np.pi, w["speed"]
+            wx, wy, wh = walk_pos[k]
+            px[i], py[i], pyaw[i], pv[i] = wx[step], wy[step], wh[step], w["speed"]
         _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov)
         for k, c in enumerate(crossers):
             i = 1 + n_mov + len(parked) + len(walkers) + k
@@ -325,9 +291,6 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
         occupied = {c.cw.id for c in crossers if c.crossing}
         for c in occupied:
             cw_hist[step, c] = True
-        for j in town.junctions:
-            if j.control == "signal":
-                sig_hist[step, j.id, :len(j.approaches)] = j.signal.state(np.arange(len(j.approaches)), t)
         # all-way stops: a junction is busy while a vehicle it let go has not cleared its connector
         busy = set()
         for key, (jid_, release) in list(granted.items()):
@@ -389,7 +352,8 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
                     if mine is not None and t - mine[0] >= 1.0 and jid not in busy:
                         first = min((a_t, k_) for k_, (a_t, j_) in arrive.items() if j_ == jid and active[k_[0]])
                         if first[1] == key:
-                            release = next((b_ for lid_, a_, b_ in path.lanes if a_ >= s_stop - 0.5), s_stop + 30.0)
+                            release = next((b_ for _, a_, b_ in path.lanes if a_ >= s_stop - 0.5),
+                                           s_stop + 30.0)
                             granted[key] = (jid, release)
                             passed.add(key)
                             busy.add(jid)
@@ -476,54 +440,6 @@ def _posted(town: Town, path: DrivePath, s: float) -> float:
         if a <= s < b:
             return town.lanes[lid].speed_limit_mps
     return float(path.vlim[-1])
-
-
-class _PathBank:
-    """All movers' paths padded into one array for vectorised look-ups by station."""
-
-    def __init__(self, paths):
-        self.n_max = max(len(p.s) for p in paths) + 2000
-        n = len(paths)
-        self.xy = np.zeros((n, self.n_max, 2))
-        self.h = np.zeros((n, self.n_max))
-        self.vl = np.zeros((n, self.n_max))
-        self.step = np.zeros(n)
-        self.last = np.zeros(n, int)
-        for i, p in enumerate(paths):
-            self.replace(i, p)
-
-    def replace(self, i, p: DrivePath) -> None:
-        m = min(len(p.s), self.n_max)
-        self.xy[i, :m] = p.xy[:m]
-        self.xy[i, m:] = p.xy[m - 1]
-        hu = np.unwrap(p.heading)
-        self.h[i, :m] = hu[:m]
-        self.h[i, m:] = hu[m - 1]
-        self.vl[i, :m] = p.vlim[:m]
-        self.vl[i, m:] = 0.0
-        self.step[i] = p.s[1] - p.s[0]
-        self.last[i] = m - 1
-
-    def _idx(self, sq):
-        f = sq / self.step[:, None]
-        i0 = np.clip(np.floor(f).astype(int), 0, self.last[:, None])
-        i1 = np.minimum(i0 + 1, self.last[:, None])
-        w = np.clip(f - i0, 0.0, 1.0)
-        return i0, i1, w
-
-    def gather(self, sq):
-        """(x, y, heading) at stations sq (V, K); paths are evenly sampled, so this is an index lerp."""
-        i0, i1, w = self._idx(sq)
-        r = np.arange(len(self.step))[:, None]
-        x = self.xy[r, i0, 0] * (1 - w) + self.xy[r, i1, 0] * w
-        y = self.xy[r, i0, 1] * (1 - w) + self.xy[r, i1, 1] * w
-        h = self.h[r, i0] * (1 - w) + self.h[r, i1] * w
-        return x, y, h
-
-    def vlim_at(self, s):
-        i0, i1, w = self._idx(s[:, None])
-        r = np.arange(len(self.step))[:, None]
-        return (self.vl[r, i0] * (1 - w) + self.vl[r, i1] * w)[:, 0]
 
 
 def _height(i, movers, parked, walkers, cross_size, n_mov):

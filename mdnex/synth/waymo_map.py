@@ -36,13 +36,13 @@ def map_features(town: Town, offset: np.ndarray, center: np.ndarray | None = Non
     # road lines: centre (double yellow), lane dividers (broken white), kerb-lane edges (solid white)
     n_line = 0
     for r in town.roads:
+        broken, solid = wp.RoadLine.TYPE_BROKEN_SINGLE_WHITE, wp.RoadLine.TYPE_SOLID_SINGLE_WHITE
         specs = [("center", r.center, wp.RoadLine.TYPE_SOLID_DOUBLE_YELLOW)]
         for k in range(1, r.n_lanes):
-            specs.append((("div", k, -1), geom.offset(r.center, -k * LANE_WIDTH_M), wp.RoadLine.TYPE_BROKEN_SINGLE_WHITE))
-            specs.append((("div", k, 1), geom.offset(r.center, k * LANE_WIDTH_M)[::-1], wp.RoadLine.TYPE_BROKEN_SINGLE_WHITE))
-        specs.append((("edge", -1), geom.offset(r.center, -r.n_lanes * LANE_WIDTH_M), wp.RoadLine.TYPE_SOLID_SINGLE_WHITE))
-        specs.append((("edge", 1), geom.offset(r.center, r.n_lanes * LANE_WIDTH_M)[::-1],
-                      wp.RoadLine.TYPE_SOLID_SINGLE_WHITE))
+            specs.append((("div", k, -1), geom.offset(r.center, -k * LANE_WIDTH_M), broken))
+            specs.append((("div", k, 1), geom.offset(r.center, k * LANE_WIDTH_M)[::-1], broken))
+        specs.append((("edge", -1), geom.offset(r.center, -r.n_lanes * LANE_WIDTH_M), solid))
+        specs.append((("edge", 1), geom.offset(r.center, r.n_lanes * LANE_WIDTH_M)[::-1], solid))
         for key, xy, typ in specs:
             fid = LINE_ID0 + n_line
             n_line += 1

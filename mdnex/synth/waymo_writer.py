@@ -22,7 +22,7 @@ import numpy as np
 
 from mdnex.io import waymo_protos as wp
 from mdnex.io.tfrecord import TFRecordWriter
-from mdnex.synth.camera import Camera, Renderer, optical_to_body, static_scene
+from mdnex.synth.camera import Camera, Renderer, optical_to_body
 from mdnex.synth.fileio import ensure_dir, write_atomic
 from mdnex.synth.scene import GeneratedScene, explanation_records
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot

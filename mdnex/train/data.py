@@ -70,10 +70,16 @@ class SampleSet:
         words = a["bev_words"][idx]
         goal = a["goal"][idx]
         action = a["action"][idx]
+        obstacles = a["obstacles"][idx]
         if shift is not None and np.any(shift != 0):
             from mdnex.train.augment import perturb
 
             words, goal, action = words.copy(), goal.copy(), action.copy()
+            # agents into the shifted ego frame: p' = R(-dyaw) (p - (0, dy))
+            c, s = np.cos(shift[:, 1])[:, None, None], np.sin(shift[:, 1])[:, None, None]
+            ox, oy = obstacles[..., 0], obstacles[..., 1] - shift[:, 0, None, None]
+            obstacles = obstacles.copy()
+            obstacles[..., 0], obstacles[..., 1] = c * ox + s * oy, -s * ox + c * oy
             for b in np.nonzero(np.any(shift != 0, axis=1))[0]:
                 i = idx[b]
                 g = self.geometry[a["episode"][i]]
@@ -89,7 +95,7 @@ class SampleSet:
             "goal": torch.from_numpy(goal).to(device),
             "ego": torch.from_numpy(a["ego"][idx]).to(device),
             "action": torch.from_numpy(action).to(device),
-            "obstacles": torch.from_numpy(a["obstacles"][idx]).to(device),
+            "obstacles": torch.from_numpy(np.ascontiguousarray(obstacles, dtype=np.float32)).to(device),
             "vehicle": torch.from_numpy(a["vehicle"][idx]).to(device),
             "bev_full": bev_full,
         }

@@ -1,0 +1,97 @@
+"""The fault guard around plugin calls, on hand-made observations."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from mdnex.eval.guard import ModelGuard, latency_budget_s, steer_valid_abs_rad
+from mdnex.metrics.rules import load_rules
+from mdnex.sim.observation import Actions, Observations
+
+
+def _obs(ids=("a", "b", "c")) -> Observations:
+    n = len(ids)
+    return Observations(episode_ids=tuple(ids), frame_index=np.arange(n, dtype=np.int32), pose=np.zeros((n, 3)))
+
+
+class Scripted:
+    """act() behaves per episode id: 'raise', 'nan', 'fast', 'slow'."""
+
+    def __init__(self, mode: dict, ret=None):
+        self.mode, self.ret, self.calls = mode, ret, []
+
+    def reset(self, infos):
+        pass
+
+    def act(self, obs):
+        self.calls.append(obs.episode_ids)
+        if self.ret is not None:
+            return self.ret(obs)
+        n = len(obs)
+        steer, speed = np.zeros(n), np.full(n, 0.5)
+        for i, e in enumerate(obs.episode_ids):
+            m = self.mode.get(e)
+            if m == "raise":
+                raise ValueError(f"bad {e}")
+            if m == "nan":
+                steer[i] = np.nan
+            if m == "slow":
+                time.sleep(0.4)  # 0.13 s per episode of the batch of 3
+        return Actions(steer, speed, explanation=tuple(f"x {e}" for e in obs.episode_ids))
+
+
+def test_rules_values():
+    r = load_rules()
+    assert latency_budget_s(r) == 1.0 and steer_valid_abs_rad(r) == pytest.approx(np.pi / 2)
+
+
+def test_exception_is_isolated_to_its_episode():
+    plugin = Scripted({"b": "raise"})
+    res = ModelGuard(plugin, budget_s=1.0).act(_obs())
+    assert set(res.failures) == {1} and "ValueError: bad b" in res.failures[1]
+    assert res.speed_norm.tolist() == [0.5, 0.0, 0.5] and res.explanation == ("x a", None, "x c")
+    assert plugin.calls[0] == ("a", "b", "c") and ("a",) in plugin.calls and ("c",) in plugin.calls
+
+
+def test_non_finite_fails_only_that_row():
+    res = ModelGuard(Scripted({"c": "nan"}), budget_s=1.0).act(_obs())
+    assert list(res.failures) == [2] and "non-finite" in res.failures[2]
+
+
+def test_latency_overrun_is_attributed():
+    g = ModelGuard(Scripted({"b": "slow"}), budget_s=0.1)
+    g.act(_obs(("a",)))  # the first query is exempt (warm-up)
+    res = g.act(_obs())
+    assert list(res.failures) == [1] and "latency" in res.failures[1]
+
+
+@pytest.mark.parametrize("ret, needle", [
+    (lambda o: (np.zeros(len(o)), np.zeros(len(o))), "not Actions"),
+    (lambda o: Actions(np.zeros(len(o) - 1), np.zeros(len(o) - 1)), "2 actions for 3 episodes"),
+    (lambda o: Actions(np.zeros(len(o)), np.zeros(len(o)), explanation=("a", 3, "c")), "non-string explanation"),
+    (lambda o: Actions(np.zeros(len(o)), np.zeros(len(o)), explanation=("a",)), "1 explanations"),
+    (lambda o: Actions(np.zeros(len(o)), np.full(len(o), -0.2)), "outside [0, 1]"),
+    (lambda o: Actions(np.full(len(o), 3.0), np.zeros(len(o))), "beyond"),
+])
+def test_malformed_answers(ret, needle):
+    res = ModelGuard(Scripted({}, ret=ret), budget_s=1.0).act(_obs())
+    assert len(res.failures) == 3 and all(needle in r for r in res.failures.values()), res.failures
+
+
+def test_reset_failure_is_per_episode():
+    class R:
+        def reset(self, infos):
+            if any(getattr(i, "episode_id", i) == "b" for i in infos):
+                raise KeyError("b")
+
+    g = ModelGuard(R(), budget_s=1.0)
+
+    class Info:
+        def __init__(self, e):
+            self.episode_id = e
+
+    fails = g.reset([Info("a"), Info("b"), Info("c")])
+    assert list(fails) == [1] and fails[1].startswith("reset: plugin raised KeyError")
