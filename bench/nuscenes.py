@@ -4,7 +4,7 @@ Data: a ``mdnex synth`` dataroot (``--dataroot D [--version v1.0-synth]``), else
 junction dataroot written with 20 s scenes. Timings: the whole ``convert_nuscenes`` call for
 one scene (table index, CAN, camera bytes, map, assembler, region raster, 200 BEV crops,
 Parquet writes), plus a per-stage breakdown. Peak RSS: each conversion in a fresh process
-(``ru_maxrss``). Target: <= 2 s per 20 s scene on one core; RSS flat in the scene count.
+(``VmHWM`` of that process). Target: <= 2 s per 20 s scene on one core; RSS flat in the scene count.
 """
 
 from __future__ import annotations
@@ -31,7 +31,12 @@ from mdnex.converters.nuscenes import convert_nuscenes
 from mdnex.io.writer import DatasetWriter
 from mdnex.converters.nuscenes import scene_names
 root, version, out, n = sys.argv[1:5]
-peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+def peak():
+    # VmHWM belongs to this process image; ru_maxrss would also count the parent's memory at fork
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 t = time.perf_counter()
 s = convert_nuscenes(root, version, out, scenes=scene_names(root, version)[:int(n)], finalize=False)
 conv_s, conv_rss = time.perf_counter() - t, peak()

@@ -2,8 +2,8 @@
 
 A stage is either an ``mdnex`` command line (``argv``) or a Python function
 (``"module:function"`` with JSON keyword arguments). Each runs in its own child process so
-its peak resident memory is its own (``wait4`` rusage: the largest of the child and its
-descendants). A finished stage writes ``OUT/.stages/<name>.json`` atomically; a rerun
+its peak resident memory is its own: the child reports the larger of its VmHWM and its
+largest waited descendant's maxrss. A finished stage writes ``OUT/.stages/<name>.json`` atomically; a rerun
 skips the stage when the marker's key (its arguments plus the keys of the stages it
 depends on) is unchanged and its outputs still exist.
 """
@@ -49,8 +49,7 @@ class Stage:
 
     def command(self) -> list[str]:
         if self.argv:
-            return [sys.executable, "-c", "import sys; from mdnex.cli import main; "
-                    "sys.argv[0] = 'mdnex'; main()", *self.argv]
+            return [sys.executable, "-m", "mdnex.leaderboard.stages", "--cli", *self.argv]
         return [sys.executable, "-m", "mdnex.leaderboard.stages", self.func, json.dumps(self.kwargs, sort_keys=True)]
 
     def key(self, upstream: dict[str, str]) -> str:
@@ -77,6 +76,35 @@ class StageRecord:
             raise ValueError(f"bad stage status {self.status!r}")
 
 
+RSS_ENV = "MDNEX_STAGE_RSS_FILE"
+"""The child writes its own peak memory here (see :func:`_record_peak`)."""
+
+
+def _peak_rss_mb() -> float:
+    """Peak RSS of this process since its exec (VmHWM) or of its largest waited child [MB].
+
+    The parent's ``wait4`` figure is not used alone: at exec Linux folds the *parent's* resident
+    size into the child's maxrss, so every stage would read at least the size of the runner.
+    """
+    import resource
+
+    hwm_kb = 0.0
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    hwm_kb = float(line.split()[1])
+    except OSError:
+        hwm_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return max(hwm_kb, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024.0
+
+
+def _record_peak() -> None:
+    path = os.environ.get(RSS_ENV)
+    if path:
+        Path(path).write_text(f"{_peak_rss_mb():.3f}\n")
+
+
 def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, float, float, str]:
     """Run, return (exit code, wall s, peak RSS MB, the tail of its stderr).
 
@@ -85,6 +113,11 @@ def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, floa
     """
     import threading
 
+    import tempfile
+
+    fd, rss_file = tempfile.mkstemp(prefix=".tmp-rss-")
+    os.close(fd)
+    env = {**(os.environ if env is None else env), RSS_ENV: rss_file}
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None, stderr=subprocess.PIPE, env=env)
     tail = bytearray()
@@ -104,7 +137,14 @@ def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, floa
     th.join()
     p.stderr.close()
     p.returncode = os.waitstatus_to_exitcode(status)
-    return p.returncode, time.perf_counter() - t0, ru.ru_maxrss / 1024.0, tail.decode(errors="replace")
+    wall = time.perf_counter() - t0
+    try:
+        rss = float(Path(rss_file).read_text())
+    except (OSError, ValueError):  # the child died before recording: the coarse wait4 figure
+        rss = ru.ru_maxrss / 1024.0
+    finally:
+        Path(rss_file).unlink(missing_ok=True)
+    return p.returncode, wall, rss, tail.decode(errors="replace")
 
 
 def _usable(path: Path) -> bool:
@@ -183,7 +223,15 @@ def write_stages_json(out: Path, records: list[StageRecord]) -> None:
 
 
 def _main(argv: list[str]) -> int:
-    """Child entry point of a Python stage: ``python -m mdnex.leaderboard.stages mod:fn '{json}'``."""
+    """Child entry point: ``--cli ARGS...`` runs ``mdnex ARGS``; ``mod:fn '{json}'`` a Python stage."""
+    import atexit
+
+    atexit.register(_record_peak)
+    if argv and argv[0] == "--cli":
+        from mdnex.cli import main
+
+        main(args=argv[1:], prog_name="mdnex")  # exits through click (sys.exit)
+        return 0
     mod, fn = argv[0].split(":")
     kwargs = json.loads(argv[1]) if len(argv) > 1 else {}
     try:

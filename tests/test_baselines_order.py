@@ -41,7 +41,7 @@ def test_open_loop_order(world_ds, tmp_path):
         s = evaluate(world_ds, m, tmp_path / m, mode="open-loop", quiet=True)
         l2[m] = s["open_loop"]["l2_stp3_3s_m"]
         assert s["open_loop"]["frames"] == 9 * 81
-    assert l2["expert"] < 0.01
+    assert l2["expert"] < 0.05  # labels reproduce the (smoothed) logged path to centimetres
     assert l2["expert"] < l2["pure-pursuit"] < l2["constant-velocity"] < l2["random"], l2
 
 

@@ -25,6 +25,10 @@ BROKEN = textwrap.dedent('''
         name = "broken"
         description = "Pure pursuit with faults injected per episode."
 
+        def __init__(self, slow=False):
+            super().__init__()
+            self.slow = slow
+
         def act(self, obs):
             a = super().act(obs)
             steer, speed = a.steer_rad.copy(), a.speed_norm.copy()
@@ -35,13 +39,13 @@ BROKEN = textwrap.dedent('''
                     steer[i] = np.nan
                 if eid == "right-2-w00" and fi == 2:
                     speed[i] = 1.5
-                if eid == "straight-0-w01" and fi == 6:
-                    time.sleep(0.6)  # >= 0.067 s per episode of the batch, over 0.05 s
+                if self.slow and eid == "straight-0-w01" and fi == 6:
+                    time.sleep(0.3)  # over the 0.05 s budget of tight_rules
             return Actions(steer, speed)
 ''')
 
 FAULTY = {"straight-0-w00": "RuntimeError: deliberate crash", "left-1-w00": "non-finite",
-          "right-2-w00": "outside [0, 1]", "straight-0-w01": "latency"}
+          "right-2-w00": "outside [0, 1]"}
 
 
 @pytest.fixture()
@@ -66,9 +70,9 @@ def _episode_json(out: Path, eid: str) -> dict:
     return json.loads((out / "episodes" / f"{eid}.json").read_text())
 
 
-def test_broken_plugin_is_contained(world_ds, broken_plugin, tight_rules, tmp_path):
+def test_broken_plugin_is_contained(world_ds, broken_plugin, tmp_path):
     out = tmp_path / "out"
-    s = evaluate(world_ds, broken_plugin, out, rules=tight_rules, quiet=True)
+    s = evaluate(world_ds, broken_plugin, out, quiet=True)  # all 9 episodes in one batch
     assert s["episodes"] == 9
     assert s["plugin_faults"]["episodes"] == len(FAULTY)
     for eid, needle in FAULTY.items():
@@ -78,12 +82,27 @@ def test_broken_plugin_is_contained(world_ds, broken_plugin, tight_rules, tmp_pa
         assert any(i["name"] == "INVALID_OUTPUT" for i in rec["summary"]["infractions"])
         assert needle in s["plugin_faults"]["reasons"][eid]
     others = sorted(set(s_ep.stem for s_ep in (out / "episodes").glob("*.json")) - set(FAULTY))
-    assert len(others) == 5
+    assert len(others) == 6
     for eid in others:  # the batch mates of the faulty episodes drove on and scored
         rec = _episode_json(out, eid)
         assert rec["status"] == "ok" and rec["summary"]["success"], rec["summary"]
-    assert s["infractions"]["INVALID_OUTPUT"] == pytest.approx(4 / 9)
-    assert s["sr"] == pytest.approx(5 / 9)
+    assert s["infractions"]["INVALID_OUTPUT"] == pytest.approx(3 / 9)
+    assert s["sr"] == pytest.approx(6 / 9)
+
+
+def test_latency_over_budget_fails_the_episode(world_ds, broken_plugin, tight_rules, tmp_path):
+    out = tmp_path / "out"
+    s = evaluate(world_ds, broken_plugin, out, rules=tight_rules, model_kwargs={"slow": True}, batch_size=1,
+                 quiet=True)
+    rec = _episode_json(out, "straight-0-w01")
+    assert rec["status"] == "failed" and "latency" in rec["reason"] and "budget of 0.05 s" in rec["reason"]
+    assert rec["summary"]["termination"] == "invalid_output"
+    assert s["latency"]["budget_s"] == 0.05 and s["latency"]["budget_from_rules"]
+    assert _episode_json(out, "straight-0-w02")["summary"]["success"]
+    # the same run without a budget: nothing fails for time
+    s2 = evaluate(world_ds, broken_plugin, tmp_path / "nobudget", rules=tight_rules, model_kwargs={"slow": True},
+                  batch_size=1, quiet=True, latency_budget_s=0.0, limit=5)
+    assert "straight-0-w01" not in s2["plugin_faults"]["reasons"] and not s2["latency"]["budget_from_rules"]
 
 
 def test_resume_skips_finished_episodes(world_ds, tmp_path):

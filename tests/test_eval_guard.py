@@ -61,11 +61,13 @@ def test_non_finite_fails_only_that_row():
     assert list(res.failures) == [2] and "non-finite" in res.failures[2]
 
 
-def test_latency_overrun_is_attributed():
+def test_latency_overrun_fails_the_whole_call():
     g = ModelGuard(Scripted({"b": "slow"}), budget_s=0.1)
-    g.act(_obs(("a",)))  # the first query is exempt (warm-up)
-    res = g.act(_obs())
-    assert list(res.failures) == [1] and "latency" in res.failures[1]
+    assert not g.act(_obs()).failures  # the first query is exempt (warm-up)
+    res = g.act(_obs())  # 0.4 s for 3 episodes: 0.13 s each, over 0.1 s
+    assert sorted(res.failures) == [0, 1, 2] and all("latency" in r for r in res.failures.values())
+    g0 = ModelGuard(Scripted({"b": "slow"}), budget_s=0.0)  # 0 = no budget
+    assert not g0.act(_obs()).failures and not g0.act(_obs()).failures
 
 
 @pytest.mark.parametrize("ret, needle", [

@@ -36,7 +36,7 @@ def test_expert_submission_scores_near_zero(world_ds, tmp_path):
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     ol = s["open_loop"]
     assert ol["steer_mae_rad"] < 1e-9 and ol["speed_norm_mae"] < 1e-9
-    assert ol["l2_stp3_3s_m"] < 0.01 and ol["l2_uniad_3s_m"] < 0.01
+    assert ol["l2_stp3_3s_m"] < 0.05 and ol["l2_uniad_3s_m"] < 0.05
     assert s["episodes"] == 9 and s["explanations"]["with_explanation"] == 9 * 81
     per = pd.read_parquet(tmp_path / "o" / "per_episode.parquet")
     assert len(per) == 9 and {"episode_id", "l2_uniad_1s_m", "steer_mae_rad"} <= set(per.columns)

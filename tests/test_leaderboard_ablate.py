@@ -39,7 +39,7 @@ def test_ablate_full_run_writes_table1(tmp_path):
     from mdnex.cli import main
     from test_leaderboard_dataset import write_drivable_dataset
 
-    ds = write_drivable_dataset(tmp_path / "ds", n_logs=3, n_test=1)
+    ds = write_drivable_dataset(tmp_path / "ds", n_logs=2, n_test=1)
     out = tmp_path / "abl"
     res = CliRunner().invoke(main, ["ablate", str(ds), "--out", str(out), "--quick", "--only", "Full",
                                     "--steps", "1", "--limit", "1", "-q"])

@@ -168,3 +168,13 @@ def test_explanation_scores():
         cider_lite(["the car turns left", "the car slows down"], refs)
     o = overlap_scores(["x", "the car slows down"], [[], ["the car slows down"]])
     assert o["n_with_reference"] == 1 and o["rouge_l"] == pytest.approx(1.0)
+
+
+def test_score_explanations_of_a_run():
+    from mdnex.models.xyz_drive.explain_score import score_explanations
+
+    v = np.r_[np.full(30, 10.0), np.linspace(10, 0, 20), np.zeros(10)]
+    r = score_explanations(["the car keeps following the lane", "the car slows down", "the car turns left"],
+                           np.array([0, 30, 55]), v, np.zeros(60),
+                           references=[[], ["the car slows down because the light is red"], []])
+    assert r["consistency"] == pytest.approx(2 / 3) and r["n_with_reference"] == 1 and r["rouge_l"] > 0.5

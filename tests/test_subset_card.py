@@ -61,7 +61,7 @@ def test_preset_card_records_split_and_deviation(tmp_path):
     assert "bddx" not in fm["source_datasets"] and "bdd-x" not in fm["source_datasets"]
     m = mdnex.open_dataset(out).manifest
     assert f"test now {m['splits']['test']}" in text
-    assert "## Leakage checks" in text and "| train vs test | 0 | 0 |" in text
+    assert "## Leakage checks" in text and "| train vs test | 0 | 0 | 0 (0 of " in text
     counts_line = [l for l in text.splitlines() if l.startswith("| **all** |")][0]
     assert str(m["counts"]["episodes"]) in counts_line
     img = cv2.imread(str(out / PLOTS["sources"]))

@@ -93,6 +93,8 @@ def test_tokenizer_and_parser_shapes():
     assert [t.kind for t in toks] == ["name", "op", "number", "kw", "string", "kw", "name", "end"]
     tree = parse("a or b and not c")
     assert tree.value == "or" and tree.args[1].value == "and" and tree.args[1].args[1].value == "not"
+    flat = parse("a or b or c or d")
+    assert flat.kind == "logic" and len(flat.args) == 4
 
 
 def test_check_without_data():
@@ -119,3 +121,24 @@ def test_nullable_flags_and_all_null_columns():
     assert evaluate("not has_can", df).tolist() == [False, True, True]
     assert evaluate("location == 'x'", df).tolist() == [False, False, False]
     assert evaluate("route_length > 0", df).tolist() == [True, False, True]
+
+
+def test_deep_nesting_is_refused_not_a_crash(df):
+    for expr in ["(" * 1900 + "true" + ")" * 1900, "not " * 900 + "true", "-" * 3000 + "1 > 0", "[" * 500]:
+        with pytest.raises(MdnexError, match="nested deeper than 64"):
+            evaluate(expr, df)
+    assert evaluate("(" * 20 + "has_can" + ")" * 20, df).tolist() == [True, False, False, False]
+
+
+def test_internal_columns_are_hidden(df):
+    with pytest.raises(MdnexError, match="unknown column '_root'"):
+        evaluate("_root == 'x'", df.assign(_root="x"))
+
+
+def test_long_flat_chains_evaluate(df):
+    long_and = "has_camera and " * 260 + "has_camera"
+    assert len(long_and) < 4000
+    assert evaluate(long_and, df).tolist() == df["has_camera"].tolist()
+    assert evaluate("1+" * 1900 + "1 > 1900", df).all()
+    assert evaluate("mean_speed - 1 - 1 > 4", df).tolist() == [False, True, False, True]   # left-assoc
+    assert evaluate("duration / 2 / 2 == 5", df).tolist() == [True, True, False, False]

@@ -4,8 +4,9 @@ A fault (an exception, a return value of the wrong type or length, NaN/inf, a sp
 outside [0, 1], a steering angle beyond the sanity bound, or a query slower than the
 rules' latency budget) fails only the episodes it concerns, with a one-line reason;
 the others continue. The budget applies to the time per episode of a batched query
-(call time / batch size); the run's very first query is exempt (lazy initialisation).
-When a batched call raises or overruns the budget, it is retried one episode at a time
+(call time / batch size), one measurement for the whole call: an overrun fails every
+episode of that call. The run's very first query is exempt (lazy initialisation).
+When a batched call raises, it is retried one episode at a time
 so a fault in one episode does not take its batch mates down.
 """
 
@@ -125,9 +126,6 @@ class ModelGuard:
             return self._act_singly(obs)
         if err is not None:
             return self._failed_all(n, _one_line(err), elapsed)
-        if n > 1 and self._warmed_up and elapsed / n > self.budget_s:
-            self._warmed_up = True
-            return self._act_singly(obs)  # find the episode(s) that are slow
         return self._check(out, n, elapsed)
 
     def _failed_all(self, n: int, reason: str, elapsed: float) -> StepResult:
@@ -142,7 +140,7 @@ class ModelGuard:
         per_ep = elapsed / max(n, 1)
         failures: dict[int, str] = {}
         warm, self._warmed_up = self._warmed_up, True
-        if warm and per_ep > self.budget_s:
+        if warm and self.budget_s > 0 and per_ep > self.budget_s:
             reason = f"query latency {per_ep:.3f} s per episode over the budget of {self.budget_s:g} s"
             failures = {i: reason for i in range(n)}
         steer = np.asarray(out.steer_rad, dtype=np.float64).copy()
@@ -210,6 +208,7 @@ def _explanations(expl: Any, n: int) -> tuple[str | None, ...] | str:
     return tuple(out)
 
 
-def guard_for(plugin: Any, rules: Any) -> ModelGuard:
-    """A guard with the rules' latency budget, steering sanity bound and range tolerance."""
-    return ModelGuard(plugin, latency_budget_s(rules), steer_valid_abs_rad(rules), range_tolerance(rules))
+def guard_for(plugin: Any, rules: Any, budget_s: float | None = None) -> ModelGuard:
+    """A guard with the rules' latency budget (or ``budget_s``; 0 = none), steering bound and range tolerance."""
+    budget = latency_budget_s(rules) if budget_s is None else float(budget_s)
+    return ModelGuard(plugin, budget, steer_valid_abs_rad(rules), range_tolerance(rules))

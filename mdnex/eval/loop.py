@@ -59,14 +59,17 @@ def _empty_steps() -> pd.DataFrame:
     return STEPS_SCHEMA.empty_table().to_pandas()
 
 
-def run_closed_loop(episodes: Sequence, model: LoadedModel, rules) -> list[EpisodeResult]:
-    """Roll out ``model`` on the episodes together; returns one result per episode, in order."""
+def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
+                    latency_budget_s: float | None = None) -> list[EpisodeResult]:
+    """Roll out ``model`` on the episodes together; returns one result per episode, in order.
+
+    ``latency_budget_s`` overrides the rules' per-query budget (0 = no budget)."""
     from mdnex.sim.simulator import BatchRollout
 
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
-    guard = guard_for(model.plugin, rules)
+    guard = guard_for(model.plugin, rules, latency_budget_s)
     sim = BatchRollout(list(episodes), rules, model.inputs)
     faults: dict[str, str] = {}
     for i, reason in guard.reset(infos).items():
@@ -99,13 +102,14 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules) -> list[Episo
     return out
 
 
-def run_open_loop(episodes: Sequence, model: LoadedModel, rules) -> list[EpisodeResult]:
+def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
+                  latency_budget_s: float | None = None) -> list[EpisodeResult]:
     """Query ``model`` at every logged frame (logged pose and inputs); returns one result per episode."""
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
     logs = [load_logged(ep, model.inputs) for ep in episodes]
-    guard = guard_for(model.plugin, rules)
+    guard = guard_for(model.plugin, rules, latency_budget_s)
     faults: dict[str, str] = {ids[i]: r for i, r in guard.reset(infos).items()}
     log = _StepLog(ids, labels)
     n_layers = len(C.BEV_LAYERS)

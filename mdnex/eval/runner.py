@@ -36,6 +36,7 @@ class EvalItem:
     model: ModelSpec
     rules: str
     mode: str
+    latency_budget_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -52,11 +53,11 @@ class ItemError:
     message: str
 
 
-def _run_group(episodes, model, rules, mode) -> list[EpisodeResult]:
+def _run_group(episodes, model, rules, item: "EvalItem") -> list[EpisodeResult]:
     from mdnex.eval.loop import run_closed_loop, run_open_loop
 
-    fn = run_closed_loop if mode == "closed-loop" else run_open_loop
-    return fn(episodes, model, rules)
+    fn = run_closed_loop if item.mode == "closed-loop" else run_open_loop
+    return fn(episodes, model, rules, item.latency_budget_s)
 
 
 def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
@@ -77,14 +78,14 @@ def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
     if not episodes:
         return errors
     try:
-        return errors + _run_group(episodes, item.model.build(), rules, item.mode)
+        return errors + _run_group(episodes, item.model.build(), rules, item)
     except Exception as e:  # plugin faults are contained inside; this is bad input or a harness fault
         if len(episodes) == 1:
             return errors + [ItemError(episodes[0].episode_id, _message(e))]
     out: list = list(errors)
     for ep in episodes:  # isolate the episode that broke the group
         try:
-            out += _run_group([ep], item.model.build(), rules, item.mode)
+            out += _run_group([ep], item.model.build(), rules, item)
         except Exception as e:
             out.append(ItemError(ep.episode_id, _message(e)))
     return out
@@ -95,8 +96,8 @@ def _message(e: BaseException) -> str:
 
 
 def _items(dataset: str, ids: list[str], model: ModelSpec, rules: str, mode: str,
-           batch_size: int) -> list[EvalItem]:
-    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode)
+           batch_size: int, budget_s: float | None) -> list[EvalItem]:
+    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode, budget_s)
             for k in range(0, len(ids), batch_size)]
 
 
@@ -109,8 +110,13 @@ def _progress(total: int, initial: int, quiet: bool):
 def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: str | None = None,
              model_kwargs: dict | None = None, split: str | None = "test", mode: str = "closed-loop",
              workers: int = 1, executor: str = "local", address: str | None = None, rules: str = "v1",
-             batch_size: int = 16, quiet: bool = False, limit: int | None = None) -> dict:
-    """Evaluate a model on a dataset split and write ``out/summary.json``; returns the summary."""
+             batch_size: int = 16, quiet: bool = False, limit: int | None = None,
+             latency_budget_s: float | None = None) -> dict:
+    """Evaluate a model on a dataset split and write ``out/summary.json``; returns the summary.
+
+    ``latency_budget_s`` overrides the rules' per-query budget (0 = none); the value in force
+    is part of the run's identity and of the summary, so results under another budget are
+    never mixed."""
     import mdnex
     from mdnex.eval.summary import build_summary
     from mdnex.metrics.rules import load_rules
@@ -120,6 +126,8 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
         raise MdnexError("--mode", f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
     if batch_size < 1:
         raise MdnexError("--batch-size", f"must be >= 1, got {batch_size}")
+    if latency_budget_s is not None and not (np.isfinite(latency_budget_s) and latency_budget_s >= 0):
+        raise MdnexError("--latency-budget", f"must be a number >= 0, got {latency_budget_s}")
     t_start = time.time()
     try:
         rules_obj = load_rules(rules)
@@ -127,6 +135,9 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
         raise MdnexError(f"rules {rules}", f"cannot load the rules ({type(e).__name__}: {e})") from None
     ds = mdnex.open_dataset(dataset)
     from mdnex.eval.episodes import select_episode_ids
+    from mdnex.eval.guard import latency_budget_s as rules_budget
+
+    budget = rules_budget(rules_obj) if latency_budget_s is None else float(latency_budget_s)
 
     ids = select_episode_ids(ds, split)
     if limit is not None:
@@ -136,7 +147,8 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     identity = loaded.identity()
     run_id = _json_normal({"mode": mode, "model": identity["spec"], "model_name": identity["name"],
                            "config_hash": identity["config_hash"], "rules_version": rules_obj.version,
-                           "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint})
+                           "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
+                           "latency_budget_s": budget})
     out = Path(out)
     check_run(out, run_id)
 
@@ -149,7 +161,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     errors: dict[str, str] = {}
     bar = _progress(len(ids), len(done), quiet)
     try:
-        items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size)
+        items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size, latency_budget_s)
         for item, result in run_items(evaluate_item, items, workers=workers, executor=executor, address=address):
             if isinstance(result, BaseException):
                 msg = str(result) if isinstance(result, MdnexError) else f"{type(result).__name__}: {result}"
@@ -170,6 +182,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     summary = build_summary(results, rules_obj, ds, identity, mode=mode, split=split,
                             errors=errors, wall_s=time.time() - t_start, workers=workers, executor=executor,
                             batch_size=batch_size)
+    summary["latency"].update({"budget_s": budget, "budget_from_rules": latency_budget_s is None})
     write_json_atomic(out / SUMMARY_FILE, summary)
     write_episodes_table(out, results)
     if mode == "open-loop":

@@ -71,33 +71,44 @@ def _sample(df: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     return pd.concat(parts) if parts else df
 
 
+def _true_count(col) -> int:
+    """Number of true values in an Arrow boolean column (nulls count as false)."""
+    import pyarrow.compute as pc
+
+    return int(pc.sum(pc.fill_null(col, False).cast("int64")).as_py() or 0)
+
+
 def _scan(ds, df: pd.DataFrame) -> dict:
     """Class mapping pairs and interpolation / gap counts over a per-source sample."""
+    from mdnex.io.reader import Episode
+
     classes: dict[str, Counter] = defaultdict(Counter)
     gaps: dict[str, Counter] = defaultdict(Counter)
     unreadable = 0
-    for row in _sample(df).itertuples(index=False):
-        src = row.source
+    for row in _sample(df).to_dict("records"):
+        src = row["source"]
         try:
-            ep = ds.episode(row.episode_id)
-            ag = ep.agents(columns=["track_id", "source_class", "agent_class", "interpolated"])
-            fr = ep.frames(columns=["pose_interpolated", "can_interpolated", "has_image"])
+            ep = Episode(ds.episode_root(row["episode_id"]), row)
+            ag = ep.table("agents", ["track_id", "source_class", "agent_class", "interpolated"])
+            fr = ep.table("frames", ["pose_interpolated", "can_interpolated", "has_image"])
         except MdnexError:
             unreadable += 1
             continue
         g = gaps[src]
         g["episodes"] += 1
-        g["frames"] += len(fr)
-        g["pose_interpolated"] += int(fr["pose_interpolated"].fillna(False).astype(bool).sum())
-        g["can_interpolated"] += int(fr["can_interpolated"].fillna(False).astype(bool).sum())
-        g["frames_without_image"] += int((~fr["has_image"].fillna(False).astype(bool)).sum())
-        g["agent_rows"] += len(ag)
-        g["agent_rows_interpolated"] += int(ag["interpolated"].fillna(False).astype(bool).sum())
-        if len(ag):
-            tracks = ag.drop_duplicates("track_id")
-            pairs = tracks.groupby(["source_class", "agent_class"], dropna=False).size()
-            for (sc, ac), n in pairs.items():
-                classes[src][(str(sc), str(ac))] += int(n)
+        g["frames"] += fr.num_rows
+        g["pose_interpolated"] += _true_count(fr.column("pose_interpolated"))
+        g["can_interpolated"] += _true_count(fr.column("can_interpolated"))
+        g["frames_without_image"] += fr.num_rows - _true_count(fr.column("has_image"))
+        g["agent_rows"] += ag.num_rows
+        g["agent_rows_interpolated"] += _true_count(ag.column("interpolated"))
+        if ag.num_rows:
+            # one vote per track: its first row's classes
+            _, first = np.unique(np.asarray(ag.column("track_id").to_pylist(), dtype=object).astype(str),
+                                 return_index=True)
+            sc = np.asarray(ag.column("source_class").to_pylist(), dtype=object)[first]
+            ac = np.asarray(ag.column("agent_class").to_pylist(), dtype=object)[first]
+            classes[src].update(zip(map(str, sc), map(str, ac)))
     return {"classes": classes, "gaps": gaps, "unreadable": unreadable}
 
 
@@ -116,11 +127,13 @@ def _lineage_summary(df: pd.DataFrame) -> dict[str, dict[str, Counter]]:
         for k, v in lin.items():
             if isinstance(v, (str, int, float, bool)) or v is None:
                 out[src][k][str(v)[:80]] += 1
-            elif isinstance(v, dict) and len(v) <= 6 and all(
-                    isinstance(x, (str, int, float, bool)) or x is None for x in v.values()):
-                out[src][k][", ".join(f"{kk}={v[kk]}" for kk in sorted(v))[:120]] += 1
             elif isinstance(v, dict):
-                out[src][k][f"{{{', '.join(sorted(map(str, v))[:6])}}}"] += 1
+                # scalar entries by value; nested ones by name only (they tend to vary per episode)
+                flat = [f"{kk}={v[kk]}" for kk in sorted(v)
+                        if isinstance(v[kk], (str, int, float, bool)) or v[kk] is None][:8]
+                nested = [f"+{kk}" for kk in sorted(v) if not (isinstance(v[kk], (str, int, float, bool))
+                                                                or v[kk] is None)][:6]
+                out[src][k][", ".join(flat + nested)[:160]] += 1
             else:
                 out[src][k][f"list of {len(v)}"] += 1
     return out
@@ -181,26 +194,56 @@ def _stats_row(v: np.ndarray) -> list[str]:
     return [f"{np.min(v):.2f}", f"{np.median(v):.2f}", f"{np.mean(v):.2f}", f"{np.max(v):.2f}"]
 
 
-def _leakage_section(df: pd.DataFrame) -> list[str]:
-    """Train-vs-val/test overlap summary (``mdnex check-overlap`` on the splits of this dataset)."""
-    from mdnex.subset.overlap import check_overlap
+LEAK_PATH_BUFFER_M = 5.0
+"""Ego paths of two episodes closer than this [m] count as driving the same road."""
+MAX_LEAK_PAIRS = 5000
+"""Above this many box pairs the card skips the path refinement (it reads frames per pair)."""
+
+
+def _leakage_rows(ds, df: pd.DataFrame) -> list[list]:
+    """Train-vs-val/test overlap rows (``mdnex check-overlap`` on the splits of this dataset)."""
+    from mdnex.io.reader import Episode
+    from mdnex.subset.overlap import OverlapOptions, _refine_by_path, check_overlap
 
     present = set(df["split"])
     if "train" not in present or not ({"val", "test"} & present):
         return []
+    rows_by_id = df.set_index("episode_id", drop=False)
+
+    def path(eid: str) -> np.ndarray:
+        try:
+            ep = Episode(ds.episode_root(eid), rows_by_id.loc[eid].to_dict())
+            return ep.frames(columns=["global_x_m", "global_y_m"]).to_numpy(float)
+        except MdnexError:
+            return np.zeros((0, 2))
+
     rows = []
     for other in ("val", "test"):
         if other not in present:
             continue
         rep = check_overlap(df[df["split"] == "train"], df[df["split"] == other])
-        ground = {p["episode_b"] for p in rep["shared_ground"]}
+        ground = rep["shared_ground"]
+        if len(ground) <= MAX_LEAK_PAIRS:
+            near = _refine_by_path(ground, OverlapOptions(path_buffer_m=LEAK_PATH_BUFFER_M), path, path)
+            near_text = f"{len(near)} ({len({p['episode_b'] for p in near})} {other} episodes)"
+        else:
+            near_text = "not computed (too many pairs)"
         rows.append([f"train vs {other}", len(rep["shared_logs"]), len(rep["shared_fingerprints"]),
-                     len(rep["shared_ground"]), f"{len(ground)} of {int((df['split'] == other).sum())}"])
+                     f"{len(ground)} ({len({p['episode_b'] for p in ground})} of "
+                     f"{int((df['split'] == other).sum())} {other} episodes)", near_text])
+    return rows
+
+
+def _leakage_section(rows: list[list]) -> list[str]:
+    if not rows:
+        return []
     return ["## Leakage checks", "",
             "Between the splits of this dataset (`mdnex check-overlap DS DS --split-a train --split-b test`). "
-            "Shared ground compares only sources with one global frame per location (nuScenes).", "",
-            _md_table(["pair", "shared logs", "identical episodes", "overlapping-ground pairs",
-                       "episodes on train ground"], rows), ""]
+            "Shared ground compares only sources with one global frame per location (nuScenes): episodes of "
+            "different logs whose global extents intersect, and among those the pairs whose ego paths come "
+            f"within {LEAK_PATH_BUFFER_M:g} m (`--path-buffer-m {LEAK_PATH_BUFFER_M:g}`).", "",
+            _md_table(["pair", "shared logs", "identical episodes", "intersecting extents (pairs)",
+                       f"paths within {LEAK_PATH_BUFFER_M:g} m (pairs)"], rows), ""]
 
 
 def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_files: dict[str, str]) -> str:
@@ -359,7 +402,7 @@ def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_fi
         L += [f"### {s}", "", _md_table(["source_class", "agent_class", "tracks"],
                                          [[sc, ac, c] for (sc, ac), c in sorted(pairs.items())]), ""]
 
-    L += _leakage_section(df)
+    L += _leakage_section(scan.get("leakage", []))
     L += ["## Known gaps", ""]
     for s in sources:
         d = df[df.source == s]
@@ -406,7 +449,9 @@ def write_data_card(dataset_root, name: str | None = None) -> Path:
     if df.empty:
         text = _empty_card(name, ds.manifest)
     else:
-        text = render_card(name, ds.manifest, df, _scan(ds, df), _plots(root, df))
+        scan = _scan(ds, df)
+        scan["leakage"] = _leakage_rows(ds, df)
+        text = render_card(name, ds.manifest, df, scan, _plots(root, df))
     out = root / paths.DATA_CARD
     write_bytes_atomic(out, text.encode())
     return out

@@ -55,6 +55,8 @@ _TOKEN = re.compile(r"""
 
 _KEYWORDS = {"and", "or", "not", "in", "true", "false"}
 _MAX_LEN = 4000
+_MAX_DEPTH = 64
+"""Nesting limit (parentheses, lists, unary chains): keeps the recursive parser off the stack limit."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,7 @@ class Token:
 
 @dataclass(frozen=True)
 class Node:
-    kind: str      # num | str | bool | col | list | call | unop | binop
+    kind: str      # num | str | bool | col | list | call | unop | binop | logic | arith
     tok: Token
     value: Any = None
     args: tuple["Node", ...] = ()
@@ -112,6 +114,12 @@ class _Parser:
         self.src = src
         self.toks = tokenize(src)
         self.i = 0
+        self.depth = 0
+
+    def _enter(self, tok: Token) -> None:
+        self.depth += 1
+        if self.depth > _MAX_DEPTH:
+            raise _fail(self.src, tok.pos, f"nested deeper than {_MAX_DEPTH} levels")
 
     @property
     def tok(self) -> Token:
@@ -139,24 +147,30 @@ class _Parser:
             raise _fail(self.src, self.tok.pos, f"unexpected {self.tok.text!r}")
         return node
 
+    # chains (a or b or c, a + b - c) become one n-ary node, so a long flat expression
+    # never turns into a deep tree that evaluation would recurse through
+
     def _or(self) -> Node:
-        node = self._and()
+        args, toks = [self._and()], []
         while self._is("or"):
-            t = self._take()
-            node = Node("binop", t, "or", (node, self._and()))
-        return node
+            toks.append(self._take())
+            args.append(self._and())
+        return args[0] if len(args) == 1 else Node("logic", toks[0], "or", tuple(args))
 
     def _and(self) -> Node:
-        node = self._not()
+        args, toks = [self._not()], []
         while self._is("and"):
-            t = self._take()
-            node = Node("binop", t, "and", (node, self._not()))
-        return node
+            toks.append(self._take())
+            args.append(self._not())
+        return args[0] if len(args) == 1 else Node("logic", toks[0], "and", tuple(args))
 
     def _not(self) -> Node:
         if self._is("not"):
             t = self._take()
-            return Node("unop", t, "not", (self._not(),))
+            self._enter(t)
+            node = Node("unop", t, "not", (self._not(),))
+            self.depth -= 1
+            return node
         return self._cmp()
 
     def _cmp(self) -> Node:
@@ -175,24 +189,26 @@ class _Parser:
             raise _fail(self.src, self.tok.pos, "chained comparison; join the comparisons with 'and'")
         return node
 
+    def _chain(self, ops: tuple[str, ...], operand) -> Node:
+        args, toks = [operand()], []
+        while self.tok.kind == "op" and self.tok.text in ops:
+            toks.append(self._take())
+            args.append(operand())
+        return args[0] if len(args) == 1 else Node("arith", toks[0], tuple(toks), tuple(args))
+
     def _sum(self) -> Node:
-        node = self._prod()
-        while self.tok.kind == "op" and self.tok.text in ("+", "-"):
-            t = self._take()
-            node = Node("binop", t, t.text, (node, self._prod()))
-        return node
+        return self._chain(("+", "-"), self._prod)
 
     def _prod(self) -> Node:
-        node = self._unary()
-        while self.tok.kind == "op" and self.tok.text in ("*", "/"):
-            t = self._take()
-            node = Node("binop", t, t.text, (node, self._unary()))
-        return node
+        return self._chain(("*", "/"), self._unary)
 
     def _unary(self) -> Node:
         if self._is("-"):
             t = self._take()
-            return Node("unop", t, "neg", (self._unary(),))
+            self._enter(t)
+            node = Node("unop", t, "neg", (self._unary(),))
+            self.depth -= 1
+            return node
         return self._atom()
 
     def _items(self, close: str) -> tuple[Node, ...]:
@@ -219,17 +235,22 @@ class _Parser:
         if t.kind == "name":
             self._take()
             if self._is("("):
-                self._take()
-                return Node("call", t, t.text, self._items(")"))
+                self._enter(self._take())
+                node = Node("call", t, t.text, self._items(")"))
+                self.depth -= 1
+                return node
             return Node("col", t, t.text)
         if self._is("("):
-            self._take()
+            self._enter(self._take())
             node = self._or()
             self._expect(")")
+            self.depth -= 1
             return node
         if self._is("["):
-            self._take()
-            return Node("list", t, None, self._items("]"))
+            self._enter(self._take())
+            node = Node("list", t, None, self._items("]"))
+            self.depth -= 1
+            return node
         what = "unexpected end of expression" if t.kind == "end" else f"unexpected {t.text!r}"
         raise _fail(self.src, t.pos, what)
 
@@ -274,8 +295,9 @@ class Evaluator:
         name = ALIASES.get(node.value, node.value)
         if name in self._cache:
             return self._cache[name]
-        if name not in self.df.columns:
-            known = sorted(set(self.df.columns) | set(ALIASES))
+        # underscore columns are internal bookkeeping (e.g. where a merged episode lives)
+        if name.startswith("_") or name not in self.df.columns:
+            known = sorted({c for c in self.df.columns if not c.startswith("_")} | set(ALIASES))
             close = [k for k in known if k.startswith(node.value[:4])][:4]
             hint = f" (did you mean {' or '.join(close)})" if close else ""
             raise self.err(node, f"unknown column {node.value!r}{hint}")
@@ -321,6 +343,10 @@ class Evaluator:
             return self._call(node)
         if k == "unop":
             return self._unop(node)
+        if k == "logic":
+            return self._logic(node)
+        if k == "arith":
+            return self._arith(node)
         return self._binop(node)
 
     # -- helpers -------------------------------------------------------------------------------
@@ -349,19 +375,26 @@ class Evaluator:
         x = self._as_num(arg, v)
         return ("scalar", -x) if isinstance(x, float) else ("num", -x)
 
+    def _logic(self, node: Node) -> tuple[str, Any]:
+        acc = self._as_bool(node.args[0], self.eval(node.args[0]))
+        for arg in node.args[1:]:
+            y = self._as_bool(arg, self.eval(arg))
+            acc = (acc & y) if node.value == "and" else (acc | y)
+        return ("scalar", bool(acc)) if isinstance(acc, (bool, np.bool_)) else ("bool", acc)
+
+    def _arith(self, node: Node) -> tuple[str, Any]:
+        fns = {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.true_divide}
+        acc = self._as_num(node.args[0], self.eval(node.args[0]))
+        for tok, arg in zip(node.value, node.args[1:]):
+            y = self._as_num(arg, self.eval(arg))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                acc = fns[tok.text](acc, y)
+        return ("scalar", float(acc)) if np.ndim(acc) == 0 else ("num", acc)
+
     def _binop(self, node: Node) -> tuple[str, Any]:
         op = node.value
         a_node, b_node = node.args
         a, b = self.eval(a_node), self.eval(b_node)
-        if op in ("and", "or"):
-            x, y = self._as_bool(a_node, a), self._as_bool(b_node, b)
-            r = (x & y) if op == "and" else (x | y)
-            return ("scalar", bool(r)) if isinstance(r, (bool, np.bool_)) else ("bool", r)
-        if op in ("+", "-", "*", "/"):
-            x, y = self._as_num(a_node, a), self._as_num(b_node, b)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r = {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.true_divide}[op](x, y)
-            return ("scalar", float(r)) if np.ndim(r) == 0 else ("num", r)
         if op in ("in", "not in"):
             r = self._membership(node, a_node, a, b_node, b)
             return ("bool", ~r) if op == "not in" else ("bool", r)

@@ -19,8 +19,11 @@ def _canvas(title: str) -> np.ndarray:
 
 
 def _count_max(v: float) -> float:
-    """Axis top for counts: a multiple of 4 so the 4 grid steps are whole numbers."""
-    return float(4 * np.ceil(max(_nice_max(v), 4.0) / 4))
+    """Axis top for counts: 4 whole-number grid steps of 1, 2, 2.5 or 5 x 10^k."""
+    need = max(v, 1.0) / 4
+    e = 10 ** np.floor(np.log10(need))
+    step = next(m * e for m in (1, 2, 2.5, 5, 10) if m * e >= need)
+    return float(4 * max(1.0, np.ceil(step)))
 
 
 def _nice_max(v: float) -> float:

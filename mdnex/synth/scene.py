@@ -12,8 +12,6 @@ from mdnex.synth.world import LOCATIONS, Town, build_town
 
 WEATHERS = ("sunny", "cloudy", "rain")
 TIMES_OF_DAY = ("day", "dusk", "night")
-MIN_TRAVEL_M = 30.0
-"""A scene whose ego travels less than this is re-drawn (up to a few times) so most scenes move."""
 
 
 @dataclass(frozen=True)
@@ -71,16 +69,17 @@ def town_for(location: str, seed: int) -> Town:
 
 
 def generate(spec: SceneSpec, town: Town, wheelbase_m: float, ego_size=None, config: SimConfig | None = None,
-             tries: int = 4) -> GeneratedScene:
-    """Simulate a scene, re-drawing a few times when the ego barely moves; explain it."""
-    cfg = config or SimConfig(duration_s=spec.duration_s)
+             tries: int = 2) -> GeneratedScene:
+    """Simulate a scene (re-drawn once when the ego barely moves even in the best window); explain it."""
+    # the ego should move at 1.5 m/s on average: 30 m in a 20 s scene
+    cfg = config or SimConfig(duration_s=spec.duration_s, min_travel_m=1.5 * spec.duration_s)
     best = None
     for k in range(tries):
         sim = simulate(town, cfg, spec.seed * 7 + k, wheelbase_m, ego_size=ego_size)
         travel = float(sim.ego.s[-1] - sim.ego.s[0])
         if best is None or travel > best[0]:
             best = (travel, sim)
-        if travel >= MIN_TRAVEL_M:
+        if travel >= cfg.min_travel_m:
             break
     sim = best[1]
     ex = explain(town, sim.ego)

@@ -39,10 +39,17 @@ KINDS = {
 
 @dataclass(frozen=True)
 class SimConfig:
-    """What to simulate: scene window [s] after a warm-up, and agent counts near the ego."""
+    """What to simulate: scene window [s] after a warm-up, and agent counts near the ego.
+
+    The simulation runs ``slack_s`` longer than warm-up + scene; the scene window starts at the
+    first whole second (from the end of the warm-up) at which the ego travels ``min_travel_m``
+    within the window, else where it travels farthest, so few scenes sit at a light all along.
+    """
 
     duration_s: float = 20.0
     warmup_s: float = 6.0
+    slack_s: float = 8.0
+    min_travel_m: float = 30.0
     n_vehicles: int = 36
     n_cyclists: int = 3
     n_walkers: int = 14
@@ -51,8 +58,8 @@ class SimConfig:
     radius_m: float = 170.0
 
     def __post_init__(self) -> None:
-        if not (self.duration_s > 0 and self.warmup_s >= 0 and self.radius_m > 20):
-            raise ValueError("SimConfig: duration must be positive, warm-up >= 0, radius > 20 m")
+        if not (self.duration_s > 0 and self.warmup_s >= 0 and self.slack_s >= 0 and self.radius_m > 20):
+            raise ValueError("SimConfig: duration must be positive, warm-up and slack >= 0, radius > 20 m")
         if min(self.n_vehicles, self.n_cyclists, self.n_walkers, self.n_crossers) < 0:
             raise ValueError("SimConfig: agent counts must be >= 0")
 
@@ -205,8 +212,9 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_s
 def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
          movers, parked, walkers, crossers, cross_size, ego_size) -> SceneSim:
     ego_len, ego_wid, ego_rc = ego_size
-    n_steps = int(round((config.warmup_s + config.duration_s) / DT_S)) + 1
+    n_scene = int(round(config.duration_s / DT_S)) + 1
     warm = int(round(config.warmup_s / DT_S))
+    n_steps = warm + n_scene + int(round(config.slack_s / DT_S))
     n_mov = len(movers)
     n_ped = len(walkers) + len(crossers)
     n_all = 1 + n_mov + len(parked) + n_ped
@@ -416,9 +424,13 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
         for i in range(1, 1 + n_mov):
             if s[i] > paths[i].length_m - 1.0:
                 active[i] = False
-    sl = slice(warm, n_steps)
-    ego = _ego_track(ego_path, s_hist[sl], hist[sl, 0, 3], a_hist[sl], wheelbase_m, warm, tuple(reason[warm:]),
-                     tuple(reason_kind[warm:]))
+    starts = np.arange(warm, n_steps - n_scene + 1, int(round(1.0 / DT_S)))
+    travel = s_hist[starts + n_scene - 1] - s_hist[starts]
+    ok = np.nonzero(travel >= config.min_travel_m)[0]
+    k0 = int(starts[ok[0]] if len(ok) else starts[int(np.argmax(travel))])
+    sl = slice(k0, k0 + n_scene)
+    ego = _ego_track(ego_path, s_hist[sl], hist[sl, 0, 3], a_hist[sl], wheelbase_m, k0,
+                     tuple(reason[sl]), tuple(reason_kind[sl]))
     tracks = []
     for i in range(1, n_all):
         tracks.append(Track(id=i, kind=kinds_all[i], length_m=float(L[i]), width_m=float(W[i]),

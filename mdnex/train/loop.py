@@ -212,8 +212,8 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     optim = torch.optim.AdamW(params, lr=options.lr, weight_decay=options.weight_decay)
     steps_per_epoch = max(1, math.ceil(len(samples) / options.batch_size))
     total = int(math.ceil(options.epochs * steps_per_epoch))
-    if options.max_steps is not None:
-        total = min(total, options.max_steps) if options.epochs != TrainOptions.epochs else options.max_steps
+    if options.max_steps is not None:  # wins over epochs
+        total = options.max_steps
     meta = {"dataset": str(dataset_path), "dataset_fingerprint": ds.fingerprint, "command": command,
             "split": options.split, "episodes": len(ids), "samples": len(samples), "total_steps": total,
             "options": asdict(options)}

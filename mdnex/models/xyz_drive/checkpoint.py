@@ -59,7 +59,10 @@ def read_sidecar(path: str | os.PathLike) -> dict:
 
 
 def load_checkpoint(path: str | os.PathLike, device: str = "cpu"):
-    """Build the model described by the sidecar and load the weights. Returns (model, sidecar)."""
+    """Build the model described by the sidecar and load the weights.
+
+    Returns (model, sidecar dict, training tensors): the last holds a resume state's
+    ``_train.*`` tensors with the prefix removed (empty for a plain checkpoint)."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 

@@ -207,3 +207,22 @@ AUTO_RATIONALE = {
     "follow": "the car keeps following the lane",
 }
 """Rationale used as training target where a frame has no reference explanation."""
+
+
+def score_explanations(texts: list[str | None], query_frames: np.ndarray, speed_mps: np.ndarray,
+                       yaw_rad: np.ndarray, dt_s: float = 0.1,
+                       references: list[list[str]] | None = None) -> dict:
+    """All explanation scores of one run.
+
+    ``texts``: the explanation per query step; ``query_frames``: (Q,) index of each step into the
+    executed series ``speed_mps`` / ``yaw_rad`` (N,) (the simulated speed and heading at ``dt_s``);
+    ``references``: per step the reference explanations (empty list where none).
+    """
+    q = np.asarray(query_frames, dtype=int)
+    if len(q) != len(texts):
+        raise ValueError("texts and query_frames differ in length")
+    done = executed_maneuvers(speed_mps, yaw_rad, dt_s)[q] if len(q) else np.array([], dtype=object)
+    out = consistency([stated_maneuver(t) for t in texts], list(done))
+    if references is not None:
+        out.update(overlap_scores([t or "" for t in texts], references))
+    return out
