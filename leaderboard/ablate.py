@@ -22,6 +22,8 @@ FULL = "Full"
 MODEL = "xyz-drive"
 CONFIG = "tiny"
 QUICK_STEPS = 8
+QUICK_EVAL_LIMIT = 12
+QUICK_FRAME_STRIDE = 10
 DEFAULT_STEPS = 300
 
 
@@ -36,12 +38,14 @@ class AblateConfig:
     eval_limit: int | None = None
     quiet: bool = False
     workers: int = 1
+    frame_stride: int = 1
+    """Train on every n-th frame (``--quick`` thins the samples to start training sooner)."""
 
     def __post_init__(self) -> None:
         if not self.ids:
             raise ValueError("AblateConfig: no ablation ids")
-        if self.steps < 1 or (self.eval_limit is not None and self.eval_limit < 1):
-            raise ValueError("AblateConfig: steps and eval_limit must be >= 1")
+        if self.steps < 1 or self.frame_stride < 1 or (self.eval_limit is not None and self.eval_limit < 1):
+            raise ValueError("AblateConfig: steps, frame_stride and eval_limit must be >= 1")
 
 
 def registry() -> dict[str, object]:
@@ -95,6 +99,8 @@ def plan(cfg: AblateConfig) -> list[Stage]:
         if aid != FULL:
             argv += ["--ablation", aid]
         argv += [*_opt(to, "--max-steps", cfg.steps), "--out", str(cfg.out / ckpt)]
+        if cfg.frame_stride > 1:
+            argv += _opt(to, "--frame-stride", cfg.frame_stride)
         stages.append(Stage(f"train-{slug}", tuple(argv + _quiet(to, cfg.quiet)), outputs=(ckpt,)))
         res = f"eval/{slug}"
         argv = ["evaluate", str(cfg.dataset), "--model", model_spec(MODEL), "--checkpoint", str(cfg.out / ckpt),
@@ -140,4 +146,4 @@ def ablate(cfg: AblateConfig, echo=print) -> list[StageRecord]:
 
 def manifest(cfg: AblateConfig) -> dict:
     return {"dataset": str(cfg.dataset), "ids": list(cfg.ids), "config": CONFIG, "train_steps": cfg.steps,
-            "eval_limit": cfg.eval_limit}
+            "frame_stride": cfg.frame_stride, "eval_limit": cfg.eval_limit}

@@ -166,51 +166,108 @@ def _last_error(text: str) -> str:
 
 
 def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print,
-                 env: dict | None = None) -> list[StageRecord]:
-    """Run stages in order, reusing finished ones; stop at the first failure (MdnexError)."""
+                 env: dict | None = None, jobs: int = 1) -> list[StageRecord]:
+    """Run stages, reusing finished ones; up to ``jobs`` stages whose ``after`` stages are
+    finished run at once. The first failure stops new starts and raises MdnexError once the
+    running stages have ended. Records (and ``stages.json``) keep the stage list's order."""
+    import queue
+    import threading
+
     out = Path(out)
     (out / MARKERS).mkdir(parents=True, exist_ok=True)
+    names = [st.name for st in stages]
+    if len(set(names)) != len(names):
+        raise ValueError("run_pipeline: stage names must be unique")
+    for st in stages:
+        missing = [d for d in st.after if d not in names[: names.index(st.name)]]
+        if missing:
+            raise ValueError(f"stage {st.name}: depends on {missing}, which do not come before it")
     keys: dict[str, str] = {}
-    records: list[StageRecord] = []
+    recs: dict[str, StageRecord] = {}
     total = len(stages)
+    index = {st.name: i for i, st in enumerate(stages, 1)}
+    pending = list(stages)
+    running: dict[str, tuple[Stage, str, str]] = {}
+    done_q: queue.Queue = queue.Queue()
+    failure: MdnexError | None = None
+
+    def ordered() -> list[StageRecord]:
+        return [recs[n] for n in names if n in recs]
+
+    def launch(st: Stage, key: str) -> None:
+        cmd_text = "mdnex " + " ".join(st.argv) if st.argv else f"{st.func}({json.dumps(st.kwargs)})"
+        running[st.name] = (st, key, cmd_text)
+        echo(f"[{index[st.name]}/{total}] {st.name}: running")
+        threading.Thread(target=lambda: done_q.put((st.name, _run_child(st.command(), quiet, env))),
+                         daemon=True).start()
+
+    def finish(name: str, result) -> None:
+        nonlocal failure
+        st, key, cmd_text = running.pop(name)
+        rc, wall, rss, text = result
+        tag = f"[{index[name]}/{total}] {name}"
+        warning = ""
+        if rc != 0 and st.partial_ok and all(_usable(out / p) for p in st.partial_ok):
+            warning = _last_error(text) or f"exit code {rc}"
+            echo(f"{tag}: partial: {warning}")
+            rc = 0
+        if rc != 0:
+            err = _last_error(text)
+            recs[name] = StageRecord(name, "failed", wall, rss, key, cmd_text, err)
+            echo(f"{tag}: failed after {wall:.1f} s")
+            if failure is None:
+                failure = MdnexError(f"stage {name}", f"failed after {wall:.1f} s: {err or f'exit code {rc}'}")
+            return
+        run_id = f"{key}-{time.time_ns()}"
+        keys[name] = run_id
+        write_json_atomic(out / MARKERS / f"{name}.json",
+                          {"name": name, "status": "done", "key": key, "run_id": run_id, "wall_s": wall,
+                           "peak_rss_mb": rss, "command": cmd_text, "warning": warning})
+        recs[name] = StageRecord(name, "done", wall, rss, key, cmd_text, warning=warning)
+        echo(f"{tag}: done in {wall:.1f} s, peak {rss:.0f} MB")
+
     try:
-        for i, st in enumerate(stages, 1):
-            key = st.key(keys)
-            marker = out / MARKERS / f"{st.name}.json"
-            prev = json.loads(marker.read_text()) if marker.exists() else None
-            outputs_ok = all((out / o).exists() for o in st.outputs)
-            if prev and prev.get("key") == key and prev.get("status") == "done" and outputs_ok:
-                keys[st.name] = prev["run_id"]
-                rec = StageRecord(st.name, "reused", float(prev["wall_s"]), float(prev["peak_rss_mb"]), key,
-                                  prev.get("command", ""), warning=prev.get("warning", ""))
-                records.append(rec)
-                write_stages_json(out, records)
-                echo(f"[{i}/{total}] {st.name}: reused (finished earlier in {rec.wall_s:.1f} s)")
-                continue
-            marker.unlink(missing_ok=True)
-            echo(f"[{i}/{total}] {st.name}: running")
-            cmd_text = "mdnex " + " ".join(st.argv) if st.argv else f"{st.func}({json.dumps(st.kwargs)})"
-            rc, wall, rss, text = _run_child(st.command(), quiet, env)
-            warning = ""
-            if rc != 0 and st.partial_ok and all(_usable(out / p) for p in st.partial_ok):
-                warning = _last_error(text) or f"exit code {rc}"
-                echo(f"[{i}/{total}] {st.name}: partial: {warning}")
-                rc = 0
-            if rc != 0:
-                err = _last_error(text)
-                records.append(StageRecord(st.name, "failed", wall, rss, key, cmd_text, err))
-                raise MdnexError(f"stage {st.name}", f"failed after {wall:.1f} s: {err or f'exit code {rc}'}")
-            run_id = f"{key}-{time.time_ns()}"
-            keys[st.name] = run_id
-            write_json_atomic(marker, {"name": st.name, "status": "done", "key": key, "run_id": run_id,
-                                       "wall_s": wall, "peak_rss_mb": rss, "command": cmd_text,
-                                       "warning": warning})
-            records.append(StageRecord(st.name, "done", wall, rss, key, cmd_text, warning=warning))
-            write_stages_json(out, records)
-            echo(f"[{i}/{total}] {st.name}: done in {wall:.1f} s, peak {rss:.0f} MB")
+        while pending or running:
+            started = True
+            while started and failure is None:
+                started = False
+                for st in list(pending):
+                    if not all(d in keys for d in st.after):
+                        continue  # waits on a stage that has not finished
+                    key = st.key(keys)
+                    marker = out / MARKERS / f"{st.name}.json"
+                    prev = json.loads(marker.read_text()) if marker.exists() else None
+                    if (prev and prev.get("key") == key and prev.get("status") == "done"
+                            and all((out / o).exists() for o in st.outputs)):
+                        pending.remove(st)
+                        keys[st.name] = prev["run_id"]
+                        recs[st.name] = StageRecord(st.name, "reused", float(prev["wall_s"]),
+                                                    float(prev["peak_rss_mb"]), key, prev.get("command", ""),
+                                                    warning=prev.get("warning", ""))
+                        echo(f"[{index[st.name]}/{total}] {st.name}: reused (finished earlier in "
+                             f"{recs[st.name].wall_s:.1f} s)")
+                        started = True
+                    elif len(running) < max(1, jobs):
+                        pending.remove(st)
+                        marker.unlink(missing_ok=True)
+                        launch(st, key)
+                        started = True
+                    else:
+                        break  # keep the list order: later stages wait for a free slot
+            write_stages_json(out, ordered())
+            if not running:
+                if failure is not None or not pending:
+                    break
+                stuck = ", ".join(st.name for st in pending)
+                raise MdnexError("pipeline", f"stages wait on stages that did not finish: {stuck}")
+            name, result = done_q.get()
+            finish(name, result)
+            write_stages_json(out, ordered())
     finally:
-        write_stages_json(out, records)
-    return records
+        write_stages_json(out, ordered())
+    if failure is not None:
+        raise failure
+    return ordered()
 
 
 def write_stages_json(out: Path, records: list[StageRecord]) -> None:

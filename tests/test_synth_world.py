@@ -40,7 +40,7 @@ def test_town_lane_graph_is_closed_and_drivable():
 
 
 def test_signal_phases_are_protected():
-    plan = SignalPlan(4, offset_s=13.0)
+    plan = SignalPlan(4, ped_s=6.0, offset_s=13.0)
     t = np.arange(0, plan.cycle_s * 2, 0.1)
     states = np.stack([plan.state(a, t) for a in range(4)])
     assert ((states > 0).sum(0) <= 1).all(), "two approaches must never have green/yellow together"

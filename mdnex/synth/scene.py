@@ -79,7 +79,8 @@ def generate(spec: SceneSpec, town: Town, wheelbase_m: float, ego_size=None, con
         travel = float(sim.ego.s[-1] - sim.ego.s[0])
         if best is None or travel > best[0]:
             best = (travel, sim)
-        if travel >= cfg.min_travel_m:
+        # the simulator already picked the best window; only a nearly static ego is re-drawn
+        if travel >= 0.25 * cfg.min_travel_m:
             break
     sim = best[1]
     ex = explain(town, sim.ego)

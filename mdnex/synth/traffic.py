@@ -496,12 +496,13 @@ def _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov) -> No
             c.u += c.speed * DT_S / width
             if c.u >= 1.0:
                 c.u, c.crossing, c.at_a = 0.0, False, not c.at_a
-                c.t_ready = t + 4.0 + (hash((c.cw.id, round(t, 1))) % 60) / 10.0
+                # rest on the far side before crossing back
+                c.t_ready = t + 15.0 + (c.cw.id * 7919 + int(round(t * 10))) % 200 / 10.0
             continue
         if t < c.t_ready:
             continue
         jn = town.junctions[c.cw.junction] if c.cw.junction >= 0 else None
-        if jn is not None and jn.control == "signal" and jn.signal.ped_time_left(t) < 3.0:
+        if jn is not None and jn.control == "signal" and jn.signal.ped_s > 0 and jn.signal.ped_time_left(t) < 3.0:
             continue
         safe = True
         for i in range(1 + n_mov):
@@ -511,6 +512,7 @@ def _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov) -> No
                 if cw != c.cw.id:
                     continue
                 gap = c0 - (s[i] + front[i])
+                # on the crossing, or too close to stop comfortably (a waiting car also holds pedestrians back)
                 if -(c1 - c0) - 2 * front[i] - 1.0 < gap < v[i] ** 2 / (2 * PED_SAFE_DECEL) + 6.0:
                     safe = False
         if safe:

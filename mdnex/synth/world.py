@@ -89,22 +89,27 @@ class Approach:
 
 @dataclass(frozen=True)
 class SignalPlan:
-    """Fixed-time protected phases, one per approach, then an exclusive pedestrian phase [s]."""
+    """Fixed-time protected phases, one per approach, then an optional exclusive pedestrian phase [s].
+
+    With ``ped_s`` = 0 pedestrians cross whenever approaching traffic can still stop for them
+    (vehicles yield at occupied crosswalks), which keeps the cycle short.
+    """
 
     n_approaches: int
     green_s: float = 7.0
     yellow_s: float = 3.0
     clear_s: float = 1.5
-    ped_s: float = 6.0
+    ped_s: float = 0.0
     offset_s: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.n_approaches < 1 or min(self.green_s, self.yellow_s, self.clear_s, self.ped_s) <= 0:
-            raise ValueError("SignalPlan needs positive durations and approaches")
+        if self.n_approaches < 1 or min(self.green_s, self.yellow_s, self.clear_s) <= 0 or self.ped_s < 0:
+            raise ValueError("SignalPlan needs positive phase durations and approaches")
 
     @property
     def cycle_s(self) -> float:
-        return self.n_approaches * (self.green_s + self.yellow_s + self.clear_s) + self.ped_s + self.clear_s
+        ped = self.ped_s + self.clear_s if self.ped_s > 0 else 0.0
+        return self.n_approaches * (self.green_s + self.yellow_s + self.clear_s) + ped
 
     def state(self, approach, t_s) -> np.ndarray:
         """Signal colour code per (approach, t): 0 red, 1 yellow, 2 green (broadcast)."""
