@@ -7,7 +7,7 @@ times and the traffic-simulation time. The default set (24 scenes per product) i
 linearly (cost is linear in ``--scenes``).
 
 Anchor: OpenCV decode of the real nuScenes CAM_FRONT JPEG (1600x900), 6.4 ms steady state in
-``perf-anchors.md``, measured in the same run so figures from different machines can be compared.
+``perf-anchors.md``, measured (CPU time) in the same run so figures from different machines can be compared.
 """
 
 from __future__ import annotations
@@ -26,12 +26,12 @@ DECODE_ANCHOR_MS = 6.4
 DEFAULT_SCENES = 24
 
 
-def _median_ms(fn, repeat: int) -> float:
+def _median_ms(fn, repeat: int, clock=time.perf_counter) -> float:
     out = []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        out.append(time.perf_counter() - t)
+        out.append(clock() - t)
     return statistics.median(out) * 1e3
 
 
@@ -59,7 +59,7 @@ def _parts() -> dict:
         t = time.process_time()
         imgs = [render_frame(r, g.sim, float(x)) for x in ts]
         render_ms = (time.process_time() - t) / len(ts) * 1e3
-        enc = _median_ms(lambda: cv2.imencode(".jpg", imgs[5], [cv2.IMWRITE_JPEG_QUALITY, 80]), 7)
+        enc = _median_ms(lambda: cv2.imencode(".jpg", imgs[5], [cv2.IMWRITE_JPEG_QUALITY, 80]), 7, time.process_time)
         size = len(cv2.imencode(".jpg", imgs[5], [cv2.IMWRITE_JPEG_QUALITY, 80])[1])
         out[name] = {"render_ms": round(render_ms, 2), "jpeg_encode_ms": round(enc, 2), "jpeg_bytes": size}
     return out
@@ -75,7 +75,7 @@ def main(argv=()) -> dict:
     res: dict = {"scenes_per_product": n}
     if anchor.is_file():
         buf = np.frombuffer(anchor.read_bytes(), np.uint8)
-        dec = _median_ms(lambda: cv2.imdecode(buf, cv2.IMREAD_COLOR), 15)
+        dec = _median_ms(lambda: cv2.imdecode(buf, cv2.IMREAD_COLOR), 15, time.process_time)
         res["anchor"] = {"name": "real CAM_FRONT JPEG decode 1600x900", "reference_ms": DECODE_ANCHOR_MS,
                          "measured_ms": round(dec, 2), "machine_vs_reference": round(dec / DECODE_ANCHOR_MS, 2)}
     res["parts"] = _parts()

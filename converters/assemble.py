@@ -23,7 +23,7 @@ from mdnex.format import schema as S
 from mdnex.format.records import CameraCalibration, EpisodeMeta, GlobalOrigin, VehicleSpec
 from mdnex.geometry.se2 import to_local, wrap_angle
 from mdnex.raster.codec import encode_bev
-from mdnex.raster.region import RegionRaster, build_region, unpack_words
+from mdnex.raster.region import build_region, unpack_words
 from mdnex.converters.common import build_ego_frames, origin_of
 
 ASSEMBLER_VERSION = "1.0.0"
@@ -332,8 +332,3 @@ def _assemble_window(log: SourceLog, maps: _MapIndex, eid: str, start: int, stop
     if expl is not None:
         tables["explanations"] = expl
     return {"meta": meta, "tables": tables, "region": region.to_arrays()}
-
-
-def region_of(region_arrays: dict) -> RegionRaster:
-    """The :class:`RegionRaster` of an episode's stored ``region.npz`` arrays."""
-    return RegionRaster.from_arrays(region_arrays)

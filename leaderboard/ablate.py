@@ -38,6 +38,7 @@ class AblateConfig:
     eval_limit: int | None = None
     quiet: bool = False
     workers: int = 1
+    jobs: int = 1
     frame_stride: int = 1
     """Train on every n-th frame (``--quick`` thins the samples to start training sooner)."""
 
@@ -138,7 +139,7 @@ def ablate(cfg: AblateConfig, echo=print) -> list[StageRecord]:
     """Run (or resume) every train + evaluate pair, then write and print Table 1."""
     stages = plan(cfg)
     write_json_atomic(cfg.out / "ablate.json", manifest(cfg))
-    records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo)
+    records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo, jobs=cfg.jobs)
     write_table(cfg)
     echo((cfg.out / "table1.md").read_text())
     return records

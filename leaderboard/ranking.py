@@ -116,7 +116,8 @@ class Ranking:
         return f"{self.rank[i]}=" if shared else str(self.rank[i])
 
 
-def success_matrix(outcomes: list[pd.DataFrame], where: str = "leaderboard") -> tuple[np.ndarray, np.ndarray, list[str]]:
+def success_matrix(outcomes: list[pd.DataFrame],
+                   where: str = "leaderboard") -> tuple[np.ndarray, np.ndarray, list[str]]:
     """(M, N) success of M models on their N common episodes, (N,) log ids, episode ids."""
     common = None
     for o in outcomes:

@@ -39,7 +39,8 @@ th{background:#eee}caption{font-weight:bold;text-align:left;padding:4px 0}
 tr.reported{font-style:italic;background:#f4f4f4;color:#555}ul.notes{font-size:12px;color:#555}
 .charts img{margin:6px;border:1px solid #ddd}.fail{border:1px solid #ccc;margin:12px 0;padding:8px}
 .fail img{margin:4px;vertical-align:top;border:1px solid #ddd}.expl{font-style:italic}
-.wrap{overflow-x:auto}.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}"""
+.wrap{overflow-x:auto}
+.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}"""
 
 
 def _slug(s: str) -> str:

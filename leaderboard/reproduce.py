@@ -43,6 +43,8 @@ class ReproduceConfig:
     seed: int = 0
     min_test_episodes: int = DEFAULT_MIN_TEST_EPISODES
     workers: int = 1
+    jobs: int = 2
+    """Independent stages run at once (the two converters; evaluations of different models)."""
     rules: str = "v1"
     split: str = "test"
     checkpoints: tuple[tuple[str, str], ...] = ()
@@ -53,8 +55,8 @@ class ReproduceConfig:
             raise ValueError("ReproduceConfig: at least one model")
         if len(set(self.models)) != len(self.models):
             raise ValueError("ReproduceConfig: a model is listed twice")
-        if self.min_test_episodes < 0 or self.workers < 1:
-            raise ValueError("ReproduceConfig: min_test_episodes >= 0 and workers >= 1")
+        if self.min_test_episodes < 0 or self.workers < 1 or self.jobs < 1:
+            raise ValueError("ReproduceConfig: min_test_episodes >= 0, workers >= 1 and jobs >= 1")
         if self.scenes is not None and self.scenes < 1:
             raise ValueError("ReproduceConfig: scenes must be >= 1")
         unknown = {m for m, _ in self.checkpoints} - set(self.models)
@@ -267,7 +269,7 @@ def finish(out: str, data: str | None, models: list[str]) -> None:
 def reproduce(cfg: ReproduceConfig, echo=print) -> list[StageRecord]:
     """Run (or resume) the whole job; prints the comparison table at the end."""
     stages = plan(cfg)
-    records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo)
+    records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo, jobs=cfg.jobs)
     comp = Path(cfg.out) / "comparison.md"
     if comp.exists():
         echo(comp.read_text())

@@ -179,7 +179,8 @@ def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_m
                          "rules_hash": None, "dataset_fingerprint": None,
                          "source": f"{rep.measured_by}; {rep.citation.url}"})
             cells.append((DASH, rep.model, "reported", fmt_value(rep.sr, pct=True), fmt_value(rep.spl),
-                          fmt_value(rep.collision_rate), DASH, DASH, "paper", f"{rep.measured_by}, {rep.citation.short()}"))
+                          fmt_value(rep.collision_rate), DASH, DASH, "paper",
+                          f"{rep.measured_by}, {rep.citation.short()}"))
         if reported:
             notes.append("reported rows are published numbers (not measured by mdnex, other rules and data); "
                          "they are never ranked against measured rows")

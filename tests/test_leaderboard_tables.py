@@ -174,7 +174,8 @@ def _evaluator_run(out, successes, rules_hash="x" * 64, model="m"):
         infr = () if ok else (out_mod.Infraction("OFF_ROAD", 31, 3.1, "major"),
                               out_mod.Infraction("CONTACT", 12, 1.2, "minor", agent_id="car7", agent_class="vehicle"))
         oc = out_mod.EpisodeOutcome(
-            episode_id=f"e{i}", log_id=f"log-{i // 2}", source="waymo", tags=("day",), success=ok, spl=0.9 if ok else 0.0,
+            episode_id=f"e{i}", log_id=f"log-{i // 2}", source="waymo", tags=("day",), success=ok,
+            spl=0.9 if ok else 0.0,
             goal_reached=ok, termination="goal" if ok else "off_road", termination_step=40 if ok else 31,
             termination_time_s=4.0 if ok else 3.1, path_length_m=30.0, optimal_length_m=29.0, progress_ratio=1.0,
             infractions=infr, stale_share=0.0, queries=40, log_inconsistent=0, trajectory=np.zeros((41, 4)))

@@ -178,3 +178,14 @@ def test_score_explanations_of_a_run():
                            np.array([0, 30, 55]), v, np.zeros(60),
                            references=[[], ["the car slows down because the light is red"], []])
     assert r["consistency"] == pytest.approx(2 / 3) and r["n_with_reference"] == 1 and r["rouge_l"] > 0.5
+
+
+def test_residual_speed_head_stays_near_the_current_speed(model):
+    b = _batch(2)
+    b["ego"][:, 0] = torch.tensor([0.0, 15.0])
+    with torch.no_grad():
+        u = model(b)["speed_norm"]
+    assert u[0] <= 0.1 + 1e-6 and abs(float(u[1]) - 0.5) <= 0.1 + 1e-6
+    absolute = build_model(tiny().replace(speed_residual=False)).eval()
+    with torch.no_grad():
+        assert ((absolute(b)["speed_norm"] > 0) & (absolute(b)["speed_norm"] < 1)).all()

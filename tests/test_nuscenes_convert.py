@@ -212,3 +212,30 @@ def test_two_workers_write_the_same_episodes(converted, tmp_path):
     a = mdnex.open_dataset(out).episodes.set_index("episode_id")["fingerprint"]
     b = mdnex.open_dataset(tmp_path / "ds").episodes.set_index("episode_id")["fingerprint"]
     assert a.to_dict() == b.to_dict()
+
+
+def test_no_vehicle_monitor_and_test_split(tmp_path):
+    data = write_dataroot(tmp_path / "nus", version="v1.0-test", n_scenes=1, duration_s=4.0)
+    (data / "can_bus" / "scene-0001_vehicle_monitor.json").unlink()
+    s = convert_nuscenes(data, "v1.0-test", tmp_path / "ds")
+    assert s["converted"] == 1, s["failed"]
+    ds = mdnex.open_dataset(tmp_path / "ds")
+    row = ds.episodes.iloc[0]
+    assert row["split"] == "test" and row["has_can"] and "no_vehicle_monitor" in row["tags"]
+    f = ds.episode("scene-0001").frames()
+    assert f["can_speed_mps"].isna().all() and f["can_steering_wheel_rad"].notna().sum() > 30
+    assert f["can_interpolated"].all()
+
+
+def test_a_malformed_record_fails_only_its_scene(tmp_path):
+    data = write_dataroot(tmp_path / "nus")
+    p = data / "v1.0-mini" / "sample_annotation.json"
+    rows = json.loads(p.read_text())
+    scene2 = {r["token"] for r in json.loads((data / "v1.0-mini" / "sample.json").read_text())
+              if r["scene_token"] == json.loads((data / "v1.0-mini" / "scene.json").read_text())[1]["token"]}
+    bad = next(r for r in rows if r["sample_token"] in scene2)
+    bad["translation"] = [1.0, float("nan"), 0.0]
+    p.write_text(json.dumps(rows))
+    s = convert_nuscenes(data, "v1.0-mini", tmp_path / "ds")
+    assert s["converted"] == 1 and list(s["failed"]) == ["scene-0002"]
+    assert "malformed box" in s["failed"]["scene-0002"] and "sample_annotation.json" in s["failed"]["scene-0002"]

@@ -35,7 +35,8 @@ def report(tmp_path):
 def test_report_files(report):
     out, paths = report
     html = paths.index.read_text()
-    assert html.count("<table") >= 2 and "PhysNav-DG" in html and "reported" in html
+    assert html.count("<table") >= 3 and "PhysNav-DG" in html and "reported" in html
+    assert "Results per source (measured)" in html and "<td>nuscenes</td>" in html
     for name in ("sr", "spl", "collision_rate", "infractions", "per_source_sr"):
         img = cv2.imread(str(out / "img" / f"{name}.png"))
         assert img is not None and img.std() > 5, name

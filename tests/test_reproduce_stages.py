@@ -24,6 +24,15 @@ def write_token(path: str, text: str, alloc_mb: int = 0) -> None:
         f.write(text + "\n")
 
 
+def timed(path: str, sleep_s: float) -> None:
+    """Record when this stage ran (start, end) in a JSON file."""
+    import time
+
+    t0 = time.time()
+    time.sleep(sleep_s)
+    Path(path).write_text(json.dumps([t0, time.time()]))
+
+
 def fail_stage(path: str) -> None:
     raise MdnexError(path, "input is truncated")
 
@@ -94,3 +103,18 @@ def test_discover_real_inputs(realdata, tmp_path):
     assert any(p.name == "womd_scenario_input.tfrecord" for p in found["waymo"])
     with pytest.raises(MdnexError, match="no nuScenes dataroot"):
         discover((tmp_path,))
+
+
+def test_independent_stages_run_together_dependent_ones_wait(tmp_path, env):
+    out = tmp_path / "out"
+    fn = "test_reproduce_stages:timed"
+    st = [Stage("a", func=fn, kwargs={"path": str(out / "a.json"), "sleep_s": 1.5}),
+          Stage("b", func=fn, kwargs={"path": str(out / "b.json"), "sleep_s": 1.5}),
+          Stage("c", func=fn, kwargs={"path": str(out / "c.json"), "sleep_s": 0.1}, after=("a",))]
+    recs = run_pipeline(st, out, quiet=True, echo=lambda s: None, jobs=2)
+    assert [r.name for r in recs] == ["a", "b", "c"] and all(r.status == "done" for r in recs)
+    a, b, c = (json.loads((out / f"{n}.json").read_text()) for n in "abc")
+    assert b[0] < a[1] and a[0] < b[1]          # a and b overlapped
+    assert c[0] >= a[1]                          # c started after its dependency ended
+    with pytest.raises(ValueError, match="do not come before it"):
+        run_pipeline([Stage("x", func=fn, kwargs={}, after=("y",))], out, quiet=True, echo=lambda s: None)

@@ -218,6 +218,7 @@ def scene_log(index: NuScenesIndex, name: str, maps: dict[str, ExpansionMap],
     """The :class:`SourceLog` of one scene. ``maps``: a per-worker cache location -> ExpansionMap."""
     dataroot = index.dataroot
     where = f"nuscenes {index.version} {name}"
+    index.check_scene(name)
     scene = index.scene(name)
     row = index.scene_by_name[name]
     _, sample_ts = index.scene_samples(name)

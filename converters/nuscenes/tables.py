@@ -121,6 +121,7 @@ class NuScenesIndex:
         self.scenes = scenes
         self.scene_row = {s["token"]: i for i, s in enumerate(scenes)}
         self.scene_by_name = {s["name"]: i for i, s in enumerate(scenes)}
+        self._broken: dict[int, str] = {}
         self.logs = {r["token"]: r for r in _load(self.table_dir / "log.json")}
         self.sensors = {r["token"]: r for r in _load(self.table_dir / "sensor.json")}
         self.calibrated = {r["token"]: r for r in _load(self.table_dir / "calibrated_sensor.json")}
@@ -169,7 +170,8 @@ class NuScenesIndex:
             i = self._sample_lookup.get(r.get("sample_token"))
             if i is None:
                 continue
-            _need(r, ("token", "timestamp", "ego_pose_token", "filename"), p)
+            if not self._usable(r, ("token", "timestamp", "ego_pose_token", "filename"), p, self.sample_scene[i]):
+                continue
             cols[ch].add(r["token"], self.sample_scene[i], int(r["timestamp"]), r["ego_pose_token"],
                          r["calibrated_sensor_token"], str(r["filename"]).encode(), bool(r.get("is_key_frame", False)),
                          (int(r.get("width") or 0), int(r.get("height") or 0)))
@@ -189,11 +191,15 @@ class NuScenesIndex:
         cols = _Columns({"token": ("S32", None), "ts": (np.int64, None), "pose": (np.float64, 7)},
                         keep=lambda c: np.isin(c["token"], need, assume_unique=False))
         for r in iter_records(p):
-            _need(r, ("token", "translation", "rotation", "timestamp"), p)
-            pose = list(r["translation"])[:3] + list(r["rotation"])[:4]
-            if len(pose) != 7:
-                raise MdnexError(p, f"ego_pose {r['token']} has a malformed pose")
-            cols.add(r["token"], int(r["timestamp"]), pose)
+            try:
+                _need(r, ("token", "translation", "rotation", "timestamp"), p)
+                pose = [float(v) for v in list(r["translation"])[:3] + list(r["rotation"])[:4]]
+                ok = len(pose) == 7
+            except (MdnexError, TypeError, ValueError):
+                ok = False
+            if ok:
+                cols.add(r["token"], int(r["timestamp"]), pose)
+            # a malformed pose is left out: only the scenes that use it fail ("missing ego_pose")
         c = cols.arrays()
         o = np.argsort(c["token"])
         self.ego_token, self.ego_ts = c["token"][o], c["ts"][o]
@@ -217,10 +223,13 @@ class NuScenesIndex:
             i = self._sample_lookup.get(r.get("sample_token"))
             if i is None:
                 continue
-            _need(r, ("instance_token", "translation", "size", "rotation"), p)
+            if not self._usable(r, ("instance_token", "translation", "size", "rotation"), p, self.sample_scene[i]):
+                continue
             box = list(r["translation"])[:3] + list(r["size"])[:3] + list(r["rotation"])[:4]
-            if len(box) != 10:
-                raise MdnexError(p, f"annotation {r.get('token', '?')} has a malformed box")
+            if len(box) != 10 or not all(isinstance(v, (int, float)) and np.isfinite(v) for v in box):
+                self._broken.setdefault(int(self.sample_scene[i]),
+                                        f"{p}: annotation {r.get('token', '?')} has a malformed box")
+                continue
             cols.add(i, r["instance_token"], box)
         c = cols.arrays()
         samp, inst, box = c["sample"], c["inst"], c["box"]
@@ -231,6 +240,19 @@ class NuScenesIndex:
         self.ann_instance = np.asarray(inst, dtype="S32")[o]
         self.ann_box = np.asarray(box, dtype=np.float64).reshape(-1, 10)[o]   # xyz, w l h, qwxyz
         self.instance_category = {k: self.categories.get(v, "") for k, v in inst_cat.items()}
+
+    def _usable(self, rec: dict, keys: tuple[str, ...], path: Path, scene_row) -> bool:
+        """Whether a record has its fields; a bad record marks only its own scene broken."""
+        missing = [k for k in keys if k not in rec]
+        if missing:
+            self._broken.setdefault(int(scene_row), f"{path}: record {rec.get('token', '?')} lacks {missing}")
+        return not missing
+
+    def check_scene(self, name: str) -> None:
+        """Raise the first table error recorded for this scene, if any."""
+        msg = self._broken.get(self.scene_by_name[name])
+        if msg:
+            raise MdnexError(f"nuscenes {self.version} {name}", msg)
 
     # --- per-scene views -----------------------------------------------------------------------
     def scene(self, name: str) -> dict:

@@ -13,15 +13,18 @@ from mdnex.cli import main
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Checkpoints, evaluations and table1.* go here (a rerun resumes).")
-@click.option("--quick", is_flag=True, help="A few-minute version: 8 training steps on every 10th frame, 12 test episodes.")
+@click.option("--quick", is_flag=True,
+              help="A few-minute version: 8 training steps on every 10th frame, 12 test episodes.")
 @click.option("--only", multiple=True, help="Ablation id(s) to run (Full is always added); repeatable.")
 @click.option("--steps", type=click.IntRange(min=1), default=None,
               help="Training steps per ablation [default: 300, or 8 with --quick].")
 @click.option("--limit", type=click.IntRange(min=1), default=None,
               help="Evaluate at most this many test episodes [default: all, or 12 with --quick].")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Ablations trained / evaluated at once.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
-def ablate_cmd(dataset, out, quick, only, steps, limit, workers, quiet) -> None:
+def ablate_cmd(dataset, out, quick, only, steps, limit, workers, jobs, quiet) -> None:
     """Train + evaluate each ablation; writes Table 1 (measured beside reported) to OUT/table1.*."""
     from mdnex.leaderboard.ablate import (DEFAULT_STEPS, QUICK_EVAL_LIMIT, QUICK_FRAME_STRIDE, QUICK_STEPS,
                                           AblateConfig, ablate, resolve_ids)
@@ -30,5 +33,5 @@ def ablate_cmd(dataset, out, quick, only, steps, limit, workers, quiet) -> None:
     cfg = AblateConfig(dataset=dataset, out=out, ids=resolve_ids(only_ids),
                        steps=steps or (QUICK_STEPS if quick else DEFAULT_STEPS),
                        eval_limit=limit or (QUICK_EVAL_LIMIT if quick else None), quiet=quiet, workers=workers,
-                       frame_stride=QUICK_FRAME_STRIDE if quick else 1)
+                       jobs=jobs, frame_stride=QUICK_FRAME_STRIDE if quick else 1)
     ablate(cfg, echo=click.echo)

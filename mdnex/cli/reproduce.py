@@ -23,9 +23,12 @@ from mdnex.cli import main
               help="Test-split floor for the preset subset [default: 50 for synth, 1 with --data].")
 @click.option("--checkpoint", "checkpoints", multiple=True, metavar="MODEL=PATH",
               help="Evaluate MODEL from this checkpoint (repeatable), e.g. xyz-drive=ckpt.safetensors.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Workers inside each convert / evaluate stage.")
+@click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
+              help="Independent stages run at once (converters; evaluations of different models).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars (stage lines still print).")
-def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, checkpoints, workers, quiet) -> None:
+def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, checkpoints, workers, jobs, quiet) -> None:
     """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""
     from mdnex.leaderboard.reproduce import DEFAULT_MIN_TEST_EPISODES, ReproduceConfig, reproduce
 
@@ -42,7 +45,8 @@ def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, checkpoint
         pairs.append((model.strip(), path))
     try:
         cfg = ReproduceConfig(out=out, data=tuple(data), models=names, quiet=quiet, scenes=scenes, seed=seed,
-                              min_test_episodes=min_test_episodes, workers=workers, checkpoints=tuple(pairs))
+                              min_test_episodes=min_test_episodes, workers=workers, jobs=jobs,
+                              checkpoints=tuple(pairs))
     except ValueError as e:
         raise click.UsageError(str(e)) from None
     reproduce(cfg, echo=lambda s: click.echo(s, err=False))

@@ -23,7 +23,8 @@ from mdnex.errors import MdnexError
 @click.option("--split", default="train", show_default=True, help="Episodes of this split; 'all' for every episode.")
 @click.option("--frame-stride", type=int, default=1, show_default=True, help="Use every n-th query frame.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--threads", type=int, default=None, help="torch CPU threads.")
+@click.option("--threads", type=int, default=1, show_default=True,
+              help="torch CPU threads (the tiny model gains nothing from more; busy CPUs make them slower).")
 @click.option("--save-every", type=int, default=100, show_default=True, help="Resume-state interval [steps].")
 @click.option("--no-resume", is_flag=True, help="Start over even if a resume state exists.")
 @click.option("--out", required=True, type=click.Path(), help="Checkpoint file (*.safetensors) or folder.")

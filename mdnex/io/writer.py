@@ -29,6 +29,15 @@ from mdnex.io.atomic import write_json_atomic
 from mdnex.io.fingerprint import dataset_fingerprint, episode_fingerprint
 
 PARQUET_OPTIONS = dict(compression="zstd", row_group_size=1 << 20)
+UNCOMPRESSED_COLUMNS = {"camera": ("jpeg",)}
+"""JPEG bytes do not compress further; zstd on them only costs write time."""
+
+
+def _parquet_options(table_name: str, columns: list[str]) -> dict:
+    raw = UNCOMPRESSED_COLUMNS.get(table_name, ())
+    if not raw:
+        return PARQUET_OPTIONS
+    return {**PARQUET_OPTIONS, "compression": {c: ("none" if c in raw else "zstd") for c in columns}}
 
 
 @dataclass
@@ -108,7 +117,7 @@ def write_episode(root: Path, data: EpisodeData) -> str:
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     for name, table in tables.items():
-        pq.write_table(table, tmp / f"{name}.parquet", **PARQUET_OPTIONS)
+        pq.write_table(table, tmp / f"{name}.parquet", **_parquet_options(name, table.column_names))
     if data.region is not None:
         with open(tmp / paths.REGION_RASTER, "wb") as f:
             np.savez_compressed(f, **data.region)

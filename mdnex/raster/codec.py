@@ -29,11 +29,16 @@ def pack_layers(layers: np.ndarray) -> np.ndarray:
     return np.packbits(bits, axis=-1, bitorder="little").view("<u2")[..., 0]
 
 
-def unpack_layers(words: np.ndarray, n_layers: int) -> np.ndarray:
-    """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 in {0, 1}."""
-    b = np.ascontiguousarray(words, dtype="<u2").view(np.uint8).reshape(words.shape + (2,))
-    bits = np.unpackbits(b, axis=-1, bitorder="little")[..., :n_layers]
-    return np.ascontiguousarray(np.moveaxis(bits, -1, -3))
+def unpack_layers(words: np.ndarray, n_layers: int, out: np.ndarray | None = None) -> np.ndarray:
+    """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 in {0, 1} (into ``out`` if given)."""
+    words = np.asarray(words, dtype=np.uint16)
+    if out is None:
+        out = np.empty(words.shape[:-2] + (n_layers,) + words.shape[-2:], dtype=np.uint8)
+    shifts = np.arange(n_layers, dtype=np.uint16).reshape(n_layers, 1, 1)
+    # shift in uint16 straight into the uint8 output, then keep bit 0: no wide temporary
+    np.right_shift(words[..., None, :, :], shifts, out=out, casting="unsafe")
+    np.bitwise_and(out, 1, out=out)
+    return out
 
 
 def encode_bev(layers: np.ndarray) -> bytes:

@@ -21,6 +21,7 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
+from mdnex.raster.codec import unpack_layers as unpack_words
 from mdnex.raster.draw import draw_geometries, lane_chevrons
 
 CROP_CENTER_PX = 127
@@ -205,18 +206,6 @@ class RegionRaster:
                        signal_lane_ids=lanes)
         except KeyError as err:
             raise ValueError(f"region raster lacks the array {err}") from None
-
-
-def unpack_words(words: np.ndarray, n_layers: int, out: np.ndarray | None = None) -> np.ndarray:
-    """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 {0, 1} (into ``out`` if given)."""
-    words = np.asarray(words, dtype=np.uint16)
-    if out is None:
-        out = np.empty(words.shape[:-2] + (n_layers,) + words.shape[-2:], dtype=np.uint8)
-    shifts = np.arange(n_layers, dtype=np.uint16).reshape(n_layers, 1, 1)
-    # shift in uint16, keep the low byte, mask bit 0: two passes, no uint16 temporary
-    np.right_shift(words[..., None, :, :], shifts, out=out, casting="unsafe")
-    np.bitwise_and(out, 1, out=out)
-    return out
 
 
 def _grid(bounds_m, resolution_mpp: float) -> tuple[float, float, int, int]:

@@ -243,7 +243,7 @@ class Renderer:
         self.light = f
         self.wet = weather == "rain"
         self._cent = [q.mean(1)[:, :2] for _, q in scene.layers]
-        self._background = None
+        self._buf = None
         sb = scene.boxes if len(scene.boxes) else np.zeros((0, 7))
         self._sfaces = box_faces(sb) if len(sb) else np.zeros((0, 5, 4, 3))
         self._scol = np.array([self.colors[k] for k in scene.box_colors], float).reshape(-1, 3)
@@ -285,22 +285,26 @@ class Renderer:
                     out.append(np.round(uv * 4).astype(np.int32))
         return out
 
+    def frame_buffer(self) -> np.ndarray:
+        """A (H, W, 3) buffer owned by the renderer; pass it as ``out`` to skip a fresh allocation per frame."""
+        if self._buf is None:
+            self._buf = np.empty((self.cam.height, self.cam.width, 3), np.uint8)
+        return self._buf
+
     def render(self, ego: tuple, agents: np.ndarray, agent_kinds: list, signals: dict,
-               agent_colors: np.ndarray | None = None) -> np.ndarray:
+               agent_colors: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """BGR image (H, W, 3) uint8.
 
         ego: (x, y, yaw) of the rear axle in the map frame; agents: (N, 7) boxes
         (cx, cy, z0, yaw, length, width, height); signals: {(junction, approach): colour code};
-        agent_colors: optional (N, 3) BGR body colours.
+        agent_colors: optional (N, 3) BGR body colours; out: buffer to draw into (overwritten).
         """
         W, H = self.cam.width, self.cam.height
-        if self._background is None:
-            bg = np.empty((H, W, 3), np.uint8)
-            bg[:, :] = np.array(self.sky, np.uint8)
-            # a level camera over flat ground sees the ground plane below the principal row
-            bg[int(np.ceil(self.cam.K[1, 2])):, :] = np.array(self.colors["ground"], np.uint8)
-            self._background = bg
-        img = self._background.copy()
+        img = np.empty((H, W, 3), np.uint8) if out is None else out
+        # a level camera over flat ground sees the ground plane below the principal row
+        horizon = int(np.ceil(self.cam.K[1, 2]))
+        cv2.rectangle(img, (0, 0), (W - 1, horizon - 1), self.sky, -1)
+        cv2.rectangle(img, (0, horizon), (W - 1, H - 1), self.colors["ground"], -1)
         x, y, yaw = ego
         exy = np.array([x, y])
         fwd = np.array([np.cos(yaw), np.sin(yaw)])

@@ -97,9 +97,10 @@ def signals_at(sim: SceneSim, t_s: float) -> dict:
 
 
 def render_frame(renderer, sim: SceneSim, t_s: float, snap: Snapshot | None = None) -> np.ndarray:
-    """BGR camera image of the scene at t_s from the ego's camera."""
+    """BGR camera image of the scene at t_s from the ego's camera (the renderer's buffer, reused next call)."""
     snap = snap or snapshot(sim, t_s)
     x, y, yaw, _ = ego_pose(sim, t_s)
     colors = PALETTE[snap.ids % len(PALETTE)] if len(snap.ids) else None
+    # the renderer's own buffer: the frame is valid until the next call (callers encode it at once)
     return renderer.render((float(x), float(y), float(yaw)), snap.boxes, list(snap.kinds), signals_at(sim, t_s),
-                           colors)
+                           colors, out=renderer.frame_buffer())

@@ -130,6 +130,7 @@ class XYZDriveConfig:
     goal_numeric: bool = True                # Fourier features of the waypoint added to the goal queries
     fusion: str = "cross_attention"          # cross_attention | concat (B1) | late (B2)
     head_hidden: int = 1024
+    speed_residual: bool = True              # speed_norm = v_now / v_max + 0.1 tanh(o) (needs use_ego)
     map_resolution_mpp: float = C.BEV_RESOLUTION_MPP   # 0.1 (paper), E1 0.4, E2 0.05; tile = 25.6 m
     bev_layers: tuple[str, ...] = C.BEV_LAYERS
     explanation_max_tokens: int = 16

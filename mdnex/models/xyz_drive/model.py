@@ -25,18 +25,30 @@ EGO_SCALE = {"speed_mps": 30.0, "accel_mps2": 4.0, "yaw_rate_radps": 0.5, "steer
 """Divisors bringing each ego field to about [-1, 1]."""
 
 
+SPEED_RESIDUAL_MAX = 0.1
+"""Largest change of speed_norm the residual speed head can command per query (3 m/s at v_max 30)."""
+
+
 class ActHead(nn.Module):
-    """2-layer MLP on the act token -> steer [rad] (tanh * max), speed_norm (sigmoid), confidence logit."""
+    """2-layer MLP on the act token -> steer [rad] (tanh * max), speed_norm, confidence logit.
+
+    speed_norm is sigmoid(o1), or with ``speed_now`` (B,) the residual
+    clamp(speed_now + 0.1 tanh(o1), 0, 1): a command is mostly "keep the current speed", and
+    braking for a lead car is a change of a few hundredths that an absolute output resolves poorly.
+    """
 
     def __init__(self, d_model: int, hidden: int, max_steer_rad: float):
         super().__init__()
         self.mlp = nn.Sequential(nn.LayerNorm(d_model), nn.Linear(d_model, hidden), nn.GELU(), nn.Linear(hidden, 3))
         self.max_steer_rad = max_steer_rad
 
-    def forward(self, h: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, h: torch.Tensor, speed_now: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         o = self.mlp(h)
-        return {"steer_rad": torch.tanh(o[:, 0]) * self.max_steer_rad, "speed_norm": torch.sigmoid(o[:, 1]),
-                "conf_logit": o[:, 2]}
+        if speed_now is None:
+            speed = torch.sigmoid(o[:, 1])
+        else:
+            speed = (speed_now + SPEED_RESIDUAL_MAX * torch.tanh(o[:, 1])).clamp(0.0, 1.0)
+        return {"steer_rad": torch.tanh(o[:, 0]) * self.max_steer_rad, "speed_norm": speed, "conf_logit": o[:, 2]}
 
 
 class XYZDrive(nn.Module):
@@ -125,6 +137,12 @@ class XYZDrive(nn.Module):
         info["act_pos"] = seq.shape[1] - 2
         return seq, info
 
+    def _speed_now(self, batch: dict) -> torch.Tensor | None:
+        c = self.config
+        if not (c.speed_residual and c.use_ego):
+            return None
+        return (batch["ego"][:, EGO_FIELDS.index("speed_mps")] / c.v_max_mps).clamp(0.0, 1.0)
+
     # --- forward ------------------------------------------------------------------------------
     def forward(self, batch: dict, expl_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """batch: ``camera`` (B,3,H,W) normalised RGB, ``bev`` (B,C,S,S) {0,1} float, ``goal`` (B,5),
@@ -139,7 +157,7 @@ class XYZDrive(nn.Module):
         if self.config.fusion == "late":
             q = torch.cat([h[:, :info["n_goal"]], act.unsqueeze(1)], 1)
             act = self.mixer(q, info["scene"])[:, -1]
-        out = self.act_head(act)
+        out = self.act_head(act, self._speed_now(batch))
         if expl_ids is not None:
             out["expl_logits"] = self.backbone.logits(h[:, p - 1:])
         return out
@@ -154,7 +172,7 @@ class XYZDrive(nn.Module):
         if self.config.fusion == "late":
             q = torch.cat([h[:, :info["n_goal"]], act.unsqueeze(1)], 1)
             act = self.mixer(q, info["scene"])[:, -1]
-        out = self.act_head(act)
+        out = self.act_head(act, self._speed_now(batch))
         tok = self.tokenizer
         b = seq.shape[0]
         ids = torch.full((b, 0), tok.pad_id, dtype=torch.long, device=seq.device)

@@ -28,7 +28,7 @@ class XYZDrivePlugin(ModelPlugin):
     inputs = frozenset({"camera", "bev", "goal", "ego"})
 
     def __init__(self, checkpoint: str | None = None, monitor: bool = True, explain: bool = True,
-                 device: str = "cpu", threads: int | None = None, p_contact: float = 0.5,
+                 device: str = "cpu", threads: int | None = 1, p_contact: float = 0.5,
                  min_confidence: float = 0.8, **_: Any) -> None:
         from mdnex.models.xyz_drive import DEFAULT_CHECKPOINT
         from mdnex.models.xyz_drive.checkpoint import load_checkpoint
@@ -40,6 +40,8 @@ class XYZDrivePlugin(ModelPlugin):
         if not path.exists():
             raise MdnexError(path, "XYZ-Drive checkpoint not found (train one with mdnex train)")
         if threads:
+            # the tiny model's ops are too small to gain from intra-op threads, and on a busy
+            # CPU spinning thread pools make a query 10x slower (measured: 1.6 s vs 0.13 s)
             torch.set_num_threads(int(threads))
         self.model, self.sidecar, _ = load_checkpoint(path, device=device)
         self.model.eval()
