@@ -57,10 +57,12 @@ def _parts() -> dict:
         r = Renderer(static, cam)
         ts = np.linspace(0, 19.0, 12)
         t = time.process_time()
-        imgs = [render_frame(r, g.sim, float(x)) for x in ts]
+        for x in ts:
+            render_frame(r, g.sim, float(x))
         render_ms = (time.process_time() - t) / len(ts) * 1e3
-        enc = _median_ms(lambda: cv2.imencode(".jpg", imgs[5], [cv2.IMWRITE_JPEG_QUALITY, 80]), 7, time.process_time)
-        size = len(cv2.imencode(".jpg", imgs[5], [cv2.IMWRITE_JPEG_QUALITY, 80])[1])
+        img = render_frame(r, g.sim, 10.0).copy()
+        enc = _median_ms(lambda: cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80]), 7, time.process_time)
+        size = len(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])[1])
         out[name] = {"render_ms": round(render_ms, 2), "jpeg_encode_ms": round(enc, 2), "jpeg_bytes": size}
     return out
 

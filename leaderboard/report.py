@@ -332,10 +332,11 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
         body.append("</div>")
     if stages:
         body.append("<h2>Pipeline stages</h2><table class='stages'><thead><tr><th>stage</th><th>wall s</th>"
-                    "<th>peak RSS MB</th><th>status</th></tr></thead><tbody>")
+                    "<th>peak RSS MB</th><th>status</th><th>note</th></tr></thead><tbody>")
         for s in stages:
             body.append(f"<tr><td>{html.escape(str(s.get('name')))}</td><td>{s.get('wall_s', 0):.1f}</td>"
-                        f"<td>{s.get('peak_rss_mb', 0):.0f}</td><td>{html.escape(str(s.get('status', '')))}</td></tr>")
+                        f"<td>{s.get('peak_rss_mb', 0):.0f}</td><td>{html.escape(str(s.get('status', '')))}</td>"
+                        f"<td>{html.escape(str(s.get('warning') or s.get('error') or ''))}</td></tr>")
         body.append("</tbody></table>")
     fail_body, n_fail = _failure_page(results, ds, out, max_failures_per_model)
     if ds is None:

@@ -24,7 +24,7 @@ def _rot(q):
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth_cam")
-    synthesize(out, SynthConfig(scenes=1, seed=11, formats=("nuscenes",), segment_s=3.0))
+    synthesize(out, SynthConfig(scenes=2, seed=11, formats=("nuscenes",), segment_s=6.0))
     return out / "nuscenes"
 
 
@@ -48,7 +48,7 @@ def test_annotated_agents_appear_where_the_tables_project_them(root):
             corners = np.stack([dx.ravel(), dy.ravel(), dz.ravel()], 1) @ _rot(a["rotation"]).T + a["translation"]
             ego = (corners - ep["translation"]) @ _rot(ep["rotation"])
             cam = (ego - cs["translation"]) @ _rot(cs["rotation"])
-            if (cam[:, 2] < 2.0).any() or np.linalg.norm(a["translation"][:2] - np.array(ep["translation"][:2])) > 30:
+            if (cam[:, 2] < 2.0).any() or np.linalg.norm(a["translation"][:2] - np.array(ep["translation"][:2])) > 40:
                 continue
             uv = (cam @ K.T)[:, :2] / cam[:, 2:3]
             u0, v0 = np.clip(uv.min(0), 0, [1599, 899]).astype(int)

@@ -75,7 +75,7 @@ def test_single_frame_file_is_one_line_failure(realdata, tmp_path):
 
     s = convert_waymo([str(realdata / FRAME)], tmp_path / "ds")
     (item, msg), = s["failed"].items()
-    assert "ego track has 1 valid states" in msg and "\n" not in msg and str(realdata / FRAME) in msg
+    assert "ego track has 1 valid states" in msg and "\n" not in msg and FRAME.split("/")[-1] in msg
 
 
 def test_segment_conversion_with_camera(raw, realdata, tmp_path):

@@ -14,15 +14,15 @@ from mdnex.cli import main
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Checkpoints, evaluations and table1.* go here (a rerun resumes).")
 @click.option("--quick", is_flag=True,
-              help="A few-minute version: 8 training steps on every 10th frame, 12 test episodes.")
+              help="A few-minute version: 8 training steps on every 10th frame, 4 test episodes.")
 @click.option("--only", multiple=True, help="Ablation id(s) to run (Full is always added); repeatable.")
 @click.option("--steps", type=click.IntRange(min=1), default=None,
               help="Training steps per ablation [default: 300, or 8 with --quick].")
 @click.option("--limit", type=click.IntRange(min=1), default=None,
               help="Evaluate at most this many test episodes [default: all, or 12 with --quick].")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Ablations trained / evaluated at once.")
+@click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
+              help="Trainings / evaluations run at once (each ~1 GB).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 def ablate_cmd(dataset, out, quick, only, steps, limit, workers, jobs, quiet) -> None:
     """Train + evaluate each ablation; writes Table 1 (measured beside reported) to OUT/table1.*."""

@@ -72,7 +72,8 @@ def generate(spec: SceneSpec, town: Town, wheelbase_m: float, ego_size=None, con
              tries: int = 2) -> GeneratedScene:
     """Simulate a scene (re-drawn once when the ego barely moves even in the best window); explain it."""
     # the ego should move at 1.5 m/s on average: 30 m in a 20 s scene
-    cfg = config or SimConfig(duration_s=spec.duration_s, min_travel_m=1.5 * spec.duration_s)
+    cfg = config or SimConfig(duration_s=spec.duration_s, min_travel_m=1.5 * spec.duration_s,
+                              slack_s=min(8.0, 0.4 * spec.duration_s))
     best = None
     for k in range(tries):
         sim = simulate(town, cfg, spec.seed * 7 + k, wheelbase_m, ego_size=ego_size)

@@ -50,12 +50,12 @@ class SimConfig:
     warmup_s: float = 6.0
     slack_s: float = 8.0
     min_travel_m: float = 30.0
-    n_vehicles: int = 36
+    n_vehicles: int = 30
     n_cyclists: int = 3
-    n_walkers: int = 14
-    n_crossers: int = 10
+    n_walkers: int = 12
+    n_crossers: int = 8
     parked_fraction: float = 0.35
-    radius_m: float = 170.0
+    radius_m: float = 150.0
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0 and self.warmup_s >= 0 and self.slack_s >= 0 and self.radius_m > 20):
@@ -133,6 +133,7 @@ class _Ped:
         self.cw, self.speed, self.t_ready, self.at_a = cw, speed, t_ready, at_a
         self.u = 0.0            # progress 0..1 across
         self.crossing = False
+        self.events = None      # cached crossing intervals of the other vehicles' paths
 
 
 def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_size=None) -> SceneSim:
@@ -504,19 +505,27 @@ def _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov) -> No
         jn = town.junctions[c.cw.junction] if c.cw.junction >= 0 else None
         if jn is not None and jn.control == "signal" and jn.signal.ped_s > 0 and jn.signal.ped_time_left(t) < 3.0:
             continue
-        safe = True
-        for i in range(1 + n_mov):
-            if not active[i]:
-                continue
-            for c0, c1, cw in paths[i].crosswalks:
-                if cw != c.cw.id:
-                    continue
-                gap = c0 - (s[i] + front[i])
-                # on the crossing, or too close to stop comfortably (a waiting car also holds pedestrians back)
-                if -(c1 - c0) - 2 * front[i] - 1.0 < gap < v[i] ** 2 / (2 * PED_SAFE_DECEL) + 6.0:
-                    safe = False
-        if safe:
+        # every (vehicle, crossing interval) on this crosswalk; the ego's path may be rebuilt, so it is looked up live
+        idx, c0, c1 = _cw_events(c, paths)
+        keep = active[idx]
+        idx, c0, c1 = idx[keep], c0[keep], c1[keep]
+        gap = c0 - (s[idx] + front[idx])
+        # on the crossing, or too close to stop comfortably (a waiting car also holds pedestrians back)
+        threat = (-(c1 - c0) - 2 * front[idx] - 1.0 < gap) & (gap < v[idx] ** 2 / (2 * PED_SAFE_DECEL) + 6.0)
+        if not threat.any():
             c.crossing = True
+
+
+def _cw_events(c, paths):
+    """(vehicle index, c0, c1) arrays of the crosswalk's intervals on all paths; cached except for the ego."""
+    if c.events is None:
+        rows = [(i, a, b) for i, p in enumerate(paths) if i > 0 for a, b, cw in p.crosswalks if cw == c.cw.id]
+        c.events = rows
+    rows = c.events + [(0, a, b) for a, b, cw in paths[0].crosswalks if cw == c.cw.id]
+    if not rows:
+        return np.zeros(0, int), np.zeros(0), np.zeros(0)
+    arr = np.array(rows, float)
+    return arr[:, 0].astype(int), arr[:, 1], arr[:, 2]
 
 
 def _ego_track(path: DrivePath, s10, v10, a10, wheelbase_m, warm, reason, reason_kind) -> EgoTrack:
