@@ -70,7 +70,8 @@ def _train_rate(steps: int = 6) -> float:
          "camera": rng.integers(0, 255, (n, 3, 112, 112), dtype=np.uint8), "bev_words": words[np.arange(n) % 4],
          "obstacles": np.zeros((n, 20, 18, 3), np.float32),
          "vehicle": np.tile(np.array([[4.084, 1.73, 1.35, 2.588]], np.float32), (n, 1)),
-         "next": np.r_[np.arange(1, n), -1], "frame_index": np.arange(n, dtype=np.int32)}
+         "next": np.r_[np.arange(1, n), -1], "frame_index": np.arange(n, dtype=np.int32),
+         "episode": np.zeros(n, np.int32)}
     a["obstacles"][..., :2] = 1e3
     samples = SampleSet(a, ["the car keeps following the lane"] * n, np.zeros(n, bool), ["ep"], SampleSpec(112))
     model = build_model(tiny())
@@ -100,7 +101,7 @@ def main() -> dict:
     from mdnex.models.xyz_drive import DEFAULT_CHECKPOINT, info
     from mdnex.models.xyz_drive.plugin import XYZDrivePlugin
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # the plugin's default; see docs/model.md
     t0 = time.perf_counter()
     paper = info("paper")
     meta_build_s = time.perf_counter() - t0

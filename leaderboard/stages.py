@@ -287,6 +287,7 @@ def _main(argv: list[str]) -> int:
     if argv and argv[0] == "--cli":
         from mdnex.cli import main
 
+        sys.argv = ["mdnex", *argv[1:]]  # commands record their own command line as provenance
         main(args=argv[1:], prog_name="mdnex")  # exits through click (sys.exit)
         return 0
     mod, fn = argv[0].split(":")

@@ -14,7 +14,7 @@ from mdnex.cli import main
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Checkpoints, evaluations and table1.* go here (a rerun resumes).")
 @click.option("--quick", is_flag=True,
-              help="A few-minute version: 8 training steps on every 10th frame, 4 test episodes.")
+              help="A few-minute version: 8 training steps on every 40th frame, 4 test episodes.")
 @click.option("--only", multiple=True, help="Ablation id(s) to run (Full is always added); repeatable.")
 @click.option("--steps", type=click.IntRange(min=1), default=None,
               help="Training steps per ablation [default: 300, or 8 with --quick].")

@@ -47,9 +47,13 @@ def _type_name(t: pa.DataType) -> str:
 
 
 def episode_fingerprint(row: dict, tables: dict[str, pa.Table], region: dict[str, np.ndarray] | None) -> str:
-    """sha256 hex over the episode row (minus its fingerprint), every table and the region arrays."""
+    """sha256 hex over the episode row, every table and the region arrays.
+
+    ``fingerprint`` and ``split`` are left out: a split is an assignment of the episode, not
+    its content, so re-splitting a dataset keeps every episode fingerprint.
+    """
     h = hashlib.sha256()
-    meta = {k: v for k, v in row.items() if k != "fingerprint"}
+    meta = {k: v for k, v in row.items() if k not in ("fingerprint", "split")}
     h.update(json.dumps(meta, sort_keys=True, default=str).encode())
     for name in sorted(tables):
         table_digest(h, name, tables[name])

@@ -63,9 +63,16 @@ class SampleSet:
         """Tensors for samples ``idx``: camera (B,3,S,S) [0,1], bev (B,C,256,256) {0,1}, goal, ego, action,
         obstacles (B,T,K,3) x, y, radius [m] in the ego frame, vehicle (B,4), plus numpy bev_full.
 
-        ``shift`` (B, 2): per-sample (dy [m], dyaw [rad]) recovery perturbation (0 = as logged);
-        samples of episodes without a region raster stay as logged.
+        ``shift`` (B, 2) or (B, 3): per-sample (dy [m], dyaw [rad]) recovery perturbation (0 = as
+        logged) and optionally a factor on the ego speed input (1 = as logged; the speed label is
+        kept, so the model learns to return to the expert's speed). Samples of episodes without a
+        region raster keep their logged pose.
         """
+        ego = a["ego"][idx]
+        if shift is not None and shift.shape[1] > 2:
+            ego = ego.copy()
+            ego[:, 0] *= shift[:, 2].astype(np.float32)
+            shift = shift[:, :2]
         a = self.a
         words = a["bev_words"][idx]
         goal = a["goal"][idx]
@@ -93,7 +100,7 @@ class SampleSet:
             "camera": torch.from_numpy(a["camera"][idx].astype(np.float32) / 255.0).to(device),
             "bev": torch.from_numpy(bev_full.astype(np.float32)).to(device),
             "goal": torch.from_numpy(goal).to(device),
-            "ego": torch.from_numpy(a["ego"][idx]).to(device),
+            "ego": torch.from_numpy(np.ascontiguousarray(ego)).to(device),
             "action": torch.from_numpy(action).to(device),
             "obstacles": torch.from_numpy(np.ascontiguousarray(obstacles, dtype=np.float32)).to(device),
             "vehicle": torch.from_numpy(a["vehicle"][idx]).to(device),

@@ -49,6 +49,8 @@ class TrainOptions:
     recovery_share: float = 0.5          # anchors (and their pair partners) shifted off the logged path
     recovery_lateral_m: float = 1.5      # |dy| <= this
     recovery_yaw_rad: float = 0.2        # |dyaw| <= this
+    speed_recovery_share: float = 0.3    # anchors whose ego speed input is scaled (label kept)
+    speed_recovery_range: tuple[float, float] = (0.3, 1.3)
 
     def __post_init__(self) -> None:
         if self.batch_size < 2 or self.lr <= 0 or self.epochs <= 0:
@@ -104,6 +106,9 @@ def _shifts(rng: np.random.Generator, n_anchor: int, has_pair: np.ndarray, opt: 
     on = rng.random(n_anchor) < opt.recovery_share
     sh = np.c_[rng.uniform(-opt.recovery_lateral_m, opt.recovery_lateral_m, n_anchor),
                rng.uniform(-opt.recovery_yaw_rad, opt.recovery_yaw_rad, n_anchor)] * on[:, None]
+    fast = rng.random(n_anchor) < opt.speed_recovery_share
+    scale = np.where(fast, rng.uniform(*opt.speed_recovery_range, n_anchor), 1.0)
+    sh = np.c_[sh, scale]
     return np.concatenate([sh, sh[has_pair]])
 
 
