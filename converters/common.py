@@ -7,9 +7,13 @@ next-waypoint columns, so all sources label episodes the same way.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 
+from mdnex.errors import MdnexError
 from mdnex.format.records import GlobalOrigin
 from mdnex.geometry.route import build_waypoints, next_waypoints, path_stations, project_stations, waypoint_observation
 from mdnex.geometry.se2 import to_local, wrap_angle
@@ -82,3 +86,43 @@ def resample_track(t_src_us: np.ndarray, t_dst_us: np.ndarray, x, y, z, yaw):
     out = [np.interp(t_dst, t_src, np.asarray(v, dtype=np.float64)) for v in (x, y, z, uy)]
     inside = (t_dst >= t_src[0]) & (t_dst <= t_src[-1])
     return out[0], out[1], out[2], wrap_angle(out[3]), inside
+
+
+EXPLANATIONS_FILE = "explanations.jsonl"
+EXPLANATION_COLUMNS = ["source_id", "start_us", "end_us", "maneuver", "action", "justification"]
+
+
+def read_explanations(folder: Path, levels: int = 2) -> pd.DataFrame | None:
+    """BDD-X-style ``explanations.jsonl`` in ``folder`` or up to ``levels`` parents above it.
+
+    One JSON object per line: source_id (scene name / scenario or segment id), start_us,
+    end_us, maneuver, action, justification. Returns None when there is no such file.
+    """
+    folder = Path(folder)
+    for p in [folder, *folder.parents][: levels + 1]:
+        path = p / EXPLANATIONS_FILE
+        if not path.exists():
+            continue
+        rows = []
+        with open(path, encoding="utf-8") as f:
+            for k, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                try:
+                    r = json.loads(line)
+                    rows.append({"source_id": str(r["source_id"]), "start_us": int(r["start_us"]),
+                                 "end_us": int(r["end_us"]), "maneuver": str(r.get("maneuver", "")),
+                                 "action": str(r.get("action", "")),
+                                 "justification": str(r.get("justification", ""))})
+                except (ValueError, KeyError, TypeError) as e:
+                    raise MdnexError(f"{path}:{k}", f"bad explanation record ({type(e).__name__}: {e})") from None
+        return pd.DataFrame(rows, columns=EXPLANATION_COLUMNS)
+    return None
+
+
+def explanations_for(table: pd.DataFrame | None, source_id: str) -> pd.DataFrame | None:
+    """The rows of one scene / segment, without the ``source_id`` column (None when there are none)."""
+    if table is None or not len(table):
+        return None
+    rows = table[table["source_id"] == source_id].drop(columns="source_id").reset_index(drop=True)
+    return rows if len(rows) else None

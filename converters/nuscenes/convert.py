@@ -16,7 +16,8 @@ from mdnex.io.writer import DatasetWriter
 from mdnex.parallel import run_items
 from mdnex.converters.assemble import assemble_episodes
 from mdnex.converters.nuscenes.jsonstream import iter_records
-from mdnex.converters.nuscenes.scene import read_explanations, scene_log
+from mdnex.converters.common import read_explanations
+from mdnex.converters.nuscenes.scene import scene_log
 from mdnex.converters.nuscenes.tables import VERSIONS, NuScenesIndex
 
 _WORKER: dict = {}
@@ -27,7 +28,7 @@ def _state(dataroot: str, version: str, scenes: tuple[str, ...]) -> dict:
     if _WORKER.get("key") != key:
         _WORKER.clear()
         _WORKER.update(key=key, index=NuScenesIndex(dataroot, version, list(scenes)), maps={},
-                       explanations=read_explanations(Path(dataroot)))
+                       explanations=read_explanations(Path(dataroot), levels=1))
     return _WORKER
 
 

@@ -20,7 +20,7 @@ from mdnex.errors import MdnexError
 from mdnex.format.records import CameraCalibration, VehicleSpec
 from mdnex.geometry.se2 import wrap_angle, yaw_from_quaternion
 from mdnex.converters.assemble import SourceLog
-from mdnex.converters.common import resample_track
+from mdnex.converters.common import explanations_for, resample_track
 from mdnex.converters.nuscenes import can as canbus
 from mdnex.converters.nuscenes.maps import ExpansionMap
 from mdnex.converters.nuscenes.tables import CAMERA_CHANNEL, POSE_CHANNEL, NuScenesIndex
@@ -182,28 +182,6 @@ def _agents(index: NuScenesIndex, name: str, sample_ts: np.ndarray, grid: np.nda
     return pd.concat(out, ignore_index=True) if out else None
 
 
-def read_explanations(dataroot: Path) -> pd.DataFrame | None:
-    """``explanations.jsonl`` in (or beside) the dataroot: one JSON object per line."""
-    for p in (Path(dataroot) / "explanations.jsonl", Path(dataroot).parent / "explanations.jsonl"):
-        if p.exists():
-            rows = []
-            with open(p, encoding="utf-8") as f:
-                for k, line in enumerate(f, 1):
-                    if not line.strip():
-                        continue
-                    try:
-                        r = json.loads(line)
-                        rows.append({"source_id": str(r["source_id"]), "start_us": int(r["start_us"]),
-                                     "end_us": int(r["end_us"]), "maneuver": str(r.get("maneuver", "")),
-                                     "action": str(r.get("action", "")),
-                                     "justification": str(r.get("justification", ""))})
-                    except (ValueError, KeyError, TypeError) as e:
-                        raise MdnexError(f"{p}:{k}", f"bad explanation record ({type(e).__name__}: {e})") from None
-            return pd.DataFrame(rows, columns=["source_id", "start_us", "end_us", "maneuver", "action",
-                                               "justification"])
-    return None
-
-
 def _tags_from_description(text: str) -> list[str]:
     out = []
     for part in text.replace(";", ",").split(","):
@@ -285,9 +263,7 @@ def scene_log(index: NuScenesIndex, name: str, maps: dict[str, ExpansionMap],
     elements = maps[location].query((ego[:, 0].min() - m, ego[:, 1].min() - m, ego[:, 0].max() + m,
                                      ego[:, 1].max() + m))
 
-    expl = None
-    if explanations is not None and len(explanations):
-        expl = explanations[explanations["source_id"] == name].drop(columns="source_id")
+    expl = explanations_for(explanations, name)
     log = index.logs.get(scene["log_token"], {})
     files = [f"{index.version}/{t}.json" for t in ("scene", "sample", "sample_data", "ego_pose",
                                                    "sample_annotation", "instance", "category")]

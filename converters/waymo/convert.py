@@ -138,11 +138,17 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     from mdnex.converters.waymo.log import to_source_log
     from mdnex.io.writer import DatasetWriter
 
+    from mdnex.converters.common import explanations_for, read_explanations
+
     log = decode_item(item)
     try:
         source_log = to_source_log(log)
     except ValueError as e:
         raise MdnexError(item.item_id, str(e)) from None
+    # explanations.jsonl beside the records (or one or two folders up), keyed by scenario/segment id
+    expl = explanations_for(read_explanations(Path(item.path).parent), source_log.source_id)
+    if expl is not None:
+        source_log.explanations = expl
     episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
     return DatasetWriter(out_dir, command).write_item(item.item_id, episodes)
 

@@ -68,12 +68,12 @@ class SampleSet:
         kept, so the model learns to return to the expert's speed). Samples of episodes without a
         region raster keep their logged pose.
         """
+        a = self.a
         ego = a["ego"][idx]
         if shift is not None and shift.shape[1] > 2:
             ego = ego.copy()
             ego[:, 0] *= shift[:, 2].astype(np.float32)
             shift = shift[:, :2]
-        a = self.a
         words = a["bev_words"][idx]
         goal = a["goal"][idx]
         action = a["action"][idx]
