@@ -44,6 +44,10 @@ def test_collision_term_penalises_driving_into_an_agent():
     assert hard.tolist() == [True, False]
     cost.backward()
     assert speed.grad[0] > 0 and speed.grad[1] == 0          # slowing down lowers the cost
+    expert = torch.tensor([[0.0, 0.3], [0.0, 0.0]])          # the expert would collide too: no penalty
+    cost2, hard2 = L.collision_loss(torch.zeros(2), speed, ego, veh, torch.from_numpy(obstacles), rules,
+                                    expert=expert)
+    assert hard2.tolist() == [False, False] and float(cost2.detach()) == 0.0
 
 
 def test_samples_explanations_and_nan_labels(tmp_path):

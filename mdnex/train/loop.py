@@ -147,7 +147,7 @@ def compute_losses(model, samples: SampleSet, idx: np.ndarray, n_anchor: int, ha
     anchors_with_pair = torch.from_numpy(np.nonzero(has_pair)[0])
     terms["smooth"] = L.smooth_loss(pred[anchors_with_pair], pred[n_anchor:])
     coll, hard = L.collision_loss(out["steer_rad"], out["speed_norm"], batch["ego"], batch["vehicle"],
-                                  batch["obstacles"], rules)
+                                  batch["obstacles"], rules, expert=batch["action"])
     terms["coll"] = coll
     terms["explain"] = L.explain_loss(out["expl_logits"], ids_t, mask_t) if "expl_logits" in out else pred.new_zeros(())
     terms["conf"] = L.confidence_loss(out["conf_logit"], pred, label)

@@ -86,7 +86,7 @@ def clearance(poses: torch.Tensor, vehicle: torch.Tensor, obstacles: torch.Tenso
 
 
 def collision_loss(steer_rad, speed_norm, ego, vehicle, obstacles, model: RolloutModel,
-                   tau_m: float = COLL_TAU_M) -> tuple[torch.Tensor, torch.Tensor]:
+                   tau_m: float = COLL_TAU_M, expert: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Collision penalty of the predicted 2 s trajectory, and the hard contact flag (B,).
 
     The predicted action is held for ``obstacles.shape[1]`` steps from the logged speed.
@@ -94,10 +94,19 @@ def collision_loss(steer_rad, speed_norm, ego, vehicle, obstacles, model: Rollou
     cost). The fixed cost has no gradient, so it is applied as ``h_i * (1 + speed_norm_i +
     max_t sigmoid(-clearance_t / tau))``: on a colliding sample, commanding less speed and
     steering towards more clearance both lower the cost; non-colliding samples cost 0.
+
+    ``expert`` (B, 2) steer_rad, speed_norm: samples whose *expert* action, held the same way,
+    also collides are not penalised — there the contact is an artefact of holding the controls
+    for 2 s (e.g. behind a braking lead car), and penalising it would bias every speed command
+    low, which a speed head acting on the current speed integrates into a standstill.
     """
     poses = rollout_torch(ego[:, 0], steer_rad, speed_norm, vehicle[:, 3], model, obstacles.shape[1])
     gap = clearance(poses, vehicle, obstacles)
     hard = (gap.amin(1) < 0).detach()
+    if expert is not None:
+        with torch.no_grad():
+            ref = rollout_torch(ego[:, 0], expert[:, 0], expert[:, 1], vehicle[:, 3], model, obstacles.shape[1])
+            hard = hard & ~(clearance(ref, vehicle, obstacles).amin(1) < 0)
     soft = torch.sigmoid(-gap / tau_m).amax(1)
     cost = hard.float() * (1.0 + speed_norm + soft)
     return cost.mean(), hard
