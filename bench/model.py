@@ -55,7 +55,6 @@ def _time(fn) -> float:
 
 
 def _train_rate(steps: int = 6) -> float:
-    from mdnex import constants as C
     from mdnex.metrics.rules import load_rules
     from mdnex.models.xyz_drive import build_model, tiny
     from mdnex.raster.codec import pack_layers
@@ -79,7 +78,6 @@ def _train_rate(steps: int = 6) -> float:
     params = [p for p in model.parameters() if p.requires_grad]
     optim = torch.optim.AdamW(params, lr=1e-3)
     rules = load_rules().rollout
-    del C
 
     def one(step):
         r = np.random.default_rng(step)

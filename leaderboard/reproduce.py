@@ -164,7 +164,10 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     if not cfg.data:
         so = _require("synth")
         raw = out / RAW
-        argv = ["synth", "--out", str(raw), *_opt(so, "--seed", cfg.seed)]
+        # synth is the one stage nothing runs beside: give it every job slot (output is
+        # byte-identical for any worker count)
+        argv = ["synth", "--out", str(raw), *_opt(so, "--seed", cfg.seed),
+                *_opt(so, "--workers", max(cfg.workers, cfg.jobs))]
         if cfg.scenes is not None:
             argv += _opt(so, "--scenes", cfg.scenes)
         stages.append(Stage("synth", tuple(argv + _quiet(so, cfg.quiet)), outputs=(f"{RAW}/nuscenes",)))

@@ -39,7 +39,7 @@ BUILTIN_MODELS: dict[str, str] = {
     "pure-pursuit": "mdnex.models.baselines.pure_pursuit:PurePursuitModel",
     "physnav-dg": "mdnex.models.baselines.physnav_dg:PhysNavDGModel",
     "random": "mdnex.models.baselines.random_model:RandomModel",
-    "xyz-drive": "mdnex.models.xyz_drive:XYZDrivePlugin",
+    "xyz-drive": "mdnex.models.xyz_drive.plugin:XYZDrivePlugin",
 }
 """The bundled models, so they load even where the package metadata is stale."""
 
