@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -43,3 +44,18 @@ def _default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def replace_dir(tmp: Path, final: Path, tmp_prefix: str = ".tmp-") -> None:
+    """Move the finished folder ``tmp`` to ``final``, replacing any folder there.
+
+    The old folder is first renamed aside, so ``final`` is always either the old or the new
+    complete folder, never a mix.
+    """
+    if final.exists():
+        old = final.parent / f"{tmp_prefix}old-{final.name}-{os.getpid()}"
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, final)

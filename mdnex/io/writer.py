@@ -25,7 +25,7 @@ from mdnex import paths
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
 from mdnex.format.records import EpisodeMeta
-from mdnex.io.atomic import write_json_atomic
+from mdnex.io.atomic import replace_dir, write_json_atomic
 from mdnex.io.fingerprint import dataset_fingerprint, episode_fingerprint
 
 PARQUET_OPTIONS = dict(compression="zstd", row_group_size=1 << 20)
@@ -123,18 +123,8 @@ def write_episode(root: Path, data: EpisodeData) -> str:
             np.savez_compressed(f, **data.region)
     with open(tmp / paths.EPISODE_META, "w") as f:
         json.dump({"row": row, "stats": _stats(tables)}, f, indent=1, sort_keys=True, default=str)
-    _replace_dir(tmp, final)
+    replace_dir(tmp, final, paths.TMP_PREFIX)
     return row["fingerprint"]
-
-
-def _replace_dir(tmp: Path, final: Path) -> None:
-    if final.exists():
-        old = final.parent / f"{paths.TMP_PREFIX}old-{final.name}-{os.getpid()}"
-        os.replace(final, old)
-        os.replace(tmp, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, final)
 
 
 def _pid_alive(pid: int) -> bool:

@@ -28,6 +28,7 @@ import pandas as pd
 from mdnex import constants as C
 from mdnex import paths
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import replace_dir
 from mdnex.subset.select import Selection, select
 from mdnex.subset.split import SplitSpec, assign_splits
 
@@ -183,21 +184,11 @@ def write_dataset(selected: pd.DataFrame, out: Path, mode: str, command: str, ex
         if card:
             from mdnex.subset.card import write_data_card
             write_data_card(tmp, name=out.name)
-        _swap_in(tmp, out)
+        replace_dir(tmp, out, paths.TMP_PREFIX)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return manifest
-
-
-def _swap_in(tmp: Path, out: Path) -> None:
-    if out.exists():
-        old = out.parent / f"{paths.TMP_PREFIX}old-{out.name}-{os.getpid()}"
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
 
 
 def recipe_digest(sources: list[Source], selection: Selection, split: SplitSpec | None, mode: str,

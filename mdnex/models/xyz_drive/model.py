@@ -153,14 +153,18 @@ class XYZDrive(nn.Module):
         if expl_ids is not None and expl_ids.shape[1] > 1:
             seq = torch.cat([seq, self.backbone.embed(expl_ids[:, :-1]).to(seq.dtype)], 1)
         h = self.backbone(seq)
+        out = self._act(h, info, batch)
+        if expl_ids is not None:
+            out["expl_logits"] = self.backbone.logits(h[:, p - 1:])
+        return out
+
+    def _act(self, h: torch.Tensor, info: dict, batch: dict) -> dict:
+        """Act-head outputs from the backbone's hidden states (late fusion re-attends first)."""
         act = h[:, info["act_pos"]]
         if self.config.fusion == "late":
             q = torch.cat([h[:, :info["n_goal"]], act.unsqueeze(1)], 1)
             act = self.mixer(q, info["scene"])[:, -1]
-        out = self.act_head(act, self._speed_now(batch))
-        if expl_ids is not None:
-            out["expl_logits"] = self.backbone.logits(h[:, p - 1:])
-        return out
+        return self.act_head(act, self._speed_now(batch))
 
     @torch.no_grad()
     def generate(self, batch: dict, max_new_tokens: int | None = None) -> tuple[dict, list[str]]:
@@ -168,11 +172,7 @@ class XYZDrive(nn.Module):
         n = max_new_tokens or self.config.explanation_max_tokens
         seq, info = self.prefix(batch)
         h = self.backbone(seq)
-        act = h[:, info["act_pos"]]
-        if self.config.fusion == "late":
-            q = torch.cat([h[:, :info["n_goal"]], act.unsqueeze(1)], 1)
-            act = self.mixer(q, info["scene"])[:, -1]
-        out = self.act_head(act, self._speed_now(batch))
+        out = self._act(h, info, batch)
         tok = self.tokenizer
         b = seq.shape[0]
         ids = torch.full((b, 0), tok.pad_id, dtype=torch.long, device=seq.device)
