@@ -126,3 +126,22 @@ def explanations_for(table: pd.DataFrame | None, source_id: str) -> pd.DataFrame
         return None
     rows = table[table["source_id"] == source_id].drop(columns="source_id").reset_index(drop=True)
     return rows if len(rows) else None
+
+
+SYNTH_MARKER = "synth.json"
+"""Written by ``mdnex synth`` at the root of its output; raw files below it are synthetic."""
+
+
+def portable_source_paths(paths: tuple[str, ...], keep: int = 2) -> tuple[str, ...]:
+    """Source files as their last ``keep`` path components (e.g. ``scenario/training.tfrecord-00001``).
+
+    Episodes must not record where the raw data happened to sit on disk: the fingerprint covers
+    the episode row, and the same inputs must give the same fingerprint wherever they live.
+    """
+    return tuple("/".join(Path(p).parts[-keep:]) for p in paths)
+
+
+def is_synthetic(path: str | Path, levels: int = 3) -> bool:
+    """True when a ``mdnex synth`` marker sits in the file's folder or up to ``levels`` above it."""
+    folder = Path(path).resolve().parent
+    return any((p / SYNTH_MARKER).exists() for p in [folder, *folder.parents][: levels + 1])

@@ -21,6 +21,7 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
+from mdnex.converters.common import portable_source_paths
 from mdnex.converters.scenarionet.unpickle import load
 from mdnex.converters.waymo import mapping as WM
 from mdnex.converters.waymo.log import agents_frame, ego_track, waymo_vehicle
@@ -286,7 +287,8 @@ def scenario_to_source_log(sd: dict, where: str, source_file: str = ""):
         log_id=sid, location=location, timestamps_us=grid - grid[0],
         ego_global=np.column_stack([ex, ey, ez, eyaw]), vehicle=vehicle, pose_interpolated=einterp,
         agents=agents, map_elements=map_df if len(map_df) else None, signals=signals if len(signals) else None,
-        tags=tuple(tags), source_files=(source_file,) if source_file else (), lineage=lineage)
+        tags=tuple(tags), source_files=portable_source_paths((source_file,)) if source_file else (),
+        lineage=lineage)
 
 
 def convert_file(path: str, out_dir: str, command: str, window_s: float | None, stride_s: float | None) -> list[str]:

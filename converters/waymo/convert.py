@@ -138,7 +138,7 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     from mdnex.converters.waymo.log import to_source_log
     from mdnex.io.writer import DatasetWriter
 
-    from mdnex.converters.common import explanations_for, read_explanations
+    from mdnex.converters.common import explanations_for, is_synthetic, portable_source_paths, read_explanations
 
     log = decode_item(item)
     try:
@@ -149,6 +149,9 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     expl = explanations_for(read_explanations(Path(item.path).parent), source_log.source_id)
     if expl is not None:
         source_log.explanations = expl
+    source_log.source_files = portable_source_paths(source_log.source_files)
+    if is_synthetic(item.path):
+        source_log.tags = tuple(sorted(set(source_log.tags) | {"synthetic"}))
     episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
     return DatasetWriter(out_dir, command).write_item(item.item_id, episodes)
 
