@@ -216,6 +216,26 @@ def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarr
     return grid, res["x"][0], res["y"][0], res["z"][0], res["yaw_rad"][0], ~ok[0]
 
 
+def sdc_ego_track(t_src_us: np.ndarray, values: dict[str, np.ndarray], valid: np.ndarray, sdc: int,
+                  where: str):
+    """Vehicle spec and 10 Hz rear-axle track of the SDC row of a (tracks, steps) state table.
+
+    ``values`` holds (A, T) arrays x_m, y_m, z_m, yaw_rad (box centres), length_m, width_m,
+    height_m; ``valid`` is (A, T) bool. Returns (vehicle, (grid, x, y, z, yaw, interpolated)).
+    """
+    from mdnex.errors import MdnexError
+
+    length = values["length_m"][sdc]
+    ok = valid[sdc] & np.isfinite(length) & (length > 0)
+    if ok.sum() < 2:
+        raise MdnexError(where, f"ego track has {int(ok.sum())} valid states, need at least 2")
+    vehicle = waymo_vehicle(np.nanmedian(length[ok]), np.nanmedian(values["width_m"][sdc][ok]),
+                            np.nanmedian(values["height_m"][sdc][ok]))
+    track = ego_track(t_src_us, values["x_m"][sdc], values["y_m"][sdc], values["z_m"][sdc],
+                      values["yaw_rad"][sdc], ok, vehicle.rear_axle_to_center_m, where)
+    return vehicle, track
+
+
 def match_cameras(grid_us: np.ndarray, cameras: list[CameraFrame]) -> pd.DataFrame:
     """CAMERA rows: each grid frame takes the nearest image within CAMERA_MATCH_TOLERANCE_US."""
     cols = {"frame_index": np.zeros(0, np.int32), "timestamp_us": np.zeros(0, np.int64),

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from mdnex.converters.waymo import mapping as M
-from mdnex.converters.waymo.log import AGENT_VALUES, WaymoLog, agents_frame, ego_track, waymo_vehicle
+from mdnex.converters.waymo.log import AGENT_VALUES, WaymoLog, agents_frame, sdc_ego_track
 from mdnex.errors import MdnexError
 from mdnex.io import waymo_protos as wp
 
@@ -181,14 +181,8 @@ def scenario_to_log(scenario, where: str, source_file: str = "", payload: bytes 
     t_src = np.round(np.asarray(scenario.timestamps_seconds, np.float64) * 1e6).astype(np.int64)
     if np.any(np.diff(t_src) <= 0):
         raise MdnexError(where, f"scenario {sid}: timestamps are not increasing")
-    ok = valid[sdc] & np.isfinite(values["length_m"][sdc]) & (values["length_m"][sdc] > 0)
-    if ok.sum() < 2:
-        raise MdnexError(where, f"scenario {sid}: ego track has {int(ok.sum())} valid states, need at least 2")
-    vehicle = waymo_vehicle(np.nanmedian(values["length_m"][sdc][ok]), np.nanmedian(values["width_m"][sdc][ok]),
-                            np.nanmedian(values["height_m"][sdc][ok]))
-    grid, ex, ey, ez, eyaw, einterp = ego_track(
-        t_src, values["x_m"][sdc], values["y_m"][sdc], values["z_m"][sdc], values["yaw_rad"][sdc], ok,
-        vehicle.rear_axle_to_center_m, f"{where}: scenario {sid}")
+    vehicle, (grid, ex, ey, ez, eyaw, einterp) = sdc_ego_track(t_src, values, valid, sdc,
+                                                                f"{where}: scenario {sid}")
     keep = np.arange(len(ids)) != sdc
     classes = [M.TRACK_CLASSES.get(int(t), ("other", f"TYPE_{int(t)}")) for t in types[keep]]
     agents = agents_frame([str(i) for i in ids[keep]], classes, t_src, grid,

@@ -19,7 +19,7 @@ import pandas as pd
 import shapely
 
 from mdnex.converters.waymo import mapping as M
-from mdnex.converters.waymo.log import AGENT_VALUES, WaymoLog, agents_frame, ego_track, waymo_vehicle
+from mdnex.converters.waymo.log import AGENT_VALUES, WaymoLog, agents_frame, sdc_ego_track
 from mdnex.errors import MdnexError
 from mdnex.io import waymo_protos as wp
 
@@ -179,14 +179,8 @@ def example_to_log(example, where: str, source_file: str = "") -> WaymoLog:
     t_src = np.round(t_src).astype(np.int64)
     if np.any(np.diff(t_src) <= 0):
         raise MdnexError(where, f"scenario {sid}: timestamps are not increasing")
-    ok = valid[sdc]
-    if ok.sum() < 2:
-        raise MdnexError(where, f"scenario {sid}: SDC has {int(ok.sum())} valid states, need at least 2")
-    vehicle = waymo_vehicle(np.median(values["length_m"][sdc][ok]), np.median(values["width_m"][sdc][ok]),
-                            np.median(values["height_m"][sdc][ok]))
-    grid, ex, ey, ez, eyaw, einterp = ego_track(
-        t_src, values["x_m"][sdc], values["y_m"][sdc], values["z_m"][sdc], values["yaw_rad"][sdc], ok,
-        vehicle.rear_axle_to_center_m, f"{where}: scenario {sid}")
+    vehicle, (grid, ex, ey, ez, eyaw, einterp) = sdc_ego_track(t_src, values, valid, sdc,
+                                                                f"{where}: scenario {sid}")
     keep = (np.arange(A) != sdc) & (ids >= 0) & valid.any(axis=1)
     classes = [M.TRACK_CLASSES.get(int(t), ("other", f"TYPE_{int(t)}")) for t in types[keep]]
     agents = agents_frame([str(int(i)) for i in ids[keep]], classes, t_src, grid,
