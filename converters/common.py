@@ -145,3 +145,25 @@ def is_synthetic(path: str | Path, levels: int = 3) -> bool:
     """True when a ``mdnex synth`` marker sits in the file's folder or up to ``levels`` above it."""
     folder = Path(path).resolve().parent
     return any((p / SYNTH_MARKER).exists() for p in [folder, *folder.parents][: levels + 1])
+
+
+def run_and_record(writer, fn, todo: list, item_id=lambda item: item, **run_kwargs) -> tuple[int, int, dict]:
+    """Run ``fn`` over the work items with ``mdnex.parallel.run_items`` and fill the writer's ledger.
+
+    ``fn(item)`` writes its episodes and returns their ids; a failure becomes a one-line ledger
+    entry naming the item. Returns (items converted, episodes written, {item id: message}).
+    """
+    from mdnex.parallel import run_items
+
+    converted = episodes = 0
+    failed: dict[str, str] = {}
+    for item, result in run_items(fn, todo, **run_kwargs):
+        key = item_id(item)
+        if isinstance(result, BaseException):
+            msg = str(result) if isinstance(result, MdnexError) else f"{key}: {type(result).__name__}: {result}"
+            failed[key] = " ".join(msg.split())
+            writer.record_failure(key, failed[key])
+        else:
+            converted += 1
+            episodes += len(result)
+    return converted, episodes, failed

@@ -13,10 +13,9 @@ from pathlib import Path
 
 from mdnex.errors import MdnexError
 from mdnex.io.writer import DatasetWriter
-from mdnex.parallel import run_items
 from mdnex.converters.assemble import assemble_episodes
 from mdnex.converters.nuscenes.jsonstream import iter_records
-from mdnex.converters.common import read_explanations
+from mdnex.converters.common import read_explanations, run_and_record
 from mdnex.converters.nuscenes.scene import scene_log
 from mdnex.converters.nuscenes.tables import VERSIONS, NuScenesIndex
 
@@ -72,15 +71,8 @@ def convert_nuscenes(dataroot: str | Path, version: str, out: str | Path, scenes
     todo = [n for n in names if not writer.is_done(n)]
     fn = functools.partial(_convert_scene, dataroot=dataroot, version=version, scenes=tuple(todo), out=str(out),
                            command=command, window_s=window_s, stride_s=stride_s)
-    failed, episodes = {}, 0
-    for name, result in run_items(fn, todo, workers=workers, executor=executor, address=address,
-                                  desc=None if quiet else "nuscenes", quiet=quiet):
-        if isinstance(result, BaseException):
-            msg = str(result) if isinstance(result, MdnexError) else f"{type(result).__name__}: {result}"
-            failed[name] = " ".join(msg.split())
-            writer.record_failure(name, failed[name])
-        else:
-            episodes += len(result)
+    _, episodes, failed = run_and_record(writer, fn, todo, workers=workers, executor=executor, address=address,
+                                         desc=None if quiet else "nuscenes", quiet=quiet)
     manifest = writer.finalize() if finalize else None
     return {"converted": len(todo) - len(failed), "skipped": len(names) - len(todo), "failed": failed,
             "episodes": episodes, "manifest": manifest}

@@ -21,7 +21,7 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
-from mdnex.converters.common import portable_source_paths
+from mdnex.converters.common import portable_source_paths, run_and_record
 from mdnex.converters.scenarionet.unpickle import load
 from mdnex.converters.waymo import mapping as WM
 from mdnex.converters.waymo.log import agents_frame, ego_track, waymo_vehicle
@@ -309,21 +309,13 @@ def convert_scenarionet(input_dir: str | os.PathLike, out_dir: str | os.PathLike
                         command: str = "mdnex convert scenarionet") -> dict:
     """Import a ScenarioNet folder into the dataset at ``out_dir`` (create or resume)."""
     from mdnex.io.writer import DatasetWriter
-    from mdnex.parallel import run_items
 
     writer = DatasetWriter(out_dir, command)
     files = [str(p.resolve()) for p in scenario_files(input_dir)]
     todo = [f for f in files if not writer.is_done(f)]
     fn = functools.partial(convert_file, out_dir=str(out_dir), command=command, window_s=window_s, stride_s=stride_s)
-    failed, converted, n_eps = {}, 0, 0
-    for item, result in run_items(fn, todo, workers=workers, desc=None if quiet else "scenarionet", quiet=quiet):
-        if isinstance(result, BaseException):
-            msg = str(result) if isinstance(result, MdnexError) else f"{item}: {type(result).__name__}: {result}"
-            writer.record_failure(item, msg)
-            failed[item] = " ".join(msg.split())
-        else:
-            converted += 1
-            n_eps += len(result)
+    converted, n_eps, failed = run_and_record(writer, fn, todo, workers=workers,
+                                              desc=None if quiet else "scenarionet", quiet=quiet)
     manifest = writer.finalize()
     return {"items": len(files), "converted": converted, "skipped": len(files) - len(todo),
             "episodes_written": n_eps, "failed": failed, "manifest": manifest}

@@ -164,8 +164,8 @@ def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 
     Returns a summary: items, converted, skipped (already done), episodes, failed {item: message},
     and the manifest.
     """
+    from mdnex.converters.common import run_and_record
     from mdnex.io.writer import DatasetWriter
-    from mdnex.parallel import run_items
 
     writer = DatasetWriter(out_dir, command)
     items = plan_items(inputs)
@@ -176,17 +176,9 @@ def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 
     todo = [it for it in items if not writer.is_done(it.item_id)]
     fn = functools.partial(convert_item, out_dir=str(out_dir), command=command, window_s=window_s,
                            stride_s=stride_s)
-    failed: dict[str, str] = {}
-    n_eps = converted = 0
-    for item, result in run_items(fn, todo, workers=workers, executor=executor, address=address,
-                                  desc=None if quiet else "waymo", quiet=quiet):
-        if isinstance(result, BaseException):
-            msg = str(result) if isinstance(result, MdnexError) else f"{item.item_id}: {type(result).__name__}: {result}"
-            writer.record_failure(item.item_id, msg)
-            failed[item.item_id] = " ".join(msg.split())
-        else:
-            converted += 1
-            n_eps += len(result)
+    converted, n_eps, failed = run_and_record(writer, fn, todo, item_id=lambda it: it.item_id, workers=workers,
+                                              executor=executor, address=address,
+                                              desc=None if quiet else "waymo", quiet=quiet)
     manifest = writer.finalize()
     return {"items": len(items), "converted": converted, "skipped": len(items) - len(todo),
             "episodes_written": n_eps, "failed": failed, "manifest": manifest}
