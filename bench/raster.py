@@ -13,6 +13,7 @@ Target: >= 5,000 cached multi-layer crops/s per core.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -128,24 +129,28 @@ def main(argv=()) -> dict:
     bounds = (lo[0], lo[1], hi[0], hi[1])
 
     t = time.perf_counter()
-    region = build_region(el, bounds, 0.1, route_xy=poses[:, :2])
+    # as a converter does: the region holds the elements that reach into it
+    local = el[shapely.intersects(el["geometry"].to_numpy(), shapely.box(*bounds))]
+    region = build_region(local, bounds, 0.1, route_xy=poses[:, :2])
     build_s = time.perf_counter() - t
     x, y, yaw = poses.T
     res = {}
-    def one_by_one():  # how a loader asks: one crop at a time, all 13 layers unpacked
+    def one_by_one(r=region):  # how a loader asks: one crop at a time, all 13 layers unpacked
         for t in range(N_POSES):
-            region.crop(x[t], y[t], yaw[t])
+            r.crop(x[t], y[t], yaw[t])
 
     res["cached_all_layers_ms"] = _median_ms(one_by_one, N_POSES)
+    # the same without the per-crop fill of the thin polygon layers (they are then missing)
+    words_only = dataclasses.replace(region, polygons=None)
+    res["cached_all_layers_words_only_ms"] = _median_ms(lambda: one_by_one(words_only), N_POSES)
     res["cached_all_layers_batch_ms"] = _median_ms(lambda: region.crops(x, y, yaw), N_POSES)
     res["cached_packed_words_ms"] = _median_ms(lambda: region.crops_words(x, y, yaw), N_POSES)
     # the 3-layer variant of the anchor: the same warp, unpack of 3 bits only
-    idx3 = [C.BEV_LAYERS.index(v) for v in THREE.values()]
+    three_layers = tuple(THREE.values())
 
     def three():
         for t in range(N_POSES):
-            w = region.crop_words(x[t], y[t], yaw[t])
-            np.stack([(w >> k) & 1 for k in idx3]).astype(np.uint8)
+            region.crop(x[t], y[t], yaw[t], layers=three_layers)
 
     res["cached_3_layers_ms"] = _median_ms(three, N_POSES)
 

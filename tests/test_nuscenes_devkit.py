@@ -68,11 +68,10 @@ def _compare_with_devkit(root, location, poses, devkit_python, tmp_path):
     return {dk: (inter[dk] / max(union[dk], 1), union[dk], far[dk]) for dk in PAIRS}
 
 
-MIN_IOU = {"drivable_area": 0.98, "lane": 0.98, "ped_crossing": 0.955, "walkway": 0.955, "stop_line": 0.85}
-"""A cached crop quantises twice (map -> region grid -> rotated crop grid) and the devkit rounds
-every vertex to a whole pixel, so each edge may move by up to a pixel between the two: IoU
-0.99 on wide polygons, about 0.97 on 3 m strips (crosswalks, walkways) and 0.87 on the synth
-town's 0.5 m deep stop lines (5 px). The tolerance check below is the sharp one."""
+MIN_IOU = {"drivable_area": 0.98, "lane": 0.98, "ped_crossing": 0.98, "walkway": 0.98, "stop_line": 0.98}
+"""Wide layers come from the region words (two quantisations, IoU about 0.99); crosswalks,
+walkways and stop lines are filled per crop the way the devkit fills them (clip, round the
+vertices, fill), which gives IoU above 0.99 on both maps."""
 
 
 def _check(result, min_union=2000):

@@ -29,14 +29,18 @@ def pack_layers(layers: np.ndarray) -> np.ndarray:
     return np.packbits(bits, axis=-1, bitorder="little").view("<u2")[..., 0]
 
 
-def unpack_layers(words: np.ndarray, n_layers: int, out: np.ndarray | None = None) -> np.ndarray:
-    """(..., H, W) uint16 words -> (..., n_layers, H, W) uint8 in {0, 1} (into ``out`` if given)."""
+def unpack_layers(words: np.ndarray, n_layers: int | None = None, out: np.ndarray | None = None,
+                  bits: list[int] | None = None) -> np.ndarray:
+    """(..., H, W) uint16 words -> (..., C, H, W) uint8 in {0, 1} (into ``out`` if given).
+
+    The layers are bits ``0 .. n_layers - 1``, or the listed ``bits`` in their order.
+    """
     words = np.asarray(words, dtype=np.uint16)
+    shifts = np.asarray(range(n_layers) if bits is None else bits, dtype=np.uint16)
     if out is None:
-        out = np.empty(words.shape[:-2] + (n_layers,) + words.shape[-2:], dtype=np.uint8)
-    shifts = np.arange(n_layers, dtype=np.uint16).reshape(n_layers, 1, 1)
+        out = np.empty(words.shape[:-2] + (len(shifts),) + words.shape[-2:], dtype=np.uint8)
     # shift in uint16 straight into the uint8 output, then keep bit 0: no wide temporary
-    np.right_shift(words[..., None, :, :], shifts, out=out, casting="unsafe")
+    np.right_shift(words[..., None, :, :], shifts.reshape(-1, 1, 1), out=out, casting="unsafe")
     np.bitwise_and(out, 1, out=out)
     return out
 

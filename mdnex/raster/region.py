@@ -23,9 +23,7 @@ import shapely
 from mdnex import constants as C
 from mdnex.raster.codec import unpack_layers as unpack_words
 from mdnex.raster.draw import draw_geometries, lane_chevrons
-
-CROP_CENTER_PX = 127
-"""Index of the crop pixel whose centre is the ego rear axle (row and column)."""
+from mdnex.raster.polygon_set import CROP_CENTER_PX, PolygonSet
 
 SIGNAL_BITS = {"red": "signal_red", "flashing_red": "signal_red",
                "yellow": "signal_yellow", "flashing_yellow": "signal_yellow",
@@ -46,6 +44,9 @@ MAP_TO_BEV = {
     "stop_line": "stop_line",
     "stop_sign": "stop_sign",
 }
+PER_CROP_LAYERS = ("crosswalk", "walkway", "stop_line")
+"""Thin polygon layers filled in each crop's own grid from their vertices (see polygon_set.py);
+their line and point geometries still go into the region words."""
 LINE_WIDTH_M = 0.2
 """Drawn width of line layers [m] (2 px at 0.1 m/px, as the nuScenes devkit draws them)."""
 ROUTE_WIDTH_M = 1.0
@@ -54,7 +55,9 @@ POINT_RADIUS_M = 1.0
 SIGNAL_STOP_HALF_WIDTH_M = 1.75
 SIGNAL_STOP_DEPTH_M = 0.6
 """A signalised stop line is a bar across its lane at the stop point: half width, depth [m]."""
-_FORMAT = 1
+_FORMAT = 2
+_READABLE_FORMATS = (1, 2)
+"""Format 1 regions hold every layer in ``words`` and no polygon arrays."""
 
 
 def _bit(name: str) -> int:
@@ -67,7 +70,8 @@ class RegionRaster:
 
     ``words``: (H, W) uint16, bit k = ``layers[k]``; ``signal_ids``: (H, W) uint16, 0 = no
     signalised stop line, i > 0 = ``signal_lane_ids[i - 1]``; ``x0_m, y0_m``: episode-local
-    centre of pixel (0, 0) [m]; ``resolution_mpp`` [m/px].
+    centre of pixel (0, 0) [m]; ``resolution_mpp`` [m/px]; ``polygons``: the
+    ``PER_CROP_LAYERS`` polygons, filled per crop (None: none, or a format 1 region).
     """
 
     words: np.ndarray
@@ -77,6 +81,7 @@ class RegionRaster:
     layers: tuple[str, ...] = C.BEV_LAYERS
     signal_ids: np.ndarray | None = None
     signal_lane_ids: tuple[str, ...] = ()
+    polygons: PolygonSet | None = None
     _lut_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -116,24 +121,37 @@ class RegionRaster:
 
     # --- crops ---------------------------------------------------------------------
     def crop_words(self, x_m: float, y_m: float, yaw_rad: float,
-                   signal_states: dict[str, str] | None = None) -> np.ndarray:
-        """(256, 256) uint16 packed crop at an episode-local rear-axle pose [m, m, rad]."""
+                   signal_states: dict[str, str] | None = None, layers: tuple[str, ...] | None = None) -> np.ndarray:
+        """(256, 256) uint16 packed crop at an episode-local rear-axle pose [m, m, rad].
+
+        ``layers``: when given, only these layers' bits are guaranteed (the per-crop polygon
+        fill and the signal lookup are skipped when no requested layer needs them).
+        """
         m = self.raster_from_ego_affine(x_m, y_m, yaw_rad)
         size = (C.BEV_SIZE_PX, C.BEV_SIZE_PX)
         out = cv2.warpAffine(self.words, m, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        if signal_states and self.signal_ids is not None:
+        wanted = set(self.layers if layers is None else layers)
+        if signal_states and self.signal_ids is not None and wanted & set(SIGNAL_BITS.values()):
             lut = self._signal_lut(signal_states)
             if lut is not None:
                 ids = cv2.warpAffine(self.signal_ids, m, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 out |= lut[ids]
+        if self.polygons is not None and wanted & set(PER_CROP_LAYERS):
+            self.polygons.fill_crop(out, x_m, y_m, yaw_rad, self.resolution_mpp)
         return out
 
     def crop(self, x_m: float, y_m: float, yaw_rad: float,
-             signal_states: dict[str, str] | None = None) -> np.ndarray:
-        """(C, 256, 256) uint8 {0, 1} heading-up crop at an episode-local pose [m, m, rad]."""
-        return unpack_words(self.crop_words(x_m, y_m, yaw_rad, signal_states), len(self.layers))
+             signal_states: dict[str, str] | None = None, layers: tuple[str, ...] | None = None) -> np.ndarray:
+        """(C, 256, 256) uint8 {0, 1} heading-up crop at an episode-local pose [m, m, rad].
+
+        C = all ``self.layers`` in order, or the ``layers`` given, in their order.
+        """
+        words = self.crop_words(x_m, y_m, yaw_rad, signal_states, layers)
+        if layers is None:
+            return unpack_words(words, len(self.layers))
+        return unpack_words(words, bits=[self.layers.index(name) for name in layers])
 
     def crops_words(self, x_m, y_m, yaw_rad, signal_states_per_frame=None) -> np.ndarray:
         """(N, 256, 256) uint16 packed crops at N poses; optional list of N signal-state dicts."""
@@ -187,6 +205,8 @@ class RegionRaster:
         if self.signal_ids is not None:
             d["signal_ids"] = self.signal_ids
             d["signal_lane_ids"] = np.array(self.signal_lane_ids, dtype=np.str_)
+        if self.polygons is not None:
+            d.update(self.polygons.to_arrays())
         return d
 
     @classmethod
@@ -194,8 +214,8 @@ class RegionRaster:
         """Inverse of :meth:`to_arrays`; raises ValueError on a malformed dict."""
         try:
             fmt = int(np.asarray(d["format"])[0])
-            if fmt != _FORMAT:
-                raise ValueError(f"region raster format {fmt} is not supported (expected {_FORMAT})")
+            if fmt not in _READABLE_FORMATS:
+                raise ValueError(f"region raster format {fmt} is not supported (readable: {_READABLE_FORMATS})")
             origin = np.asarray(d["origin_m"], dtype=np.float64)
             sig = d["signal_ids"] if "signal_ids" in d else None
             lanes = tuple(str(s) for s in d["signal_lane_ids"]) if sig is not None else ()
@@ -203,7 +223,7 @@ class RegionRaster:
                        resolution_mpp=float(np.asarray(d["resolution_mpp"])[0]),
                        layers=tuple(str(s) for s in d["layers"]),
                        signal_ids=None if sig is None else np.ascontiguousarray(sig),
-                       signal_lane_ids=lanes)
+                       signal_lane_ids=lanes, polygons=PolygonSet.from_arrays(d))
         except KeyError as err:
             raise ValueError(f"region raster lacks the array {err}") from None
 
@@ -262,6 +282,13 @@ def build_region(map_table: pd.DataFrame | None, bounds_m: tuple[float, float, f
 
     widths = {"route": max(1, int(round(ROUTE_WIDTH_M / resolution_mpp)))}
     radius_px = max(1, int(round(POINT_RADIUS_M / resolution_mpp)))
+    per_crop = {}
+    for name in PER_CROP_LAYERS:
+        geoms = np.asarray(groups.get(name, []), dtype=object)
+        if len(geoms):
+            is_poly = np.isin(shapely.get_type_id(geoms), (3, 6))
+            per_crop[_bit(name)] = list(geoms[is_poly])
+            groups[name] = list(geoms[~is_poly])
     for name, geoms in groups.items():
         if not geoms:
             continue
@@ -272,8 +299,10 @@ def build_region(map_table: pd.DataFrame | None, bounds_m: tuple[float, float, f
     sig_ids, sig_lanes = None, ()
     if signal_stops is not None and len(signal_stops):
         sig_ids, sig_lanes = _signal_id_map((h, w), signal_stops, map_table, to_px, resolution_mpp)
+    polygons = PolygonSet.from_geometries(per_crop) if per_crop else None
     return RegionRaster(words=words, x0_m=x0, y0_m=y0, resolution_mpp=float(resolution_mpp),
-                        signal_ids=sig_ids, signal_lane_ids=sig_lanes)
+                        signal_ids=sig_ids, signal_lane_ids=sig_lanes,
+                        polygons=polygons if polygons is not None and len(polygons) else None)
 
 
 def _lane_heading(lane_id: str, px: float, py: float, centerlines: dict) -> float | None:
