@@ -21,7 +21,8 @@ import cv2
 from mdnex.converters.assemble import assemble_episodes
 from mdnex.converters.nuscenes import convert_nuscenes, scene_names
 from mdnex.converters.nuscenes.minimal import write_dataroot
-from mdnex.converters.nuscenes.scene import read_explanations, scene_log
+from mdnex.converters.common import read_explanations
+from mdnex.converters.nuscenes.scene import scene_log
 from mdnex.converters.nuscenes.tables import NuScenesIndex
 from mdnex.io.writer import DatasetWriter
 
@@ -86,7 +87,7 @@ def main(argv=()) -> dict:
     index = NuScenesIndex(one, version, [first])
     stages["index_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    log = scene_log(index, first, {}, read_explanations(Path(one)))
+    log = scene_log(index, first, {}, read_explanations(Path(one), levels=1))
     stages["scene_log_s"] = time.perf_counter() - t
     t = time.perf_counter()
     eps = assemble_episodes(log)

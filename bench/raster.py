@@ -1,7 +1,10 @@
 """BEV crops per second per core: cached region raster vs per-frame rasterisation vs nuscenes-devkit.
 
 Same map, same 200 poses along an ego track, same layers, one run. Map: a nuScenes map
-expansion (``--map PATH``, e.g. a ``mdnex synth`` location), else the minimal junction map.
+expansion (``--map PATH``, e.g. a ``mdnex synth`` location); or ``--scenarionet PKL``, the
+real lane polygons and dividers of a ScenarioNet nuScenes scene (e.g. scene-0061 of the real
+data folder) written as a map expansion, with poses along its real ego track; else the
+minimal junction map.
 Methods:
   * cached: one region raster (built once, timed separately), then per pose one
     ``cv2.warpAffine(INTER_NEAREST | WARP_INVERSE_MAP)`` on the packed words (+ bit unpack);
@@ -29,7 +32,9 @@ from mdnex import constants as C
 from mdnex.converters.nuscenes.maps import ExpansionMap
 from mdnex.converters.nuscenes.minimal import LOCATION, write_dataroot
 from mdnex.raster.draw import draw_geometries
+from mdnex.converters.scenarionet.unpickle import load as scenarionet_load
 from mdnex.raster.region import MAP_TO_BEV, build_region
+from mdnex.synth.nuscenes_map import MapExpansionBuilder
 
 REPO = Path(__file__).resolve().parents[1]
 N_POSES = 200
@@ -102,6 +107,48 @@ print(json.dumps(out))
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def _scenarionet_dataroot(pkl: Path, root: Path) -> tuple[Path, np.ndarray]:
+    """A map expansion of a real ScenarioNet (nuScenes) scene's lane polygons and dividers.
+
+    Drivable area = the union of the lane polygons (the scene file has no drivable-area
+    records). Returns the expansion path and N_POSES (x, y, yaw) poses along the ego track.
+    """
+    sd = scenarionet_load(pkl)
+    b = MapExpansionBuilder(LOCATION, 0)
+    lanes = []
+    for fid, f in sd["map_features"].items():
+        kind = str(f.get("type", ""))
+        if kind.startswith("LANE") and len(f.get("polygon", [])) >= 3:
+            poly = shapely.make_valid(shapely.Polygon(np.asarray(f["polygon"], float)[:, :2]))
+            for k, part in enumerate(g for g in shapely.get_parts(poly) if g.geom_type == "Polygon"):
+                lanes.append(part)
+                b.layers["lane"].append({"token": b.tok("lane", fid, k), "lane_type": "CAR",
+                                         "polygon_token": b.polygon(np.asarray(part.exterior.coords), ("l", fid, k)),
+                                         "from_edge_line_token": "", "to_edge_line_token": "",
+                                         "left_lane_divider_segments": [], "right_lane_divider_segments": []})
+        elif kind.startswith("ROAD_LINE") and len(f.get("polyline", [])) >= 2:
+            b.layers["lane_divider"].append({"token": b.tok("divider", fid), "road_segment_token": "",
+                                             "line_token": b.line(np.asarray(f["polyline"], float), ("d", fid)),
+                                             "lane_divider_segments": []})
+    union = shapely.union_all(lanes)
+    b.layers["drivable_area"].append({"token": b.tok("drivable_area"), "polygon_tokens": [
+        b.polygon(np.asarray(p.exterior.coords), ("da", i), [np.asarray(r.coords) for r in p.interiors])
+        for i, p in enumerate(g for g in shapely.get_parts(union) if g.geom_type == "Polygon")]})
+    lo, hi = np.asarray(union.bounds[:2]), np.asarray(union.bounds[2:])
+    js = {"version": "1.3", "canvas_edge": [float(hi[0] - min(lo[0], 0)), float(hi[1] - min(lo[1], 0))],
+          **b.layers, "arcline_path_3": {}, "connectivity": {}}
+    path = root / "maps" / "expansion" / f"{LOCATION}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(js))
+    ego = sd["tracks"][sd["metadata"]["sdc_id"]]["state"]
+    ok = np.asarray(ego["valid"], bool)
+    xy, heading = np.asarray(ego["position"], float)[ok, :2], np.asarray(ego["heading"], float)[ok]
+    s = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    q = np.linspace(0, s[-1], N_POSES)
+    yaw = np.interp(q, s, np.unwrap(heading))
+    return path, np.column_stack([np.interp(q, s, xy[:, 0]), np.interp(q, s, xy[:, 1]), yaw])
+
+
 def _median_ms(fn, n, repeats=REPEATS) -> float:
     runs = []
     for _ in range(repeats):
@@ -114,17 +161,21 @@ def _median_ms(fn, n, repeats=REPEATS) -> float:
 def main(argv=()) -> dict:
     cv2.setNumThreads(1)
     argv = list(argv)
-    tmp = None
+    tmp = tempfile.TemporaryDirectory()
+    poses = None
     if "--map" in argv:
         map_path = Path(argv[argv.index("--map") + 1])
         root = map_path.parents[2]
+    elif "--scenarionet" in argv:
+        root = Path(tmp.name) / "real"
+        map_path, poses = _scenarionet_dataroot(Path(argv[argv.index("--scenarionet") + 1]), root)
     else:
-        tmp = tempfile.TemporaryDirectory()
         root = write_dataroot(Path(tmp.name) / "nus")
         map_path = root / "maps" / "expansion" / f"{LOCATION}.json"
     em = ExpansionMap(map_path)
     el = em.elements
-    poses = _track(el, N_POSES)
+    if poses is None:
+        poses = _track(el, N_POSES)
     lo, hi = poses[:, :2].min(0) - C.REGION_MARGIN_M, poses[:, :2].max(0) + C.REGION_MARGIN_M
     bounds = (lo[0], lo[1], hi[0], hi[1])
 
@@ -163,8 +214,7 @@ def main(argv=()) -> dict:
     res["per_frame_all_static_layers_ms"] = _median_ms(
         lambda: _per_frame(tree, geoms, layer_bev, poses, all_static), N_POSES, 3)
     dk = _devkit(root, map_path.stem, poses, list(THREE))
-    if tmp is not None:
-        tmp.cleanup()
+    tmp.cleanup()
 
     out = {
         "map": str(map_path.name), "map_elements": int(len(el)), "poses": N_POSES,

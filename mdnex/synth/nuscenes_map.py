@@ -35,7 +35,9 @@ def token(*parts) -> str:
     return hashlib.md5("|".join(str(p) for p in parts).encode()).hexdigest()
 
 
-class _MapJson:
+class MapExpansionBuilder:
+    """Accumulates map-expansion v1.3 records (nodes, lines, polygons, layers) with deterministic tokens."""
+
     def __init__(self, location: str, seed: int):
         self.loc, self.seed = location, seed
         self.layers: dict = {k: [] for k in (
@@ -113,7 +115,7 @@ def arcline_paths(xy: np.ndarray, chunk_m: float) -> list[dict]:
 
 def map_expansion(town: Town) -> dict:
     """The map-expansion JSON object of a town."""
-    m = _MapJson(town.location, town.seed)
+    m = MapExpansionBuilder(town.location, town.seed)
     L = m.layers
     da_parts = list(getattr(town.drivable, "geoms", [town.drivable]))
     da_tok = m.tok("drivable_area", 0)
