@@ -115,7 +115,7 @@ class PolygonSet:
                 cv2.fillPoly(scratch, rings, 1 << bits[n])
                 col0, row0 = min(col0, lo_px[n][0]), min(row0, lo_px[n][1])
                 col1, row1 = max(col1, hi_px[n][0] + 1), max(row1, hi_px[n][1] + 1)
-            if n + 1 < len(bits) and bits[n + 1] == bits[n] or col1 == 0:
+            if (n + 1 < len(bits) and bits[n + 1] == bits[n]) or col1 == 0:
                 continue
             # last polygon of this layer: OR its window into the crop, clear the scratch
             drawn = scratch[row0:row1, col0:col1]
@@ -126,6 +126,7 @@ class PolygonSet:
             col1 = row1 = 0
 
     def to_arrays(self, prefix: str = "polygon_") -> dict[str, np.ndarray]:
+        """Plain arrays for ``region.npz``, keys ``{prefix}xy_m``, ``ring_start``, ``start``, ``bit``."""
         return {f"{prefix}xy_m": self.xy_m, f"{prefix}ring_start": self.ring_start,
                 f"{prefix}start": self.polygon_start, f"{prefix}bit": self.bit}
 
@@ -138,7 +139,6 @@ class PolygonSet:
                    ring_start=np.asarray(d[f"{prefix}ring_start"], np.int64),
                    polygon_start=np.asarray(d[f"{prefix}start"], np.int64),
                    bit=np.asarray(d[f"{prefix}bit"], np.uint8))
-
 
 
 def _clip_to_patch(xy: np.ndarray, ring_slices: list[list[tuple[int, int]]]) -> list[list[np.ndarray]]:
