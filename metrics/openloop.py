@@ -86,32 +86,51 @@ def episode_open_loop(scene: Scene, steer_rad: np.ndarray, speed_norm: np.ndarra
     return res
 
 
-def summarize_open_loop(per_episode: Sequence[dict], rules: Rules) -> dict:
-    """Pool per-episode arrays into MSE/MAE and L2 / collision rates under both conventions."""
+def open_loop_record(arrays: dict, rules: Rules) -> dict:
+    """JSON-able sums and counts of one episode's :func:`episode_open_loop` arrays.
+
+    Records of many episodes (or of runs resumed later) pool exactly with :func:`pool_open_loop`.
+    """
     cfg = metric_config(rules)
-    cat = (lambda k: np.concatenate([p[k] for p in per_episode]) if per_episode else np.zeros(0))
-    se, pe = cat("steer_err"), cat("speed_err")
-    out = {"frames": int(len(se)),
-           "steer_mse": float(np.mean(se ** 2)) if len(se) else float("nan"),
-           "steer_mae": float(np.mean(np.abs(se))) if len(se) else float("nan"),
-           "speed_norm_mse": float(np.mean(pe ** 2)) if len(pe) else float("nan"),
-           "speed_norm_mae": float(np.mean(np.abs(pe))) if len(pe) else float("nan")}
-    l2, col, valid = cat("l2"), cat("col"), cat("col_valid")
-    out["samples"] = int(len(l2))
-    every = cfg.open_loop_period_s
+    se, pe = arrays["steer_err"], arrays["speed_err"]
+    l2, col, valid = arrays["l2"], arrays["col"], arrays["col_valid"]
+    rec = {"frames": int(len(se)), "samples": int(len(l2)),
+           "sum_steer_abs": float(np.abs(se).sum()), "sum_steer_sq": float((se ** 2).sum()),
+           "sum_speed_norm_abs": float(np.abs(pe).sum()), "sum_speed_norm_sq": float((pe ** 2).sum())}
     for h in cfg.open_loop_horizons_s:
-        k = int(round(h / every))  # samples up to h
+        k = int(round(h / cfg.open_loop_period_s))  # samples up to h
         tag = f"{h:g}s"
-        if not len(l2):
-            for name in ("l2_stp3_", "l2_uniad_", "cr_stp3_", "cr_uniad_"):
-                out[name + tag] = float("nan")
-            continue
-        out[f"l2_stp3_{tag}"] = float(l2[:, :k].mean())
-        out[f"l2_uniad_{tag}"] = float(l2[:, k - 1].mean())
-        v = valid[:, :k]
-        out[f"cr_stp3_{tag}"] = float((col[:, :k] & v).sum() / max(v.sum(), 1))
-        vk = valid[:, k - 1]
-        out[f"cr_uniad_{tag}"] = float((col[:, k - 1] & vk).sum() / max(vk.sum(), 1))
-    out["rules_version"] = rules.version
-    out["rules_hash"] = rules.hash
+        rec[f"sum_l2_stp3_{tag}"] = float(l2[:, :k].mean(axis=1).sum()) if len(l2) else 0.0
+        rec[f"sum_l2_uniad_{tag}"] = float(l2[:, k - 1].sum()) if len(l2) else 0.0
+        rec[f"col_stp3_{tag}"] = int((col[:, :k] & valid[:, :k]).sum())
+        rec[f"valid_stp3_{tag}"] = int(valid[:, :k].sum())
+        rec[f"col_uniad_{tag}"] = int((col[:, k - 1] & valid[:, k - 1]).sum()) if len(l2) else 0
+        rec[f"valid_uniad_{tag}"] = int(valid[:, k - 1].sum()) if len(l2) else 0
+    return rec
+
+
+def pool_open_loop(records: Sequence[dict], rules: Rules) -> dict:
+    """Means over :func:`open_loop_record` records: action errors over frames, L2 [m] and
+    collision rates over start samples (frame-weighted, as the nuScenes literature pools)."""
+    cfg = metric_config(rules)
+    nan = float("nan")
+
+    def total(key: str) -> float:
+        return float(sum(r[key] for r in records))
+
+    n, m = total("frames") if records else 0, total("samples") if records else 0
+    v_max = rules.rollout.v_max_mps
+    out = {"frames": int(n), "samples": int(m),
+           "steer_mae_rad": total("sum_steer_abs") / n if n else nan,
+           "steer_mse_rad2": total("sum_steer_sq") / n if n else nan,
+           "speed_norm_mae": total("sum_speed_norm_abs") / n if n else nan,
+           "speed_norm_mse": total("sum_speed_norm_sq") / n if n else nan,
+           "speed_mae_mps": total("sum_speed_norm_abs") * v_max / n if n else nan}
+    for h in cfg.open_loop_horizons_s:
+        tag = f"{h:g}s"
+        out[f"l2_stp3_{tag}_m"] = total(f"sum_l2_stp3_{tag}") / m if m else nan
+        out[f"l2_uniad_{tag}_m"] = total(f"sum_l2_uniad_{tag}") / m if m else nan
+        for conv in ("stp3", "uniad"):
+            valid = total(f"valid_{conv}_{tag}")
+            out[f"cr_{conv}_{tag}"] = total(f"col_{conv}_{tag}") / valid if valid else nan
     return out

@@ -122,7 +122,8 @@ def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
         log.add(obs, res, np.array([logs[k].speed[row] for k in live]))
         for r, reason in res.failures.items():
             faults.setdefault(obs.episode_ids[r], reason)
-    from mdnex.eval.openloop import FRAME_COLUMNS, episode_metrics, pooled
+    from mdnex.eval.openloop import episode_metrics
+    from mdnex.metrics.openloop import pool_open_loop
 
     out = []
     for ep, lg in zip(episodes, logs):
@@ -132,11 +133,10 @@ def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
         record = {"episode_id": eid, "n_frames": lg.n_frames, "queried": int(len(steps)),
                   "status": "failed" if reason else "ok"}
         if reason is None and len(steps):
-            frames = ep.frames(FRAME_COLUMNS)
-            pred = steps.set_index("frame_index").reindex(frames["frame_index"])
-            record["metrics"] = episode_metrics(frames, pred["steer_rad"].to_numpy(float),
-                                                pred["speed_norm"].to_numpy(float), ep.vehicle.wheelbase_m, rules)
-            record["means"] = pooled([record["metrics"]], rules)
+            pred = steps.set_index("frame_index").reindex(np.arange(lg.n_frames))
+            record["metrics"] = episode_metrics(ep, pred["steer_rad"].to_numpy(float),
+                                                pred["speed_norm"].to_numpy(float), rules)
+            record["means"] = pool_open_loop([record["metrics"]], rules)
         out.append(EpisodeResult(episode_id=eid, mode="open-loop", outcome=record, steps=steps,
                                  status="failed" if reason else "ok", reason=reason))
     return out

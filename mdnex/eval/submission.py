@@ -17,7 +17,8 @@ import pyarrow.parquet as pq
 
 from mdnex.errors import MdnexError
 from mdnex.eval.guard import range_tolerance, steer_valid_abs_rad
-from mdnex.eval.openloop import FRAME_COLUMNS, episode_metrics, episode_row, pooled
+from mdnex.eval.openloop import episode_metrics, episode_row
+from mdnex.metrics.openloop import pool_open_loop
 
 REQUIRED = {"episode_id": "string", "frame_index": "integer", "steering": "number", "speed_norm": "number"}
 OPTIONAL = {"explanation": "string"}
@@ -131,15 +132,13 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
     per = validate_submission(df, ds, split, rules_obj, str(submission))
     recs, rows = [], []
     for eid, pred in per.items():
-        ep = ds.episode(eid)
-        frames = ep.frames(FRAME_COLUMNS)
-        rec = episode_metrics(frames, pred["steering"].to_numpy(float), pred["speed_norm"].to_numpy(float),
-                              float(ep.meta["wheelbase_m"]), rules_obj)
+        rec = episode_metrics(ds.episode(eid), pred["steering"].to_numpy(float), pred["speed_norm"].to_numpy(float),
+                              rules_obj)
         recs.append(rec)
         rows.append(episode_row(eid, rec, rules_obj))
     has_expl = "explanation" in df.columns
     summary = _clean({
-        "mode": "open-loop", "split": split, "episodes": len(per), "open_loop": pooled(recs, rules_obj),
+        "mode": "open-loop", "split": split, "episodes": len(per), "open_loop": pool_open_loop(recs, rules_obj),
         "explanations": {"rows": int(len(df)), "with_explanation": int(df["explanation"].notna().sum()) if has_expl else 0},
         "rules_version": rules_obj.version, "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
         "model": {"name": "submission", "submission": str(Path(submission).name),
