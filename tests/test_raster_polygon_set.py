@@ -123,3 +123,13 @@ def test_polygon_set_validation():
     with pytest.raises(ValueError, match="finite"):
         PolygonSet(xy_m=np.full((4, 2), np.nan), ring_start=np.array([0, 4]), polygon_start=np.array([0, 1]),
                    bit=np.array([5], np.uint8))
+
+
+def test_batched_fill_equals_one_crop_at_a_time():
+    region = build_region(_strips(), (-60, -60, 60, 60), 0.1)
+    rng = np.random.default_rng(3)
+    n = 70  # more than one fill batch
+    x, y, yaw = rng.uniform(-12, 12, n), rng.uniform(-12, 12, n), rng.uniform(-np.pi, np.pi, n)
+    many = region.crops_words(x, y, yaw)
+    for t in range(n):
+        assert np.array_equal(many[t], region.crop_words(x[t], y[t], yaw[t]))

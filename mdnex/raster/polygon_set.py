@@ -83,47 +83,60 @@ class PolygonSet:
 
     def fill_crop(self, out: np.ndarray, x_m: float, y_m: float, yaw_rad: float, resolution_mpp: float) -> None:
         """OR the polygons into ``out`` (256, 256) uint16 crop words at an episode-local pose [m, m, rad]."""
-        if not len(self):
+        self.fill_crops(out[None], np.array([x_m]), np.array([y_m]), np.array([yaw_rad]), resolution_mpp)
+
+    def fill_crops(self, out: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray,
+                   resolution_mpp: float) -> None:
+        """OR the polygons into ``out`` (N, 256, 256) uint16 crop words at N episode-local poses [m, m, rad].
+
+        Transform, culling and clipping run vectorised over all poses; only the fills loop.
+        """
+        if not len(self) or not len(x_m):
             return
-        size = out.shape[0]
-        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        size = out.shape[-1]
+        c, s = np.cos(yaw_rad)[:, None], np.sin(yaw_rad)[:, None]
+        k = 1.0 / resolution_mpp
+        dx, dy = self.xy_m[None, :, 0] - np.asarray(x_m)[:, None], self.xy_m[None, :, 1] - np.asarray(y_m)[:, None]
         # crop pixel (i, j) is centred at ego-frame ((127 - i) res, (127 - j) res), so vertex
         # (x, y) lands at column 127 + (s dx - c dy) / res, row 127 - (c dx + s dy) / res
-        k = 1.0 / resolution_mpp
-        m = np.array([[s * k, -c * k, CROP_CENTER_PX - (s * x_m - c * y_m) * k],
-                      [-c * k, -s * k, CROP_CENTER_PX + (c * x_m + s * y_m) * k]])
-        xy = cv2.transform(self._xy_m_cv, m).reshape(-1, 2)
-        lo = np.minimum.reduceat(xy, self._first_vertex, axis=0)
-        hi = np.maximum.reduceat(xy, self._first_vertex, axis=0)
+        xy = np.stack([CROP_CENTER_PX + (s * dx - c * dy) * k, CROP_CENTER_PX - (c * dx + s * dy) * k], axis=-1)
+        lo = np.minimum.reduceat(xy, self._first_vertex, axis=1)             # (N, P, 2)
+        hi = np.maximum.reduceat(xy, self._first_vertex, axis=1)
         a, b = PATCH_PX
-        visible = np.flatnonzero((hi[:, 0] >= a) & (hi[:, 1] >= a) & (lo[:, 0] <= b) & (lo[:, 1] <= b))
-        if not len(visible):
-            return
-        inside = ((lo[visible] >= a) & (hi[visible] <= b)).all(1)
-        clipped = _clip_to_patch(xy, [self._ring_slices[p] for p in visible[~inside]])
-        clipped = dict(zip(np.flatnonzero(~inside).tolist(), clipped))
-        lo_px = np.clip(np.floor(lo[visible]), 0, size - 1).astype(int).tolist()
-        hi_px = np.clip(np.ceil(hi[visible]), 0, size - 1).astype(int).tolist()
-        scratch = np.zeros(out.shape, dtype=np.uint16)
-        bits = self.bit[visible].tolist()
-        col0 = row0 = size
-        col1 = row1 = 0
-        for n, p in enumerate(visible.tolist()):  # polygons are sorted by bit
-            # the devkit rounds vertices to whole pixels, then fills (edges included)
-            rings = clipped[n] if n in clipped else [np.rint(xy[i:j]).astype(np.int32) for i, j in self._ring_slices[p]]
-            if rings:
-                cv2.fillPoly(scratch, rings, 1 << bits[n])
-                col0, row0 = min(col0, lo_px[n][0]), min(row0, lo_px[n][1])
-                col1, row1 = max(col1, hi_px[n][0] + 1), max(row1, hi_px[n][1] + 1)
-            if (n + 1 < len(bits) and bits[n + 1] == bits[n]) or col1 == 0:
-                continue
-            # last polygon of this layer: OR its window into the crop, clear the scratch
-            drawn = scratch[row0:row1, col0:col1]
-            window = out[row0:row1, col0:col1]
-            np.bitwise_or(window, drawn, out=window)
-            drawn[:] = 0
+        lo_c, lo_r, hi_c, hi_r = lo[..., 0], lo[..., 1], hi[..., 0], hi[..., 1]   # (N, P) each
+        visible = (hi_c >= a) & (hi_r >= a) & (lo_c <= b) & (lo_r <= b)
+        crossing = visible & ((lo_c < a) | (lo_r < a) | (hi_c > b) | (hi_r > b))
+        # the devkit rounds vertices to whole pixels, then fills (edges included)
+        px = np.rint(xy).astype(np.int32)
+        pairs = [tuple(q) for q in np.argwhere(crossing).tolist()]
+        clipped = _clip_to_patch(xy, [(n, self._ring_slices[p]) for n, p in pairs])
+        clipped = {q: clipped[job] for job, q in enumerate(pairs)}
+        window_lo = np.clip(np.floor(lo), 0, size - 1).astype(np.int32)
+        window_hi = np.clip(np.ceil(hi), 0, size - 1).astype(np.int32) + 1
+        scratch = np.zeros((size, size), dtype=np.uint16)
+        for n in np.flatnonzero(visible.any(1)).tolist():
+            shown = np.flatnonzero(visible[n])
+            bits = self.bit[shown].tolist()
+            wlo, whi = window_lo[n, shown].tolist(), window_hi[n, shown].tolist()
             col0 = row0 = size
             col1 = row1 = 0
+            for m, p in enumerate(shown.tolist()):  # polygons are sorted by bit
+                rings = clipped.get((n, p))
+                if rings is None:
+                    rings = [px[n, i:j] for i, j in self._ring_slices[p]]
+                if rings:
+                    cv2.fillPoly(scratch, rings, 1 << bits[m])
+                    col0, row0 = min(col0, wlo[m][0]), min(row0, wlo[m][1])
+                    col1, row1 = max(col1, whi[m][0]), max(row1, whi[m][1])
+                if (m + 1 < len(bits) and bits[m + 1] == bits[m]) or col1 == 0:
+                    continue
+                # last polygon of this layer: OR its window into the crop, clear the scratch
+                drawn = scratch[row0:row1, col0:col1]
+                window = out[n, row0:row1, col0:col1]
+                np.bitwise_or(window, drawn, out=window)
+                drawn[:] = 0
+                col0 = row0 = size
+                col1 = row1 = 0
 
     def to_arrays(self, prefix: str = "polygon_") -> dict[str, np.ndarray]:
         """Plain arrays for ``region.npz``, keys ``{prefix}xy_m``, ``ring_start``, ``start``, ``bit``."""
@@ -141,37 +154,62 @@ class PolygonSet:
                    bit=np.asarray(d[f"{prefix}bit"], np.uint8))
 
 
-def _clip_to_patch(xy: np.ndarray, ring_slices: list[list[tuple[int, int]]]) -> list[list[np.ndarray]]:
+def _clip_to_patch(xy: np.ndarray, jobs: list[tuple[int, list[tuple[int, int]]]]) -> dict:
     """Rounded int32 rings of polygons that cross ``PATCH_PX``, with the devkit's clip points.
 
-    ``xy``: (V, 2) crop pixel coordinates; ``ring_slices``: per polygon, its rings as
-    (start, stop) rows of ``xy``. The devkit clips each polygon to its patch and then rounds
-    the vertices, so an edge that leaves the crop ends, on screen, at the rounded point where
-    it crosses the box. Inserting those crossing points into the edges (vectorised over all
-    rings) gives the same fill on the crop: every piece beyond a crossing lies outside the
-    box, which is off the crop.
+    ``xy``: (N, V, 2) crop pixel coordinates of every vertex at N poses; ``jobs``: per polygon
+    to clip, (pose, its rings as (start, stop) vertex rows). Returns {job index: rings}. The devkit clips each polygon to its patch and then rounds the vertices, so an edge that
+    leaves the crop ends, on screen, at the rounded point where it crosses the box. Inserting
+    those crossing points into the edges (vectorised over all rings of all poses) gives the
+    same fill on the crop: every piece beyond a crossing lies outside the box, off the crop.
     """
-    if not ring_slices:
-        return []
+    if not jobs:
+        return {}
     a, b = PATCH_PX
-    spans = [(n, i, j) for n, rings in enumerate(ring_slices) for i, j in rings]
-    p0 = np.concatenate([xy[i:j] for _, i, j in spans])
-    lengths = np.array([j - i for _, i, j in spans])
-    nxt = np.arange(len(p0)) + 1
+    spans = [(job, n, i, j) for job, (n, rings) in enumerate(jobs) for i, j in rings]
+    lengths = np.array([j - i for _, _, i, j in spans])
+    pose = np.repeat([n for _, n, _, _ in spans], lengths)
+    vertex = np.concatenate([np.arange(i, j) for _, _, i, j in spans])
+    p0 = xy[pose, vertex]
+    # A vertex beyond the box whose neighbours lie in the same one of the 8 zones around it
+    # only bends the outline inside that (convex, off-crop) zone: dropping it changes no
+    # crossing count on any crop row, so the fill is the same. Long walkways lose most vertices.
+    zone = (p0[:, 0] < a) + 2 * (p0[:, 0] > b) + 3 * (p0[:, 1] < a) + 6 * (p0[:, 1] > b)
+    nxt, prv = _ring_neighbours(lengths)
+    keep = (zone == 0) | (zone != zone[prv]) | (zone != zone[nxt])
+    ring_of = np.repeat(np.arange(len(spans)), lengths)[keep]
+    p0 = p0[keep]
+    lengths = np.bincount(ring_of, minlength=len(spans))
+    nxt, _ = _ring_neighbours(lengths)
     ends = np.cumsum(lengths)
-    nxt[ends - 1] = ends - lengths  # each ring closes on its first vertex
     d = p0[nxt] - p0
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (np.array([a, b, a, b]) - p0[:, [0, 0, 1, 1]]) / d[:, [0, 0, 1, 1]]
-    t[~((t > 0) & (t < 1))] = np.inf
-    t.sort(axis=1)
-    crossed = np.isfinite(t)
+    crossed = (t > 0) & (t < 1)
+    t[~crossed] = np.inf
+    several = np.flatnonzero(crossed.sum(1) > 1)   # crossings along one edge, in order (rare)
+    if len(several):
+        t[several] = np.sort(t[several], axis=1)
+        crossed[several] = np.isfinite(t[several])
     pts = np.concatenate([p0[:, None, :], p0[:, None, :] + np.where(crossed, t, 0)[:, :, None] * d[:, None, :]],
-                         axis=1)                        # (N, 5, 2): each vertex, then its edge's crossings
+                         axis=1)                        # (M, 5, 2): each vertex, then its edge's crossings
     keep = np.column_stack([np.ones(len(p0), bool), crossed])
     pts = np.rint(pts[keep]).astype(np.int32)
-    stops = np.cumsum(keep.sum(1))[ends - 1].tolist()
-    out: list[list[np.ndarray]] = [[] for _ in ring_slices]
-    for (n, _, _), i, j in zip(spans, [0, *stops[:-1]], stops):
-        out[n].append(pts[i:j])
+    stops = np.concatenate([[0], np.cumsum(keep.sum(1))])[ends].tolist()
+    out: dict = {job: [] for job in range(len(jobs))}
+    for (job, _, _, _), i, j in zip(spans, [0, *stops[:-1]], stops):
+        if j > i:  # a ring wholly inside one outside zone is gone
+            out[job].append(pts[i:j])
     return out
+
+
+def _ring_neighbours(lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Next and previous vertex of every vertex of consecutive closed rings of ``lengths`` vertices."""
+    idx = np.arange(int(lengths.sum()))
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    nxt, prv = idx + 1, idx - 1
+    full = lengths > 0
+    nxt[ends[full] - 1] = starts[full]
+    prv[starts[full]] = ends[full] - 1
+    return nxt, prv

@@ -56,6 +56,8 @@ SIGNAL_STOP_HALF_WIDTH_M = 1.75
 SIGNAL_STOP_DEPTH_M = 0.6
 """A signalised stop line is a bar across its lane at the stop point: half width, depth [m]."""
 _FORMAT = 2
+_FILL_BATCH = 64
+"""Poses per batched polygon fill in ``crops_words``."""
 _READABLE_FORMATS = (1, 2)
 """Format 1 regions hold every layer in ``words`` and no polygon arrays."""
 
@@ -127,19 +129,24 @@ class RegionRaster:
         ``layers``: when given, only these layers' bits are guaranteed (the per-crop polygon
         fill and the signal lookup are skipped when no requested layer needs them).
         """
+        wanted = set(self.layers if layers is None else layers)
+        out = self._warp_words(x_m, y_m, yaw_rad, signal_states if wanted & set(SIGNAL_BITS.values()) else None)
+        if self.polygons is not None and wanted & set(PER_CROP_LAYERS):
+            self.polygons.fill_crop(out, x_m, y_m, yaw_rad, self.resolution_mpp)
+        return out
+
+    def _warp_words(self, x_m: float, y_m: float, yaw_rad: float, signal_states: dict[str, str] | None) -> np.ndarray:
+        """The region words (and lit signal bars) warped to one pose; no per-crop polygons."""
         m = self.raster_from_ego_affine(x_m, y_m, yaw_rad)
         size = (C.BEV_SIZE_PX, C.BEV_SIZE_PX)
         out = cv2.warpAffine(self.words, m, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        wanted = set(self.layers if layers is None else layers)
-        if signal_states and self.signal_ids is not None and wanted & set(SIGNAL_BITS.values()):
+        if signal_states and self.signal_ids is not None:
             lut = self._signal_lut(signal_states)
             if lut is not None:
                 ids = cv2.warpAffine(self.signal_ids, m, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 out |= lut[ids]
-        if self.polygons is not None and wanted & set(PER_CROP_LAYERS):
-            self.polygons.fill_crop(out, x_m, y_m, yaw_rad, self.resolution_mpp)
         return out
 
     def crop(self, x_m: float, y_m: float, yaw_rad: float,
@@ -154,27 +161,31 @@ class RegionRaster:
         return unpack_words(words, bits=[self.layers.index(name) for name in layers])
 
     def crops_words(self, x_m, y_m, yaw_rad, signal_states_per_frame=None) -> np.ndarray:
-        """(N, 256, 256) uint16 packed crops at N poses; optional list of N signal-state dicts."""
+        """(N, 256, 256) uint16 packed crops at N poses; optional list of N signal-state dicts.
+
+        Equal to N ``crop_words`` calls; the per-crop polygon fill runs batched.
+        """
         x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
         n = len(x)
         if signal_states_per_frame is not None and len(signal_states_per_frame) != n:
             raise ValueError(f"{len(signal_states_per_frame)} signal-state dicts for {n} poses")
         out = np.empty((n, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint16)
         for t in range(n):
-            st = signal_states_per_frame[t] if signal_states_per_frame is not None else None
-            out[t] = self.crop_words(x[t], y[t], yaw[t], st)
+            out[t] = self._warp_words(x[t], y[t], yaw[t],
+                                      signal_states_per_frame[t] if signal_states_per_frame is not None else None)
+        if self.polygons is not None:
+            for a in range(0, n, _FILL_BATCH):  # bounded memory: (batch, vertices, 2) float64
+                z = slice(a, a + _FILL_BATCH)
+                self.polygons.fill_crops(out[z], x[z], y[z], yaw[z], self.resolution_mpp)
         return out
 
     def crops(self, x_m, y_m, yaw_rad, signal_states_per_frame=None) -> np.ndarray:
         """(N, C, 256, 256) uint8 {0, 1} crops at N episode-local poses."""
-        x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
-        if signal_states_per_frame is not None and len(signal_states_per_frame) != len(x):
-            raise ValueError(f"{len(signal_states_per_frame)} signal-state dicts for {len(x)} poses")
+        words = self.crops_words(x_m, y_m, yaw_rad, signal_states_per_frame)
         n_layers = len(self.layers)
-        out = np.empty((len(x), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint8)
-        for t in range(len(x)):  # frame by frame: the packed crop stays in cache while it is unpacked
-            st = signal_states_per_frame[t] if signal_states_per_frame is not None else None
-            unpack_words(self.crop_words(x[t], y[t], yaw[t], st), n_layers, out=out[t])
+        out = np.empty((len(words), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint8)
+        for t in range(len(words)):  # frame by frame: the packed crop stays in cache while it is unpacked
+            unpack_words(words[t], n_layers, out=out[t])
         return out
 
     def _signal_lut(self, states: dict[str, str]) -> np.ndarray | None:
