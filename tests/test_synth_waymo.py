@@ -132,3 +132,23 @@ def test_map_features_of_a_whole_town():
                   if l.junction >= 0 and town.junctions[l.junction].control == "stop"}
     assert stop_lanes and not (stop_lanes & controlled), "stop-sign junction lanes must not carry signal states"
     assert len(by_kind["crosswalk"]) == len(town.crosswalks)
+
+
+def test_converted_fingerprint_does_not_depend_on_where_the_raw_files_sit(root, tmp_path):
+    import shutil
+
+    import mdnex
+    from mdnex.converters.waymo.convert import convert_waymo
+
+    seg = next((root / "perception").iterdir())
+    fps = []
+    for k in (0, 1):
+        raw = tmp_path / f"elsewhere-{k}" / ("deeper/" * k) / "perception"
+        raw.mkdir(parents=True)
+        shutil.copy(seg, raw / seg.name)
+        convert_waymo([str(raw)], tmp_path / f"ds{k}", window_s=4.0, stride_s=4.0)
+        ds = mdnex.open_dataset(tmp_path / f"ds{k}")
+        cam = ds.episode(ds.episodes["episode_id"].iloc[0]).table("camera")
+        assert all(not str(f).startswith("/") for f in cam["source_file"].to_pylist())
+        fps.append(ds.fingerprint)
+    assert fps[0] == fps[1]

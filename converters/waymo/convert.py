@@ -150,6 +150,9 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     if expl is not None:
         source_log.explanations = expl
     source_log.source_files = portable_source_paths(source_log.source_files)
+    if source_log.camera is not None and len(source_log.camera):
+        source_log.camera["source_file"] = [portable_source_paths((f,))[0] if f else f
+                                            for f in source_log.camera["source_file"].astype(str)]
     if is_synthetic(item.path):
         source_log.tags = tuple(sorted(set(source_log.tags) | {"synthetic"}))
     episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
