@@ -108,6 +108,8 @@ def test_layer_selection_returns_those_layers_in_order():
     assert part.shape == (3, 256, 256)
     for k, name in enumerate(names):
         assert np.array_equal(part[k], full[L[name]])
+    with pytest.raises(ValueError, match="unknown BEV layer"):
+        region.crop(0, 0, 0, layers=("sidewalk",))
 
 
 def test_polygon_set_validation():

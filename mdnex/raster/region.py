@@ -155,6 +155,9 @@ class RegionRaster:
 
         C = all ``self.layers`` in order, or the ``layers`` given, in their order.
         """
+        unknown = [name for name in layers or () if name not in self.layers]
+        if unknown:
+            raise ValueError(f"unknown BEV layer(s) {unknown}; this region has {list(self.layers)}")
         words = self.crop_words(x_m, y_m, yaw_rad, signal_states, layers)
         if layers is None:
             return unpack_words(words, len(self.layers))
