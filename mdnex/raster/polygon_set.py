@@ -99,7 +99,9 @@ class PolygonSet:
         dx, dy = self.xy_m[None, :, 0] - np.asarray(x_m)[:, None], self.xy_m[None, :, 1] - np.asarray(y_m)[:, None]
         # crop pixel (i, j) is centred at ego-frame ((127 - i) res, (127 - j) res), so vertex
         # (x, y) lands at column 127 + (s dx - c dy) / res, row 127 - (c dx + s dy) / res
-        xy = np.stack([CROP_CENTER_PX + (s * dx - c * dy) * k, CROP_CENTER_PX - (c * dx + s * dy) * k], axis=-1)
+        xy = np.empty(dx.shape + (2,))
+        xy[..., 0] = CROP_CENTER_PX + (s * dx - c * dy) * k
+        xy[..., 1] = CROP_CENTER_PX - (c * dx + s * dy) * k
         lo = np.minimum.reduceat(xy, self._first_vertex, axis=1)             # (N, P, 2)
         hi = np.maximum.reduceat(xy, self._first_vertex, axis=1)
         a, b = PATCH_PX
@@ -180,8 +182,10 @@ def _clip_to_patch(xy: np.ndarray, jobs: list[tuple[int, list[tuple[int, int]]]]
     ring_of = np.repeat(np.arange(len(spans)), lengths)[keep]
     p0 = p0[keep]
     lengths = np.bincount(ring_of, minlength=len(spans))
-    nxt, _ = _ring_neighbours(lengths)
     ends = np.cumsum(lengths)
+    nxt = np.arange(1, len(p0) + 1)
+    full = lengths > 0
+    nxt[ends[full] - 1] = (ends - lengths)[full]  # each ring closes on its first vertex
     d = p0[nxt] - p0
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (np.array([a, b, a, b]) - p0[:, [0, 0, 1, 1]]) / d[:, [0, 0, 1, 1]]
