@@ -208,8 +208,8 @@ def main(argv=()) -> dict:
     layer_bev = np.array([MAP_TO_BEV.get(l, "") for l in el["layer"]], dtype=object)
     geoms = el["geometry"].to_numpy()
     tree = shapely.STRtree(geoms)
-    wanted3 = list(THREE.values())
-    res["per_frame_3_layers_ms"] = _median_ms(lambda: _per_frame(tree, geoms, layer_bev, poses, wanted3), N_POSES, 3)
+    res["per_frame_3_layers_ms"] = _median_ms(lambda: _per_frame(tree, geoms, layer_bev, poses, list(three_layers)),
+                                              N_POSES, 3)
     all_static = [l for l in C.BEV_LAYERS if l in set(MAP_TO_BEV.values())]
     res["per_frame_all_static_layers_ms"] = _median_ms(
         lambda: _per_frame(tree, geoms, layer_bev, poses, all_static), N_POSES, 3)
