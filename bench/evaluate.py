@@ -60,11 +60,11 @@ def _overhead(ds: Path, ids: list[str]) -> dict:
     import numpy as np
 
     import mdnex
-    from mdnex.eval.episodes import episode_info
     from mdnex.eval.guard import guard_for
     from mdnex.metrics.rules import load_rules
     from mdnex.plugin import load_model
     from mdnex.sim.observation import Actions
+    from mdnex.sim.contract import episode_info
     from mdnex.sim.simulator import BatchRollout
 
     rules = load_rules()
@@ -74,7 +74,7 @@ def _overhead(ds: Path, ids: list[str]) -> dict:
     t0 = time.perf_counter()
     sim = BatchRollout(eps, rules, model.inputs)
     guard = guard_for(model.plugin, rules)
-    guard.reset([episode_info(e, rules, model.privileged) for e in eps])
+    guard.reset([episode_info(e, rules, model.privileged, sc.nav_route) for e, sc in zip(eps, sim.scenes)])
     t_setup = time.perf_counter() - t0
     t_obs = t_guard = t_step = t_model = 0.0
     steps = episode_steps = 0

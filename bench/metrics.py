@@ -22,7 +22,8 @@ from mdnex.metrics import golden as G
 from mdnex.metrics.boxes import box_corners, obb_overlap
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.rules import load_rules
-from mdnex.metrics.scene import scene_from_tables
+from mdnex.geometry.navroute import navigation_route
+from mdnex.metrics.scene import goal_frame_of, scene_from_tables
 from mdnex.sim.observation import Actions
 from mdnex.sim.simulator import BatchRollout
 
@@ -94,8 +95,18 @@ def _key(o):
             tuple((i.name, i.step, i.severity, i.agent_id, i.detail) for i in o.infractions))
 
 
+def _matching_ms(built, cfg) -> float:
+    """Map matching alone (the navigation route of every episode), ms per episode."""
+    t0 = time.process_time()
+    for (meta, frames, agents, map_df, signals), _ in built:
+        g = goal_frame_of(len(frames), cfg)
+        ego = frames[["x_m", "y_m", "yaw_rad"]].to_numpy()
+        navigation_route(map_df, ego[: g + 1, :2], ego[: g + 1, 2], cfg.match)
+    return 1000 * (time.process_time() - t0) / len(built)
+
+
 def main() -> dict:
-    rules = load_rules()
+    rules = load_rules()                     # the default rules (v2)
     cfg = metric_config(rules)
     rng = np.random.default_rng(0)
     built = [_world(rng, k, cfg, rules.rollout) for k in range(N_EPISODES)]
@@ -107,6 +118,11 @@ def main() -> dict:
     (np_s, np_cpu), np_out, sim = _run(scenes, actions, rules, None)
     (sh_s, sh_cpu), sh_out, _ = _run(scenes, actions, rules, shapely_overlap)
     identical = [_key(a) for a in np_out] == [_key(b) for b in sh_out]
+    # anchor in the same run: the same worlds under rules v1 (logged-path route, v1 goal test)
+    v1 = load_rules("v1")
+    v1_scenes = [scene_from_tables(*tables, metric_config(v1)) for tables, _ in built]
+    (_, v1_cpu), v1_out, _ = _run(v1_scenes, actions, v1, None)
+    v1_steps = int(sum(o.termination_step for o in v1_out))
     steps = int(sum(o.termination_step for o in np_out))
 
     # overlap checks alone, in the rollout's call pattern: per step, all episodes x all agents
@@ -144,6 +160,7 @@ def main() -> dict:
     for o in np_out:
         terms[o.termination] = terms.get(o.termination, 0) + 1
     return {
+        "rules_version": rules.version,
         "episodes": N_EPISODES, "frames_per_episode": N_FRAMES, "agents_per_episode": N_AGENTS,
         "simulated_steps": steps,
         "rollout_numpy_eps_per_s": round(N_EPISODES / np_cpu, 1),
@@ -160,6 +177,9 @@ def main() -> dict:
         "overlap_only_shapely_loop_eps_per_s": round(1.0 / loop_s, 2),
         "overlap_hits_equal": reps["numpy_sat"][1] == reps["shapely_vectorised"][1],
         "scene_build_ms_per_episode": round(1000 * build_s / N_EPISODES, 1),
+        "map_matching_ms_per_episode": round(_matching_ms(built, cfg), 1),
+        "v1_rollout_numpy_200step_eps_per_s": round(v1_steps / v1_cpu / N_FRAMES, 1),
+        "v2_over_v1_speed": round((steps / np_cpu) / (v1_steps / v1_cpu), 2),
         "terminations": terms,
         "anchors_eps_per_s": {"shapely_loop": 1.6, "shapely_vectorised": 30, "numpy_sat": 870, "target_rollout": 300},
     }

@@ -41,7 +41,8 @@ def _infos(b: int):
     route = pd.DataFrame({"waypoint_index": np.arange(5, dtype=np.int32), "station_m": np.arange(5) * 10.0,
                           "x_m": np.arange(5) * 10.0, "y_m": np.zeros(5), "yaw_rad": np.zeros(5),
                           "is_goal": [False] * 4 + [True]})
-    return [EpisodeInfo(f"ep-{i:04d}", {"duration_s": 20.0}, VehicleSpec(), route, load_rules()) for i in range(b)]
+    return [EpisodeInfo(f"ep-{i:04d}", VehicleSpec(), route, load_rules(), time_limit_s=20.0, goal_pose=(40.0, 0.0, 0.0))
+            for i in range(b)]
 
 
 def _time(fn) -> float:

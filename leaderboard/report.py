@@ -36,7 +36,8 @@ MAX_FAILURES_PER_MODEL = 12
 _CSS = """body{font-family:sans-serif;margin:24px;max-width:1500px;color:#222}
 table{border-collapse:collapse;margin:12px 0;font-size:13px}td,th{border:1px solid #aaa;padding:3px 7px}
 th{background:#eee}caption{font-weight:bold;text-align:left;padding:4px 0}
-tr.reported{font-style:italic;background:#f4f4f4;color:#555}ul.notes{font-size:12px;color:#555}
+tr.reported{font-style:italic;background:#f4f4f4;color:#555}tr.section th{text-align:left;background:#fff3d6}
+tr.privileged{background:#fffaf0}ul.notes{font-size:12px;color:#555}
 .charts img{margin:6px;border:1px solid #ddd}.fail{border:1px solid #ccc;margin:12px 0;padding:8px}
 .fail img{margin:4px;vertical-align:top;border:1px solid #ddd}.expl{font-style:italic}
 .wrap{overflow-x:auto}
@@ -75,16 +76,18 @@ def _per_source(r: ModelResult, sources: dict[str, str]) -> dict[str, float]:
 
 
 def per_source_table(results: list[ModelResult], sources: dict[str, str]) -> Table:
-    """SR, SPL and collision share per (model, source) from the per-episode outcomes."""
+    """SR, SPL and collision share per (model, source) from the per-episode outcomes; privileged
+    (oracle) models last, in their own section."""
     cells, recs = [], []
-    for r in results:
+    for r in sorted(results, key=lambda x: x.privileged):
         o = r.outcomes
         if not len(o):
             continue
         src = o["source"].where(o["source"] != "", o["episode_id"].map(lambda e: sources.get(e, "")))
         for name, g in o.groupby(src.replace("", "unknown")):
             coll = g["collision"].astype(float)
-            rec = {"model": r.label, "source": name, "episodes": len(g), "sr": float(g["success"].mean()),
+            rec = {"model": r.label, "privileged": r.privileged, "source": name, "episodes": len(g),
+                   "sr": float(g["success"].mean()),
                    "spl": float(g["spl"].mean()) if g["spl"].notna().any() else None,
                    "collision_rate": float(coll.mean()) if coll.notna().any() else None}
             recs.append(rec)

@@ -22,6 +22,7 @@ from pathlib import Path
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard.stages import STAGES_JSON, Stage, StageRecord, run_pipeline
+from mdnex.metrics.rules import DEFAULT_RULES
 
 DEFAULT_MODELS = ("expert", "pure-pursuit", "constant-velocity", "physnav-dg", "random", "xyz-drive")
 PRESET = "md-nex-outdoor-nw"
@@ -45,7 +46,7 @@ class ReproduceConfig:
     workers: int = 1
     jobs: int = 2
     """Independent stages run at once (the two converters; evaluations of different models)."""
-    rules: str = "v1"
+    rules: str = DEFAULT_RULES
     split: str = "test"
     checkpoints: tuple[tuple[str, str], ...] = ()
     """(model, checkpoint path) pairs passed to ``mdnex evaluate --checkpoint``."""

@@ -79,6 +79,9 @@ class ModelResult:
             v = _finite_or_none(self.summary[k])
             if v is None or not 0.0 <= v <= 1.0:
                 raise MdnexError(self.path / SUMMARY, f"{k} must be a number in [0, 1], got {self.summary[k]!r}")
+        flag = self._privileged_flag()
+        if flag is not None and not isinstance(flag, bool):
+            raise MdnexError(self.path / SUMMARY, f"model.privileged must be true or false, got {flag!r}")
         if not self.label:
             object.__setattr__(self, "label", self.model)
 
@@ -93,6 +96,23 @@ class ModelResult:
         if isinstance(m, dict):
             return str(m.get("name") or m.get("id") or "?")
         return str(m)
+
+    def _privileged_flag(self) -> Any:
+        """The raw ``privileged`` value: ``summary["model"]["privileged"]``, else the summary's
+        top-level copy the evaluator also writes, else None (results older than the flag)."""
+        m = self.summary.get("model")
+        if isinstance(m, dict) and m.get("privileged") is not None:
+            return m["privileged"]
+        return self.summary.get("privileged")
+
+    @property
+    def privileged(self) -> bool:
+        """True for an oracle that read the logged expert actions (e.g. the ``expert`` model).
+
+        Such a result is shown in the tables for reference but never ranked; False when the
+        summary carries no flag.
+        """
+        return self._privileged_flag() is True
 
     @property
     def rules_version(self) -> str:

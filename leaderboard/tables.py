@@ -2,7 +2,9 @@
 
 Only results scored under the same rules (version + hash) on the same dataset
 (fingerprint) share a table; each other combination gets its own table, titled with it.
-Reported rows (from the registry) are separate rows with kind ``reported``.
+Reported rows (from the registry) are separate rows with kind ``reported``. Privileged
+(oracle) results get their own section at the end of a table: their metrics, no rank, and
+no part in the ranked models' tie-band bootstrap.
 """
 
 from __future__ import annotations
@@ -36,11 +38,19 @@ _SKIP_SUFFIX = ("_ci95", "_std", ".queries", ".steps", ".with_explanation", ".n_
                 ".episodes", "_share")
 """Counts and dispersion fields stay in summary.json; the table shows the metrics themselves."""
 _SUBRATES = {"cr_contact": "Contact rate", "cr_at_fault": "At-fault collision rate"}
+PRIVILEGED_HEADING = "Privileged (oracle) — not ranked"
+"""Heading of the section that holds the privileged rows in every table format."""
+PRIVILEGED_NOTE = ("privileged (oracle) rows read the logged expert actions: shown with their metrics for "
+                   "reference, never ranked and left out of the tie-band bootstrap")
 
 
 @dataclass(frozen=True)
 class Table:
-    """A rendered-ready table: formatted ``cells`` for text formats, ``records`` for csv/json."""
+    """A rendered-ready table: formatted ``cells`` for text formats, ``records`` for csv/json.
+
+    Rows whose record has ``"privileged": True`` come last and form their own section
+    (see :meth:`sections`).
+    """
 
     title: str
     columns: tuple[str, ...]
@@ -55,6 +65,20 @@ class Table:
             raise ValueError(f"Table {self.title!r}: a row has the wrong number of cells")
         if len(self.records) != len(self.cells):
             raise ValueError(f"Table {self.title!r}: records and cells differ in length")
+        flags = [_is_privileged(rec) for rec in self.records]
+        if flags != sorted(flags):
+            raise ValueError(f"Table {self.title!r}: privileged rows must come after all other rows")
+
+    def sections(self) -> list[tuple[str | None, list[int]]]:
+        """(heading, row indices) in display order: the main rows (heading None), then the
+        privileged rows under :data:`PRIVILEGED_HEADING`; empty sections are left out."""
+        main = [i for i, rec in enumerate(self.records) if not _is_privileged(rec)]
+        priv = [i for i, rec in enumerate(self.records) if _is_privileged(rec)]
+        return [(h, rows) for h, rows in ((None, main), (PRIVILEGED_HEADING, priv)) if rows]
+
+
+def _is_privileged(rec: dict) -> bool:
+    return rec.get("privileged") is True
 
 
 def _num(v) -> float | None:
@@ -117,14 +141,24 @@ def _check_mixed(groups, refuse_mixed: bool) -> None:
         raise MdnexError("leaderboard", f"results were scored under different rules or datasets: {keys}")
 
 
-def _ranked(g: list[ModelResult]):
-    """(Ranking over the closed-loop rows or None, display order of all rows, note).
+def _sr_order(r: ModelResult) -> tuple[bool, float, str]:
+    """Sort key: closed-loop rows first, then by SR (fraction, descending), then by label."""
+    sr = _num(r.summary.get("sr"))
+    return (sr is None, -(sr or 0.0), r.label)
 
-    ``rank_of(i)`` in the returned Ranking indexes the closed-loop subset; open-loop-only rows
-    come last, unranked.
+
+def _ranked(g: list[ModelResult]) -> tuple[dict[int, tuple[int | None, str]], list[int], list[int],
+                                           tuple[str, ...]]:
+    """(ranks, main display order, privileged display order, notes) of one compatible group.
+
+    ``ranks[i]`` = (rank or None, rank label) for each ranked row ``i`` of ``g``: the
+    closed-loop, non-privileged results, ranked only against each other. The main order lists
+    them by (rank, SR, label), then the unranked open-loop-only rows. Privileged rows (by SR)
+    are listed apart: no rank, and they take no part in the bootstrap or its common episodes.
     """
-    closed = [i for i, r in enumerate(g) if not r.open_loop_only]
-    opened = [i for i, r in enumerate(g) if r.open_loop_only]
+    closed = [i for i, r in enumerate(g) if not r.open_loop_only and not r.privileged]
+    opened = [i for i, r in enumerate(g) if r.open_loop_only and not r.privileged]
+    priv = sorted((i for i, r in enumerate(g) if r.privileged), key=lambda i: _sr_order(g[i]))
     sub = [g[i] for i in closed]
     if sub and all(len(r.outcomes) for r in sub):
         rk = rank_models([r.label for r in sub], [r.outcomes for r in sub],
@@ -134,58 +168,69 @@ def _ranked(g: list[ModelResult]):
                 "'=' marks a statistical tie band")
     else:
         rk = None
-        order = sorted(range(len(sub)), key=lambda i: (-float(sub[i].summary["sr"]), sub[i].label))
-        note = "ranks unavailable: per-episode outcomes missing; sorted by SR" if sub else "open-loop runs only"
+        order = sorted(range(len(sub)), key=lambda i: _sr_order(sub[i]))
+        note = ("ranks unavailable: per-episode outcomes missing; sorted by SR" if sub
+                else "open-loop runs only" if opened else "no non-privileged closed-loop run to rank")
     ranks = {closed[i]: (rk.rank[i] if rk else None, rk.rank_label(i) if rk else DASH) for i in range(len(sub))}
-    return ranks, [closed[i] for i in order] + opened, note
+    notes = (note, PRIVILEGED_NOTE) if priv else (note,)
+    return ranks, [closed[i] for i in order] + opened, priv, notes
 
 
 def _reported_rows(table: str) -> list[ReportedResult]:
     return load_reported(table)
 
 
+_UNRANKED = (None, DASH)
+"""(rank, rank label) of a row without a rank."""
+
+
+def _sota_row(r: ModelResult, rank: tuple[int | None, str]) -> tuple[tuple[str, ...], dict]:
+    """(cells, record) of one measured result in the headline table; ``rank`` = (rank, label)."""
+    s = r.summary
+    rec = {"rank": rank[0], "model": r.label, "kind": "measured", "privileged": r.privileged,
+           "sr": _num(s["sr"]), "sr_ci95": r.ci95("sr"), "spl": _num(s["spl"]),
+           "spl_ci95": r.ci95("spl"), "collision_rate": _num(s["collision_rate"]),
+           "collision_rate_ci95": r.ci95("collision_rate"), "episodes": r.n_episodes,
+           "rules_version": r.rules_version, "rules_hash": r.rules_hash,
+           "dataset_fingerprint": r.dataset_fingerprint, "source": str(r.path)}
+    cells = (rank[1], r.label, "measured", fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
+             fmt_ci(_num(s["spl"]), r.ci95("spl")), fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate")),
+             str(r.n_episodes), rules_cell(r), dataset_cell(r), "mdnex evaluate")
+    return cells, rec
+
+
+def _reported_row(rep: ReportedResult) -> tuple[tuple[str, ...], dict]:
+    """(cells, record) of one published (registry) result: never ranked, never privileged."""
+    rec = {"rank": None, "model": rep.model, "kind": "reported", "privileged": False, "sr": rep.sr,
+           "sr_ci95": None, "spl": rep.spl, "spl_ci95": None, "collision_rate": rep.collision_rate,
+           "collision_rate_ci95": None, "episodes": None, "rules_version": None,
+           "rules_hash": None, "dataset_fingerprint": None, "source": f"{rep.measured_by}; {rep.citation.url}"}
+    cells = (DASH, rep.model, "reported", fmt_value(rep.sr, pct=True), fmt_value(rep.spl),
+             fmt_value(rep.collision_rate), DASH, DASH, "paper", f"{rep.measured_by}, {rep.citation.short()}")
+    return cells, rec
+
+
 def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_mixed: bool = False,
                 title: str = "MD-NEX Outdoor-Driving") -> list[Table]:
-    """Headline table(s): SR, SPL, Collision Rate with 95% CIs; reported rows beside measured."""
+    """Headline table(s): SR, SPL, Collision Rate with 95% CIs; reported rows beside measured,
+    then the privileged (oracle) rows in their own, unranked section."""
     groups = group_compatible([r for r in results if not r.open_loop_only])
     _check_mixed(groups, refuse_mixed)
     cols = ("Rank", "Model", "Kind", "SR % [95% CI]", "SPL [95% CI]", "Collision rate [95% CI]",
             "Episodes", "Rules", "Dataset", "Source")
     tables = []
     reported = _reported_rows("sota") if with_reported else []
-    for gi, g in enumerate(groups or [[]]):
-        cells, recs, notes = [], [], []
-        if g:
-            ranks, order, note = _ranked(g)
-            notes.append(note)
-            for i in order:
-                r = g[i]
-                s = r.summary
-                recs.append({"rank": ranks[i][0], "model": r.label, "kind": "measured",
-                             "sr": _num(s["sr"]), "sr_ci95": r.ci95("sr"), "spl": _num(s["spl"]),
-                             "spl_ci95": r.ci95("spl"), "collision_rate": _num(s["collision_rate"]),
-                             "collision_rate_ci95": r.ci95("collision_rate"), "episodes": r.n_episodes,
-                             "rules_version": r.rules_version, "rules_hash": r.rules_hash,
-                             "dataset_fingerprint": r.dataset_fingerprint, "source": str(r.path)})
-                cells.append((ranks[i][1], r.label, "measured",
-                              fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
-                              fmt_ci(_num(s["spl"]), r.ci95("spl")),
-                              fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate")),
-                              str(r.n_episodes), rules_cell(r), dataset_cell(r), "mdnex evaluate"))
-        for rep in reported:
-            recs.append({"rank": None, "model": rep.model, "kind": "reported", "sr": rep.sr, "sr_ci95": None,
-                         "spl": rep.spl, "spl_ci95": None, "collision_rate": rep.collision_rate,
-                         "collision_rate_ci95": None, "episodes": None, "rules_version": None,
-                         "rules_hash": None, "dataset_fingerprint": None,
-                         "source": f"{rep.measured_by}; {rep.citation.url}"})
-            cells.append((DASH, rep.model, "reported", fmt_value(rep.sr, pct=True), fmt_value(rep.spl),
-                          fmt_value(rep.collision_rate), DASH, DASH, "paper",
-                          f"{rep.measured_by}, {rep.citation.short()}"))
+    for g in groups or [[]]:
+        ranks, order, priv, group_notes = _ranked(g) if g else ({}, [], [], ())
+        notes = list(group_notes)
+        rows = ([_sota_row(g[i], ranks[i]) for i in order] + [_reported_row(rep) for rep in reported]
+                + [_sota_row(g[i], _UNRANKED) for i in priv])  # the privileged section closes the table
+        cells, recs = tuple(c for c, _ in rows), tuple(rec for _, rec in rows)
         if reported:
             notes.append("reported rows are published numbers (not measured by mdnex, other rules and data); "
                          "they are never ranked against measured rows")
-        tables.append(Table(_group_title(title, g, len(groups) > 1) if g else title, cols, tuple(cells),
-                            tuple(recs), tuple(notes), "sota",
+        tables.append(Table(_group_title(title, g, len(groups) > 1) if g else title, cols, cells,
+                            recs, tuple(notes), "sota",
                             {"rules_version": g[0].rules_version, "rules_hash": g[0].rules_hash,
                              "dataset_fingerprint": g[0].dataset_fingerprint} if g else {}))
     return tables
@@ -193,12 +238,13 @@ def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_m
 
 def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
                 title: str = "MD-NEX Outdoor-Driving, all metrics") -> list[Table]:
-    """Every measured metric: headline with CIs, per-infraction rates, open-loop, explanation, latency, params."""
+    """Every measured metric: headline with CIs, per-infraction rates, open-loop, explanation, latency, params;
+    privileged (oracle) rows last, in their own unranked section."""
     groups = group_compatible(results)
     _check_mixed(groups, refuse_mixed)
     tables = []
     for g in groups:
-        ranks, order, note = _ranked(g)
+        ranks, order, priv, notes = _ranked(g)
         infr = sorted({k for r in g for k in r.infraction_rates()})
         subrates = [k for k in _SUBRATES if any(k in r.summary for r in g)]
         extras = [extra_metrics(r) for r in g]
@@ -210,14 +256,14 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
             cols += fam_keys[fam]
         cols += ["Episodes", "Rules", "Dataset"]
         cells, recs = [], []
-        for i in order:
+        for i in order + priv:
             r, e = g[i], extras[i]
             s, rates = r.summary, r.infraction_rates()
-            row = [ranks.get(i, (None, DASH))[1], r.label, fmt_ci(_num(s.get("sr")), r.ci95("sr"), pct=True),
+            row = [ranks.get(i, _UNRANKED)[1], r.label, fmt_ci(_num(s.get("sr")), r.ci95("sr"), pct=True),
                    fmt_ci(_num(s.get("spl")), r.ci95("spl")),
                    fmt_ci(_num(s.get("collision_rate")), r.ci95("collision_rate"))]
-            rec = {"rank": ranks.get(i, (None, DASH))[0], "model": r.label,
-                   "kind": "measured (open-loop)" if r.open_loop_only else "measured",
+            rec = {"rank": ranks.get(i, _UNRANKED)[0], "model": r.label,
+                   "kind": "measured (open-loop)" if r.open_loop_only else "measured", "privileged": r.privileged,
                    "sr": _num(s.get("sr")), "sr_ci95": r.ci95("sr"), "spl": _num(s.get("spl")),
                    "spl_ci95": r.ci95("spl"), "collision_rate": _num(s.get("collision_rate")),
                    "collision_rate_ci95": r.ci95("collision_rate")}
@@ -238,7 +284,7 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
             cells.append(tuple(row))
             recs.append(rec)
         tables.append(Table(_group_title(title, g, len(groups) > 1), tuple(cols), tuple(cells), tuple(recs),
-                            (note,), "full", {"rules_version": g[0].rules_version, "rules_hash": g[0].rules_hash,
+                            notes, "full", {"rules_version": g[0].rules_version, "rules_hash": g[0].rules_hash,
                                                "dataset_fingerprint": g[0].dataset_fingerprint}))
     return tables
 
@@ -324,14 +370,23 @@ def _md_escape(s: str) -> str:
     return s.replace("|", "\\|").replace("\n", " ")
 
 
+def _md_rows(columns: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    """A Markdown header line, its rule and one line per row."""
+    return (["| " + " | ".join(_md_escape(c) for c in columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+            + ["| " + " | ".join(_md_escape(c) for c in row) + " |" for row in rows])
+
+
 def render_md(tables: list[Table]) -> str:
+    """Markdown: one ``###`` table per Table; a non-main section follows as a ``####`` table."""
     out = []
     for t in tables:
         out.append(f"### {t.title}\n")
-        out.append("| " + " | ".join(_md_escape(c) for c in t.columns) + " |")
-        out.append("|" + "|".join("---" for _ in t.columns) + "|")
-        for row in t.cells:
-            out.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
+        for k, (heading, idx) in enumerate(t.sections()):
+            if heading:
+                out += ([""] if k else []) + [f"#### {_md_escape(heading)}\n"]
+            out += _md_rows(t.columns, [t.cells[i] for i in idx])
+        if not t.cells:
+            out += _md_rows(t.columns, [])
         out += [""] + [f"- {n}" for n in t.notes] + [""]
     return "\n".join(out)
 
@@ -351,7 +406,11 @@ def render_latex(tables: list[Table]) -> str:
         out += [r"\begin{table}[t]", r"\centering", rf"\caption{{{latex_escape(t.title)}}}",
                 r"\begin{tabular}{" + "l" * len(t.columns) + "}", r"\hline",
                 " & ".join(latex_escape(c) for c in t.columns) + r" \\", r"\hline"]
-        out += [" & ".join(latex_escape(c) for c in row) + r" \\" for row in t.cells]
+        for k, (heading, idx) in enumerate(t.sections()):
+            if heading:
+                out += ([r"\hline"] if k else []) + [
+                    rf"\multicolumn{{{len(t.columns)}}}{{l}}{{\textit{{{latex_escape(heading)}}}}} \\", r"\hline"]
+            out += [" & ".join(latex_escape(c) for c in t.cells[i]) + r" \\" for i in idx]
         out += [r"\hline", r"\end{tabular}"]
         out += [rf"\par\footnotesize {latex_escape(n)}" for n in t.notes]
         out += [r"\end{table}", ""]
@@ -365,7 +424,8 @@ def _csv_value(v):
 
 
 def render_csv(tables: list[Table]) -> str:
-    keys: list[str] = ["table"]
+    """One line per row; ``section`` is ``main`` or ``privileged`` (the unranked oracle section)."""
+    keys: list[str] = ["table", "section"]
     for t in tables:
         for rec in t.records:
             keys += [k for k in rec if k not in keys]
@@ -373,8 +433,10 @@ def render_csv(tables: list[Table]) -> str:
     w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
     w.writeheader()
     for t in tables:
-        for rec in t.records:
-            w.writerow({"table": t.title, **{k: _csv_value(v) for k, v in rec.items()}})
+        for heading, idx in t.sections():
+            for i in idx:
+                w.writerow({"table": t.title, "section": "privileged" if heading else "main",
+                            **{k: _csv_value(v) for k, v in t.records[i].items()}})
     return buf.getvalue()
 
 
@@ -385,15 +447,25 @@ def render_json(tables: list[Table]) -> str:
 
 
 def table_html(t: Table) -> str:
-    """One table as an HTML fragment; reported rows carry class ``reported``."""
+    """One table as an HTML fragment; reported rows carry class ``reported``; the privileged
+    rows form a ``<tbody class="privileged">`` opened by a ``tr.section`` heading row."""
     kind_col = t.columns.index("Kind") if "Kind" in t.columns else None
     h = [f'<div class="wrap"><table class="lb {t.kind}"><caption>{html.escape(t.title)}</caption><thead><tr>']
     h += [f"<th>{html.escape(c)}</th>" for c in t.columns]
-    h.append("</tr></thead><tbody>")
-    for row in t.cells:
-        cls = ' class="reported"' if kind_col is not None and row[kind_col] == "reported" else ""
-        h.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
-    h.append("</tbody></table></div>")
+    h.append("</tr></thead>")
+    for heading, idx in t.sections() or [(None, [])]:
+        if heading:
+            h.append(f'<tbody class="privileged"><tr class="section"><th colspan="{len(t.columns)}">'
+                     f"{html.escape(heading)}</th></tr>")
+        else:
+            h.append("<tbody>")
+        for row in (t.cells[i] for i in idx):
+            cls = ("privileged" if heading else
+                   "reported" if kind_col is not None and row[kind_col] == "reported" else "")
+            h.append((f'<tr class="{cls}">' if cls else "<tr>")
+                     + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
+        h.append("</tbody>")
+    h.append("</table></div>")
     if t.notes:
         h.append('<ul class="notes">' + "".join(f"<li>{html.escape(n)}</li>" for n in t.notes) + "</ul>")
     return "".join(h)
@@ -403,7 +475,8 @@ def render_html(tables: list[Table]) -> str:
     body = "\n".join(table_html(t) for t in tables)
     return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>mdnex leaderboard</title>"
             "<style>table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #999;padding:3px 6px}"
-            "tr.reported{font-style:italic;background:#f3f3f3}</style></head><body>"
+            "tr.reported{font-style:italic;background:#f3f3f3}tr.section th{text-align:left;background:#fff3d6}"
+            "tr.privileged{background:#fffaf0}</style></head><body>"
             f"{body}</body></html>\n")
 
 

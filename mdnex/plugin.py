@@ -71,22 +71,31 @@ class ExpertLabels:
 
 @dataclass(frozen=True)
 class EpisodeInfo:
-    """What a model learns about an episode before its first query.
+    """What a model learns about an episode before its first query (the reset half of the
+    observation contract, :mod:`mdnex.sim.contract`; field by field in docs/plugins.md).
 
     Attributes:
       episode_id: the episode id (``Observations.episode_ids`` uses the same ids).
-      row: the episode's row of ``episodes.parquet`` as a dict (tags, location, duration_s, ...).
       vehicle: ego geometry [m].
-      route: ROUTE table (waypoints every 10 m plus the goal, episode-local ENU metres).
+      route: ROUTE table (waypoints every 10 m plus the goal, episode-local ENU metres). Rules
+        v2: the navigation route built from the map's lanes; v1: the logged path.
       rules: the benchmark rules in force (``rules.rollout``: dt, steering clip, v_max).
-      expert_labels: the expert's actions, filled only for models declaring ``privileged = True``.
+      time_limit_s: the episode ends this long after its start [s].
+      goal_pose: (x_m, y_m, yaw_rad) of the goal, episode-local (the route's last waypoint).
+      scene: scene descriptors that do not come from the ego's motion
+        (``contract.SCENE_FIELDS``: source, source_dataset, location, time_of_day, weather).
+      row: the whole ``episodes.parquet`` row; only for privileged models (and under rules v1).
+      expert_labels: the expert's actions; only for models declaring ``privileged = True``.
     """
 
     episode_id: str
-    row: dict
     vehicle: VehicleSpec
     route: pd.DataFrame
     rules: Any
+    time_limit_s: float
+    goal_pose: tuple[float, float, float]
+    scene: dict = field(default_factory=dict)
+    row: dict | None = None
     expert_labels: ExpertLabels | None = None
 
     def __post_init__(self) -> None:
@@ -94,6 +103,10 @@ class EpisodeInfo:
             raise ValueError("EpisodeInfo.episode_id is empty")
         if not isinstance(self.route, pd.DataFrame) or len(self.route) == 0:
             raise ValueError(f"episode {self.episode_id}: EpisodeInfo.route must be a non-empty DataFrame")
+        if not (np.isfinite(self.time_limit_s) and self.time_limit_s >= 0):
+            raise ValueError(f"episode {self.episode_id}: EpisodeInfo.time_limit_s must be >= 0")
+        if len(self.goal_pose) != 3 or not np.all(np.isfinite(self.goal_pose)):
+            raise ValueError(f"episode {self.episode_id}: EpisodeInfo.goal_pose must be 3 finite numbers")
 
 
 class ModelPlugin:

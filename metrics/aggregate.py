@@ -11,9 +11,11 @@ from typing import Sequence
 
 import numpy as np
 
+from mdnex.geometry.navroute import ROUTE_FALLBACK_TAG
 from mdnex.metrics.config import INFRACTIONS, MAJOR, MetricConfig, metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
+from mdnex.metrics.scene import OFF_ROAD_NOT_JUDGED_TAG
 
 
 def collision_flag(o: EpisodeOutcome, cfg: MetricConfig) -> bool:
@@ -114,6 +116,9 @@ def summarize(outcomes: Sequence[EpisodeOutcome], rules: Rules, dataset_fingerpr
         "log_inconsistent_steps": int(sum(o.log_inconsistent for o in outcomes)),
         "by_source": _macro(by_source, cfg),
         "by_tag": _macro(by_tag, cfg),
+        "route_fallback": {src: sum(ROUTE_FALLBACK_TAG in o.tags for o in group) / len(group)
+                           for src, group in sorted(by_source.items())},
+        "off_road_not_judged": sum(OFF_ROAD_NOT_JUDGED_TAG in o.tags for o in outcomes),
         "rules_version": rules.version,
         "rules_hash": rules.hash,
         "dataset_fingerprint": dataset_fingerprint,

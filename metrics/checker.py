@@ -1,4 +1,4 @@
-"""Per-step rule tests for a batch of episodes stepping together (rules v1).
+"""Per-step rule tests for a batch of episodes stepping together (rules v1 and v2).
 
 :class:`RuleChecker` pads the episodes' :class:`~mdnex.metrics.scene.Scene` arrays to
 common shapes once; each :meth:`RuleChecker.check` call then tests every active
@@ -26,7 +26,7 @@ ROUTE_EXTENSION_M = 100.0
 def extended_route(scene: Scene, extension_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Route vertices (R + 2, 2) with straight extensions along the first/last logged yaw, and stations."""
     xy, st = scene.route_xy, scene.route_station
-    y0, y1 = scene.ego_log[0, 2], scene.ego_log[-1, 2]
+    y0, y1 = scene.route_end_yaw
     head = xy[0] - extension_m * np.array([np.cos(y0), np.sin(y0)])
     tail = xy[-1] + extension_m * np.array([np.cos(y1), np.sin(y1)])
     return np.vstack([head, xy, tail]), np.concatenate([[-extension_m], st, [st[-1] + extension_m]])
@@ -107,7 +107,14 @@ class RuleChecker:
         self.any_limit = any(s.maps.has_limits for s in scenes)
         self.goal_frame = np.array([s.goal_frame for s in scenes], np.int64)
         self.goal_station = np.array([s.goal_station_m for s in scenes])
-        self.goal_gate = self.goal_frame - int(round(cfg.goal_earliest_before_s / cfg.dt_s))
+        self.goal_gate = (self.goal_frame - int(round(cfg.goal_earliest_before_s / cfg.dt_s))
+                          if cfg.goal_earliest_before_s is not None else np.zeros(b, np.int64))
+        # stationary goals (v2): success = inside the goal band at every step up to the time limit
+        self.stationary = (self.goal_station < cfg.goal_stationary_below_m if cfg.goal_stationary_below_m is not None
+                           else np.zeros(b, bool))
+        self.band_left = np.zeros(b, bool)
+        self.goal_xy = np.stack([s.route_xy[-1] if s.nav_route is not None else s.ego_log[s.goal_frame, :2]
+                                 for s in scenes])
         # rollout state of the rules
         self.hit = np.zeros((b, amax), bool)
         self.objects_at_fault = np.zeros(b, np.int64)
@@ -226,9 +233,17 @@ class RuleChecker:
             major[r] = True
             self.terminate(int(idx[r]), "off_route", t)
 
-        # goal, once its test is open and no major infraction happened now
-        goal = ((tt >= self.goal_gate[idx]) & (np.abs(self.goal_station[idx] - station) <= cfg.goal_station_tol_m)
-                & (np.abs(lateral) <= cfg.goal_lateral_tol_m) & ~major)
+        # goal, once its test is open and no major infraction happened now. A stationary goal
+        # (v2: route shorter than goal_stationary_below_m) is a wait: within goal_station_tol_m
+        # of the goal position at every step up to the goal time (time limit - goal_lead_s)
+        in_band = ((np.abs(self.goal_station[idx] - station) <= cfg.goal_station_tol_m)
+                   & (np.abs(lateral) <= cfg.goal_lateral_tol_m))
+        still = self.stationary[idx]
+        if still.any():
+            near = np.hypot(x - self.goal_xy[idx, 0], y - self.goal_xy[idx, 1]) <= cfg.goal_station_tol_m
+            self.band_left[idx] |= still & ~near
+            in_band = np.where(still, (tt >= self.goal_frame[idx]) & ~self.band_left[idx], in_band)
+        goal = (tt >= self.goal_gate[idx]) & in_band & ~major
         for r in np.nonzero(goal)[0]:
             i = int(idx[r])
             if self.termination[i] is None:
@@ -319,7 +334,7 @@ class RuleChecker:
         cfg = self.cfg
         t = int(min(self.steps[i], self.n_frames[i] - 1))
         ds_ego = float(self.station[i])
-        ds_exp = float(self.scenes[i].route_station[t])
+        ds_exp = float(self.scenes[i].expert_station[t])
         if ds_ego < -cfg.progress_backward_m:
             return 0.0
         return float(min(1.0, max(ds_ego, cfg.progress_saturation_m) / max(ds_exp, cfg.progress_saturation_m)))

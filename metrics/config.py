@@ -5,18 +5,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 import numpy as np
 
+from mdnex.geometry.navroute import MatchConfig
 from mdnex.metrics.rules import Rules, load_rules
 
 MAJOR, MINOR = "major", "minor"
+ROUTE_LOGGED, ROUTE_NAVIGATION = "logged", "navigation"
+CAN_LOGGED, CAN_SIMULATED = "logged", "simulated"
 
 INFRACTIONS = ("CONTACT", "AT_FAULT_COLLISION", "OFF_ROAD", "WRONG_WAY", "RED_LIGHT", "OVERSPEED",
                "NO_PROGRESS", "OFF_ROUTE", "TIMEOUT", "INVALID_OUTPUT")
-"""Every infraction name of rules v1, in report order."""
+"""Every infraction name (rules v1 and v2), in report order."""
 
 
 @dataclass(frozen=True)
 class MetricConfig:
-    """Thresholds of rules v1 (see metrics/rules/v1.yaml and docs/benchmark.md)."""
+    """Thresholds of a rules file (metrics/rules/v1.yaml, v2.yaml; reasons in docs/benchmark.md)."""
 
     dt_s: float
     window_s: float
@@ -24,8 +27,10 @@ class MetricConfig:
     goal_lead_s: float
     goal_station_tol_m: float
     goal_lateral_tol_m: float
-    goal_earliest_before_s: float
+    goal_earliest_before_s: float | None
+    """v1: the goal test opens this long before the expert's goal time; v2: None (any step)."""
     camera_frames_only_below: float
+    """v1: image share below which only camera frames are queried; v2: 0 (every step)."""
     steer_valid_abs_rad: float
     speed_norm_min: float
     speed_norm_max: float
@@ -65,6 +70,17 @@ class MetricConfig:
     bootstrap_seed: int
     open_loop_horizons_s: tuple[float, ...]
     open_loop_period_s: float
+    # rules v2 (defaults keep v1 behaviour)
+    goal_stationary_below_m: float | None = None
+    """v2: routes shorter than this are a wait: near the goal at every step up to the goal time."""
+    route_source: str = ROUTE_LOGGED
+    """``logged`` (v1: the logged ego path) or ``navigation`` (v2: map-matched lane centrelines)."""
+    can_source: str = CAN_LOGGED
+    """``logged`` (v1: logged CAN at the frame) or ``simulated`` (v2: from the simulated state)."""
+    camera_latest: bool = False
+    """v2: the latest image at or before the simulated time (v1: the frame's own image or None)."""
+    can_steering_ratio: float = 15.0
+    match: MatchConfig | None = None
 
     def __post_init__(self) -> None:
         for name, v in vars(self).items():
@@ -74,6 +90,12 @@ class MetricConfig:
             raise ValueError("MetricConfig.ci_level must lie in (0, 1)")
         if self.heading_sectors < 4 or self.heading_sectors > 16:
             raise ValueError("MetricConfig.heading_sectors must be in [4, 16] (a uint16 bit mask)")
+        if self.route_source not in (ROUTE_LOGGED, ROUTE_NAVIGATION):
+            raise ValueError(f"MetricConfig.route_source must be {ROUTE_LOGGED!r} or {ROUTE_NAVIGATION!r}")
+        if self.can_source not in (CAN_LOGGED, CAN_SIMULATED):
+            raise ValueError(f"MetricConfig.can_source must be {CAN_LOGGED!r} or {CAN_SIMULATED!r}")
+        if self.route_source == ROUTE_NAVIGATION and self.match is None:
+            raise ValueError("MetricConfig: a navigation route needs the navigation (matching) section")
         unknown = set(self.collision_rate_counts) - set(INFRACTIONS)
         if unknown:
             raise ValueError(f"collision_rate counts unknown infractions {sorted(unknown)}")
@@ -92,8 +114,8 @@ def _config(rules: Rules) -> MetricConfig:
         dt_s=dt, window_s=float(ep["window_s"]), stride_s=float(ep["stride_s"]),
         goal_lead_s=float(ep["goal_lead_s"]), goal_station_tol_m=float(ep["goal_station_tol_m"]),
         goal_lateral_tol_m=float(ep["goal_lateral_tol_m"]),
-        goal_earliest_before_s=float(ep["goal_earliest_before_s"]),
-        camera_frames_only_below=float(q["camera_frames_only_below"]),
+        goal_earliest_before_s=(float(ep["goal_earliest_before_s"]) if "goal_earliest_before_s" in ep else None),
+        camera_frames_only_below=float(q.get("camera_frames_only_below", 0.0)),
         steer_valid_abs_rad=float(a["steer_valid_abs_rad"]), speed_norm_min=float(a["speed_norm_min"]),
         speed_norm_max=float(a["speed_norm_max"]), range_tolerance=float(a["range_tolerance"]),
         latency_budget_s=float(a["latency_budget_s"]),
@@ -121,11 +143,29 @@ def _config(rules: Rules) -> MetricConfig:
         ci_level=float(r["aggregation"]["ci_level"]), bootstrap_seed=int(r["aggregation"]["seed"]),
         open_loop_horizons_s=tuple(float(h) for h in r["open_loop"]["horizons_s"]),
         open_loop_period_s=float(r["open_loop"]["sample_period_s"]),
+        **_v2_fields(r),
     )
 
 
+def _v2_fields(r: dict) -> dict:
+    """The rules v2 sections (``observations``, ``navigation``, the stationary goal); {} for v1."""
+    obs = r.get("observations")
+    if obs is None:
+        return {}
+    nav = r["navigation"]
+    match = MatchConfig(sample_m=float(nav["sample_m"]), max_distance_m=float(nav["max_distance_m"]),
+                        max_heading_rad=float(np.deg2rad(nav["max_heading_deg"])), sigma_m=float(nav["sigma_m"]),
+                        lane_change_cost=float(nav["lane_change_cost"]), lane_change_m=float(nav["lane_change_m"]),
+                        max_route_offset_m=float(nav["max_route_offset_m"]),
+                        fallback_spacing_m=float(nav["fallback_spacing_m"]))
+    return dict(goal_stationary_below_m=float(r["episode"]["goal_stationary_below_m"]),
+                route_source=str(obs["route"]), can_source=str(obs["can"]),
+                camera_latest=str(obs["camera"]) == "latest", can_steering_ratio=float(obs["can_steering_ratio"]),
+                match=match)
+
+
 def metric_config(rules: Rules | None = None) -> MetricConfig:
-    """The typed metric thresholds of a rules file (default: rules v1)."""
+    """The typed metric thresholds of a rules file (default: rules v2)."""
     rules = rules or load_rules()
     try:
         cfg = _CACHE.get(rules.hash)

@@ -15,10 +15,15 @@ import numpy as np
 import pandas as pd
 import shapely
 
-from mdnex.geometry.route import path_stations
+from mdnex.geometry.navroute import ROUTE_FALLBACK_TAG, NavRoute, navigation_route
+from mdnex.geometry.route import path_stations, project_stations
 from mdnex.metrics.boxes import box_corners, obb_overlap, rear_axle_to_box
-from mdnex.metrics.config import MetricConfig
+from mdnex.metrics.config import ROUTE_NAVIGATION, MetricConfig
 from mdnex.metrics.maps import MapBatch, MapRasters, build_map_rasters, sector_of
+
+
+OFF_ROAD_NOT_JUDGED_TAG = "off_road_not_judged"
+"""Outcome tag of an episode without any drivable geometry: OFF_ROAD cannot be judged there."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -27,8 +32,11 @@ class Scene:
 
     ego_log (T, 4): logged rear-axle x_m, y_m, yaw_rad, speed_mps; labels (T, 2): expert
     steer_rad, speed_norm; agent_boxes (T, A, 5) float32 centre x, y, yaw, length, width;
-    agent_speed (T, A) float32 [m/s]; agent_valid (T, A); route_xy (R, 2) logged path,
-    route_station (R,) [m]; stop_lines (S, 2, 2) endpoints [m], stop_heading (S,) lane
+    agent_speed (T, A) float32 [m/s]; agent_valid (T, A); route_xy (R, 2) the scoring route
+    (rules v1: the logged path, R = T; v2: the navigation route to the goal), route_station
+    (R,) [m]; goal_station_m: the goal's station on it (L_opt); expert_station (T,): the
+    logged ego's station on it; route_end_yaw (2,): directions [rad] in which the route is
+    extended before its start and past its end; stop_lines (S, 2, 2) endpoints [m], stop_heading (S,) lane
     heading [rad], stop_red (T, S); query (T,) frames at which the model is queried.
     """
 
@@ -56,12 +64,16 @@ class Scene:
     maps: MapRasters
     query: np.ndarray
     goal_frame: int
+    goal_station_m: float
+    expert_station: np.ndarray
+    route_end_yaw: np.ndarray
     # log-side checks
     log_contact: np.ndarray        # (T, A) logged ego box overlaps the agent
     log_offroad: np.ndarray        # (T,) a logged ego corner is off-road
     log_wrong_way: np.ndarray      # (T,) the logged ego centre is in a lane of incompatible direction
     log_overspeed: np.ndarray      # (T,) the logged speed exceeds limit + margin
     stop_log_red: np.ndarray       # (S,) the logged ego crosses this stop line on red
+    nav_route: NavRoute | None = None  # rules v2: the navigation route the model is given
 
     def __post_init__(self) -> None:
         t = len(self.ego_log)
@@ -84,8 +96,9 @@ class Scene:
         return len(self.ego_log)
 
     @property
-    def goal_station_m(self) -> float:
-        return float(self.route_station[self.goal_frame])
+    def route_fallback(self) -> bool:
+        """The navigation route is the smoothed logged path (map matching failed)."""
+        return self.nav_route is not None and self.nav_route.fallback
 
 
 def goal_frame_of(n_frames: int, cfg: MetricConfig) -> int:
@@ -197,11 +210,24 @@ def scene_from_tables(meta: dict, frames: pd.DataFrame, agents: pd.DataFrame | N
     length, width = float(meta["vehicle_length_m"]), float(meta["vehicle_width_m"])
     rac = float(meta["rear_axle_to_center_m"])
     ids, cls, boxes, speed, valid = _agent_arrays(agents, n, cfg.dt_s)
-    route_xy = ego[:, :2].copy()
-    station = path_stations(route_xy[:, 0], route_xy[:, 1])
+    goal_frame = goal_frame_of(n, cfg)
+    nav = None
+    if cfg.route_source == ROUTE_NAVIGATION:
+        nav = navigation_route(map_df, ego[: goal_frame + 1, :2], ego[: goal_frame + 1, 2], cfg.match)
+        route_xy, station = nav.xy, nav.station
+        goal_station = nav.length_m
+        expert_station = project_stations(ego[:, 0], ego[:, 1], route_xy[:, 0], route_xy[:, 1], station)[0]
+        d = route_xy[1] - route_xy[0]
+        end_yaw = np.array([np.arctan2(d[1], d[0]), nav.goal_yaw_rad])
+    else:
+        route_xy = ego[:, :2].copy()
+        station = expert_station = path_stations(route_xy[:, 0], route_xy[:, 1])
+        goal_station = float(station[goal_frame])
+        end_yaw = np.array([ego[0, 2], ego[-1, 2]])
     margin = cfg.off_route_m + length + 6.0  # the off-route corridor plus the box reach
-    bounds = (route_xy[:, 0].min() - margin, route_xy[:, 1].min() - margin,
-              route_xy[:, 0].max() + margin, route_xy[:, 1].max() + margin)
+    reach = np.vstack([ego[:, :2], route_xy])
+    bounds = (reach[:, 0].min() - margin, reach[:, 1].min() - margin,
+              reach[:, 0].max() + margin, reach[:, 1].max() + margin)
     maps = build_map_rasters(map_df, bounds, cfg)
     stop_ids, stop_lines, stop_heading, stop_red = _stop_lines(signals, map_df, n, cfg)
     has_image = frames["has_image"].to_numpy(bool, na_value=False) if "has_image" in frames.columns else None
@@ -228,13 +254,18 @@ def scene_from_tables(meta: dict, frames: pd.DataFrame, agents: pd.DataFrame | N
         mv = fp[1:] - fp[:-1]
         along = mv[:, None, 0] * np.cos(stop_heading)[None] + mv[:, None, 1] * np.sin(stop_heading)[None] > 0
         stop_log_red = (cr & along & stop_red[1:]).any(axis=0)
-    tags = meta.get("tags")
+    tags = [str(t) for t in (meta.get("tags") if meta.get("tags") is not None else ())]
+    if nav is not None and nav.fallback:
+        tags.append(ROUTE_FALLBACK_TAG)
+    if not maps.has_drivable:
+        tags.append(OFF_ROAD_NOT_JUDGED_TAG)
     return Scene(
         episode_id=eid, log_id=str(meta.get("log_id") or eid), source=str(meta.get("source") or ""),
-        tags=tuple(str(t) for t in (tags if tags is not None else ())), ego_log=ego, labels=labels,
+        tags=tuple(tags), ego_log=ego, labels=labels,
         length_m=length, width_m=width, wheelbase_m=float(meta["wheelbase_m"]), rear_axle_to_center_m=rac,
         agent_ids=ids, agent_class=cls, agent_boxes=boxes, agent_speed=speed, agent_valid=valid,
         route_xy=route_xy, route_station=station, stop_ids=stop_ids, stop_lines=stop_lines,
         stop_heading=stop_heading, stop_red=stop_red, maps=maps, query=query,
-        goal_frame=goal_frame_of(n, cfg), log_contact=log_contact, log_offroad=log_offroad,
-        log_wrong_way=log_wrong, log_overspeed=log_over, stop_log_red=stop_log_red)
+        goal_frame=goal_frame, goal_station_m=float(goal_station), expert_station=np.asarray(expert_station),
+        route_end_yaw=end_yaw, log_contact=log_contact, log_offroad=log_offroad,
+        log_wrong_way=log_wrong, log_overspeed=log_over, stop_log_red=stop_log_red, nav_route=nav)

@@ -103,7 +103,8 @@ def test_red_stop_line_in_corridor():
 
 def test_physnav_explains_and_is_idempotent(world_ds):
     import mdnex
-    from mdnex.eval.episodes import episode_info, load_logged, logged_observations
+    from mdnex.eval.episodes import load_logged, logged_observations
+    from mdnex.sim.contract import episode_info
     from mdnex.metrics.rules import load_rules
 
     ds = mdnex.open_dataset(world_ds)

@@ -23,7 +23,9 @@ N = 81  # an 8 s window
 
 @pytest.fixture(scope="module")
 def rules():
-    return load_rules()
+    # the conformance cases of rules v1 (goal gate at the expert's time, logged-path route);
+    # rules v2 changes only the route and the goal test, covered by tests/test_rules_v2.py
+    return load_rules("v1")
 
 
 @pytest.fixture(scope="module")

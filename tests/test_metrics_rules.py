@@ -15,10 +15,15 @@ from mdnex.metrics.rules import RULES_DIR, load_rules
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "benchmark.md").read_text()
 
 
-def test_hash_is_the_file_sha256():
-    r = load_rules()
-    assert r.version == "1.0.0"
-    assert r.hash == hashlib.sha256((RULES_DIR / "v1.yaml").read_bytes()).hexdigest()
+@pytest.mark.parametrize("name, version", [("v1", "1.0.0"), ("v2", "2.0.0")])
+def test_hash_is_the_file_sha256(name, version):
+    r = load_rules(name)
+    assert r.version == version
+    assert r.hash == hashlib.sha256((RULES_DIR / f"{name}.yaml").read_bytes()).hexdigest()
+
+
+def test_v2_is_the_default():
+    assert load_rules().version == "2.0.0"
 
 
 def test_typed_thresholds():

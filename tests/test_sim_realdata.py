@@ -47,13 +47,21 @@ def test_label_replay_error_on_real_logs(real_episodes):
     assert max(final) < 0.5 and np.mean(final) < 0.1, final
 
 
-def test_bev_at_the_logged_pose_equals_the_stored_crop(real_episodes):
-    rules = load_rules()
+@pytest.mark.parametrize("version", ["v1", "v2"])
+def test_bev_at_the_logged_pose_equals_the_stored_crop(real_episodes, version):
+    from mdnex import constants as C
+
+    rules = load_rules(version)
+    # v2 redraws the route layer from the navigation route; every other layer is the stored one
+    layers = [k for k, name in enumerate(C.BEV_LAYERS) if version == "v1" or name != "route"]
     ep = real_episodes[0]
     sim = BatchRollout([ep], rules, frozenset({"bev"}))
-    assert np.array_equal(sim.observations().bev[0], ep.bev([0])[0])
+    assert np.array_equal(sim.observations().bev[0][layers], ep.bev([0])[0][layers])
     for _ in range(10):
         sim.step(sim.expert_actions())
     # a pose within millimetres of the log: only single-pixel line edges may differ
-    diff = sim.observations().bev[0] != ep.bev([10])[0]
+    diff = sim.observations().bev[0][layers] != ep.bev([10])[0][layers]
     assert diff.mean() < 0.01
+    if version == "v2":   # the route layer follows the lane the log drives in
+        route = sim.observations().bev[0][C.BEV_LAYERS.index("route")]
+        assert route[100:127, 117:138].any()

@@ -16,7 +16,10 @@ INPUTS = frozenset({"camera", "goal", "ego", "can"})
 
 @pytest.fixture(scope="module")
 def rules():
-    return load_rules()
+    # observations compared with the stored (logged-pose) frame columns: rules v1's contract.
+    # Rules v2 observations (navigation route, simulated CAN, latest camera) are tested in
+    # tests/test_rules_v2.py.
+    return load_rules("v1")
 
 
 @pytest.fixture

@@ -123,7 +123,8 @@ def test_cli_errors_are_one_line(tmp_path):
 def test_plugin_acts_with_explanations(tiny_dataset, tmp_path):
     import mdnex
     from mdnex.models.xyz_drive.plugin import XYZDrivePlugin
-    from mdnex.plugin import EpisodeInfo, check_plugin_class
+    from mdnex.plugin import check_plugin_class
+    from mdnex.sim.contract import episode_info
     from mdnex.sim.observation import EGO_FIELDS, GOAL_FIELDS, Observations
 
     check_plugin_class(XYZDrivePlugin, "xyz-drive")
@@ -131,7 +132,7 @@ def test_plugin_acts_with_explanations(tiny_dataset, tmp_path):
     plugin = XYZDrivePlugin.from_checkpoint(tmp_path / "c")
     ds = mdnex.open_dataset(tiny_dataset)
     ep = ds.episode("ep-0000")
-    plugin.reset([EpisodeInfo(ep.episode_id, ep.meta, ep.vehicle, ep.route(), load_rules())])
+    plugin.reset([episode_info(ep, load_rules(), False)])
     fr = ep.frames()
     jp = ep.camera_jpeg([0, 1])
     obs = Observations(episode_ids=("ep-0000", "ep-0000"), frame_index=np.array([0, 1], np.int32),

@@ -10,6 +10,7 @@ import yaml
 
 from mdnex.cli import main, quiet_option
 from mdnex.errors import MdnexError
+from mdnex.metrics.rules import DEFAULT_RULES
 
 
 def parse_model_args(pairs: tuple[str, ...]) -> dict:
@@ -37,7 +38,7 @@ def parse_model_args(pairs: tuple[str, ...]) -> dict:
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
-@click.option("--rules", default="v1", show_default=True, help="Rules version or path to a rules YAML.")
+@click.option("--rules", default=DEFAULT_RULES, show_default=True, help="Rules version or path to a rules YAML.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True,
               help="Episodes stepped together per work item.")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N episodes (sorted ids).")

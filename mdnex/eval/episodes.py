@@ -1,4 +1,4 @@
-"""Episode selection, per-episode model info, and observations at the logged pose (open loop)."""
+"""Episode selection and observations at the logged pose (open loop keeps the logged observations)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,7 @@ import numpy as np
 import pandas as pd
 
 from mdnex.errors import MdnexError
-from mdnex.plugin import EpisodeInfo, ExpertLabels
 from mdnex.sim.observation import CAN_FIELDS, EGO_FIELDS, GOAL_FIELDS, Observations
-
-_LABEL_COLS = ["frame_index", "steer_rad", "speed_norm"]
 
 
 def select_episode_ids(ds, split: str | None) -> list[str]:
@@ -26,22 +23,6 @@ def select_episode_ids(ds, split: str | None) -> list[str]:
     if df.empty:
         raise MdnexError(ds.root, "the dataset has no episodes")
     return sorted(df["episode_id"].tolist())
-
-
-def expert_labels(ep) -> ExpertLabels:
-    fr = ep.frames(_LABEL_COLS)
-    return ExpertLabels(frame_index=fr["frame_index"].to_numpy(np.int32),
-                        steer_rad=fr["steer_rad"].to_numpy(np.float64),
-                        speed_norm=fr["speed_norm"].to_numpy(np.float64))
-
-
-def episode_info(ep, rules, privileged: bool) -> EpisodeInfo:
-    """What the model is told about an episode before its first query (labels only for oracles)."""
-    try:
-        return EpisodeInfo(episode_id=ep.episode_id, row=dict(ep.meta), vehicle=ep.vehicle, route=ep.route(),
-                           rules=rules, expert_labels=expert_labels(ep) if privileged else None)
-    except ValueError as e:
-        raise MdnexError(f"episode {ep.episode_id}", str(e)) from None
 
 
 def _f32(df: pd.DataFrame, cols: Sequence[str]) -> np.ndarray:
@@ -113,6 +94,7 @@ def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], input
         kw["can"] = np.stack([e.can[r] for e, r in zip(eps, rows)])
     if "camera" in inputs:
         kw["camera_jpeg"] = tuple(e.jpeg.get(int(f)) for e, f in zip(eps, fi))
+        kw["camera_age_s"] = np.array([0.0 if j is not None else np.nan for j in kw["camera_jpeg"]])
         kw["camera_stale"] = np.zeros(len(eps), bool)  # the logged pose is the camera's pose
     if "bev" in inputs:
         crops = []

@@ -12,10 +12,11 @@ import numpy as np
 import pandas as pd
 
 from mdnex import constants as C
-from mdnex.eval.episodes import episode_info, expert_labels, load_logged, logged_observations
+from mdnex.eval.episodes import load_logged, logged_observations
 from mdnex.eval.guard import guard_for
 from mdnex.eval.results import EpisodeResult
 from mdnex.plugin import LoadedModel
+from mdnex.sim.contract import episode_info, expert_labels, restrict
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
 
 _SPEED = EGO_FIELDS.index("speed_mps")
@@ -68,9 +69,9 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
 
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
-    infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
-    guard = guard_for(model.plugin, rules, latency_budget_s)
     sim = BatchRollout(list(episodes), rules, model.inputs)
+    infos = [episode_info(ep, rules, model.privileged, sc.nav_route) for ep, sc in zip(episodes, sim.scenes)]
+    guard = guard_for(model.plugin, rules, latency_budget_s)
     faults: dict[str, str] = {}
     for i, reason in guard.reset(infos).items():
         faults[ids[i]] = reason
@@ -81,7 +82,7 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
         if len(rows) == 0:  # nobody due for a new action: controls are held
             sim.step(None, rows)
             continue
-        obs = sim.observations(rows)
+        obs = restrict(sim.observations(rows), model.inputs)
         res = guard.act(obs)
         log.add(obs, res, sim.v[rows] if hasattr(sim, "v") else None)  # simulated speed
         for r, reason in res.failures.items():
@@ -104,7 +105,10 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
 
 def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
                   latency_budget_s: float | None = None) -> list[EpisodeResult]:
-    """Query ``model`` at every logged frame (logged pose and inputs); returns one result per episode."""
+    """Query ``model`` at every logged frame (logged pose and inputs); returns one result per episode.
+
+    Open loop keeps the logged observations, route and episode row under every rules version:
+    it scores predictions of the logged actions, not driving."""
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
@@ -117,7 +121,8 @@ def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
         live = [k for k, lg in enumerate(logs) if row < lg.n_frames and ids[k] not in faults]
         if not live:
             break
-        obs = logged_observations([logs[k] for k in live], [row] * len(live), model.inputs, n_layers)
+        obs = restrict(logged_observations([logs[k] for k in live], [row] * len(live), model.inputs, n_layers),
+                       model.inputs)
         res = guard.act(obs)
         log.add(obs, res, np.array([logs[k].speed[row] for k in live]))
         for r, reason in res.failures.items():

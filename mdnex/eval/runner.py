@@ -20,6 +20,7 @@ from mdnex.errors import MdnexError
 from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_result, write_episodes_table,
                                 write_result)
 from mdnex.io.atomic import write_json_atomic
+from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.plugin import ModelSpec
 
 MODES = ("closed-loop", "open-loop")
@@ -109,7 +110,7 @@ def _progress(total: int, initial: int, quiet: bool):
 
 def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: str | None = None,
              model_kwargs: dict | None = None, split: str | None = "test", mode: str = "closed-loop",
-             workers: int = 1, executor: str = "local", address: str | None = None, rules: str = "v1",
+             workers: int = 1, executor: str = "local", address: str | None = None, rules: str = DEFAULT_RULES,
              batch_size: int = 16, quiet: bool = False, limit: int | None = None,
              latency_budget_s: float | None = None) -> dict:
     """Evaluate a model on a dataset split and write ``out/summary.json``; returns the summary.

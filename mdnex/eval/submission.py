@@ -19,6 +19,7 @@ from mdnex.errors import MdnexError
 from mdnex.eval.guard import range_tolerance, steer_valid_abs_rad
 from mdnex.eval.openloop import episode_metrics, episode_row
 from mdnex.metrics.openloop import pool_open_loop
+from mdnex.metrics.rules import DEFAULT_RULES
 
 REQUIRED = {"episode_id": "string", "frame_index": "integer", "steering": "number", "speed_norm": "number"}
 OPTIONAL = {"explanation": "string"}
@@ -119,7 +120,7 @@ def validate_submission(df: pd.DataFrame, ds, split: str | None, rules, where: s
 
 
 def score_submission(dataset: str | Path, submission: str | Path, out: str | Path, split: str | None = "test",
-                     rules: str = "v1") -> dict:
+                     rules: str = DEFAULT_RULES) -> dict:
     """Validate and score a submission; writes ``out/summary.json`` and ``out/per_episode.parquet``."""
     import mdnex
     from mdnex.eval.summary import _clean, hardware

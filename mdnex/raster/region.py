@@ -21,6 +21,7 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
+from mdnex.geometry.se2 import to_local
 from mdnex.raster.codec import unpack_layers as unpack_words
 from mdnex.raster.draw import draw_geometries, lane_chevrons
 from mdnex.raster.polygon_set import CROP_CENTER_PX, PolygonSet
@@ -240,6 +241,24 @@ class RegionRaster:
                        signal_lane_ids=lanes, polygons=PolygonSet.from_arrays(d))
         except KeyError as err:
             raise ValueError(f"region raster lacks the array {err}") from None
+
+
+def draw_route_layer(layer: np.ndarray, route_xy: np.ndarray, x_m: float, y_m: float, yaw_rad: float,
+                     resolution_mpp: float = C.BEV_RESOLUTION_MPP) -> None:
+    """Draw a route polyline (R, 2) [m, episode-local] into one heading-up crop layer (256, 256) uint8.
+
+    Same pixel convention as the crops (crop pixel (i, j) is ego-frame ((127-i) res, (127-j) res))
+    and the same ``ROUTE_WIDTH_M`` line as the stored route layer; only the part within 40 m is drawn.
+    """
+    near = np.hypot(route_xy[:, 0] - x_m, route_xy[:, 1] - y_m) < 40.0
+    near = near | np.roll(near, 1) | np.roll(near, -1)  # keep the segments that enter the window
+    if near.sum() < 2:
+        return
+    ex, ey = to_local(route_xy[near, 0], route_xy[near, 1], x_m, y_m, yaw_rad)
+    px = np.stack([CROP_CENTER_PX - ey / resolution_mpp, CROP_CENTER_PX - ex / resolution_mpp], axis=1)
+    width = max(1, int(round(ROUTE_WIDTH_M / resolution_mpp)))
+    runs = np.split(px, np.flatnonzero(np.diff(np.flatnonzero(near)) > 1) + 1)
+    draw_geometries(layer, [shapely.linestrings(r) for r in runs if len(r) >= 2], lambda q: q, width, 0)
 
 
 def _grid(bounds_m, resolution_mpp: float) -> tuple[float, float, int, int]:

@@ -14,7 +14,9 @@ GOAL_FIELDS = ("wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m", "wp_rel_ya
 EGO_FIELDS = ("speed_mps", "accel_mps2", "yaw_rate_radps", "steer_rad")
 """Columns of ``Observations.ego``; ``steer_rad`` is the front-wheel angle last applied."""
 CAN_FIELDS = ("can_steering_wheel_rad", "can_speed_mps", "can_brake", "can_throttle")
-"""Columns of ``Observations.can`` (logged values at the camera frame; NaN where absent)."""
+"""Columns of ``Observations.can``. Rules v2 closed loop: computed from the simulated state
+(steering-wheel angle [rad] = applied front-wheel angle x steering ratio, speed [m/s], brake
+and throttle in [0, 1]); v1 and open loop: the logged values at the frame (NaN where absent)."""
 INPUTS = frozenset({"camera", "bev", "goal", "ego", "can"})
 """Input names a plugin may declare; the loader reads only those."""
 
@@ -27,7 +29,9 @@ class Observations:
       episode_ids: (B,) episode ids.
       frame_index: (B,) int32 logged frame the camera/CAN come from (the simulated time).
       pose: (B, 3) float64 simulated rear-axle pose x_m, y_m, yaw_rad (episode-local ENU).
-      camera_jpeg: (B,) JPEG bytes exactly as logged, or None where the frame has no image.
+      camera_jpeg: (B,) JPEG bytes exactly as logged: rules v2 the latest image at or before the
+        simulated time (None before the first one); v1 the frame's own image or None.
+      camera_age_s: (B,) float64 simulated time minus the image's frame time [s] (NaN without image).
       camera_stale: (B,) bool, the simulated pose left the trust region around the logged pose.
       bev: (B, C, 256, 256) uint8 {0, 1}, heading-up crop at the simulated pose, layers in
         ``constants.BEV_LAYERS`` order.
@@ -40,6 +44,7 @@ class Observations:
     frame_index: np.ndarray
     pose: np.ndarray
     camera_jpeg: tuple[bytes | None, ...] | None = None
+    camera_age_s: np.ndarray | None = None
     camera_stale: np.ndarray | None = None
     bev: np.ndarray | None = None
     goal: np.ndarray | None = None
@@ -48,7 +53,7 @@ class Observations:
 
     def __post_init__(self) -> None:
         b = len(self.episode_ids)
-        for name in ("frame_index", "pose", "camera_stale", "bev", "goal", "ego", "can"):
+        for name in ("frame_index", "pose", "camera_age_s", "camera_stale", "bev", "goal", "ego", "can"):
             v = getattr(self, name)
             if v is not None and len(v) != b:
                 raise ValueError(f"Observations.{name} has {len(v)} rows for {b} episodes")

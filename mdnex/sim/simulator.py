@@ -1,10 +1,12 @@
-"""Log-replay closed-loop simulator: B episodes stepping together as arrays (rules v1).
+"""Log-replay closed-loop simulator: B episodes stepping together as arrays.
 
 The ego follows the rollout model (``mdnex/sim/bicycle.py``) under the model's actions;
-every other road user replays its log (non-reactive). The camera image is the logged one
-at the simulated time, flagged *stale* once the ego leaves a trust region around the
-logged pose; the BEV crop, next waypoint and ego state are recomputed at the simulated
-pose. Each step runs the rule tests of :mod:`mdnex.metrics.checker`.
+every other road user replays its log (non-reactive). The camera image is a logged one
+(rules v2: the latest at or before the simulated time, with its age), flagged *stale*
+once the ego leaves a trust region around the logged pose; the BEV crop, next waypoint,
+ego state and (v2) CAN are computed at the simulated state. Under rules v2 the route,
+the BEV route layer and the waypoints come from the navigation route (map lanes), never
+from the logged path. Each step runs the rule tests of :mod:`mdnex.metrics.checker`.
 
 Loop::
 
@@ -30,6 +32,7 @@ from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
 from mdnex.metrics.scene import Scene
 from mdnex.sim import bicycle
+from mdnex.raster.region import draw_route_layer
 from mdnex.sim.observation import CAN_FIELDS, GOAL_FIELDS, INPUTS, Actions, Observations
 
 
@@ -127,13 +130,44 @@ class BatchRollout:
             yaw_rate = np.angle(np.exp(1j * (self.yaw[rows] - self.prev_yaw[rows]))) / dt
             obs["ego"] = np.stack([self.v[rows], accel, yaw_rate, self.steer[rows]], axis=1).astype(np.float32)
         if "camera" in self.inputs:
-            obs["camera_jpeg"] = tuple(self._cached(i, "camera").get(t) for i in rows)
+            obs.update(self._camera(rows))
         if "can" in self.inputs:
-            obs["can"] = np.stack([self._cached(i, "can")[min(t, self.n_frames[i] - 1)] for i in rows]
-                                  ).astype(np.float32) if len(rows) else np.zeros((0, 4), np.float32)
+            obs["can"] = self._can(rows)
         if "bev" in self.inputs:
             obs["bev"] = self._bev(rows)
         return Observations(**obs)
+
+    def _camera(self, rows: np.ndarray) -> dict:
+        """camera_jpeg and camera_age_s: v1 the frame's own image (None without one), v2 the latest
+        logged image at or before the simulated time, however old (age in seconds of log time)."""
+        t = self.t
+        jpegs, ages = [], np.full(len(rows), np.nan)
+        for k, i in enumerate(rows):
+            images = self._cached(i, "camera")
+            if not self.cfg.camera_latest:
+                jpegs.append(images.get(t))
+                ages[k] = 0.0 if jpegs[-1] is not None else np.nan
+                continue
+            frames = self._cached(i, "camera_frames")
+            j = int(np.searchsorted(frames, t, side="right")) - 1
+            jpegs.append(images[int(frames[j])] if j >= 0 else None)
+            ages[k] = (t - frames[j]) * self.cfg.dt_s if j >= 0 else np.nan
+        return {"camera_jpeg": tuple(jpegs), "camera_age_s": ages}
+
+    def _can(self, rows: np.ndarray) -> np.ndarray:
+        """(k, 4) CAN_FIELDS: v1 the logged values at the frame; v2 computed from the simulated state
+        (steering wheel = applied wheel angle x steering ratio, speed, brake/throttle in [0, 1] from
+        the acceleration of the last step over the rollout limits)."""
+        if not len(rows):
+            return np.zeros((0, 4), np.float32)
+        if self.cfg.can_source == "logged":
+            return np.stack([self._cached(i, "can")[min(self.t, self.n_frames[i] - 1)] for i in rows]).astype(np.float32)
+        m = self.model
+        accel = (self.v[rows] - self.prev_v[rows]) / self.cfg.dt_s
+        throttle = np.clip(accel / m.max_accel_mps2, 0.0, 1.0)
+        brake = np.clip(-accel / m.max_decel_mps2, 0.0, 1.0)
+        return np.stack([self.steer[rows] * self.cfg.can_steering_ratio, self.v[rows], brake, throttle],
+                        axis=1).astype(np.float32)
 
     def _stale(self, rows: np.ndarray) -> np.ndarray:
         cfg = self.cfg
@@ -182,6 +216,11 @@ class BatchRollout:
             states = self._cached(i, "signal_states").get(min(self.t, self.n_frames[i] - 1))
             crop = region.crops(self.x[i], self.y[i], self.yaw[i], [states or {}])[0]
             out[k, : crop.shape[0]] = crop
+            nav = self.scenes[i].nav_route
+            if nav is not None and "route" in region.layers:  # v2: the navigation route, never the logged path
+                layer = out[k, region.layers.index("route")]
+                layer[:] = 0
+                draw_route_layer(layer, nav.xy, self.x[i], self.y[i], self.yaw[i], region.resolution_mpp)
         return out
 
     def _cached(self, i: int, what: str):
@@ -190,7 +229,10 @@ class BatchRollout:
             return cache[what]
         ep = self.episodes[i] if self.episodes else None
         if what == "waypoints":
-            if ep is not None:
+            nav = self.scenes[i].nav_route
+            if nav is not None:
+                val = nav.waypoint_array()
+            elif ep is not None:
                 r = ep.route()
                 val = r[["station_m", "x_m", "y_m", "yaw_rad"]].to_numpy(np.float64)
             else:  # in-memory scene: the goal (route end) is the only waypoint
@@ -198,6 +240,8 @@ class BatchRollout:
                 val = np.array([[s.route_station[-1], *s.route_xy[-1], s.ego_log[-1, 2]]])
         elif what == "camera":
             val = ep.camera_jpeg()
+        elif what == "camera_frames":
+            val = np.array(sorted(self._cached(i, "camera")), np.int64)
         elif what == "can":
             f = ep.frames(list(CAN_FIELDS))
             val = f[list(CAN_FIELDS)].to_numpy(np.float64, na_value=np.nan)

@@ -1,4 +1,4 @@
-"""Loader of the versioned benchmark rules file (``v1.yaml`` beside this module)."""
+"""Loader of the versioned benchmark rules files (``v1.yaml``, ``v2.yaml`` beside this module; v2 is the default)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import yaml
 from mdnex.sim.bicycle import RolloutModel
 
 RULES_DIR = Path(__file__).resolve().parent
-DEFAULT_RULES = "v1"
+DEFAULT_RULES = "v2"
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ What fills the gaps the paper leaves (standard techniques, chosen here):
 * noise adaptation is innovation-based (Mehra 1970; Mohamed & Schwarz 1999): over a window
   of N innovations, ``R_hat = C_nu - H P- H^T`` per channel (clipped to stay positive) and
   ``Q`` grows to ``K C_nu K^T`` when the innovations say the motion model is too confident;
-* the "environmental context" is the episode's scene tags scaling the localisation noise
+* the "environmental context" is the episode's scene descriptors (time of day, weather) scaling the localisation noise
   (night, rain, fog): an inferred mapping, not the paper's;
 * the action comes from the filter's one-step-ahead prediction (the rollout applies a
   command one step later): pure pursuit (Coulter 1992) to a point on a cubic Hermite curve
@@ -210,7 +210,7 @@ class PhysNavDGModel(ModelPlugin):
 
     def reset(self, episodes: Sequence[EpisodeInfo]) -> None:
         for info in episodes:
-            tags = {str(t).lower() for t in (info.row.get("tags") if info.row.get("tags") is not None else [])}
+            tags = {str(info.scene.get(k, "")).lower() for k in ("time_of_day", "weather")}
             scale = float(np.prod([CONTEXT_R_SCALE[t] for t in tags if t in CONTEXT_R_SCALE])) if tags else 1.0
             ro = info.rules.rollout
             self._eps[info.episode_id] = _Episode(
@@ -218,7 +218,7 @@ class PhysNavDGModel(ModelPlugin):
                 kf_before=None, last_frame=-1, wheelbase_m=info.vehicle.wheelbase_m,
                 v_max_mps=float(ro.v_max_mps),
                 front_m=info.vehicle.rear_axle_to_center_m + 0.5 * info.vehicle.length_m,
-                route=DenseRoute.from_route(info.route), duration_s=float(info.row.get("duration_s") or 0.0))
+                route=DenseRoute.from_route(info.route), duration_s=float(info.time_limit_s))
 
     def act(self, observations: Observations) -> Actions:
         n = len(observations)

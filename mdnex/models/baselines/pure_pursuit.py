@@ -50,7 +50,7 @@ class PurePursuitModel(ModelPlugin):
             self._tracks[info.episode_id] = _Track(
                 route=DenseRoute.from_route(info.route), wheelbase_m=info.vehicle.wheelbase_m,
                 v_max_mps=float(info.rules.rollout.v_max_mps),
-                duration_s=float(info.row.get("duration_s") or 0.0), dt_s=float(info.rules.rollout.dt_s))
+                duration_s=float(info.time_limit_s), dt_s=float(info.rules.rollout.dt_s))
 
     def act(self, observations: Observations) -> Actions:
         n = len(observations)

@@ -1,0 +1,113 @@
+"""The observation contract: every field a plugin can read, in one place (docs/plugins.md).
+
+A benchmark is only as good as what a model cannot get from it for free, so under rules v2
+a non-privileged plugin reads nothing derived from the logged ego motion:
+
+- **at reset** (:class:`~mdnex.plugin.EpisodeInfo`, :data:`RESET_FIELDS`): the episode id,
+  the vehicle geometry, the rules, the time limit, the goal pose, the navigation route to
+  the goal (map lanes, :mod:`mdnex.geometry.navroute`) and the scene descriptors
+  :data:`SCENE_FIELDS`. Never the episodes row (logged speeds, durations, heading change,
+  manoeuvre tags) nor the expert labels: those are :data:`PRIVILEGED_RESET_FIELDS`.
+- **per query** (:class:`~mdnex.sim.observation.Observations`): :data:`ALWAYS_FIELDS`
+  plus, per declared input, :data:`INPUT_FIELDS`: the simulated ego state; CAN computed
+  from the simulated state; the latest logged camera image at or before the simulated time
+  with its age and stale flag; the BEV crop at the simulated pose (its route layer drawn
+  from the navigation route); the next navigation waypoint.
+
+Open-loop scoring keeps the logged observations (that is what open loop means). Rules v1
+keeps its old, leaky contract (the whole row and the logged route) so old results rerun.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mdnex.errors import MdnexError
+from mdnex.plugin import EpisodeInfo, ExpertLabels
+from mdnex.sim.observation import INPUTS, Observations
+
+RESET_FIELDS = ("episode_id", "vehicle", "route", "rules", "time_limit_s", "goal_pose", "scene")
+"""EpisodeInfo fields every plugin gets."""
+PRIVILEGED_RESET_FIELDS = ("row", "expert_labels")
+"""EpisodeInfo fields only privileged models (oracles) get (rules v2)."""
+SCENE_FIELDS = ("source", "source_dataset", "location", "time_of_day", "weather")
+"""Scene descriptors in ``EpisodeInfo.scene``; ``unknown`` where the source does not say."""
+ALWAYS_FIELDS = ("episode_ids", "frame_index", "pose")
+"""Observations fields of every query: ids, the simulated time (frame index) and the simulated pose."""
+INPUT_FIELDS: dict[str, tuple[str, ...]] = {
+    "camera": ("camera_jpeg", "camera_age_s", "camera_stale"),
+    "bev": ("bev",),
+    "goal": ("goal",),
+    "ego": ("ego",),
+    "can": ("can",),
+}
+"""Observations fields each declared input adds."""
+assert set(INPUT_FIELDS) == set(INPUTS)
+
+_LABEL_COLS = ["frame_index", "steer_rad", "speed_norm"]
+
+
+def scene_descriptors(row: dict) -> dict:
+    """The :data:`SCENE_FIELDS` of an episodes row (``time_of_day:`` / ``weather:`` tags where present)."""
+    tags = row.get("tags")
+    tags = [str(t) for t in (tags if tags is not None else ())]
+    out = {k: str(row.get(k) or "unknown") for k in ("source", "source_dataset", "location")}
+    for key in ("time_of_day", "weather"):
+        out[key] = next((t.split(":", 1)[1] for t in tags if t.startswith(key + ":")), "unknown")
+    return out
+
+
+def expert_labels(ep) -> ExpertLabels:
+    fr = ep.frames(_LABEL_COLS)
+    return ExpertLabels(frame_index=fr["frame_index"].to_numpy(np.int32),
+                        steer_rad=fr["steer_rad"].to_numpy(np.float64),
+                        speed_norm=fr["speed_norm"].to_numpy(np.float64))
+
+
+def episode_info(ep, rules, privileged: bool, nav_route=None) -> EpisodeInfo:
+    """The reset half of the contract for a stored episode.
+
+    ``nav_route`` (rules v2 closed loop, a :class:`~mdnex.geometry.navroute.NavRoute`): the route
+    given is the navigation route and the row is withheld from non-privileged plugins.
+    Without it (rules v1, open loop): the stored logged route and the whole row.
+    """
+    row = dict(ep.meta)
+    navigation = nav_route is not None
+    try:
+        if navigation:
+            route = nav_route.waypoints()
+            goal = route.iloc[-1]
+            goal_pose = (float(goal["x_m"]), float(goal["y_m"]), float(goal["yaw_rad"]))
+        else:
+            route = ep.route()
+            goal_pose = tuple(float(v) for v in route[["x_m", "y_m", "yaw_rad"]].iloc[-1])
+        return EpisodeInfo(
+            episode_id=ep.episode_id, vehicle=ep.vehicle, route=route, rules=rules,
+            time_limit_s=float((int(row["n_frames"]) - 1) * rules.rollout.dt_s), goal_pose=goal_pose,
+            scene=scene_descriptors(row), row=row if (privileged or not navigation) else None,
+            expert_labels=expert_labels(ep) if privileged else None)
+    except ValueError as e:
+        raise MdnexError(f"episode {ep.episode_id}", str(e)) from None
+
+
+def offered_reset_fields(info: EpisodeInfo) -> set[str]:
+    """The EpisodeInfo fields that carry a value."""
+    return {f.name for f in dataclasses.fields(info) if getattr(info, f.name) is not None}
+
+
+def offered_observation_fields(obs: Observations) -> set[str]:
+    """The Observations fields that carry a value."""
+    return {f.name for f in dataclasses.fields(obs) if getattr(obs, f.name) is not None}
+
+
+def allowed_observation_fields(inputs: frozenset[str]) -> set[str]:
+    """The Observations fields a plugin declaring ``inputs`` may receive."""
+    return set(ALWAYS_FIELDS).union(*(INPUT_FIELDS[i] for i in inputs))
+
+
+def restrict(obs: Observations, inputs: frozenset[str]) -> Observations:
+    """``obs`` with every field outside the contract of ``inputs`` set to None (enforced per query)."""
+    extra = offered_observation_fields(obs) - allowed_observation_fields(inputs)
+    return dataclasses.replace(obs, **{k: None for k in extra}) if extra else obs
