@@ -15,8 +15,9 @@ from pathlib import Path
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
 from mdnex.leaderboard.reported import load_reported
-from mdnex.leaderboard.reproduce import _opt, _quiet, _require, model_spec
+from mdnex.leaderboard.reproduce import _opt, _quiet, _require, eval_dir, model_spec
 from mdnex.leaderboard.stages import Stage, StageRecord, run_pipeline
+from mdnex.metrics.rules import DEFAULT_RULES
 
 FULL = "Full"
 MODEL = "xyz-drive"
@@ -103,7 +104,7 @@ def plan(cfg: AblateConfig) -> list[Stage]:
         if cfg.frame_stride > 1:
             argv += _opt(to, "--frame-stride", cfg.frame_stride)
         stages.append(Stage(f"train-{slug}", tuple(argv + _quiet(to, cfg.quiet)), outputs=(ckpt,)))
-        res = f"eval/{slug}"
+        res = f"{eval_dir(DEFAULT_RULES)}/{slug}"
         argv = ["evaluate", str(cfg.dataset), "--model", model_spec(MODEL), "--checkpoint", str(cfg.out / ckpt),
                 *_opt(eo, "--split", "test"), *_opt(eo, "--mode", "closed-loop"),
                 *_opt(eo, "--workers", cfg.workers)]
@@ -122,7 +123,7 @@ def write_table(cfg: AblateConfig) -> list:
 
     dirs = []
     for aid in cfg.ids:
-        d = cfg.out / "eval" / aid.lower()
+        d = cfg.out / eval_dir(DEFAULT_RULES) / aid.lower()
         if (d / "summary.json").exists():
             write_json_atomic(d / "ablation.json", {"id": aid, "label": _label(aid), "config": CONFIG,
                                                     "train_steps": cfg.steps})

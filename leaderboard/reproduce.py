@@ -5,7 +5,7 @@ Stages (each a child process; markers under ``OUT/.stages``; timings in ``OUT/st
     synth            mdnex synth --out OUT/raw                       (only without --data)
     convert-*        mdnex convert nuscenes|waymo ... --window-s W --stride-s S   (rules' episode window)
     subset           mdnex subset --preset md-nex-outdoor-nw ... (test floor: min_test_episodes)
-    evaluate-<model> mdnex evaluate DS --model M --split test --mode closed-loop --out OUT/eval/<model>
+    evaluate-<model> mdnex evaluate DS --model M --split test --mode closed-loop --out OUT/eval/v<rules>/<model>
     report           leaderboard tables (OUT/leaderboard.*), comparison table, HTML report (OUT/report/)
 
 Other parts are driven through their command lines, checked up front by introspecting
@@ -211,8 +211,9 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     eo = _require("evaluate")
     evals = []
     ckpts = dict(cfg.checkpoints)
+    evals_dir = eval_dir(cfg.rules)
     for m in cfg.models:
-        res = f"{EVAL}/{m}"
+        res = f"{evals_dir}/{m}"
         ck = ["--checkpoint", str(Path(ckpts[m]).resolve())] if m in ckpts else []
         argv = ["evaluate", str(out / bench), "--model", model_spec(m), *ck, *_opt(eo, "--split", cfg.split),
                 *_opt(eo, "--mode", "closed-loop"), *_opt(eo, "--rules", cfg.rules),
@@ -221,7 +222,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                             outputs=(f"{res}/summary.json",), after=("subset",)))
         evals.append(f"evaluate-{m}")
     stages.append(Stage("report", func="mdnex.leaderboard.reproduce:finish",
-                        kwargs={"out": str(out), "data": str(out / bench), "models": list(cfg.models)},
+                        kwargs={"out": str(out), "data": str(out / bench), "models": list(cfg.models),
+                                "evals": evals_dir},
                         outputs=(f"{REPORT}/index.html", "leaderboard.md"), after=tuple(evals)))
     return stages
 
@@ -243,16 +245,23 @@ def comparison_tables(results):
     return out
 
 
-def finish(out: str, data: str | None, models: list[str]) -> None:
-    """Leaderboard files, the comparison table and the HTML report from ``OUT/eval/*``."""
+def eval_dir(rules: str) -> str:
+    """``eval/v<major>``: results of each rules version in their own folder, never mixed."""
+    from mdnex.metrics.rules import load_rules
+
+    return f"{EVAL}/v{load_rules(rules).version.split('.')[0]}"
+
+
+def finish(out: str, data: str | None, models: list[str], evals: str = EVAL) -> None:
+    """Leaderboard files, the comparison table and the HTML report from ``OUT/<evals>/*``."""
     from mdnex.leaderboard.report import write_report
     from mdnex.leaderboard.results import load_results
     from mdnex.leaderboard.tables import full_tables, render, sota_tables
 
     o = Path(out)
-    dirs = [o / EVAL / m for m in models if (o / EVAL / m / "summary.json").exists()]
+    dirs = [o / evals / m for m in models if (o / evals / m / "summary.json").exists()]
     if not dirs:
-        raise MdnexError(o / EVAL, "no evaluation results")
+        raise MdnexError(o / evals, "no evaluation results")
     results = load_results(dirs)
     sota, full = sota_tables(results), full_tables(results)
     write_bytes_atomic(o / "leaderboard.md", (render(sota, "md") + "\n" + render(full, "md")).encode())

@@ -75,6 +75,9 @@ WAYPOINT_SPACING_M = 10.0
 """Route waypoints are placed every 10 m of arc length along the logged path, plus the goal."""
 WAYPOINT_MIN_AHEAD_M = 2.0
 """Next-waypoint rule: the first waypoint whose station exceeds the ego's station by this [m]."""
+WAYPOINT_TIE_TOLERANCE_M = 1e-6
+"""A waypoint exactly WAYPOINT_MIN_AHEAD_M ahead, up to this [m], counts as passed: stations computed
+in two places (converter, simulator) differ by float noise, and must decide the tie alike."""
 
 # --- camera ----------------------------------------------------------------------------
 CAMERA_MATCH_TOLERANCE_US = 50_000

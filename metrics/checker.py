@@ -109,9 +109,10 @@ class RuleChecker:
         self.goal_station = np.array([s.goal_station_m for s in scenes])
         self.goal_gate = (self.goal_frame - int(round(cfg.goal_earliest_before_s / cfg.dt_s))
                           if cfg.goal_earliest_before_s is not None else np.zeros(b, np.int64))
-        # stationary goals (v2): success = inside the goal band at every step up to the time limit
+        # stop goals (v2): reach the goal position and stay there up to the goal time
         self.stationary = (self.goal_station < cfg.goal_stationary_below_m if cfg.goal_stationary_below_m is not None
                            else np.zeros(b, bool))
+        self.band_entered = np.zeros(b, bool)
         self.band_left = np.zeros(b, bool)
         self.goal_xy = np.stack([s.route_xy[-1] if s.nav_route is not None else s.ego_log[s.goal_frame, :2]
                                  for s in scenes])
@@ -233,16 +234,18 @@ class RuleChecker:
             major[r] = True
             self.terminate(int(idx[r]), "off_route", t)
 
-        # goal, once its test is open and no major infraction happened now. A stationary goal
-        # (v2: route shorter than goal_stationary_below_m) is a wait: within goal_station_tol_m
-        # of the goal position at every step up to the goal time (time limit - goal_lead_s)
+        # goal, once its test is open and no major infraction happened now. A stop goal (v2: route
+        # shorter than goal_stationary_below_m) is reached by coming within goal_station_tol_m of
+        # the goal position and staying there up to the goal time (time limit - goal_lead_s)
         in_band = ((np.abs(self.goal_station[idx] - station) <= cfg.goal_station_tol_m)
                    & (np.abs(lateral) <= cfg.goal_lateral_tol_m))
         still = self.stationary[idx]
         if still.any():
             near = np.hypot(x - self.goal_xy[idx, 0], y - self.goal_xy[idx, 1]) <= cfg.goal_station_tol_m
-            self.band_left[idx] |= still & ~near
-            in_band = np.where(still, (tt >= self.goal_frame[idx]) & ~self.band_left[idx], in_band)
+            self.band_left[idx] |= still & self.band_entered[idx] & ~near
+            self.band_entered[idx] |= still & near
+            stayed = near & ~self.band_left[idx] & (tt >= self.goal_frame[idx])
+            in_band = np.where(still, stayed, in_band)
         goal = (tt >= self.goal_gate[idx]) & in_band & ~major
         for r in np.nonzero(goal)[0]:
             i = int(idx[r])

@@ -72,7 +72,7 @@ class MetricConfig:
     open_loop_period_s: float
     # rules v2 (defaults keep v1 behaviour)
     goal_stationary_below_m: float | None = None
-    """v2: routes shorter than this are a wait: near the goal at every step up to the goal time."""
+    """v2: routes shorter than this are stop goals: reach the goal position and stay to the goal time."""
     route_source: str = ROUTE_LOGGED
     """``logged`` (v1: the logged ego path) or ``navigation`` (v2: map-matched lane centrelines)."""
     can_source: str = CAN_LOGGED

@@ -9,6 +9,15 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+"""Under ``CI=true`` a test whose oracle (real data, devkit venv, Chromium, Ray) is missing fails."""
+
+
+def oracle_missing(reason: str):
+    """Skip locally; fail under CI, where every oracle must be installed (``.ci/run``)."""
+    if CI:
+        pytest.fail(f"oracle missing under CI=true: {reason}", pytrace=False)
+    pytest.skip(reason)
 
 
 def _realdata_dir() -> Path:
@@ -21,7 +30,7 @@ def realdata() -> Path:
     """The folder of real nuScenes/Waymo files (``MDNEX_REALDATA``); skips when absent."""
     d = _realdata_dir()
     if not d.is_dir():
-        pytest.skip(f"real data folder not found (set MDNEX_REALDATA)")
+        oracle_missing("real data folder not found (set MDNEX_REALDATA)")
     return d
 
 
@@ -31,10 +40,10 @@ def devkit_python() -> Path:
     env = os.environ.get("MDNEX_DEVKIT_PYTHON")
     exe = Path(env) if env else REPO / ".venv-devkit" / "bin" / "python"
     if not exe.exists():
-        pytest.skip("nuscenes-devkit venv not found (set MDNEX_DEVKIT_PYTHON)")
+        oracle_missing("nuscenes-devkit venv not found (set MDNEX_DEVKIT_PYTHON)")
     ok = subprocess.run([str(exe), "-c", "import nuscenes"], capture_output=True)
     if ok.returncode != 0:
-        pytest.skip("nuscenes-devkit is not importable in its venv")
+        oracle_missing("nuscenes-devkit is not importable in its venv")
     return exe
 
 
@@ -44,3 +53,25 @@ def tiny_dataset(tmp_path):
     from episode_factory import write_dataset
 
     return write_dataset(tmp_path / "ds", n_episodes=2)
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """Path of a headless-capable Chromium (Debian ``chromium``); skips locally, fails under CI."""
+    import shutil
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if exe is None:
+        oracle_missing("chromium is not installed")
+    return exe
+
+
+@pytest.fixture(scope="session")
+def ray_module():
+    """The ``ray`` package (the ``ray`` extra); skips locally, fails under CI."""
+    import importlib
+
+    try:
+        return importlib.import_module("ray")
+    except ImportError:
+        oracle_missing("the ray extra is not installed")

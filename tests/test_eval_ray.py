@@ -33,8 +33,8 @@ def test_process_pool_matches_single_process(world_ds, local_run, tmp_path):
     assert _outcomes(out1) == _outcomes(tmp_path / "pool")
 
 
-def test_ray_matches_local(world_ds, local_run, tmp_path):
-    ray = pytest.importorskip("ray")
+def test_ray_matches_local(world_ds, local_run, tmp_path, ray_module):
+    ray = ray_module
     out1, s1 = local_run
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:

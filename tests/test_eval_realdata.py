@@ -7,6 +7,7 @@ from click.testing import CliRunner
 
 from mdnex.cli import main
 from mdnex.eval import evaluate
+from conftest import oracle_missing
 
 
 @pytest.fixture(scope="module")
@@ -14,7 +15,7 @@ def real_ds(realdata, tmp_path_factory):
     root = tmp_path_factory.mktemp("real")
     sn, womd = realdata / "scenarionet" / "nuscenes_0", realdata / "waymo" / "womd_scenario_input.tfrecord"
     if not sn.is_dir() or not womd.is_file():
-        pytest.skip("real ScenarioNet / WOMD files not present")
+        oracle_missing("real ScenarioNet / WOMD files not present")
     r1 = CliRunner().invoke(main, ["convert", "scenarionet", "--input", str(sn), "--out", str(root / "nus"), "-q"])
     r2 = CliRunner().invoke(main, ["convert", "waymo", "--input", str(womd), "--out", str(root / "womd"), "-q"])
     assert r1.exit_code == 0 and r2.exit_code == 0, r1.output + r2.output

@@ -166,8 +166,8 @@ def test_cli_leaderboard(tmp_path):
 
 
 def _evaluator_run(out, successes, rules_hash="x" * 64, model="m"):
-    res_mod = pytest.importorskip("mdnex.eval.results")
-    out_mod = pytest.importorskip("mdnex.metrics.outcome")
+    import mdnex.eval.results as res_mod
+    import mdnex.metrics.outcome as out_mod
     import pandas as pd
 
     for i, ok in enumerate(successes):

@@ -89,8 +89,8 @@ def test_polygon_layers_match_devkit_get_map_mask(tmp_path, devkit_python):
 
 def test_synth_map_matches_devkit_get_map_mask(tmp_path, devkit_python):
     """The same comparison on a ``mdnex synth`` town (50 poses near its lanes)."""
-    scene = pytest.importorskip("mdnex.synth.scene")
-    nmap = pytest.importorskip("mdnex.synth.nuscenes_map")
+    import mdnex.synth.nuscenes_map as nmap
+    import mdnex.synth.scene as scene
     root = tmp_path / "syn"
     (root / "maps" / "expansion").mkdir(parents=True)
     path = root / "maps" / "expansion" / f"{LOCATION}.json"

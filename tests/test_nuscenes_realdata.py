@@ -11,6 +11,7 @@ import pytest
 from mdnex.converters.nuscenes import can as canbus
 from mdnex.converters.nuscenes.jsonstream import iter_records
 from mdnex.converters.nuscenes.tables import blob_timestamp_us
+from conftest import oracle_missing
 
 CAM = "samples/CAM_FRONT/n015-2018-07-24-11-22-45+0800__CAM_FRONT__1532402927612460.jpg"
 
@@ -19,7 +20,7 @@ CAM = "samples/CAM_FRONT/n015-2018-07-24-11-22-45+0800__CAM_FRONT__1532402927612
 def nus(realdata):
     d = realdata / "nuscenes"
     if not (d / "can_bus" / "scene-0061_vehicle_monitor.json").exists():
-        pytest.skip("nuScenes real files not present")
+        oracle_missing("nuScenes real files not present")
     return d
 
 

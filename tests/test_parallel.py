@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 
 import pytest
 
@@ -26,8 +25,7 @@ def test_local_pool_equals_in_process():
     assert _collect(workers=2) == one
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray extra not installed")
-def test_ray_equals_local():
+def test_ray_equals_local(ray_module):
     assert _collect(workers=2, executor="ray") == _collect(workers=1)
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -15,7 +14,6 @@ from mdnex.leaderboard.report import write_report
 from mdnex.leaderboard.results import load_results
 from test_leaderboard_fixtures import make_result
 
-CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 
 
 @pytest.fixture
@@ -61,10 +59,9 @@ def test_report_without_dataset(tmp_path):
     assert "no dataset given" in fail and fail.count("class='fail'") == 2
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
-def test_report_in_headless_chromium(report, tmp_path):
+def test_report_in_headless_chromium(report, tmp_path, chromium):
     out, paths = report
-    flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    flags = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
              "--disable-component-update", "--disable-sync", "--no-first-run",
              f"--user-data-dir={tmp_path / 'chrome-profile'}"]
     dom = subprocess.run(flags + ["--dump-dom", paths.index.as_uri()], capture_output=True, text=True, timeout=120)

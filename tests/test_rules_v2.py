@@ -442,3 +442,26 @@ def test_expert_is_the_ceiling_on_real_logs(realdata, tmp_path):
     s = summarize(outs, rules, "real", "expert")
     assert s["sr"] == 1.0 and s["collision_rate"] == 0.0, [(o.episode_id, o.termination) for o in outs]
     assert all(not sc.route_fallback for sc in sim.scenes), [sc.nav_route.reason for sc in sim.scenes]
+
+
+def test_a_stop_goal_is_reached_by_stopping_there_not_by_driving_through(tmp_path):
+    log = _log("creep", False)
+    i = np.arange(N, dtype=np.float64)
+    log.ego_global[:, 0] = 100.0 + np.minimum(i, GOAL) * 0.04    # creeps 4.3 m to the goal, then waits
+    w = DatasetWriter(tmp_path / "ds", command="test-creep")
+    w.write_item("creep", assemble_episodes(log))
+    w.finalize(write_card=False)
+    ep = mdnex.open_dataset(tmp_path / "ds").episode("creep")
+    from mdnex.sim.simulator import BatchRollout
+
+    def drive(speed_mps):
+        sim = BatchRollout([ep], load_rules("v2"))
+        return sim.run(lambda s, o: Actions(steer_rad=np.zeros(len(o)),
+                                            speed_norm=np.full(len(o), speed_mps(s) / 30.0)))[0]
+
+    assert drive(lambda s: 3.0).success is False                          # through the goal at 3 m/s
+    assert drive(lambda s: 0.0).success is False                          # never gets there
+    creep = drive(lambda s: 2.0 if s.x[0] < 4.0 else 0.0)                # there in 2 s, then waits
+    assert creep.success and creep.termination_step == GOAL
+    sim = BatchRollout([ep], load_rules("v2"))
+    assert sim.run(lambda s, o: s.expert_actions())[0].success

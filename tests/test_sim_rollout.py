@@ -159,3 +159,16 @@ def test_bev_needs_a_valid_region_raster(rules, episodes):
     with pytest.raises(MdnexError) as e:  # these test episodes store a placeholder region
         sim.observations()
     assert episodes[0].episode_id in str(e.value) and "region" in str(e.value)
+
+
+def test_next_waypoint_ties_are_decided_alike_in_converter_and_simulator():
+    from mdnex.geometry.route import next_waypoints
+
+    wp = np.array([10.0, 20.0, 30.0, 31.5])
+    # an ego exactly 2 m before a waypoint, and the same station with float noise either side
+    for s in (18.0, 18.0 - 1e-12, 18.0 + 1e-12, np.nextafter(18.0, 0.0)):
+        assert next_waypoints(np.array([s]), wp).tolist() == [2]
+    assert next_waypoints(np.array([17.99]), wp).tolist() == [1]
+    # the simulator's padded form gives the same answer as the converter's one-route form
+    padded = np.array([[10.0, 20.0, 30.0, 31.5, np.inf], [10.0, 12.0, np.inf, np.inf, np.inf]])
+    assert next_waypoints(np.array([18.0 - 1e-12, 10.0 + 1e-13]), padded, np.array([4, 2])).tolist() == [2, 1]

@@ -93,3 +93,44 @@ def test_tfexample_file_converts(example, tmp_path):
     s = convert_waymo([str(p)], tmp_path / "ds")
     assert s["failed"] == {} and s["converted"] == 2
     assert validate_dataset(tmp_path / "ds") == []
+
+
+def _synthetic_scenario(span_s: float, n_tracks: int = 4):
+    """A 91-step Scenario spanning ``span_s`` [s]: SDC + straight-driving tracks, one lane, one signal."""
+    sc = wp.Scenario(scenario_id="synthetic-span", current_time_index=10, sdc_track_index=0)
+    t_s = np.linspace(0.0, span_s, 91)
+    sc.timestamps_seconds.extend(t_s.tolist())
+    for k in range(n_tracks):
+        tr = sc.tracks.add(id=100 + k, object_type=1)
+        for t in t_s:
+            tr.states.add(center_x=5.0 * t, center_y=4.0 * k, center_z=0.0, heading=0.0, length=4.5,
+                          width=2.0, height=1.6, velocity_x=5.0, velocity_y=0.0, valid=True)
+    lane = sc.map_features.add(id=7)
+    lane.lane.type = 2
+    for x in range(0, 60, 5):
+        lane.lane.polyline.add(x=float(x), y=0.0, z=0.0)
+    for _ in t_s:
+        ls = sc.dynamic_map_states.add().lane_states.add(lane=7, state=6)
+        ls.stop_point.x, ls.stop_point.y, ls.stop_point.z = 50.0, 0.0, 0.0
+    return sc
+
+
+@pytest.mark.parametrize("span_s", [8.9705, 8.972, 8.9749, 8.975, 9.0])
+def test_last_frame_has_agents_ego_and_signals_alike(span_s):
+    """Spans in [8.970, 8.975) s: the grid must not end more than the snap tolerance past the last step."""
+    from mdnex.converters.waymo.log import SNAP_US
+    from mdnex.converters.waymo.tfexample import example_to_log, scenario_to_example
+
+    ex = wp.Example.FromString(scenario_to_example(_synthetic_scenario(span_s)).SerializeToString())
+    log = example_to_log(ex, "synthetic")
+    last = log.n_frames - 1
+    assert log.n_frames == (90 if span_s < 8.975 else 91)
+    assert log.timestamps_us[-1] <= round(span_s * 1e6) + SNAP_US
+    per_frame = log.agents.groupby("frame_index").size()
+    # Every frame, the last included, has all 3 non-SDC tracks, a measured ego pose and the signal.
+    assert list(per_frame.index) == list(range(log.n_frames)) and (per_frame == 3).all()
+    assert not log.ego_interpolated.any()
+    assert sorted(log.signals["frame_index"]) == list(range(log.n_frames))
+    row = log.agents[(log.agents.frame_index == last) & (log.agents.track_id == "101")].iloc[0]
+    assert row.x_m == pytest.approx(5.0 * log.timestamps_us[-1] * 1e-6, abs=1e-3)
+    assert log.ego_x_m[-1] == pytest.approx(5.0 * log.timestamps_us[-1] * 1e-6 - 0.3 * 4.5, abs=1e-3)

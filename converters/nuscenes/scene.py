@@ -22,6 +22,7 @@ from mdnex.geometry.se2 import wrap_angle, yaw_from_quaternion
 from mdnex.converters.assemble import SourceLog
 from mdnex.converters.common import explanations_for, resample_track
 from mdnex.converters.nuscenes import can as canbus
+from mdnex.converters.nuscenes.classes import CLASS_MAP, agent_class  # noqa: F401 (re-exported)
 from mdnex.converters.nuscenes.maps import ExpansionMap
 from mdnex.converters.nuscenes.tables import CAMERA_CHANNEL, POSE_CHANNEL, NuScenesIndex
 
@@ -36,23 +37,6 @@ MAP_QUERY_MARGIN_M = C.REGION_MARGIN_M + 10.0
 CAN_EXTRAPOLATE_US = 60_000
 """CAN poses are extrapolated this far past their span (the first CAN pose of a scene comes
 ~17 ms after its first keyframe) [us]; such frames are flagged ``pose_interpolated``."""
-
-CLASS_MAP = (
-    ("vehicle.bus", "bus"), ("vehicle.truck", "truck"), ("vehicle.trailer", "truck"),
-    ("vehicle.construction", "truck"), ("vehicle.bicycle", "cyclist"), ("vehicle.motorcycle", "motorcyclist"),
-    ("vehicle.", "vehicle"), ("human.pedestrian", "pedestrian"), ("animal", "animal"),
-    ("movable_object.barrier", "barrier"), ("movable_object.trafficcone", "traffic_cone"),
-)
-"""nuScenes category prefix -> agent class (first match); anything else is ``other``."""
-
-
-def agent_class(category: str) -> str:
-    """Unified agent class of a nuScenes category name (``vehicle.car`` -> ``vehicle``)."""
-    for prefix, cls in CLASS_MAP:
-        stem = prefix.rstrip(".")
-        if category == stem or category.startswith(stem + "."):
-            return cls
-    return "other"
 
 
 def _ego_track(t_src, pos, quat, grid, extrapolate_us: int = 0):

@@ -6,11 +6,16 @@ with only ``sd_*.pkl`` files is read too. Every pickle goes through the restrict
 unpickler. Positions: nuScenes-derived scenarios log the ego at the nuScenes ego pose (rear
 axle, from CAN ``pose``), Waymo-derived ones at the SDC box centre (shifted back 0.3 x box
 length). The nuScenes-derived ego box has length and width swapped (1.73 x 4.08 m); it is
-detected (width > length) and fixed, and the fix is recorded in the lineage.
+detected (width > length) and fixed, and the fix is recorded in the lineage. nuScenes-derived
+egos run on the CAN clock and are put on the agents' clock (``clock.py``); their solid white
+lines are the drivable-area boundary and become road edges plus a derived drivable area. Every
+ego track goes through the plausibility check (``converters/plausibility.py``). Episode ids are
+``sn-<dataset>-<scenario id>``; ``source_id`` is the scenario id.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -22,6 +27,9 @@ import shapely
 
 from mdnex import constants as C
 from mdnex.converters.common import portable_source_paths, run_and_record
+from mdnex.converters import plausibility
+from mdnex.converters.nuscenes.classes import agent_class
+from mdnex.converters.scenarionet import clock
 from mdnex.converters.scenarionet.unpickle import load
 from mdnex.converters.waymo import mapping as WM
 from mdnex.converters.waymo.log import agents_frame, ego_track, waymo_vehicle
@@ -31,11 +39,14 @@ from mdnex.format.records import VehicleSpec
 SUMMARY_FILE = "dataset_summary.pkl"
 MAPPING_FILE = "dataset_mapping.pkl"
 KMH_TO_MPS = 1 / 3.6
+MAX_LISTED_FRAMES = 50
+"""At most this many implausible frames are listed in the lineage (``n_frames`` counts all)."""
 TRACK_CLASSES = {"VEHICLE": "vehicle", "PEDESTRIAN": "pedestrian", "CYCLIST": "cyclist",
                  "TRAFFIC_CONE": "traffic_cone", "TRAFFIC_BARRIER": "barrier"}
-# nuScenes categories refine the SD type where mdnex has a finer class.
-NUSCENES_REFINE = {"vehicle.truck": "truck", "vehicle.bus.rigid": "bus", "vehicle.bus.bendy": "bus",
-                   "vehicle.motorcycle": "motorcyclist", "vehicle.bicycle": "cyclist", "animal": "animal"}
+"""SD track type -> agent class; nuScenes-derived tracks with a category use the nuScenes class map."""
+DRIVABLE_BOUNDARY_TYPE = "ROAD_LINE_SOLID_SINGLE_WHITE"
+"""In nuScenes-derived SD maps this type is the drivable-area boundary (the rings of the union
+of the nuScenes ``drivable_area`` polygons), not a painted line."""
 SIGNAL_NAMES = {"LANE_STATE_UNKNOWN": "unknown", "LANE_STATE_ARROW_STOP": "red", "LANE_STATE_ARROW_CAUTION": "yellow",
                 "LANE_STATE_ARROW_GO": "green", "LANE_STATE_STOP": "red", "LANE_STATE_CAUTION": "yellow",
                 "LANE_STATE_GO": "green", "LANE_STATE_FLASHING_STOP": "flashing_red",
@@ -96,8 +107,31 @@ def _fixed_ego_size(state: dict, ok: np.ndarray) -> tuple[float, float, float, d
     return length, width, height, None
 
 
+def _drivable_area(boundaries: list[tuple[str, np.ndarray]]) -> list[tuple[str, object]]:
+    """Drivable-area polygons (source frame, metres) enclosed by the closed boundary rings.
+
+    The rings are the exterior and interior rings of one polygon union, so they never cross
+    and an even-odd fill (symmetric difference of the ring polygons) restores the area, holes
+    and islands in holes included; open boundary pieces enclose nothing and are left out.
+    Returns (feature id of each polygon's exterior ring, polygon) pairs.
+    """
+    closed = [(fid, p) for fid, p in boundaries if len(p) >= 4 and np.allclose(p[0], p[-1])]
+    if not closed:
+        return []
+    rings = np.array([shapely.make_valid(shapely.Polygon(p)) for _, p in closed], dtype=object)
+    area = functools.reduce(shapely.symmetric_difference, rings)
+    parts = [g for g in shapely.get_parts(area) if g.geom_type == "Polygon" and g.area > 0]
+    ids, ring_area = np.array([fid for fid, _ in closed], dtype=object), shapely.area(rings)
+    out = []
+    for g in parts:
+        holds = shapely.contains(rings, shapely.point_on_surface(g))   # its exterior: the smallest ring around it
+        out.append((str(ids[holds][np.argmin(ring_area[holds])]) if holds.any() else str(ids[0]), g))
+    return out
+
+
 def _map_elements(features: dict, nuscenes_derived: bool) -> tuple[pd.DataFrame, dict]:
     rows, report = [], {"by_type": {}, "skipped": 0, "lane_polygons": 0}
+    boundaries: list[tuple[str, np.ndarray]] = []
 
     def add(fid, layer, geom, **kw):
         rows.append({"element_id": fid, "layer": layer, "source_id": kw.pop("source_id", fid), "geometry": geom,
@@ -144,7 +178,10 @@ def _map_elements(features: dict, nuscenes_derived: bool) -> tuple[pd.DataFrame,
             if len(pts) < 2:
                 report["skipped"] += 1
                 continue
-            if typ.startswith("ROAD_LINE"):
+            if nuscenes_derived and typ == DRIVABLE_BOUNDARY_TYPE:
+                add(fid, "road_edge", shapely.linestrings(pts), line_type="boundary", attributes={"sd_type": typ})
+                boundaries.append((fid, pts))
+            elif typ.startswith("ROAD_LINE"):
                 lt = typ[len("ROAD_LINE_"):].lower() or "unknown"
                 add(fid, WM.road_line_layer(lt), shapely.linestrings(pts), line_type=lt)
             else:
@@ -164,6 +201,14 @@ def _map_elements(features: dict, nuscenes_derived: bool) -> tuple[pd.DataFrame,
                 attributes={"controlled_lane_ids": [str(x) for x in f.get("lane", []) or []]})
         else:
             report["skipped"] += 1
+    if boundaries:
+        drivable = _drivable_area(boundaries)
+        for k, (src, poly) in enumerate(drivable):
+            add(f"drivable_area#{k}", "drivable_area", poly, source_id=src,
+                attributes={"derived": "even-odd fill of the closed drivable-area boundary rings",
+                            "sd_type": DRIVABLE_BOUNDARY_TYPE})
+        report["drivable_area"] = {"boundaries": len(boundaries), "polygons": len(drivable),
+                                   "area_m2": round(float(sum(p.area for _, p in drivable)), 1)}
     df = pd.DataFrame(rows, columns=WM.MAP_COLUMNS)
     if not nuscenes_derived and report["lane_polygons"] == 0:
         # Waymo-derived SD maps have no lane polygons; derive them as for WOMD Scenarios.
@@ -235,6 +280,14 @@ def scenario_to_source_log(sd: dict, where: str, source_file: str = ""):
 
     pos, heading, _, ok, _ = arrays(tracks[sdc_id], sdc_id)
     length, width, height, swap = _fixed_ego_size(tracks[sdc_id]["state"], ok)
+    clock_report, from_tail = None, np.zeros(T, bool)
+    if nuscenes_derived and ok.all():
+        # the pickle has no ego timestamps: measure the CAN clock from its tail (see clock.py)
+        m = clock.measure_can_step(ts, pos[:, :2], heading)
+        if m is None:
+            clock_report = {"realigned": False, "reason": "no measurable CAN tail (no backward step near the end)"}
+        else:
+            pos, heading, from_tail, clock_report = clock.realign(ts, pos, heading, m)
     if nuscenes_derived:
         # The nuScenes ego pose is the rear-axle centre already; use the Renault Zoe geometry.
         vehicle = VehicleSpec(length_m=length, width_m=width, height_m=height)
@@ -244,6 +297,8 @@ def scenario_to_source_log(sd: dict, where: str, source_file: str = ""):
         offset, reference = vehicle.rear_axle_to_center_m, "SDC box centre shifted back 0.3 x box length"
     grid, ex, ey, ez, eyaw, einterp = ego_track(t_src, pos[:, 0], pos[:, 1], pos[:, 2], heading, ok, offset,
                                                 f"{where}: scenario {sid}")
+    einterp = einterp | from_tail[:len(einterp)]
+    motion = plausibility.implausible_frames(grid, ex, ey, eyaw)
     ids, classes, vals, valid = [], [], {k: [] for k in ("x_m", "y_m", "z_m", "yaw_rad", "length_m", "width_m",
                                                           "height_m", "vx_mps", "vy_mps")}, []
     for tid, tr in tracks.items():
@@ -252,7 +307,7 @@ def scenario_to_source_log(sd: dict, where: str, source_file: str = ""):
         p, h, v, okk, size = arrays(tr, str(tid))
         sd_type = str(tr.get("type", "UNKNOWN"))
         cat = str((tr.get("metadata") or {}).get("type", "")) if nuscenes_derived else ""
-        cls = NUSCENES_REFINE.get(cat) or TRACK_CLASSES.get(sd_type, "other")
+        cls = agent_class(cat) if cat else TRACK_CLASSES.get(sd_type, "other")
         ids.append(str(tid))
         classes.append((cls, cat or sd_type))
         for k, arr in (("x_m", p[:, 0]), ("y_m", p[:, 1]), ("z_m", p[:, 2]), ("yaw_rad", h),
@@ -273,14 +328,20 @@ def scenario_to_source_log(sd: dict, where: str, source_file: str = ""):
                "scenarionet": {"version": str(sd.get("version", "")), "dataset": dataset,
                                "coordinate": str(meta.get("coordinate", "")), "sdc_id": sdc_id,
                                "source_file": str(meta.get("source_file", "")), "n_source_steps": T,
-                               "n_tracks": len(tracks)},
-               "map_features": map_report}
+                               "n_tracks": len(tracks), "scenario_id": sid},
+               "map_features": map_report,
+               "plausibility": {**{k: v[:MAX_LISTED_FRAMES] if isinstance(v, list) else v for k, v in motion.items()},
+                                "n_frames": len(motion["frames"])}}
+    if clock_report is not None:
+        lineage["ego_clock"] = clock_report
     if nuscenes_derived:
         lineage["speed_limits"] = "ScenarioNet nuScenes lanes carry a filler speed limit; dropped"
         lineage["agents_interpolated"] = "keyframes every 5th frame; others interpolated by ScenarioNet"
     if swap:
         lineage["ego_size_fix"] = swap
     tags = ["scenarionet", dataset] + (["traffic_lights"] if len(signals) else [])
+    tags += [clock.TAG] if clock_report and clock_report["realigned"] else []
+    tags += [plausibility.TAG] if motion["frames"] else []
     location = str(meta.get("map") or "unknown")
     return SourceLog(
         source="scenarionet", source_dataset=f"scenarionet-{dataset}", source_id=f"sn-{dataset}-{sid}",
@@ -300,8 +361,22 @@ def convert_file(path: str, out_dir: str, command: str, window_s: float | None, 
     if not isinstance(sd, dict):
         raise MdnexError(path, f"scenario pickle holds a {type(sd).__name__}, expected a dict")
     log = scenario_to_source_log(sd, path, path)
-    episodes = assemble_episodes(log, window_s, stride_s)
+    episodes = [_finish_episode(ep, log) for ep in assemble_episodes(log, window_s, stride_s)]
     return DatasetWriter(out_dir, command).write_item(path, episodes)
+
+
+def _finish_episode(ep, log):
+    """Episode ids stay ``sn-<dataset>-<scenario id>[-wNN]``, ``source_id`` becomes the scenario id, and a
+    window keeps the ``implausible_motion`` tag only if one of its steps is implausible."""
+    meta = ep.meta
+    tags = meta.tags
+    if plausibility.TAG in tags:
+        start, stop = meta.window_start_frame, meta.window_start_frame + len(ep.tables["frames"])
+        frames = log.lineage["plausibility"]["frames"]
+        if not any(start < f < stop for f in frames) and len(frames) == log.lineage["plausibility"]["n_frames"]:
+            tags = tuple(t for t in tags if t != plausibility.TAG)
+    ep.meta = dataclasses.replace(meta, source_id=log.lineage["scenarionet"]["scenario_id"], tags=tags)
+    return ep
 
 
 def convert_scenarionet(input_dir: str | os.PathLike, out_dir: str | os.PathLike, workers: int = 1,

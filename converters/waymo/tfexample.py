@@ -19,7 +19,7 @@ import pandas as pd
 import shapely
 
 from mdnex.converters.waymo import mapping as M
-from mdnex.converters.waymo.log import AGENT_VALUES, WaymoLog, agents_frame, sdc_ego_track
+from mdnex.converters.waymo.log import AGENT_VALUES, SNAP_US, WaymoLog, agents_frame, sdc_ego_track
 from mdnex.errors import MdnexError
 from mdnex.io import waymo_protos as wp
 
@@ -150,6 +150,16 @@ def _traffic_lights(F: _Features, n_steps: int) -> pd.DataFrame:
                          "stop_x_m": arr["x"][step, slot], "stop_y_m": arr["y"][step, slot]})
 
 
+def _frames_within_snap(grid_us: np.ndarray, ego_t_us: np.ndarray) -> int:
+    """Frames to keep: the grid ends at most SNAP_US [us] after the last valid SDC step.
+
+    The shared grid rule runs up to 30 ms past the last step, where agents (snapped within
+    SNAP_US) vanish while the ego is extrapolated and signals still match (50 ms); dropping
+    that frame gives ego, agents and signals the same end.
+    """
+    return int(np.searchsorted(grid_us, int(ego_t_us.max()) + SNAP_US, side="right"))
+
+
 def example_to_log(example, where: str, source_file: str = "") -> WaymoLog:
     """Decode a WOMD tf.Example into a :class:`WaymoLog` (10 Hz grid, source frame)."""
     F = _Features(example, where)
@@ -181,6 +191,8 @@ def example_to_log(example, where: str, source_file: str = "") -> WaymoLog:
         raise MdnexError(where, f"scenario {sid}: timestamps are not increasing")
     vehicle, (grid, ex, ey, ez, eyaw, einterp) = sdc_ego_track(t_src, values, valid, sdc,
                                                                 f"{where}: scenario {sid}")
+    n = _frames_within_snap(grid, t_src[valid[sdc]])
+    grid, ex, ey, ez, eyaw, einterp = grid[:n], ex[:n], ey[:n], ez[:n], eyaw[:n], einterp[:n]
     keep = (np.arange(A) != sdc) & (ids >= 0) & valid.any(axis=1)
     classes = [M.TRACK_CLASSES.get(int(t), ("other", f"TYPE_{int(t)}")) for t in types[keep]]
     agents = agents_frame([str(int(i)) for i in ids[keep]], classes, t_src, grid,

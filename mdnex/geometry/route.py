@@ -69,10 +69,19 @@ def project_stations(px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarra
 
 
 def next_waypoints(stations_m: np.ndarray, waypoint_stations_m: np.ndarray,
+                   n_waypoints: np.ndarray | int | None = None,
                    min_ahead_m: float = C.WAYPOINT_MIN_AHEAD_M) -> np.ndarray:
-    """Index of the next waypoint for each ego station (the goal index when none is ahead)."""
-    idx = np.searchsorted(waypoint_stations_m, np.asarray(stations_m) + min_ahead_m, side="right")
-    return np.minimum(idx, len(waypoint_stations_m) - 1).astype(np.int32)
+    """Index of the next waypoint for each ego station (the goal index when none is ahead).
+
+    ``stations_m`` (K,); ``waypoint_stations_m`` (W,) one route, or (K, W) one padded route per
+    station with ``n_waypoints`` (K,) valid entries. A waypoint ahead by ``min_ahead_m`` plus at most
+    ``WAYPOINT_TIE_TOLERANCE_M`` counts as passed, so float noise never flips the tie.
+    """
+    s = np.asarray(stations_m, dtype=np.float64)
+    w = np.asarray(waypoint_stations_m, dtype=np.float64)
+    n = w.shape[-1] if n_waypoints is None else np.asarray(n_waypoints)
+    passed = (w <= (s + min_ahead_m + C.WAYPOINT_TIE_TOLERANCE_M)[:, None]).sum(axis=-1)
+    return np.minimum(passed, n - 1).astype(np.int32)
 
 
 def waypoint_observation(ex, ey, eyaw, wx, wy, wyaw) -> dict[str, np.ndarray]:

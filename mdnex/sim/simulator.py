@@ -24,8 +24,9 @@ from typing import Sequence
 
 import numpy as np
 
+from mdnex import constants as C
 from mdnex.errors import MdnexError
-from mdnex.geometry.route import waypoint_observation
+from mdnex.geometry.route import next_waypoints, waypoint_observation
 from mdnex.metrics.checker import RuleChecker
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
@@ -194,20 +195,15 @@ class BatchRollout:
         """Next-waypoint columns (GOAL_FIELDS) at the simulated poses (the route's next-waypoint rule)."""
         if not len(rows):
             return np.zeros((0, 5), np.float32)
-        from mdnex import constants as C
-
         wp = self._waypoints()[rows]
         # the rule check of this frame projected the same poses (frame 0: the route start)
         station = self.checker.station[rows]
-        # the first waypoint whose station exceeds s + WAYPOINT_MIN_AHEAD_M, else the goal
-        j = np.minimum((wp[:, :, 0] <= (station + C.WAYPOINT_MIN_AHEAD_M)[:, None]).sum(axis=1), self._wp_n[rows] - 1)
+        j = next_waypoints(station, wp[:, :, 0], self._wp_n[rows])  # the rule of the converter
         w = wp[np.arange(len(rows)), j]
         cols = waypoint_observation(self.x[rows], self.y[rows], self.yaw[rows], w[:, 1], w[:, 2], w[:, 3])
         return np.stack([cols[c] for c in GOAL_FIELDS], axis=1).astype(np.float32)
 
     def _bev(self, rows: np.ndarray) -> np.ndarray:
-        from mdnex import constants as C
-
         out = np.zeros((len(rows), len(C.BEV_LAYERS), C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
         for k, i in enumerate(rows):
             region = self._cached(i, "region")

@@ -19,8 +19,8 @@ episode:
   goal_lead_s: 2.0            # goal = logged pose this long before the window end (time slack)
   goal_station_tol_m: 2.0     # goal band: |s_goal - s_ego| <= this along the navigation route ...
   goal_lateral_tol_m: 1.75    # ... and |lateral offset from the route| <= this, at any step
-  goal_stationary_below_m: 2.0  # routes shorter than this are a wait: within goal_station_tol_m of the goal
-                                # position at every step up to the goal time (time limit - goal_lead_s)
+  goal_stationary_below_m: 5.0  # stop goal below this route length: come within goal_station_tol_m of the goal
+                                # position and stay there up to the goal time (time limit - goal_lead_s)
 
 query:
   every_frame_hz: 10.0        # every step, on every episode; the camera is the latest image, however old
