@@ -6,9 +6,11 @@ each (platoons in both lanes, parked cars on the shoulder, pedestrians on the ve
 some lane drift), so collisions, wrong-way and off-road events occur. The same rollout
 runs twice in one process: with the float32 separating-axis test (numpy) and with a
 shapely reference (vectorised ``shapely.intersects`` on box polygons per step); both
-must give identical outcomes. Anchors (overlap checks alone): shapely loop 1.6 ep/s,
-shapely vectorised 30 ep/s, numpy SAT 870 ep/s; target >= 300 ep/s for the whole
-rollout + rules.
+must give identical outcomes. Reported anchors (overlap checks alone, ~100 agents x 200
+steps, median of 9 runs on a reference machine): shapely loop 1.24 ep/s, shapely
+vectorised 19.5 ep/s, numpy SAT 662 ep/s; target >= 300 ep/s for the whole rollout + rules
+and >= 20x the shapely reference. The same worlds also run under rules v1 in the same
+process, as the side-by-side anchor of the v2 rollout.
 """
 
 from __future__ import annotations
@@ -181,7 +183,8 @@ def main() -> dict:
         "v1_rollout_numpy_200step_eps_per_s": round(v1_steps / v1_cpu / N_FRAMES, 1),
         "v2_over_v1_speed": round((steps / np_cpu) / (v1_steps / v1_cpu), 2),
         "terminations": terms,
-        "anchors_eps_per_s": {"shapely_loop": 1.6, "shapely_vectorised": 30, "numpy_sat": 870, "target_rollout": 300},
+        "reported_anchors_eps_per_s": {"shapely_loop": 1.24, "shapely_vectorised": 19.5, "numpy_sat": 662,
+                                       "target_rollout": 300},
     }
 
 

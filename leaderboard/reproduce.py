@@ -5,7 +5,7 @@ Stages (each a child process; markers under ``OUT/.stages``; timings in ``OUT/st
     synth            mdnex synth --out OUT/raw                       (only without --data)
     convert-*        mdnex convert nuscenes|waymo ... --window-s W --stride-s S   (rules' episode window)
     subset           mdnex subset --preset md-nex-outdoor-nw ... (test floor: min_test_episodes)
-    evaluate-<model> mdnex evaluate DS --model M --split test --mode closed-loop --out OUT/eval/v<rules>/<model>
+    evaluate-<model> mdnex evaluate DS --model M --split test --mode closed-loop --out OUT/eval/v<major>-<rules hash>/<model>
     report           leaderboard tables (OUT/leaderboard.*), comparison table, HTML report (OUT/report/)
 
 Other parts are driven through their command lines, checked up front by introspecting
@@ -246,10 +246,12 @@ def comparison_tables(results):
 
 
 def eval_dir(rules: str) -> str:
-    """``eval/v<major>``: results of each rules version in their own folder, never mixed."""
+    """``eval/v<major>-<hash8>``: results of each rules file in their own folder, never mixed (and a
+    changed rules file reruns the evaluations instead of reusing them)."""
     from mdnex.metrics.rules import load_rules
 
-    return f"{EVAL}/v{load_rules(rules).version.split('.')[0]}"
+    r = load_rules(rules)
+    return f"{EVAL}/v{r.version.split('.')[0]}-{r.hash[:8]}"
 
 
 def finish(out: str, data: str | None, models: list[str], evals: str = EVAL) -> None:

@@ -10,6 +10,7 @@ from click.testing import CliRunner
 import mdnex.models.xyz_drive  # noqa: F401  (the model the ablations train)
 from mdnex.errors import MdnexError
 from mdnex.leaderboard.ablate import AblateConfig, plan, resolve_ids
+from mdnex.leaderboard.reproduce import eval_dir
 
 
 def test_ids_follow_table1_and_always_include_full():
@@ -46,6 +47,6 @@ def test_ablate_full_run_writes_table1(tmp_path):
     assert len(rows) == 16 and rows["Full"]["episodes"] == 1
     assert 0.0 <= rows["Full"]["sr_measured"] <= 1.0 and rows["Full"]["sr_reported"] == 0.95
     assert rows["A1"]["sr_measured"] is None and rows["A1"]["sr_reported"] == 0.90
-    assert json.loads((out / "eval" / "v2" / "full" / "ablation.json").read_text())["id"] == "Full"
+    assert json.loads((out / eval_dir("v2") / "full" / "ablation.json").read_text())["id"] == "Full"
     assert (out / "checkpoints" / "full.safetensors").stat().st_size > 1000
     assert "| Full | full model | 95.0 |" in res.output

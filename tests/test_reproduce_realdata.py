@@ -8,6 +8,7 @@ import shutil
 from click.testing import CliRunner
 
 from mdnex.cli import main
+from mdnex.leaderboard.reproduce import eval_dir
 
 
 def test_reproduce_on_real_waymo_files(realdata, tmp_path):
@@ -25,7 +26,7 @@ def test_reproduce_on_real_waymo_files(realdata, tmp_path):
     assert "pvps_data_one_frame" in st["stages"][0]["warning"]
     assert "| PhysNav-DG | reported |" in res.output
     assert "| XYZ-Drive | reported |" in res.output and "| expert | measured |" in res.output
-    expert = json.loads((out / "eval" / "expert" / "summary.json").read_text())
+    expert = json.loads((out / eval_dir("v2") / "expert" / "summary.json").read_text())
     assert expert["sr"] == 1.0 and expert["episodes"] >= 1
     html = (out / "report" / "index.html").read_text()
     assert "Pipeline stages" in html and "evaluate-random" in html

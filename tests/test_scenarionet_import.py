@@ -60,7 +60,11 @@ def test_classes_map_and_signals(logs):
     assert "movable_object.trafficcone" in set(log.agents["source_class"])
     layers = Counter(log.map_elements["layer"])
     assert layers["lane_centerline"] == 460 and layers["lane_polygon"] == 213
-    assert layers["lane_divider"] == 72 + 29 and layers["road_divider"] == 25
+    # the 29 solid white lines are the drivable-area boundary: road edges enclosing 5 drivable polygons
+    assert layers["lane_divider"] == 72 and layers["road_edge"] == 29 and layers["road_divider"] == 25
+    assert layers["drivable_area"] == 5
+    cons = log.agents.loc[log.agents["source_class"] == "vehicle.construction", "agent_class"]
+    assert cons.nunique() == 1 and cons.iloc[0] == "truck"                 # as the native nuScenes converter
     assert log.map_elements.loc[log.map_elements.layer == "lane_centerline", "speed_limit_mps"].isna().all()
     w = logs["waymo"][1]
     wl = Counter(w.map_elements["layer"])

@@ -5,9 +5,9 @@ ScenarioNet's nuScenes converter fills the ego with every 5th CAN ``pose`` messa
 grid, index by index; the last steps, which the CAN stream does not reach, keep keyframe-
 interpolated ``ego_pose`` values on the agents' clock. The pickle stores no ego timestamps
 (``metadata.ts`` is the one 0.1 s grid of all tracks), so the CAN step is measured from that
-tail: the tail starts where the ego steps backwards along its heading (back in time), and each
-tail pose, at a known agent time t, is located on the CAN path at a fractional CAN step s, so
-one CAN step lasts t / s. The CAN poses, stamped j x step, are then resampled onto the grid.
+tail: the tail starts where the ego, driving forward, steps backwards along its heading (back in
+time) in one step, and each tail pose, at a known agent time t, is located on the CAN path at a
+fractional CAN step s, so one CAN step lasts t / s. The CAN poses, stamped j x step, are then resampled onto the grid.
 The first CAN pose is taken to coincide with the first grid time (it comes ~17 ms after the
 first keyframe, which shifts the realigned track by at most that).
 """
@@ -23,7 +23,8 @@ TAG = "ego_clock_realigned"
 TAIL_SEARCH_STEPS = 12
 """The tail's backward step is looked for among the last this many steps."""
 MIN_STEP_M = 0.05
-"""A tail pose is located only on a CAN segment at least this long [m] (0.5 m/s at 10 Hz)."""
+"""The backward step must be at least this long [m], after a forward step; a tail pose is located
+only on a CAN segment at least this long (0.5 m/s at 10 Hz), so standstill jitter measures nothing."""
 MAX_LATERAL_M = 1.0
 """... and only when it lies within this distance of the CAN path [m]."""
 STEP_RANGE_S = (0.1, 0.125)
@@ -50,12 +51,12 @@ def measure_can_step(ts_s: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> dict 
     d = np.diff(xy, axis=0)
     fwd = d[:, 0] * np.cos(yaw[:-1]) + d[:, 1] * np.sin(yaw[:-1])
     lo = max(1, T - 1 - TAIL_SEARCH_STEPS)
-    back = np.flatnonzero(fwd[lo:] < 0) + lo
+    back = np.flatnonzero(fwd[lo:] < -MIN_STEP_M) + lo
     if not len(back):
         return None
     n_can = int(back[-1]) + 1
-    if n_can < 3:
-        return None
+    if n_can < 3 or fwd[n_can - 2] <= 0:
+        return None  # not one backward step after forward driving: a reversing or standing ego
     est = []
     for k in range(n_can, T):
         s, dist, seg = _locate(xy[k], xy[:n_can])

@@ -20,6 +20,7 @@ import functools
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -35,6 +36,10 @@ from mdnex.converters.waymo import mapping as WM
 from mdnex.converters.waymo.log import agents_frame, ego_track, waymo_vehicle
 from mdnex.errors import MdnexError
 from mdnex.format.records import VehicleSpec
+
+if TYPE_CHECKING:  # imported lazily at run time, as below
+    from mdnex.converters.assemble import SourceLog
+    from mdnex.io.writer import EpisodeData
 
 SUMMARY_FILE = "dataset_summary.pkl"
 MAPPING_FILE = "dataset_mapping.pkl"
@@ -365,15 +370,18 @@ def convert_file(path: str, out_dir: str, command: str, window_s: float | None, 
     return DatasetWriter(out_dir, command).write_item(path, episodes)
 
 
-def _finish_episode(ep, log):
-    """Episode ids stay ``sn-<dataset>-<scenario id>[-wNN]``, ``source_id`` becomes the scenario id, and a
-    window keeps the ``implausible_motion`` tag only if one of its steps is implausible."""
-    meta = ep.meta
+def _finish_episode(ep: EpisodeData, log: SourceLog) -> EpisodeData:
+    """Set an assembled episode's ``source_id`` to the scenario id and scope ``implausible_motion``.
+
+    The episode id stays ``sn-<dataset>-<scenario id>[-wNN]`` (the assembler names episodes after
+    ``SourceLog.source_id``). A window keeps the plausibility tag only if it holds a flagged step
+    (frames f - 1 and f both inside it), or if the lineage list of flagged frames was cut short.
+    """
+    meta, rep = ep.meta, log.lineage["plausibility"]
     tags = meta.tags
-    if plausibility.TAG in tags:
+    if plausibility.TAG in tags and len(rep["frames"]) == rep["n_frames"]:
         start, stop = meta.window_start_frame, meta.window_start_frame + len(ep.tables["frames"])
-        frames = log.lineage["plausibility"]["frames"]
-        if not any(start < f < stop for f in frames) and len(frames) == log.lineage["plausibility"]["n_frames"]:
+        if not any(start < f < stop for f in rep["frames"]):
             tags = tuple(t for t in tags if t != plausibility.TAG)
     ep.meta = dataclasses.replace(meta, source_id=log.lineage["scenarionet"]["scenario_id"], tags=tags)
     return ep

@@ -31,7 +31,7 @@ get the same route however they move inside their lanes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -70,7 +70,8 @@ class NavRoute:
 
     xy (R, 2): polyline from the start's projection to the goal pose; station (R,) arc
     length [m]; lane_ids: the matched lane sequence (empty for a fallback); fallback: the
-    route is the smoothed logged path; reason: why matching failed (empty when it did not).
+    route is the smoothed logged path; reason: why matching failed (empty when it did not);
+    goal_yaw_rad: heading of the goal [rad] (along its lane; the logged yaw for a fallback).
     """
 
     xy: np.ndarray
@@ -79,7 +80,6 @@ class NavRoute:
     fallback: bool = False
     reason: str = ""
     goal_yaw_rad: float = 0.0
-    extras: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         if self.xy.ndim != 2 or self.xy.shape[1] != 2 or len(self.xy) < 2:
@@ -285,4 +285,4 @@ def navigation_route(map_df: pd.DataFrame | None, path_xy: np.ndarray, path_yaw:
     # the goal faces along its lane, as a navigation goal does (not the logged yaw)
     last = runs[-1][0]
     lane_yaw = float(_heading_at(lanes.lines[last:last + 1], np.array([sta[-1]]), lanes.length[last:last + 1])[0])
-    return NavRoute(xy, st, lane_ids, False, "", lane_yaw, {"max_offset_m": worst})
+    return NavRoute(xy, st, lane_ids, False, "", lane_yaw)

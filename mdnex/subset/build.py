@@ -29,7 +29,7 @@ from mdnex import constants as C
 from mdnex import paths
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import replace_dir
-from mdnex.subset.select import Selection, select
+from mdnex.subset.select import Selection, excluded_by_tag, select
 from mdnex.subset.split import SplitSpec, assign_splits
 
 MODES = ("link", "copy")
@@ -222,6 +222,8 @@ def plan_subset(sources: list[Source], selection: Selection, split: SplitSpec | 
         "selected_episodes": int(len(chosen)),
         "recipe_sha256": recipe_digest(sources, selection, split, mode, preset), **merge_info,
     }}
+    if selection.exclude_tags:
+        extra["subset"]["excluded_by_tag"] = excluded_by_tag(merged, selection)
     if split is not None:
         res = assign_splits(chosen, split)
         chosen = chosen.assign(split=res.split)

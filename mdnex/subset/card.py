@@ -279,6 +279,8 @@ def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_fi
             "synthetic_sources": synthetic,
         },
     }
+    if sub.get("excluded_by_tag") is not None:
+        front["mdnex"]["excluded_by_tag"] = dict(sub["excluded_by_tag"])
     if floor and floor.get("moved_episodes"):
         front["mdnex"]["split_deviation"] = (f"min_test_episodes={floor['min_test_episodes']}: "
                                              f"{floor['moved_episodes']} episodes in {len(floor['moved_groups'])} "
@@ -315,6 +317,8 @@ def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_fi
               f"fingerprint `{str(i['fingerprint'])[:16]}...`)" for i in sub.get("inputs", [])]
         sel = {k: v for k, v in (sub.get("selection") or {}).items() if v not in (None, (), [])}
         L += [f"- Selection: `{json.dumps(sel, sort_keys=True)}`"]
+        for tag, count in (sub.get("excluded_by_tag") or {}).items():
+            L += [f"- Excluded by tag `{tag}`: {count} episodes (left out before the split; see `docs/subsets.md`)"]
         if sub.get("duplicates_dropped"):
             L += [f"- Identical episodes present in several inputs kept once: {sub['duplicates_dropped']}"]
     if split_info:

@@ -3,14 +3,18 @@
 ``md-nex-outdoor-nw`` is the MD-NEX Outdoor-Driving subset the XYZ-Drive evaluation uses:
 nuScenes and Waymo episodes only (BDD-X clips are excluded because they lack the full set
 of modalities), split by log in the benchmark's proportions 10,200 / 1,546 / 600
-(train / val / test, 12,346 episodes). ``min_test_episodes`` is an explicit, recorded
-deviation for small datasets: whole logs move from train to test until the floor is met.
+(train / val / test, 12,346 episodes). Episodes tagged ``implausible_motion`` (an ego pose
+jump, see ``converters/plausibility.py``) are left out before the split, so the test split never
+judges a teleporting log replay and no label derived from a jump is trained on; the manifest and
+the data card count them. ``min_test_episodes`` is an explicit, recorded deviation for small
+datasets: whole logs move from train to test until the floor is met.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mdnex.converters.plausibility import TAG as IMPLAUSIBLE_MOTION_TAG
 from mdnex.errors import MdnexError
 from mdnex.subset.select import Selection
 from mdnex.subset.split import SplitSpec
@@ -28,13 +32,14 @@ class Preset:
     sources: tuple[str, ...]
     exclude_sources: tuple[str, ...]
     ratios: tuple[tuple[str, float], ...]
+    exclude_tags: tuple[str, ...] = ()
     by: str = "log"
     stratify: str | None = "source"
 
     def selection(self, where: str | None = None, limit: int | None = None, fraction: float | None = None,
                   seed: int = 0) -> Selection:
         return Selection(where=where, sources=self.sources, exclude_sources=self.exclude_sources,
-                         limit=limit, fraction=fraction, seed=seed)
+                         exclude_tags=self.exclude_tags, limit=limit, fraction=fraction, seed=seed)
 
     def split(self, seed: int = 0, min_test_episodes: int = 0) -> SplitSpec:
         return SplitSpec(ratios=self.ratios, seed=seed, by=self.by, stratify=self.stratify,
@@ -44,11 +49,12 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "md-nex-outdoor-nw": Preset(
         name="md-nex-outdoor-nw",
-        description="MD-NEX Outdoor-Driving, nuScenes + Waymo segments (no BDD-X), "
+        description="MD-NEX Outdoor-Driving, nuScenes + Waymo segments (no BDD-X, no implausible_motion), "
                     "split by log 10,200 / 1,546 / 600",
         sources=("nuscenes", "waymo"),
         exclude_sources=("bddx",),
         ratios=MDNEX_OUTDOOR_COUNTS,
+        exclude_tags=(IMPLAUSIBLE_MOTION_TAG,),
     ),
 }
 

@@ -1,4 +1,4 @@
-"""Row selection over an episodes table: expression, sources, split, limit and fraction.
+"""Row selection over an episodes table: expression, sources, excluded tags, split, limit and fraction.
 
 Random choices (``limit``, ``fraction``) rank rows by a seeded hash of their ``episode_id``,
 so a selection is the same whatever order the input rows come in.
@@ -24,6 +24,7 @@ class Selection:
     where: str | None = None
     sources: tuple[str, ...] | None = None
     exclude_sources: tuple[str, ...] = ()
+    exclude_tags: tuple[str, ...] = ()
     splits: tuple[str, ...] | None = None
     limit: int | None = None
     fraction: float | None = None
@@ -58,8 +59,8 @@ def seeded_rank(keys: pd.Series | np.ndarray, seed: int) -> np.ndarray:
     return np.asarray(vals, dtype=np.uint64)
 
 
-def select(df: pd.DataFrame, sel: Selection) -> pd.DataFrame:
-    """Rows of ``df`` matching ``sel``, in the input order; empty is an error."""
+def _filter_mask(df: pd.DataFrame, sel: Selection) -> np.ndarray:
+    """Rows passing the source, split and ``where`` filters (not the tag exclusion)."""
     mask = np.ones(len(df), dtype=bool)
     if sel.sources is not None:
         mask &= df["source"].isin(sel.sources).to_numpy()
@@ -69,6 +70,26 @@ def select(df: pd.DataFrame, sel: Selection) -> pd.DataFrame:
         mask &= df["split"].isin(sel.splits).to_numpy()
     if sel.where:
         mask &= evaluate(sel.where, df)
+    return mask
+
+
+def has_tag(df: pd.DataFrame, tag: str) -> np.ndarray:
+    """(N,) bool: rows whose ``tags`` list holds ``tag``."""
+    col = df["tags"] if "tags" in df.columns else pd.Series([()] * len(df), index=df.index)
+    return np.array([tag in (list(t) if t is not None else ()) for t in col], dtype=bool)
+
+
+def excluded_by_tag(df: pd.DataFrame, sel: Selection) -> dict[str, int]:
+    """Per excluded tag, how many rows that pass the other filters carry it (and are left out)."""
+    mask = _filter_mask(df, sel)
+    return {t: int((mask & has_tag(df, t)).sum()) for t in sel.exclude_tags}
+
+
+def select(df: pd.DataFrame, sel: Selection) -> pd.DataFrame:
+    """Rows of ``df`` matching ``sel``, in the input order; empty is an error."""
+    mask = _filter_mask(df, sel)
+    for tag in sel.exclude_tags:
+        mask &= ~has_tag(df, tag)
     out = df[mask]
     n_match = len(out)
     if n_match and (sel.fraction is not None or sel.limit is not None):
@@ -93,6 +114,8 @@ def _why(df: pd.DataFrame, sel: Selection) -> str:
         parts.append(f"sources {','.join(sel.sources)}")
     if sel.exclude_sources:
         parts.append(f"excluding {','.join(sel.exclude_sources)}")
+    if sel.exclude_tags:
+        parts.append(f"excluding tags {','.join(sel.exclude_tags)}")
     if sel.splits is not None:
         parts.append(f"split {','.join(sel.splits)}")
     if sel.where:
