@@ -10,7 +10,7 @@ must give identical outcomes. Reported anchors (overlap checks alone, ~100 agent
 steps, median of 9 runs on a reference machine): shapely loop 1.24 ep/s, shapely
 vectorised 19.5 ep/s, numpy SAT 662 ep/s; target >= 300 ep/s for the whole rollout + rules
 and >= 20x the shapely reference. The same worlds also run under rules v1 in the same
-process, as the side-by-side anchor of the v2 rollout.
+process, as the side-by-side anchor of the v2 rollout, and with reactive (IDM) agents.
 """
 
 from __future__ import annotations
@@ -84,8 +84,8 @@ def _table_policy(scenes, actions):
     return policy
 
 
-def _run(scenes, actions, rules, overlap_fn):
-    sim = BatchRollout.from_scenes(scenes, rules, overlap_fn=overlap_fn)
+def _run(scenes, actions, rules, overlap_fn, agents="log"):
+    sim = BatchRollout.from_scenes(scenes, rules, overlap_fn=overlap_fn, agents=agents)
     policy = _table_policy(scenes, actions)
     t0, c0 = time.perf_counter(), time.process_time()
     outcomes = sim.run(policy)
@@ -125,6 +125,9 @@ def main() -> dict:
     v1_scenes = [scene_from_tables(*tables, metric_config(v1)) for tables, _ in built]
     (_, v1_cpu), v1_out, _ = _run(v1_scenes, actions, v1, None)
     v1_steps = int(sum(o.termination_step for o in v1_out))
+    # reactive agents (IDM along the logged paths), same worlds and actions
+    (_, re_cpu), re_out, re_sim = _run(scenes, actions, rules, None, agents="reactive")
+    re_steps = int(sum(o.termination_step for o in re_out))
     steps = int(sum(o.termination_step for o in np_out))
 
     # overlap checks alone, in the rollout's call pattern: per step, all episodes x all agents
@@ -182,6 +185,9 @@ def main() -> dict:
         "map_matching_ms_per_episode": round(_matching_ms(built, cfg), 1),
         "v1_rollout_numpy_200step_eps_per_s": round(v1_steps / v1_cpu / N_FRAMES, 1),
         "v2_over_v1_speed": round((steps / np_cpu) / (v1_steps / v1_cpu), 2),
+        "reactive_rollout_numpy_200step_eps_per_s": round(re_steps / re_cpu / N_FRAMES, 1),
+        "reactive_over_log_speed": round((re_steps / re_cpu) / (steps / np_cpu), 2),
+        "reactive_agents_per_episode": round(float(re_sim.reactive.reactive.sum()) / N_EPISODES, 1),
         "terminations": terms,
         "reported_anchors_eps_per_s": {"shapely_loop": 1.24, "shapely_vectorised": 19.5, "numpy_sat": 662,
                                        "target_rollout": 300},

@@ -127,9 +127,14 @@ class ModelResult:
         return str(self.summary["dataset_fingerprint"])
 
     @property
-    def compat_key(self) -> tuple[str, str, str]:
-        """Rows are comparable only when all three agree."""
-        return (self.rules_version, self.rules_hash, self.dataset_fingerprint)
+    def agents(self) -> str:
+        """The agent mode of the closed loop (``log`` for results written before the mode existed)."""
+        return str(self.summary.get("agents") or "log")
+
+    @property
+    def compat_key(self) -> tuple[str, str, str, str]:
+        """Rows are comparable only when rules, rules file, dataset and agent mode all agree."""
+        return (self.rules_version, self.rules_hash, self.dataset_fingerprint, self.agents)
 
     @cached_property
     def ablation(self) -> dict | None:

@@ -130,15 +130,16 @@ def extra_metrics(r: ModelResult) -> dict[str, dict[str, float]]:
 
 def _group_title(base: str, g: list[ModelResult], multi: bool) -> str:
     r = g[0]
-    t = f"{base} — rules {r.rules_version} ({r.rules_hash[:8]}), dataset {r.dataset_fingerprint[:12]}"
-    return t if multi else f"{base} — rules {r.rules_version}, dataset {r.dataset_fingerprint[:12]}"
+    agents = f", {r.agents} agents" if r.agents != "log" or multi else ""
+    t = f"{base} — rules {r.rules_version} ({r.rules_hash[:8]}), dataset {r.dataset_fingerprint[:12]}{agents}"
+    return t if multi else f"{base} — rules {r.rules_version}, dataset {r.dataset_fingerprint[:12]}{agents}"
 
 
 def _check_mixed(groups, refuse_mixed: bool) -> None:
     if refuse_mixed and len(groups) > 1:
-        keys = "; ".join(f"rules {g[0].rules_version}/{g[0].rules_hash[:8]} dataset {g[0].dataset_fingerprint[:12]}"
-                         for g in groups)
-        raise MdnexError("leaderboard", f"results were scored under different rules or datasets: {keys}")
+        keys = "; ".join(f"rules {g[0].rules_version}/{g[0].rules_hash[:8]} dataset {g[0].dataset_fingerprint[:12]} "
+                         f"agents {g[0].agents}" for g in groups)
+        raise MdnexError("leaderboard", f"results were scored under different rules, datasets or agent modes: {keys}")
 
 
 def _sr_order(r: ModelResult) -> tuple[bool, float, str]:

@@ -84,7 +84,7 @@ def test_mixed_rules_and_datasets_are_separated_or_refused(tmp_path):
     assert len(tables) == 3
     assert {tuple(r["model"] for r in t.records if r["kind"] == "measured") for t in tables} == \
         {("m1",), ("m2",), ("m3",)}
-    with pytest.raises(MdnexError, match="different rules or datasets"):
+    with pytest.raises(MdnexError, match="different rules, datasets or agent modes"):
         build_tables(rs, "full", refuse_mixed=True)
 
 

@@ -11,6 +11,7 @@ import yaml
 from mdnex.cli import main, quiet_option
 from mdnex.errors import MdnexError
 from mdnex.metrics.rules import DEFAULT_RULES
+from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
 
 
 def parse_model_args(pairs: tuple[str, ...]) -> dict:
@@ -44,17 +45,20 @@ def parse_model_args(pairs: tuple[str, ...]) -> dict:
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N episodes (sorted ids).")
 @click.option("--latency-budget", "latency_budget", type=click.FloatRange(min=0.0), default=None,
               help="Per-query latency budget [s] instead of the rules' (0 = none); recorded in the results.")
+@click.option("--agents", type=click.Choice(list(AGENT_MODES)), default=AGENTS_LOG, show_default=True,
+              help="Closed loop: agents replay their logs, or vehicles react (IDM along their logged paths).")
 @click.option("--out", "out", required=True, type=click.Path(), help="Results folder (resumable).")
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the headline.")
 @quiet_option
 def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, executor, address, rules,
-                 batch_size, limit, latency_budget, out, as_json, quiet):
+                 batch_size, limit, latency_budget, agents, out, as_json, quiet):
     """Evaluate MODEL on DATASET and write OUT/summary.json plus per-episode results."""
     from mdnex.eval.runner import evaluate
 
     summary = evaluate(dataset, model, out, checkpoint=checkpoint, model_kwargs=parse_model_args(model_args),
                        split=split, mode=mode, workers=workers, executor=executor, address=address, rules=rules,
-                       batch_size=batch_size, quiet=quiet, limit=limit, latency_budget_s=latency_budget)
+                       batch_size=batch_size, quiet=quiet, limit=limit, latency_budget_s=latency_budget,
+                       agents=agents)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
     else:

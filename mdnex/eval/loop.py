@@ -18,6 +18,7 @@ from mdnex.eval.results import EpisodeResult
 from mdnex.plugin import LoadedModel
 from mdnex.sim.contract import episode_info, expert_labels, restrict
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
+from mdnex.sim.reactive import AGENTS_LOG
 
 _SPEED = EGO_FIELDS.index("speed_mps")
 
@@ -61,15 +62,16 @@ def _empty_steps() -> pd.DataFrame:
 
 
 def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
-                    latency_budget_s: float | None = None) -> list[EpisodeResult]:
+                    latency_budget_s: float | None = None, agents: str = AGENTS_LOG) -> list[EpisodeResult]:
     """Roll out ``model`` on the episodes together; returns one result per episode, in order.
 
-    ``latency_budget_s`` overrides the rules' per-query budget (0 = no budget)."""
+    ``latency_budget_s`` overrides the rules' per-query budget (0 = no budget); ``agents`` is the
+    agent mode (``log`` or ``reactive``)."""
     from mdnex.sim.simulator import BatchRollout
 
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
-    sim = BatchRollout(list(episodes), rules, model.inputs)
+    sim = BatchRollout(list(episodes), rules, model.inputs, agents=agents)
     infos = [episode_info(ep, rules, model.privileged, sc.nav_route) for ep, sc in zip(episodes, sim.scenes)]
     guard = guard_for(model.plugin, rules, latency_budget_s)
     faults: dict[str, str] = {}

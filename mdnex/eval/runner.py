@@ -22,6 +22,7 @@ from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_res
 from mdnex.io.atomic import write_json_atomic
 from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.plugin import ModelSpec
+from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
 
 MODES = ("closed-loop", "open-loop")
 PREDICTIONS_FILE = "predictions.parquet"
@@ -38,10 +39,13 @@ class EvalItem:
     rules: str
     mode: str
     latency_budget_s: float | None = None
+    agents: str = AGENTS_LOG
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"EvalItem.mode must be one of {MODES}")
+        if self.agents not in AGENT_MODES:
+            raise ValueError(f"EvalItem.agents must be one of {AGENT_MODES}")
         if not self.episode_ids:
             raise ValueError("EvalItem has no episodes")
 
@@ -57,8 +61,9 @@ class ItemError:
 def _run_group(episodes, model, rules, item: "EvalItem") -> list[EpisodeResult]:
     from mdnex.eval.loop import run_closed_loop, run_open_loop
 
-    fn = run_closed_loop if item.mode == "closed-loop" else run_open_loop
-    return fn(episodes, model, rules, item.latency_budget_s)
+    if item.mode == "closed-loop":
+        return run_closed_loop(episodes, model, rules, item.latency_budget_s, agents=item.agents)
+    return run_open_loop(episodes, model, rules, item.latency_budget_s)
 
 
 def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
@@ -97,8 +102,8 @@ def _message(e: BaseException) -> str:
 
 
 def _items(dataset: str, ids: list[str], model: ModelSpec, rules: str, mode: str,
-           batch_size: int, budget_s: float | None) -> list[EvalItem]:
-    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode, budget_s)
+           batch_size: int, budget_s: float | None, agents: str) -> list[EvalItem]:
+    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode, budget_s, agents)
             for k in range(0, len(ids), batch_size)]
 
 
@@ -112,12 +117,13 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
              model_kwargs: dict | None = None, split: str | None = "test", mode: str = "closed-loop",
              workers: int = 1, executor: str = "local", address: str | None = None, rules: str = DEFAULT_RULES,
              batch_size: int = 16, quiet: bool = False, limit: int | None = None,
-             latency_budget_s: float | None = None) -> dict:
+             latency_budget_s: float | None = None, agents: str = AGENTS_LOG) -> dict:
     """Evaluate a model on a dataset split and write ``out/summary.json``; returns the summary.
 
     ``latency_budget_s`` overrides the rules' per-query budget (0 = none); the value in force
     is part of the run's identity and of the summary, so results under another budget are
-    never mixed."""
+    never mixed. ``agents``: ``log`` (agents replay their logs) or ``reactive`` (vehicles follow
+    their logged paths with IDM speeds, :mod:`mdnex.sim.reactive`); part of the run's identity."""
     import mdnex
     from mdnex.eval.summary import build_summary
     from mdnex.metrics.rules import load_rules
@@ -125,6 +131,8 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
 
     if mode not in MODES:
         raise MdnexError("--mode", f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    if agents not in AGENT_MODES:
+        raise MdnexError("--agents", f"unknown agent mode {agents!r}; choose one of {', '.join(AGENT_MODES)}")
     if batch_size < 1:
         raise MdnexError("--batch-size", f"must be >= 1, got {batch_size}")
     if latency_budget_s is not None and not (np.isfinite(latency_budget_s) and latency_budget_s >= 0):
@@ -149,7 +157,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     run_id = _json_normal({"mode": mode, "model": identity["spec"], "model_name": identity["name"],
                            "config_hash": identity["config_hash"], "rules_version": rules_obj.version,
                            "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
-                           "latency_budget_s": budget})
+                           "latency_budget_s": budget, "agents": agents})
     out = Path(out)
     check_run(out, run_id)
 
@@ -162,7 +170,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     errors: dict[str, str] = {}
     bar = _progress(len(ids), len(done), quiet)
     try:
-        items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size, latency_budget_s)
+        items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size, latency_budget_s, agents)
         for item, result in run_items(evaluate_item, items, workers=workers, executor=executor, address=address):
             if isinstance(result, BaseException):
                 msg = str(result) if isinstance(result, MdnexError) else f"{type(result).__name__}: {result}"
@@ -184,6 +192,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
                             errors=errors, wall_s=time.time() - t_start, workers=workers, executor=executor,
                             batch_size=batch_size)
     summary["latency"].update({"budget_s": budget, "budget_from_rules": latency_budget_s is None})
+    summary["agents"] = agents
     write_json_atomic(out / SUMMARY_FILE, summary)
     write_episodes_table(out, results)
     if mode == "open-loop":

@@ -27,7 +27,8 @@ import numpy as np
 from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.geometry.route import next_waypoints, waypoint_observation
-from mdnex.metrics.checker import RuleChecker
+from mdnex.metrics.boxes import rear_axle_to_box
+from mdnex.metrics.checker import CAT_VEHICLE, RuleChecker
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
@@ -35,6 +36,7 @@ from mdnex.metrics.scene import Scene
 from mdnex.sim import bicycle
 from mdnex.raster.region import draw_route_layer
 from mdnex.sim.observation import CAN_FIELDS, GOAL_FIELDS, INPUTS, Actions, Observations
+from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG, AGENTS_REACTIVE, ReactiveAgents
 
 
 class BatchRollout:
@@ -47,10 +49,12 @@ class BatchRollout:
       scenes: prebuilt scenes (one per episode) to skip reading the rule tables again.
       overlap_fn: the box-overlap predicate (default: float32 separating-axis test); the
         benchmark swaps in a shapely one to check that both give identical outcomes.
+      agents: ``log`` (every road user replays its log) or ``reactive`` (vehicles keep their
+        logged paths with IDM speeds, the ego among their leaders; :mod:`mdnex.sim.reactive`).
     """
 
     def __init__(self, episodes: Sequence, rules: Rules, inputs: frozenset[str] = frozenset(),
-                 scenes: Sequence[Scene] | None = None, overlap_fn=None):
+                 scenes: Sequence[Scene] | None = None, overlap_fn=None, agents: str = AGENTS_LOG):
         from mdnex.sim.adapter import scene_from_episode
 
         unknown = set(inputs) - INPUTS
@@ -72,6 +76,12 @@ class BatchRollout:
             raise ValueError("camera, bev and can observations need stored episodes")
         self.checker = (RuleChecker(self.scenes, self.cfg) if overlap_fn is None
                         else RuleChecker(self.scenes, self.cfg, overlap_fn))
+        if agents not in AGENT_MODES:
+            raise ValueError(f"unknown agent mode {agents!r}; choose from {AGENT_MODES}")
+        self.agents = agents
+        ck = self.checker
+        self.reactive = (ReactiveAgents(ck.boxes, ck.agent_speed, ck.agent_valid, ck.agent_cat == CAT_VEHICLE,
+                                        self.cfg.dt_s) if agents == AGENTS_REACTIVE else None)
         b = self.b = len(self.scenes)
         self.episode_ids = tuple(s.episode_id for s in self.scenes)
         self.n_frames = np.array([s.n_frames for s in self.scenes], np.int64)
@@ -95,9 +105,9 @@ class BatchRollout:
 
     @classmethod
     def from_scenes(cls, scenes: Sequence[Scene], rules: Rules, inputs: frozenset[str] = frozenset({"goal", "ego"}),
-                    overlap_fn=None):
+                    overlap_fn=None, agents: str = AGENTS_LOG):
         """A rollout over in-memory scenes (no stored episode: goal and ego observations only)."""
-        return cls([], rules, inputs, scenes=scenes, overlap_fn=overlap_fn)
+        return cls([], rules, inputs, scenes=scenes, overlap_fn=overlap_fn, agents=agents)
 
     # --- state --------------------------------------------------------------------------------
     @property
@@ -294,6 +304,10 @@ class BatchRollout:
         self.t += 1
         t = min(self.t, self.trajectory.shape[1] - 1)
         self.trajectory[act, t] = np.stack([nx, ny, nyaw, nv], axis=1)
+        if self.reactive is not None:  # agents answer the ego's previous state
+            cx, cy = rear_axle_to_box(px, py, pyaw, self.checker.rac)
+            ego_box = np.stack([cx, cy, pyaw, self.checker.length, self.checker.width], axis=1)
+            self.reactive.step(self.t, ego_box, self.prev_v, act)
         self.checker.check(self.t, self.x, self.y, self.yaw, self.v, px, py, act, pyaw)
         ended = np.array([r is not None for r in self.checker.termination])
         self.active &= ~ended
