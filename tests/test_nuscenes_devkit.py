@@ -12,7 +12,6 @@ import subprocess
 
 import cv2
 import numpy as np
-import pytest
 import shapely
 
 from mdnex import constants as C

@@ -9,7 +9,6 @@ to 10 Hz (linear position, shortest-arc yaw) inside each instance's annotated sp
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
