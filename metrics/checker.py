@@ -24,7 +24,7 @@ ROUTE_EXTENSION_M = 100.0
 
 
 def extended_route(scene: Scene, extension_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Route vertices (R + 2, 2) with straight extensions along the first/last logged yaw, and stations."""
+    """Route vertices (R + 2, 2) with straight extensions along ``scene.route_end_yaw``, and stations."""
     xy, st = scene.route_xy, scene.route_station
     y0, y1 = scene.route_end_yaw
     head = xy[0] - extension_m * np.array([np.cos(y0), np.sin(y0)])
