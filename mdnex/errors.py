@@ -14,3 +14,14 @@ class MdnexError(Exception):
 
 class FormatVersionError(MdnexError):
     """The dataset was written by a newer, incompatible major format version."""
+
+
+def require_positive(config: object) -> None:
+    """Raise ValueError unless every field of the dataclass ``config`` is a finite number > 0."""
+    import dataclasses
+    import math
+
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{type(config).__name__}.{f.name} must be a positive number, got {v!r}")

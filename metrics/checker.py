@@ -110,7 +110,7 @@ class RuleChecker:
         self.goal_gate = (self.goal_frame - int(round(cfg.goal_earliest_before_s / cfg.dt_s))
                           if cfg.goal_earliest_before_s is not None else np.zeros(b, np.int64))
         # stop goals (v2): reach the goal position and stay there up to the goal time
-        self.stationary = (self.goal_station < cfg.goal_stationary_below_m if cfg.goal_stationary_below_m is not None
+        self.stop_goal = (self.goal_station < cfg.goal_stationary_below_m if cfg.goal_stationary_below_m is not None
                            else np.zeros(b, bool))
         self.band_entered = np.zeros(b, bool)
         self.band_left = np.zeros(b, bool)
@@ -239,13 +239,13 @@ class RuleChecker:
         # the goal position and staying there up to the goal time (time limit - goal_lead_s)
         in_band = ((np.abs(self.goal_station[idx] - station) <= cfg.goal_station_tol_m)
                    & (np.abs(lateral) <= cfg.goal_lateral_tol_m))
-        still = self.stationary[idx]
-        if still.any():
+        stop = self.stop_goal[idx]
+        if stop.any():
             near = np.hypot(x - self.goal_xy[idx, 0], y - self.goal_xy[idx, 1]) <= cfg.goal_station_tol_m
-            self.band_left[idx] |= still & self.band_entered[idx] & ~near
-            self.band_entered[idx] |= still & near
+            self.band_left[idx] |= stop & self.band_entered[idx] & ~near
+            self.band_entered[idx] |= stop & near
             stayed = near & ~self.band_left[idx] & (tt >= self.goal_frame[idx])
-            in_band = np.where(still, stayed, in_band)
+            in_band = np.where(stop, stayed, in_band)
         goal = (tt >= self.goal_gate[idx]) & in_band & ~major
         for r in np.nonzero(goal)[0]:
             i = int(idx[r])

@@ -72,7 +72,8 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     sim = BatchRollout(list(episodes), rules, model.inputs, agents=agents)
-    infos = [episode_info(ep, rules, model.privileged, sc.nav_route) for ep, sc in zip(episodes, sim.scenes)]
+    infos = [episode_info(ep, rules, model.privileged, sc.nav_route, labels[ep.episode_id])
+             for ep, sc in zip(episodes, sim.scenes)]
     guard = guard_for(model.plugin, rules, latency_budget_s)
     faults: dict[str, str] = {}
     for i, reason in guard.reset(infos).items():
@@ -113,7 +114,7 @@ def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
     it scores predictions of the logged actions, not driving."""
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
-    infos = [episode_info(ep, rules, model.privileged) for ep in episodes]
+    infos = [episode_info(ep, rules, model.privileged, labels=labels[ep.episode_id]) for ep in episodes]
     logs = [load_logged(ep, model.inputs) for ep in episodes]
     guard = guard_for(model.plugin, rules, latency_budget_s)
     faults: dict[str, str] = {ids[i]: r for i, r in guard.reset(infos).items()}

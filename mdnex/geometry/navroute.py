@@ -38,6 +38,7 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
+from mdnex.errors import require_positive
 from mdnex.geometry.route import path_stations, project_stations
 from mdnex.geometry.se2 import wrap_angle
 
@@ -59,9 +60,7 @@ class MatchConfig:
     fallback_spacing_m: float = 5.0
 
     def __post_init__(self) -> None:
-        for name, v in vars(self).items():
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"MatchConfig.{name} must be a positive number, got {v}")
+        require_positive(self)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mdnex.errors import require_positive
 from mdnex.geometry.se2 import wrap_angle
 
 
@@ -34,9 +35,7 @@ class RolloutModel:
     v_max_mps: float = 30.0             # normalised speed 1.0 maps to this
 
     def __post_init__(self) -> None:
-        for name, v in vars(self).items():
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"RolloutModel.{name} must be positive, got {v}")
+        require_positive(self)
 
 
 def step(x, y, yaw, v, steer_rad, speed_cmd_mps, wheelbase_m, model: RolloutModel):

@@ -66,12 +66,13 @@ def expert_labels(ep) -> ExpertLabels:
                         speed_norm=fr["speed_norm"].to_numpy(np.float64))
 
 
-def episode_info(ep, rules, privileged: bool, nav_route=None) -> EpisodeInfo:
+def episode_info(ep, rules, privileged: bool, nav_route=None, labels: ExpertLabels | None = None) -> EpisodeInfo:
     """The reset half of the contract for a stored episode.
 
     ``nav_route`` (rules v2 closed loop, a :class:`~mdnex.geometry.navroute.NavRoute`): the route
     given is the navigation route and the row is withheld from non-privileged plugins.
-    Without it (rules v1, open loop): the stored logged route and the whole row.
+    Without it (rules v1, open loop): the stored logged route and the whole row. ``labels``: the
+    episode's expert labels when the caller has read them already.
     """
     row = dict(ep.meta)
     navigation = nav_route is not None
@@ -87,7 +88,7 @@ def episode_info(ep, rules, privileged: bool, nav_route=None) -> EpisodeInfo:
             episode_id=ep.episode_id, vehicle=ep.vehicle, route=route, rules=rules,
             time_limit_s=float((int(row["n_frames"]) - 1) * rules.rollout.dt_s), goal_pose=goal_pose,
             scene=scene_descriptors(row), row=row if (privileged or not navigation) else None,
-            expert_labels=expert_labels(ep) if privileged else None)
+            expert_labels=(labels if labels is not None else expert_labels(ep)) if privileged else None)
     except ValueError as e:
         raise MdnexError(f"episode {ep.episode_id}", str(e)) from None
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mdnex.errors import require_positive
 from mdnex.geometry.route import path_stations
 
 
@@ -35,9 +36,7 @@ class IDMParams:
     delta: float = 4.0
 
     def __post_init__(self) -> None:
-        for name, v in vars(self).items():
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"IDMParams.{name} must be positive, got {v}")
+        require_positive(self)
 
 
 AGENTS_LOG, AGENTS_REACTIVE = "log", "reactive"

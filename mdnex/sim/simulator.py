@@ -29,12 +29,12 @@ from mdnex.errors import MdnexError
 from mdnex.geometry.route import next_waypoints, waypoint_observation
 from mdnex.metrics.boxes import rear_axle_to_box
 from mdnex.metrics.checker import CAT_VEHICLE, RuleChecker
-from mdnex.metrics.config import metric_config
+from mdnex.metrics.config import CAN_LOGGED, metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
 from mdnex.metrics.scene import Scene
-from mdnex.sim import bicycle
 from mdnex.raster.region import draw_route_layer
+from mdnex.sim import bicycle
 from mdnex.sim.observation import CAN_FIELDS, GOAL_FIELDS, INPUTS, Actions, Observations
 from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG, AGENTS_REACTIVE, ReactiveAgents
 
@@ -78,7 +78,6 @@ class BatchRollout:
                         else RuleChecker(self.scenes, self.cfg, overlap_fn))
         if agents not in AGENT_MODES:
             raise ValueError(f"unknown agent mode {agents!r}; choose from {AGENT_MODES}")
-        self.agents = agents
         ck = self.checker
         self.reactive = (ReactiveAgents(ck.boxes, ck.agent_speed, ck.agent_valid, ck.agent_cat == CAT_VEHICLE,
                                         self.cfg.dt_s) if agents == AGENTS_REACTIVE else None)
@@ -171,7 +170,7 @@ class BatchRollout:
         the acceleration of the last step over the rollout limits)."""
         if not len(rows):
             return np.zeros((0, 4), np.float32)
-        if self.cfg.can_source == "logged":
+        if self.cfg.can_source == CAN_LOGGED:
             return np.stack([self._cached(i, "can")[min(self.t, self.n_frames[i] - 1)] for i in rows]).astype(np.float32)
         m = self.model
         accel = (self.v[rows] - self.prev_v[rows]) / self.cfg.dt_s
