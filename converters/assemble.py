@@ -63,6 +63,8 @@ class SourceLog:
     camera_calibration: CameraCalibration | None = None
     can: pd.DataFrame | None = None
     explanations: pd.DataFrame | None = None
+    scenario_tags: pd.DataFrame | None = None     # start_us, end_us, type (converters.common.read_scenario_tags)
+    scenario_labelled: bool = False                # the source has scenario tags at all
     tags: tuple[str, ...] = ()
     source_files: tuple[str, ...] = ()
     lineage: dict = field(default_factory=dict)
@@ -279,6 +281,24 @@ def assemble_episodes(log: SourceLog, window_s: float | None = None, stride_s: f
     return episodes
 
 
+def window_scenario(log: SourceLog, ts: np.ndarray) -> str:
+    """The scenario type of a window with frame times ``ts`` [us]: the tagged interaction that
+    overlaps its judged part (all but the last ``SCENARIO_TAIL_S``) by at least
+    ``SCENARIO_MIN_OVERLAP_S`` (the longest overlap wins); else ``nominal`` for a tagged source and
+    ``unlabelled`` for one without tags."""
+    if not log.scenario_labelled:
+        return C.SCENARIO_UNLABELLED
+    tags = log.scenario_tags
+    if tags is None or not len(tags):
+        return C.SCENARIO_NOMINAL
+    t0, t1 = int(ts[0]), int(ts[-1] - round(C.SCENARIO_TAIL_S * 1e6))
+    inter = tags[tags["type"] != C.SCENARIO_NOMINAL]
+    overlap = (np.minimum(inter["end_us"].to_numpy(np.int64), t1) - np.maximum(inter["start_us"].to_numpy(np.int64), t0))
+    if not len(overlap) or overlap.max() < C.SCENARIO_MIN_OVERLAP_S * 1e6:
+        return C.SCENARIO_NOMINAL
+    return str(inter["type"].iloc[int(np.argmax(overlap))])
+
+
 def _assemble_window(log: SourceLog, maps: _MapIndex, eid: str, start: int, stop: int,
                      window_s, stride_s, resolution_mpp: float) -> dict:
     ts = log.timestamps_us[start:stop]
@@ -314,7 +334,8 @@ def _assemble_window(log: SourceLog, maps: _MapIndex, eid: str, start: int, stop
         episode_id=eid, source=log.source, source_dataset=log.source_dataset, source_id=log.source_id,
         log_id=log.log_id, location=log.location, start_timestamp_us=int(ts[0]), origin=origin,
         vehicle=log.vehicle, split=log.split, window_start_frame=int(start), tags=tuple(log.tags),
-        source_files=tuple(log.source_files), camera=log.camera_calibration, has_can=has_can, lineage=lineage)
+        scenario=window_scenario(log, ts), source_files=tuple(log.source_files), camera=log.camera_calibration,
+        has_can=has_can, lineage=lineage)
     tables = {"frames": frames, "route": route, "map": _map_table(local_map), "bev": bev}
     agents = _agents_local(_select_frames(log.agents, start, stop), origin)
     if agents is not None:

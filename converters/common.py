@@ -13,10 +13,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.format.records import GlobalOrigin
 from mdnex.geometry.route import build_waypoints, next_waypoints, path_stations, project_stations, waypoint_observation
 from mdnex.geometry.se2 import to_local, wrap_angle
+from mdnex.paths import SCENARIO_TAGS_FILE
 from mdnex.sim.bicycle import RolloutModel, labels_from_path, smooth_path
 
 LABEL_SMOOTHING_SIGMA_FRAMES = 2.0
@@ -92,15 +94,11 @@ EXPLANATIONS_FILE = "explanations.jsonl"
 EXPLANATION_COLUMNS = ["source_id", "start_us", "end_us", "maneuver", "action", "justification"]
 
 
-def read_explanations(folder: Path, levels: int = 2) -> pd.DataFrame | None:
-    """BDD-X-style ``explanations.jsonl`` in ``folder`` or up to ``levels`` parents above it.
-
-    One JSON object per line: source_id (scene name / scenario or segment id), start_us,
-    end_us, maneuver, action, justification. Returns None when there is no such file.
-    """
+def _read_jsonl(folder: Path, name: str, levels: int, row, columns: list[str], what: str) -> pd.DataFrame | None:
+    """``name`` in ``folder`` or up to ``levels`` parents above it, one ``row(dict)`` per line."""
     folder = Path(folder)
     for p in [folder, *folder.parents][: levels + 1]:
-        path = p / EXPLANATIONS_FILE
+        path = p / name
         if not path.exists():
             continue
         rows = []
@@ -109,19 +107,46 @@ def read_explanations(folder: Path, levels: int = 2) -> pd.DataFrame | None:
                 if not line.strip():
                     continue
                 try:
-                    r = json.loads(line)
-                    rows.append({"source_id": str(r["source_id"]), "start_us": int(r["start_us"]),
-                                 "end_us": int(r["end_us"]), "maneuver": str(r.get("maneuver", "")),
-                                 "action": str(r.get("action", "")),
-                                 "justification": str(r.get("justification", ""))})
+                    rows.append(row(json.loads(line)))
                 except (ValueError, KeyError, TypeError) as e:
-                    raise MdnexError(f"{path}:{k}", f"bad explanation record ({type(e).__name__}: {e})") from None
-        return pd.DataFrame(rows, columns=EXPLANATION_COLUMNS)
+                    raise MdnexError(f"{path}:{k}", f"bad {what} record ({type(e).__name__}: {e})") from None
+        return pd.DataFrame(rows, columns=columns)
     return None
 
 
+def read_explanations(folder: Path, levels: int = 2) -> pd.DataFrame | None:
+    """BDD-X-style ``explanations.jsonl`` in ``folder`` or up to ``levels`` parents above it.
+
+    One JSON object per line: source_id (scene name / scenario or segment id), start_us,
+    end_us, maneuver, action, justification. Returns None when there is no such file.
+    """
+    return _read_jsonl(folder, EXPLANATIONS_FILE, levels, lambda r: {
+        "source_id": str(r["source_id"]), "start_us": int(r["start_us"]), "end_us": int(r["end_us"]),
+        "maneuver": str(r.get("maneuver", "")), "action": str(r.get("action", "")),
+        "justification": str(r.get("justification", ""))}, EXPLANATION_COLUMNS, "explanation")
+
+
+SCENARIO_TAG_COLUMNS = ["source_id", "start_us", "end_us", "type"]
+
+
+def _scenario_row(r: dict) -> dict:
+    kind = str(r["type"])
+    if kind not in C.SCENARIO_TYPES + (C.SCENARIO_NOMINAL,):
+        raise ValueError(f"unknown scenario type {kind!r}")
+    return {"source_id": str(r["source_id"]), "start_us": int(r["start_us"]), "end_us": int(r["end_us"]),
+            "type": kind}
+
+
+def read_scenario_tags(folder: Path, levels: int = 2) -> pd.DataFrame | None:
+    """``scenario_tags.jsonl`` (:data:`mdnex.paths.SCENARIO_TAGS_FILE`) in ``folder`` or up to
+    ``levels`` parents above it: source_id, start_us, end_us, type (constants.SCENARIO_TYPES or
+    nominal). None when there is no such file (real dataroots): episodes are then ``unlabelled``."""
+    return _read_jsonl(folder, SCENARIO_TAGS_FILE, levels, _scenario_row, SCENARIO_TAG_COLUMNS, "scenario tag")
+
+
 def explanations_for(table: pd.DataFrame | None, source_id: str) -> pd.DataFrame | None:
-    """The rows of one scene / segment, without the ``source_id`` column (None when there are none)."""
+    """The rows of one scene / segment, without the ``source_id`` column (None when there are none);
+    for explanations and scenario tags alike."""
     if table is None or not len(table):
         return None
     rows = table[table["source_id"] == source_id].drop(columns="source_id").reset_index(drop=True)
@@ -145,6 +170,38 @@ def is_synthetic(path: str | Path, levels: int = 3) -> bool:
     """True when a ``mdnex synth`` marker sits in the file's folder or up to ``levels`` above it."""
     folder = Path(path).resolve().parent
     return any((p / SYNTH_MARKER).exists() for p in [folder, *folder.parents][: levels + 1])
+
+
+RENDER_KEY = "render"
+"""``synth.json`` block of per-scene render references, and the lineage key an episode copies its own into."""
+
+
+def read_render_references(folder: str | Path, levels: int = 3) -> dict[str, dict] | None:
+    """The render references of ``mdnex synth`` scenes, {source id: reference}, from the ``synth.json`` in
+    ``folder`` or up to ``levels`` parents above it; None without one (or an unreadable one, or one
+    written before render references existed)."""
+    folder = Path(folder).resolve()
+    for p in [folder, *folder.parents][: levels + 1]:
+        path = p / SYNTH_MARKER
+        if not path.is_file():
+            continue
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        refs = data.get(RENDER_KEY) if isinstance(data, dict) else None
+        if not isinstance(refs, dict):
+            return None
+        return {str(k): v for k, v in refs.items() if isinstance(v, dict)}
+    return None
+
+
+def add_render_reference(lineage: dict, refs: dict[str, dict] | None, source_id: str) -> dict:
+    """``lineage`` with the scene's render reference under ``"render"`` when ``refs`` has one (in place)."""
+    ref = (refs or {}).get(str(source_id))
+    if ref is not None:
+        lineage[RENDER_KEY] = dict(ref)
+    return lineage
 
 
 def run_and_record(writer, fn, todo: list, item_id=lambda item: item, **run_kwargs) -> tuple[int, int, dict]:

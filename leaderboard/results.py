@@ -21,6 +21,7 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from mdnex.errors import MdnexError
+from mdnex.sim.contract import TRACK_PRIVILEGED, TRACKS, track_of
 
 SUMMARY = "summary.json"
 EPISODES_DIR = "episodes"
@@ -82,6 +83,9 @@ class ModelResult:
         flag = self._privileged_flag()
         if flag is not None and not isinstance(flag, bool):
             raise MdnexError(self.path / SUMMARY, f"model.privileged must be true or false, got {flag!r}")
+        track = self.summary.get("track")
+        if track is not None and track not in TRACKS:
+            raise MdnexError(self.path / SUMMARY, f"track must be one of {', '.join(TRACKS)}, got {track!r}")
         if not self.label:
             object.__setattr__(self, "label", self.model)
 
@@ -132,9 +136,32 @@ class ModelResult:
         return str(self.summary.get("agents") or "log")
 
     @property
-    def compat_key(self) -> tuple[str, str, str, str]:
-        """Rows are comparable only when rules, rules file, dataset and agent mode all agree."""
+    def track(self) -> str:
+        """The benchmark track (``sensor``, ``perception-given``, ``privileged``; docs/plugins.md, "Tracks").
+
+        ``summary["track"]`` as the evaluator records it; for results written before tracks existed,
+        derived from the model's declared inputs (``summary["model"]["inputs"]``; none recorded:
+        ``sensor``). A privileged result is always on the ``privileged`` track.
+        """
+        if self.privileged:
+            return TRACK_PRIVILEGED
+        t = self.summary.get("track")
+        if t is not None:
+            return str(t)
+        m = self.summary.get("model")
+        inputs = m.get("inputs") if isinstance(m, dict) else None
+        return track_of(inputs if isinstance(inputs, (list, tuple)) else ())
+
+    @property
+    def base_key(self) -> tuple[str, str, str, str]:
+        """Rules version, rules file hash, dataset fingerprint and agent mode: what every table of one
+        leaderboard must share (``--refuse-mixed``)."""
         return (self.rules_version, self.rules_hash, self.dataset_fingerprint, self.agents)
+
+    @property
+    def compat_key(self) -> tuple[str, str, str, str, str]:
+        """Rows are comparable only when rules, rules file, dataset, agent mode and track all agree."""
+        return self.base_key + (self.track,)
 
     @cached_property
     def ablation(self) -> dict | None:
@@ -394,8 +421,23 @@ def load_results(paths) -> list[ModelResult]:
 
 
 def group_compatible(results: list[ModelResult]) -> list[list[ModelResult]]:
-    """Results grouped by (rules version, rules hash, dataset fingerprint), first-seen order."""
-    groups: dict[tuple, list[ModelResult]] = {}
+    """Results grouped by :attr:`ModelResult.compat_key` (rules version, rules hash, dataset
+    fingerprint, agent mode, track), first-seen order: one group per table.
+
+    Privileged (oracle) results are on no ranked track: each joins, after the others, every group
+    of its rules, dataset and agent mode (so every track's table shows the oracle for reference);
+    they form a group of their own only where no other result shares those.
+    """
+    bases: dict[tuple, dict[str, list[ModelResult]]] = {}
+    oracles: dict[tuple, list[ModelResult]] = {}
     for r in results:
-        groups.setdefault(r.compat_key, []).append(r)
-    return list(groups.values())
+        tracks = bases.setdefault(r.base_key, {})
+        if r.privileged:
+            oracles.setdefault(r.base_key, []).append(r)
+        else:
+            tracks.setdefault(r.track, []).append(r)
+    out = []
+    for base, tracks in bases.items():
+        extra = oracles.get(base, [])
+        out += [g + extra for g in tracks.values()] if tracks else [extra]
+    return out

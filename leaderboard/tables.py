@@ -1,10 +1,13 @@
 """Leaderboard tables (SOTA, full, ablations) and their renderers (md, latex, csv, html, json).
 
 Only results scored under the same rules (version + hash) on the same dataset
-(fingerprint) share a table; each other combination gets its own table, titled with it.
-Reported rows (from the registry) are separate rows with kind ``reported``. Privileged
+(fingerprint), agent mode and track share a table; each other combination gets its own
+table, titled with it. The tracks (``sensor``: camera / BEV / goal / ego / CAN only;
+``perception-given``: also the tracked agents or signal states; ``mdnex.sim.contract``) are
+ranked in separate tables. Reported rows (from the registry) are separate rows with kind ``reported``. Privileged
 (oracle) results get their own section at the end of a table: their metrics, no rank, and
-no part in the ranked models' tie-band bootstrap.
+no part in the ranked models' tie-band bootstrap; they appear in the table of every track
+that shares their rules, dataset and agent mode.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from mdnex.errors import MdnexError
 from mdnex.leaderboard.ranking import metrics_paired, paired_bootstrap, rank_models
 from mdnex.leaderboard.reported import ReportedResult, load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible
+from mdnex.sim.contract import TRACK_PRIVILEGED, TRACK_SENSOR
 
 TABLE_KINDS = ("sota", "full", "ablations")
 FORMATS = ("md", "latex", "csv", "html", "json")
@@ -128,17 +132,38 @@ def extra_metrics(r: ModelResult) -> dict[str, dict[str, float]]:
     return out
 
 
-def _group_title(base: str, g: list[ModelResult], multi: bool) -> str:
+def group_track(g: list[ModelResult]) -> str:
+    """The track of a table's group: its ranked rows' (``privileged`` for a group of oracles only)."""
+    return next((r.track for r in g if not r.privileged), TRACK_PRIVILEGED)
+
+
+def _group_title(base: str, g: list[ModelResult], multi: bool, tracks: bool = False) -> str:
+    """Title of a group's table; ``tracks``: the leaderboard holds more than one track (name each)."""
     r = g[0]
     agents = f", {r.agents} agents" if r.agents != "log" or multi else ""
+    track = group_track(g)
+    agents += f", {track} track" if track != TRACK_SENSOR or tracks else ""
     t = f"{base} — rules {r.rules_version} ({r.rules_hash[:8]}), dataset {r.dataset_fingerprint[:12]}{agents}"
     return t if multi else f"{base} — rules {r.rules_version}, dataset {r.dataset_fingerprint[:12]}{agents}"
 
 
+def _several_tracks(groups) -> bool:
+    return len({group_track(g) for g in groups if g}) > 1
+
+
+def _group_meta(g: list[ModelResult]) -> dict:
+    r = g[0]
+    return {"rules_version": r.rules_version, "rules_hash": r.rules_hash,
+            "dataset_fingerprint": r.dataset_fingerprint, "agents": r.agents, "track": group_track(g)}
+
+
 def _check_mixed(groups, refuse_mixed: bool) -> None:
-    if refuse_mixed and len(groups) > 1:
-        keys = "; ".join(f"rules {g[0].rules_version}/{g[0].rules_hash[:8]} dataset {g[0].dataset_fingerprint[:12]} "
-                         f"agents {g[0].agents}" for g in groups)
+    """``refuse_mixed``: refuse results of different rules, datasets or agent modes (the tracks of one
+    benchmark are separate tables, never a mix)."""
+    bases = {g[0].base_key: g[0] for g in groups if g}
+    if refuse_mixed and len(bases) > 1:
+        keys = "; ".join(f"rules {r.rules_version}/{r.rules_hash[:8]} dataset {r.dataset_fingerprint[:12]} "
+                         f"agents {r.agents}" for r in bases.values())
         raise MdnexError("leaderboard", f"results were scored under different rules, datasets or agent modes: {keys}")
 
 
@@ -193,7 +218,7 @@ def _sota_row(r: ModelResult, rank: tuple[int | None, str]) -> tuple[tuple[str, 
            "spl_ci95": r.ci95("spl"), "collision_rate": _num(s["collision_rate"]),
            "collision_rate_ci95": r.ci95("collision_rate"), "episodes": r.n_episodes,
            "rules_version": r.rules_version, "rules_hash": r.rules_hash,
-           "dataset_fingerprint": r.dataset_fingerprint, "source": str(r.path)}
+           "dataset_fingerprint": r.dataset_fingerprint, "track": r.track, "source": str(r.path)}
     cells = (rank[1], r.label, "measured", fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
              fmt_ci(_num(s["spl"]), r.ci95("spl")), fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate")),
              str(r.n_episodes), rules_cell(r), dataset_cell(r), "mdnex evaluate")
@@ -205,7 +230,8 @@ def _reported_row(rep: ReportedResult) -> tuple[tuple[str, ...], dict]:
     rec = {"rank": None, "model": rep.model, "kind": "reported", "privileged": False, "sr": rep.sr,
            "sr_ci95": None, "spl": rep.spl, "spl_ci95": None, "collision_rate": rep.collision_rate,
            "collision_rate_ci95": None, "episodes": None, "rules_version": None,
-           "rules_hash": None, "dataset_fingerprint": None, "source": f"{rep.measured_by}; {rep.citation.url}"}
+           "rules_hash": None, "dataset_fingerprint": None, "track": None,
+           "source": f"{rep.measured_by}; {rep.citation.url}"}
     cells = (DASH, rep.model, "reported", fmt_value(rep.sr, pct=True), fmt_value(rep.spl),
              fmt_value(rep.collision_rate), DASH, DASH, "paper", f"{rep.measured_by}, {rep.citation.short()}")
     return cells, rec
@@ -217,6 +243,7 @@ def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_m
     then the privileged (oracle) rows in their own, unranked section."""
     groups = group_compatible([r for r in results if not r.open_loop_only])
     _check_mixed(groups, refuse_mixed)
+    several = _several_tracks(groups)
     cols = ("Rank", "Model", "Kind", "SR % [95% CI]", "SPL [95% CI]", "Collision rate [95% CI]",
             "Episodes", "Rules", "Dataset", "Source")
     tables = []
@@ -230,10 +257,8 @@ def sota_tables(results: list[ModelResult], with_reported: bool = True, refuse_m
         if reported:
             notes.append("reported rows are published numbers (not measured by mdnex, other rules and data); "
                          "they are never ranked against measured rows")
-        tables.append(Table(_group_title(title, g, len(groups) > 1) if g else title, cols, cells,
-                            recs, tuple(notes), "sota",
-                            {"rules_version": g[0].rules_version, "rules_hash": g[0].rules_hash,
-                             "dataset_fingerprint": g[0].dataset_fingerprint} if g else {}))
+        tables.append(Table(_group_title(title, g, len(groups) > 1, several) if g else title, cols, cells,
+                            recs, tuple(notes), "sota", _group_meta(g) if g else {}))
     return tables
 
 
@@ -243,6 +268,7 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
     privileged (oracle) rows last, in their own unranked section."""
     groups = group_compatible(results)
     _check_mixed(groups, refuse_mixed)
+    several = _several_tracks(groups)
     tables = []
     for g in groups:
         ranks, order, priv, notes = _ranked(g)
@@ -281,12 +307,11 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
                     rec[k] = v
             row += [str(r.n_episodes), rules_cell(r), dataset_cell(r)]
             rec.update(episodes=r.n_episodes, rules_version=r.rules_version, rules_hash=r.rules_hash,
-                       dataset_fingerprint=r.dataset_fingerprint, source=str(r.path))
+                       dataset_fingerprint=r.dataset_fingerprint, track=r.track, source=str(r.path))
             cells.append(tuple(row))
             recs.append(rec)
-        tables.append(Table(_group_title(title, g, len(groups) > 1), tuple(cols), tuple(cells), tuple(recs),
-                            notes, "full", {"rules_version": g[0].rules_version, "rules_hash": g[0].rules_hash,
-                                               "dataset_fingerprint": g[0].dataset_fingerprint}))
+        tables.append(Table(_group_title(title, g, len(groups) > 1, several), tuple(cols), tuple(cells),
+                            tuple(recs), notes, "full", _group_meta(g)))
     return tables
 
 
@@ -300,6 +325,7 @@ def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
     tagged = [r for r in results if r.ablation and not r.open_loop_only]
     groups = group_compatible(tagged) if tagged else [[]]
     _check_mixed([g for g in groups if g], refuse_mixed)
+    several = _several_tracks(groups)
     reported = _reported_rows("ablations")
     tables = []
     cols = ("ID", "Change vs. full model", "SR % (reported)", "SPL (reported)", "ΔSR pp (reported)",
@@ -348,7 +374,7 @@ def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
         notes = ("reported columns: XYZ-Drive paper Table 1 (arXiv 2507.23064), not measured by mdnex",
                  "measured columns: the tiny configuration trained and evaluated by mdnex ablate; "
                  "ΔSR is paired (same episodes) against the measured Full row")
-        t = _group_title(title, g, len(groups) > 1) if g else title
+        t = _group_title(title, g, len(groups) > 1, several) if g else title
         tables.append(Table(t, cols, tuple(cells), tuple(recs), notes, "ablations",
                             {"rules_version": g[0].rules_version, "dataset_fingerprint": g[0].dataset_fingerprint}
                             if g else {}))

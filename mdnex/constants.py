@@ -6,7 +6,7 @@ rules file ``metrics/rules/v1.yaml``; this module holds what the *format* fixes.
 
 from __future__ import annotations
 
-FORMAT_VERSION = "1.0.0"
+FORMAT_VERSION = "1.1.0"
 """Semantic version of the on-disk episode format. A newer *major* version is refused."""
 
 DT_S = 0.1
@@ -65,9 +65,28 @@ AGENT_CLASSES = ("vehicle", "pedestrian", "cyclist", "motorcyclist", "bus", "tru
                  "barrier", "traffic_cone", "animal", "other")
 """Unified agent classes; source classes that map to none of these become ``other``."""
 
+PERCEPTION_RANGE_M = 50.0
+"""Perception-given track: ``Observations.agents`` lists the road users whose box centre lies within
+this distance of the simulated ego rear axle [m]."""
+
 SIGNAL_STATES = ("unknown", "red", "yellow", "green", "flashing_red", "flashing_yellow")
 
 SOURCES = ("nuscenes", "waymo", "scenarionet", "bddx")
+
+# --- scenario types -------------------------------------------------------------------------
+SCENARIO_TYPES = ("lead_brake", "cut_in", "ped_crosswalk", "ped_midblock", "red_light",
+                  "unprotected_left", "stopped_vehicle", "stop_sign")
+"""Interactive scenario types: the expert's behaviour in the episode depends on another road user
+or a signal (docs/format.md, ``scenario``). Read from a source's ``scenario_tags.jsonl``."""
+SCENARIO_NOMINAL = "nominal"
+"""A labelled episode with no interaction of the types above."""
+SCENARIO_UNLABELLED = "unlabelled"
+"""A source without scenario tags (real nuScenes / Waymo logs)."""
+SCENARIO_VALUES = SCENARIO_TYPES + (SCENARIO_NOMINAL, SCENARIO_UNLABELLED)
+SCENARIO_MIN_OVERLAP_S = 1.0
+"""A window has a tagged scenario when the tag's span overlaps its judged part by this much [s] ..."""
+SCENARIO_TAIL_S = 2.0
+"""... the judged part being the window without its last 2 s (the goal lies 2 s before the end)."""
 SPLITS = ("train", "val", "test", "unassigned")
 
 # --- route ------------------------------------------------------------------------------

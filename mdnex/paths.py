@@ -29,6 +29,9 @@ EPISODES_DIR = "episodes"
 EPISODE_META = "meta.json"
 REGION_RASTER = "region.npz"
 TMP_PREFIX = ".tmp-"
+SCENARIO_TAGS_FILE = "scenario_tags.jsonl"
+"""Beside a raw dataroot (as ``explanations.jsonl``): scenario-type tags with time spans, one JSON
+object per line (source_id, start_us, end_us, type); ``mdnex synth`` writes it."""
 
 EPISODE_TABLES = ("frames", "agents", "map", "signals", "route", "explanations", "camera", "bev")
 """Per-episode Parquet tables, each stored as ``<name>.parquet``."""

@@ -38,6 +38,7 @@ BUILTIN_MODELS: dict[str, str] = {
     "constant-velocity": "mdnex.models.baselines.constant_velocity:ConstantVelocityModel",
     "pure-pursuit": "mdnex.models.baselines.pure_pursuit:PurePursuitModel",
     "physnav-dg": "mdnex.models.baselines.physnav_dg:PhysNavDGModel",
+    "pdm-planner": "mdnex.models.baselines.pdm_planner:PDMPlannerModel",
     "random": "mdnex.models.baselines.random_model:RandomModel",
     "xyz-drive": "mdnex.models.xyz_drive.plugin:XYZDrivePlugin",
 }

@@ -11,6 +11,8 @@ from mdnex.metrics.config import INFRACTIONS, MAJOR, MINOR
 TERMINATIONS = ("goal", "timeout", "no_progress", "at_fault_collision", "off_road", "wrong_way", "red_light",
                 "off_route", "invalid_output")
 """Why an episode ended: reaching the goal, the time limit, or its first major infraction."""
+CAMERA_SOURCES = ("logged", "rendered")
+"""Where a closed-loop episode's camera frames came from (``mdnex.sim.render``)."""
 
 
 @dataclass(frozen=True)
@@ -70,8 +72,16 @@ class EpisodeOutcome:
     queries: int
     log_inconsistent: int
     trajectory: np.ndarray = field(repr=False)
+    camera_source: str = "logged"
+    """``rendered``: the camera frames were drawn at the simulated state (synthetic episodes); ``logged``:
+    the logged images (also every result written before rendered cameras existed)."""
+    replayed_agents: int = 0
+    """``--agents reactive``: vehicles that replayed their logs because they have no path to follow
+    (fewer than 2 logged poses or under 1 m of travel); 0 in ``log`` mode."""
 
     def __post_init__(self) -> None:
+        if self.camera_source not in CAMERA_SOURCES:
+            raise ValueError(f"episode {self.episode_id}: camera_source {self.camera_source!r} not in {CAMERA_SOURCES}")
         if self.termination not in TERMINATIONS:
             raise ValueError(f"unknown termination {self.termination!r}")
         if not (0.0 <= self.spl <= 1.0):
@@ -100,7 +110,8 @@ class EpisodeOutcome:
             "optimal_length_m": round(float(self.optimal_length_m), 4),
             "progress_ratio": round(float(self.progress_ratio), 6),
             "stale_share": round(float(self.stale_share), 6), "queries": int(self.queries),
-            "log_inconsistent": int(self.log_inconsistent),
+            "log_inconsistent": int(self.log_inconsistent), "camera_source": self.camera_source,
+            "replayed_agents": int(self.replayed_agents),
             "infractions": [i.to_dict() for i in self.infractions],
         }
         if trajectory:

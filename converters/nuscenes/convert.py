@@ -15,7 +15,8 @@ from mdnex.errors import MdnexError
 from mdnex.io.writer import DatasetWriter
 from mdnex.converters.assemble import assemble_episodes
 from mdnex.converters.nuscenes.jsonstream import iter_records
-from mdnex.converters.common import read_explanations, run_and_record
+from mdnex.converters.common import (add_render_reference, explanations_for, read_explanations, read_render_references,
+                                     read_scenario_tags, run_and_record)
 from mdnex.converters.nuscenes.scene import scene_log
 from mdnex.converters.nuscenes.tables import VERSIONS, NuScenesIndex
 
@@ -27,7 +28,9 @@ def _state(dataroot: str, version: str, scenes: tuple[str, ...]) -> dict:
     if _WORKER.get("key") != key:
         _WORKER.clear()
         _WORKER.update(key=key, index=NuScenesIndex(dataroot, version, list(scenes)), maps={},
-                       explanations=read_explanations(Path(dataroot), levels=1))
+                       explanations=read_explanations(Path(dataroot), levels=1),
+                       render_refs=read_render_references(Path(dataroot), levels=1),
+                       scenario_tags=read_scenario_tags(Path(dataroot), levels=1))
     return _WORKER
 
 
@@ -35,6 +38,9 @@ def _convert_scene(name: str, *, dataroot: str, version: str, scenes: tuple[str,
                    window_s: float | None, stride_s: float | None) -> list[str]:
     st = _state(dataroot, version, scenes)
     log = scene_log(st["index"], name, st["maps"], st["explanations"])
+    add_render_reference(log.lineage, st["render_refs"], name)
+    log.scenario_tags = explanations_for(st["scenario_tags"], name)
+    log.scenario_labelled = st["scenario_tags"] is not None
     episodes = assemble_episodes(log, window_s=window_s, stride_s=stride_s)
     return DatasetWriter(out, command).write_item(name, episodes)
 

@@ -138,7 +138,8 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     from mdnex.converters.waymo.log import to_source_log
     from mdnex.io.writer import DatasetWriter
 
-    from mdnex.converters.common import explanations_for, is_synthetic, portable_source_paths, read_explanations
+    from mdnex.converters.common import (explanations_for, is_synthetic, portable_source_paths, read_explanations,
+                                         read_scenario_tags)
 
     log = decode_item(item)
     try:
@@ -149,12 +150,17 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     expl = explanations_for(read_explanations(Path(item.path).parent), source_log.source_id)
     if expl is not None:
         source_log.explanations = expl
+    tags = read_scenario_tags(Path(item.path).parent)
+    source_log.scenario_tags = explanations_for(tags, source_log.source_id)
+    source_log.scenario_labelled = tags is not None
     source_log.source_files = portable_source_paths(source_log.source_files)
     if source_log.camera is not None and len(source_log.camera):
         source_log.camera["source_file"] = [portable_source_paths((f,))[0] if f else f
                                             for f in source_log.camera["source_file"].astype(str)]
     if is_synthetic(item.path):
         source_log.tags = tuple(sorted(set(source_log.tags) | {"synthetic"}))
+    from mdnex.converters.common import add_render_reference, read_render_references  # synth.json render block
+    add_render_reference(source_log.lineage, read_render_references(Path(item.path).parent), source_log.source_id)
     episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
     return DatasetWriter(out_dir, command).write_item(item.item_id, episodes)
 

@@ -6,6 +6,7 @@ episode still running, so a batched model amortises its cost over the batch.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 import numpy as np
@@ -98,7 +99,10 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
         sim.step(Actions(steer_rad=res.steer_rad[keep], speed_norm=res.speed_norm[keep]), rows[keep])
     outcomes = sim.outcomes()
     out = []
-    for eid, outcome in zip(ids, outcomes):
+    for eid, outcome, camera_source in zip(ids, outcomes, sim.camera_source):
+        outcome = dataclasses.replace(outcome, camera_source=camera_source,  # rendered or logged camera frames
+                                      replayed_agents=int(sim.reactive.replayed_vehicles[len(out)])
+                                      if sim.reactive is not None else 0)
         steps = log.frame(eid) if log.rows[eid] else _empty_steps()
         reason = faults.get(eid)
         out.append(EpisodeResult(episode_id=eid, mode="closed-loop", outcome=outcome, steps=steps,

@@ -187,6 +187,7 @@ def episodes_table(results) -> pd.DataFrame:
             "termination_step": d.get("termination_step"), "path_length_m": d.get("path_length_m"),
             "optimal_length_m": d.get("optimal_length_m"), "progress_ratio": d.get("progress_ratio"),
             "stale_share": d.get("stale_share"), "queries": int(len(r.steps)),
+            "camera_source": d.get("camera_source") or "logged",
             "infractions": [i["name"] if isinstance(i, dict) else str(i) for i in infr],
             "infractions_json": json.dumps(infr, default=str),
         })

@@ -22,6 +22,7 @@ from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_res
 from mdnex.io.atomic import write_json_atomic
 from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.plugin import ModelSpec
+from mdnex.sim.contract import track_of
 from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
 
 MODES = ("closed-loop", "open-loop")
@@ -123,7 +124,9 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     ``latency_budget_s`` overrides the rules' per-query budget (0 = none); the value in force
     is part of the run's identity and of the summary, so results under another budget are
     never mixed. ``agents``: ``log`` (agents replay their logs) or ``reactive`` (vehicles follow
-    their logged paths with IDM speeds, :mod:`mdnex.sim.reactive`); part of the run's identity."""
+    their logged paths with IDM speeds, :mod:`mdnex.sim.reactive`); part of the run's identity. The
+    summary records the model's benchmark track (``track``: ``sensor``, ``perception-given`` or
+    ``privileged``, :func:`mdnex.sim.contract.track_of`)."""
     import mdnex
     from mdnex.eval.summary import build_summary
     from mdnex.metrics.rules import load_rules
@@ -193,6 +196,12 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
                             batch_size=batch_size)
     summary["latency"].update({"budget_s": budget, "budget_from_rules": latency_budget_s is None})
     summary["agents"] = agents
+    summary["camera_source"] = camera_source_counts(results)
+    # vehicles of --agents reactive without a path: they replayed their logs (docs/benchmark.md)
+    summary["reactive_replayed_agents"] = sum(int((r.outcome.get("replayed_agents") if isinstance(r.outcome, dict)
+                                                   else getattr(r.outcome, "replayed_agents", 0)) or 0)
+                                              for r in results)
+    summary["track"] = track_of(loaded.inputs, loaded.privileged)
     write_json_atomic(out / SUMMARY_FILE, summary)
     write_episodes_table(out, results)
     if mode == "open-loop":
@@ -208,6 +217,18 @@ def _json_normal(obj: Any) -> Any:
     import json
 
     return json.loads(json.dumps(obj, sort_keys=True, default=str))
+
+
+def camera_source_counts(results: Iterable[EpisodeResult]) -> dict:
+    """Episodes per camera source: ``logged`` images or ``rendered`` at the simulated state (synthetic
+    episodes in closed loop; open loop and results from before rendered cameras count as logged)."""
+    from mdnex.metrics.outcome import CAMERA_SOURCES
+
+    counts = dict.fromkeys(CAMERA_SOURCES, 0)
+    for r in results:
+        src = getattr(r.outcome, "camera_source", None) or "logged"
+        counts[src if src in counts else "logged"] += 1
+    return counts
 
 
 def latency_stats(results: Iterable[EpisodeResult]) -> dict:

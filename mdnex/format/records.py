@@ -103,6 +103,7 @@ class EpisodeMeta:
     split: str = "unassigned"
     window_start_frame: int = 0
     tags: tuple[str, ...] = ()
+    scenario: str = C.SCENARIO_UNLABELLED
     source_files: tuple[str, ...] = ()
     camera: CameraCalibration | None = None
     has_can: bool = False
@@ -116,3 +117,5 @@ class EpisodeMeta:
             raise ValueError(f"episode {self.episode_id}: unknown split {self.split!r}")
         if self.window_start_frame < 0:
             raise ValueError(f"episode {self.episode_id}: window_start_frame must be >= 0")
+        if self.scenario not in C.SCENARIO_VALUES:
+            raise ValueError(f"episode {self.episode_id}: unknown scenario {self.scenario!r}")

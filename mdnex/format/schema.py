@@ -36,6 +36,7 @@ EPISODES = pa.schema([
     ("mean_abs_curvature_1pm", f64), ("max_abs_curvature_1pm", f64),
     ("heading_change_rad", f64),        # signed net yaw change (left positive)
     ("tags", pa.list_(string)),
+    ("scenario", string),               # constants.SCENARIO_VALUES (format >= 1.1; older: unlabelled)
     ("has_camera", boolean), ("has_can", boolean), ("has_traffic_lights", boolean),
     ("has_explanations", boolean),
     ("origin_x_m", f64), ("origin_y_m", f64), ("origin_z_m", f64), ("origin_yaw_rad", f64),
@@ -46,6 +47,9 @@ EPISODES = pa.schema([
     ("lineage_json", string),           # label derivation, quirks fixed, converter version
     ("fingerprint", string),            # sha256 over canonical table bytes and blobs
 ])
+
+EPISODES_ADDED = {"scenario": "unlabelled"}
+"""Episodes columns added in format 1.1 and what a 1.0 dataset means by their absence."""
 
 FRAMES = pa.schema([
     ("frame_index", i32),

@@ -25,20 +25,33 @@ from mdnex.format.records import CameraCalibration, GlobalOrigin, VehicleSpec
 from mdnex.io.manifest import read_manifest
 
 
-def read_table(path: Path, schema: pa.Schema, columns: list[str] | None = None) -> pa.Table:
-    """Read a Parquet table, checking the schema; any failure is a one-line MdnexError naming the file."""
+def read_table(path: Path, schema: pa.Schema, columns: list[str] | None = None,
+               added: dict | None = None) -> pa.Table:
+    """Read a Parquet table, checking the schema; any failure is a one-line MdnexError naming the file.
+
+    ``added``: columns a later minor format version introduced -> the value older files mean.
+    """
     if not path.exists():
         raise MdnexError(path, "missing file")
+    added = added or {}
     try:
         pf = pq.ParquetFile(path)
         found = pf.schema_arrow
+        missing = [f.name for f in schema if f.name not in found.names and f.name in added]
         for field in schema:
+            if field.name in missing:
+                continue
             if field.name not in found.names:
                 raise MdnexError(path, f"schema mismatch: column {field.name!r} missing")
             if found.field(field.name).type != field.type:
                 raise MdnexError(path, f"schema mismatch: column {field.name!r} is {found.field(field.name).type}, "
                                        f"expected {field.type}")
-        return pf.read(columns=columns)
+        table = pf.read(columns=[c for c in columns if c not in missing] if columns is not None else None)
+        for name in missing:
+            if columns is None or name in columns:
+                table = table.append_column(schema.field(name), pa.array([added[name]] * table.num_rows,
+                                                                          schema.field(name).type))
+        return table
     except MdnexError:
         raise
     except (OSError, pa.ArrowException) as e:
@@ -175,7 +188,7 @@ class Dataset:
 
     @cached_property
     def episodes(self) -> pd.DataFrame:
-        return read_table(self.root / paths.EPISODES_TABLE, S.EPISODES).to_pandas()
+        return read_table(self.root / paths.EPISODES_TABLE, S.EPISODES, added=S.EPISODES_ADDED).to_pandas()
 
     def __len__(self) -> int:
         return len(self.episodes)

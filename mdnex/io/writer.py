@@ -82,6 +82,7 @@ def _episode_row(meta: EpisodeMeta, tables: dict[str, pa.Table]) -> dict:
         "mean_abs_curvature_1pm": float(np.nanmean(kappa)), "max_abs_curvature_1pm": float(np.nanmax(kappa)),
         "heading_change_rad": float(yaw[-1] - yaw[0]),
         "tags": sorted(set(meta.tags)),
+        "scenario": meta.scenario,
         "has_camera": bool(tables["camera"].num_rows > 0), "has_can": bool(meta.has_can),
         "has_traffic_lights": bool(tables["signals"].num_rows > 0),
         "has_explanations": bool(tables["explanations"].num_rows > 0),

@@ -12,9 +12,21 @@ a non-privileged plugin reads nothing derived from the logged ego motion:
   plus, per declared input, :data:`INPUT_FIELDS`: the simulated ego state; CAN computed
   from the simulated state; the latest logged camera image at or before the simulated time
   with its age and stale flag; the BEV crop at the simulated pose (its route layer drawn
-  from the navigation route); the next navigation waypoint.
+  from the navigation route); the next navigation waypoint; the tracked road users around
+  the simulated pose (``agents``: the log, or the reactive simulation under ``--agents
+  reactive``) and the signal states of the stop points on the route ahead
+  (``signals``), both at the simulated time.
 
-Open-loop scoring keeps the logged observations (that is what open loop means). Rules v1
+**Tracks** (:func:`track_of`). A plugin that reads only ``camera``, ``bev``, ``goal``, ``ego``
+and ``can`` is on the :data:`TRACK_SENSOR` track; one that declares ``agents`` or ``signals``
+is given a perfect perception stack and is on the :data:`TRACK_PERCEPTION` track. A
+privileged model (an oracle reading the expert labels) is on neither: its track is
+:data:`TRACK_PRIVILEGED`, and the leaderboard lists it, unranked, beside every track.
+The evaluator records the track in ``summary.json["track"]``; the leaderboard ranks each
+track in its own table.
+
+Open-loop scoring keeps the logged observations (that is what open loop means; ``agents``
+and ``signals`` are built in closed loop only and stay None there). Rules v1
 keeps its old, leaky contract (the whole row and the logged route) so old results rerun.
 """
 
@@ -42,11 +54,34 @@ INPUT_FIELDS: dict[str, tuple[str, ...]] = {
     "goal": ("goal",),
     "ego": ("ego",),
     "can": ("can",),
+    "agents": ("agents",),
+    "signals": ("signals",),
 }
 """Observations fields each declared input adds."""
 assert set(INPUT_FIELDS) == set(INPUTS)
 
+TRACK_SENSOR = "sensor"
+"""Models that read only camera, BEV, goal, ego state and CAN."""
+TRACK_PERCEPTION = "perception-given"
+"""Models that read the perception-given inputs :data:`PERCEPTION_INPUTS` (tracked agents, signal states)."""
+TRACK_PRIVILEGED = "privileged"
+"""Oracles that read the expert labels: shown beside every track, never ranked."""
+TRACKS = (TRACK_SENSOR, TRACK_PERCEPTION, TRACK_PRIVILEGED)
+"""Every value of ``summary.json["track"]``."""
+RANKED_TRACKS = (TRACK_SENSOR, TRACK_PERCEPTION)
+"""The tracks whose models are ranked (each in its own table)."""
+PERCEPTION_INPUTS = frozenset({"agents", "signals"})
+"""Declaring any of these inputs puts a plugin on the perception-given track."""
+
 _LABEL_COLS = ["frame_index", "steer_rad", "speed_norm"]
+
+
+def track_of(inputs, privileged: bool = False) -> str:
+    """The benchmark track of a plugin declaring ``inputs``: :data:`TRACK_PRIVILEGED` for a privileged
+    model, else :data:`TRACK_PERCEPTION` when it declares ``agents`` or ``signals``, else :data:`TRACK_SENSOR`."""
+    if privileged:
+        return TRACK_PRIVILEGED
+    return TRACK_PERCEPTION if PERCEPTION_INPUTS & set(inputs or ()) else TRACK_SENSOR
 
 
 def scene_descriptors(row: dict) -> dict:

@@ -17,8 +17,23 @@ CAN_FIELDS = ("can_steering_wheel_rad", "can_speed_mps", "can_brake", "can_throt
 """Columns of ``Observations.can``. Rules v2 closed loop: computed from the simulated state
 (steering-wheel angle [rad] = applied front-wheel angle x steering ratio, speed [m/s], brake
 and throttle in [0, 1]); v1 and open loop: the logged values at the frame (NaN where absent)."""
-INPUTS = frozenset({"camera", "bev", "goal", "ego", "can"})
-"""Input names a plugin may declare; the loader reads only those."""
+AGENT_OBS_FIELDS = ("x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "class_id")
+"""Columns of ``Observations.agents``: box centre x, y [m] and yaw [rad] (episode-local ENU), box
+length and width [m], velocity in ENU [m/s], and ``class_id`` = index into ``constants.AGENT_CLASSES``."""
+SIGNAL_OBS_FIELDS = ("distance_m", "stop_x_m", "stop_y_m", "state_code")
+"""Columns of ``Observations.signals``: route station of the stop point minus the ego's route
+station [m], the stop point (episode-local ENU) [m], and ``state_code`` = index into
+``constants.SIGNAL_STATES`` at the simulated time."""
+SIGNAL_WINDOW_M = (-5.0, 100.0)
+"""``Observations.signals`` keeps the stop points with ``distance_m`` in this closed range [m]."""
+SIGNAL_ROUTE_LATERAL_M = 2.0
+"""A stop point is on the route when it lies within this distance of the route polyline [m]."""
+SIGNAL_ROUTE_HEADING_RAD = 0.7853981633974483
+"""Without matched route lanes (rules v1, fallback routes): the signalised lane's heading at its
+stop point must agree with the route's direction within this angle [rad] (45 degrees)."""
+INPUTS = frozenset({"camera", "bev", "goal", "ego", "can", "agents", "signals"})
+"""Input names a plugin may declare; the loader reads only those. ``agents`` and ``signals``
+put a plugin on the perception-given track (:func:`mdnex.sim.contract.track_of`)."""
 
 
 @dataclass(frozen=True)
@@ -38,6 +53,15 @@ class Observations:
       goal: (B, 5) float32, ``GOAL_FIELDS``.
       ego: (B, 4) float32, ``EGO_FIELDS``.
       can: (B, 4) float32, ``CAN_FIELDS``.
+      agents: (B, A, 8) float32, ``AGENT_OBS_FIELDS``: the road users (never the ego) valid at the
+        simulated time whose box centre lies within ``constants.PERCEPTION_RANGE_M`` of the simulated
+        rear axle, nearest first, positions in episode-local ENU [m]; under ``--agents reactive`` the
+        reactive simulation's boxes and speeds, else the log. A = max(1, largest count over the
+        batch); rows past an episode's count are NaN.
+      signals: (B, S, 4) float32, ``SIGNAL_OBS_FIELDS``: the signalised lanes on the route whose
+        stop point lies within ``SIGNAL_WINDOW_M`` of the ego along the route, nearest (smallest
+        ``distance_m``) first, with their state at the simulated time. S = max(1, largest count
+        over the batch); NaN-padded; no rows for logs without signal states.
     """
 
     episode_ids: tuple[str, ...]
@@ -50,13 +74,20 @@ class Observations:
     goal: np.ndarray | None = None
     ego: np.ndarray | None = None
     can: np.ndarray | None = None
+    agents: np.ndarray | None = None
+    signals: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         b = len(self.episode_ids)
-        for name in ("frame_index", "pose", "camera_age_s", "camera_stale", "bev", "goal", "ego", "can"):
+        for name in ("frame_index", "pose", "camera_age_s", "camera_stale", "bev", "goal", "ego", "can", "agents",
+                     "signals"):
             v = getattr(self, name)
             if v is not None and len(v) != b:
                 raise ValueError(f"Observations.{name} has {len(v)} rows for {b} episodes")
+        for name, cols in (("agents", AGENT_OBS_FIELDS), ("signals", SIGNAL_OBS_FIELDS)):
+            v = getattr(self, name)
+            if v is not None and (np.ndim(v) != 3 or np.shape(v)[2] != len(cols)):
+                raise ValueError(f"Observations.{name} must be (B, N, {len(cols)}), got {np.shape(v)}")
 
     def __len__(self) -> int:
         return len(self.episode_ids)

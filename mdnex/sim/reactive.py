@@ -85,6 +85,8 @@ class ReactiveAgents:
         self.reactive = ok
         self.replayed = int((valid[:, 0] & ~ok).sum())
         """Agents logged at frame 0 that replay their logs (pedestrians, objects, no path...)."""
+        self.replayed_vehicles = (vehicle & valid[:, 0] & ~ok).sum(axis=1)
+        """(B,) vehicles that replay their logs because they have no path to follow."""
         self.paths, self.stations, self.v0 = paths, stations, v0
         self.s = np.zeros((b, a))
         self.v = np.where(ok, np.nan_to_num(speed[:, 0]), 0.0)

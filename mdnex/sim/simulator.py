@@ -101,6 +101,9 @@ class BatchRollout:
             self._query[i, : s.n_frames] = s.query
         self._obs_cache: list[dict] = [{} for _ in range(b)]
         self._wp = self._wp_n = None
+        self.camera_source = ["logged"] * b
+        """Per episode: ``rendered`` while its camera is drawn at the simulated state (synthetic episodes,
+        :mod:`mdnex.sim.render`), else ``logged``."""
 
     @classmethod
     def from_scenes(cls, scenes: Sequence[Scene], rules: Rules, inputs: frozenset[str] = frozenset({"goal", "ego"}),
@@ -145,14 +148,39 @@ class BatchRollout:
             obs["can"] = self._can(rows)
         if "bev" in self.inputs:
             obs["bev"] = self._bev(rows)
+        if "agents" in self.inputs:
+            obs["agents"] = self._agents(rows)
+        if "signals" in self.inputs:
+            obs["signals"] = self._signals(rows)
         return Observations(**obs)
 
     def _camera(self, rows: np.ndarray) -> dict:
-        """camera_jpeg and camera_age_s: v1 the frame's own image (None without one), v2 the latest
-        logged image at or before the simulated time, however old (age in seconds of log time)."""
+        """camera_jpeg, camera_age_s and camera_stale. A synthetic episode with a render reference gets
+        its front camera rendered at the simulated pose and frame, with the agents where the simulation
+        has them (the rule checker's boxes: logged, or reactive) and the signal states of that time (age
+        0, never stale). Otherwise: v1 the frame's own image (None without one), v2 the latest logged
+        image at or before the simulated time, however old (age in seconds of log time)."""
         t = self.t
         jpegs, ages = [], np.full(len(rows), np.nan)
+        stale = self._stale(rows)
         for k, i in enumerate(rows):
+            renderer = self._cached(i, "renderer")
+            if renderer is not None:
+                ck, sc = self.checker, self.scenes[i]
+                ft = min(t, int(self.n_frames[i]) - 1)
+                idx = np.nonzero(ck.agent_valid[i, ft, : len(sc.agent_ids)])[0]
+                try:
+                    jpegs.append(renderer.jpeg(t, (self.x[i], self.y[i], self.yaw[i]),
+                                               ck.boxes[i, ft, idx].astype(np.float64),
+                                               [sc.agent_ids[a] for a in idx]))
+                    ages[k], stale[k] = 0.0, False
+                    continue
+                except Exception as e:  # a frame that cannot be drawn: logged images from here on
+                    from mdnex.sim.render import warn_fallback
+
+                    warn_fallback(self.episode_ids[i], e, (str(self.episodes[i].root), self.episode_ids[i]))
+                    self._obs_cache[i]["renderer"] = None
+                    self.camera_source[i] = "logged"
             images = self._cached(i, "camera")
             if not self.cfg.camera_latest:
                 jpegs.append(images.get(t))
@@ -162,7 +190,7 @@ class BatchRollout:
             j = int(np.searchsorted(frames, t, side="right")) - 1
             jpegs.append(images[int(frames[j])] if j >= 0 else None)
             ages[k] = (t - frames[j]) * self.cfg.dt_s if j >= 0 else np.nan
-        return {"camera_jpeg": tuple(jpegs), "camera_age_s": ages}
+        return {"camera_jpeg": tuple(jpegs), "camera_age_s": ages, "camera_stale": stale}
 
     def _can(self, rows: np.ndarray) -> np.ndarray:
         """(k, 4) CAN_FIELDS: v1 the logged values at the frame; v2 computed from the simulated state
@@ -228,6 +256,161 @@ class BatchRollout:
                 draw_route_layer(layer, nav.xy, self.x[i], self.y[i], self.yaw[i], region.resolution_mpp)
         return out
 
+    # --- perception-given track (agents, signals) ----------------------------------------------------
+    _agent_track = None
+    """Built by :meth:`_agent_arrays` on first use: class ids (B, A) and logged ENU velocities (B, T, A, 2)."""
+    _signal_track = None
+    """Built by :meth:`_signal_arrays` on first use: stop stations (B, S), stop points (B, S, 2), state codes
+    (B, T, S)."""
+
+    def _agents(self, rows: np.ndarray) -> np.ndarray:
+        """(k, A, 8) ``AGENT_OBS_FIELDS``: the road users valid at the simulated time whose box centre lies
+        within ``PERCEPTION_RANGE_M`` of the simulated rear axle, nearest first, NaN-padded to
+        A = max(1, largest count). Boxes, speeds and validity are the rule checker's at this frame: the
+        log, or under ``--agents reactive`` the boxes ``ReactiveAgents.step`` wrote in place before the
+        frame's rule check. Tracks the checker never counts (a box overlapping the logged ego at frame
+        0) are left out, so the ego never appears."""
+        ck = self.checker
+        cls, vel = self._agent_arrays()
+        tt = np.minimum(self.t, self.n_frames[rows] - 1)
+        box = ck.boxes[rows, tt]                                          # (k, A, 5) float32
+        d = np.hypot(box[..., 0] - self.x[rows, None], box[..., 1] - self.y[rows, None])
+        ok = ck.agent_valid[rows, tt] & ~ck.excluded[rows] & (d <= C.PERCEPTION_RANGE_M)
+        n = ok.sum(axis=1)
+        a = max(1, int(n.max()) if len(rows) else 1)
+        order = np.argsort(np.where(ok, d, np.inf), axis=1, kind="stable")[:, :a]
+        box = np.take_along_axis(box, order[..., None], axis=1)
+        v = np.take_along_axis(vel[rows, tt], order[..., None], axis=1)
+        speed = np.take_along_axis(ck.agent_speed[rows, tt], order, axis=1)
+        # velocity: the logged (vx, vy); along the box heading where the log has none, and for the
+        # reactive vehicles once the simulation moves them (their speed runs along their heading)
+        heading = ~np.isfinite(v).all(axis=-1)
+        if self.reactive is not None and self.t > 0:
+            heading |= np.take_along_axis(self.reactive.reactive[rows], order, axis=1)
+        along = np.stack([speed * np.cos(box[..., 2]), speed * np.sin(box[..., 2])], axis=-1)
+        v = np.where(heading[..., None], along, v)
+        out = np.concatenate([box, v, np.take_along_axis(cls[rows], order, axis=1)[..., None]], axis=-1)
+        out = out.astype(np.float32)
+        out[np.arange(out.shape[1])[None, :] >= n[:, None]] = np.nan
+        return out
+
+    def _agent_arrays(self):
+        """Per batch, once: class ids (B, A) into ``AGENT_CLASSES`` and the logged (vx, vy) (B, T, A, 2), NaN
+        where the log has none (in-memory scenes: everywhere)."""
+        if self._agent_track is None:
+            import pandas as pd
+
+            ck = self.checker
+            b, tmax, amax = ck.agent_valid.shape
+            index = {c: k for k, c in enumerate(C.AGENT_CLASSES)}
+            other = index["other"]
+            cls = np.full((b, amax), other, np.float32)
+            vel = np.full((b, tmax, amax, 2), np.nan, np.float32)
+            for i, s in enumerate(self.scenes):
+                if not s.agent_ids:
+                    continue
+                cls[i, : len(s.agent_class)] = [index.get(c, other) for c in s.agent_class]
+                if not self.episodes:
+                    continue  # in-memory scene: velocities along the box heading
+                df = self.episodes[i].agents(["frame_index", "track_id", "vx_mps", "vy_mps"])
+                col = pd.Index(s.agent_ids).get_indexer(df["track_id"].astype(str))
+                fi = df["frame_index"].to_numpy(np.int64)
+                keep = (col >= 0) & (fi >= 0) & (fi < s.n_frames)
+                vxy = df[["vx_mps", "vy_mps"]].to_numpy(np.float64, na_value=np.nan)
+                vel[i, fi[keep], col[keep]] = vxy[keep]
+            self._agent_track = (cls, vel)
+        return self._agent_track
+
+    def _signals(self, rows: np.ndarray) -> np.ndarray:
+        """(k, S, 4) ``SIGNAL_OBS_FIELDS``: the signalised lanes on the route whose stop point lies within
+        ``SIGNAL_WINDOW_M`` of the ego along the route (``distance_m`` = the stop point's route station
+        minus the ego's, ``checker.station``), in increasing distance, with the logged state at the simulated time,
+        NaN-padded to S = max(1, largest count). Lanes without a logged state at that frame, and logs
+        without signal states, give no rows."""
+        from mdnex.sim.observation import SIGNAL_WINDOW_M
+
+        station, stop_xy, code = self._signal_arrays()
+        lo, hi = SIGNAL_WINDOW_M
+        tt = np.minimum(self.t, self.n_frames[rows] - 1)
+        c = code[rows, tt]                                                # (k, S) int8, -1: no state
+        d = station[rows] - self.checker.station[rows, None]             # NaN: not on the route
+        ok = (c >= 0) & (d >= lo) & (d <= hi)
+        n = ok.sum(axis=1)
+        s_out = max(1, int(n.max()) if len(rows) else 1)
+        order = np.argsort(np.where(ok, d, np.inf), axis=1, kind="stable")[:, :s_out]
+        out = np.concatenate([d[..., None], stop_xy[rows], c[..., None].astype(np.float64)], axis=-1)
+        out = np.take_along_axis(out, order[..., None], axis=1).astype(np.float32)
+        out[np.arange(s_out)[None, :] >= n[:, None]] = np.nan
+        return out
+
+    def _signal_arrays(self):
+        """Per episode, once: each signalised lane's stop point (first finite logged one), its station on
+        the route the rule checker projects the ego onto (the navigation route; rules v1 the logged path,
+        both extended straight past their ends), NaN unless the lane is on the route, and the state code
+        per frame. On the route: the stop point lies within ``SIGNAL_ROUTE_LATERAL_M`` of the route and,
+        for a map-matched navigation route, the lane is one of ``NavRoute.lane_ids``; without matched
+        lanes (rules v1, fallback routes) the lane's heading at its stop point (where the map has the
+        lane) must agree with the route's within ``SIGNAL_ROUTE_HEADING_RAD``."""
+        if self._signal_track is not None:
+            return self._signal_track
+        import pandas as pd
+
+        from mdnex.geometry.se2 import wrap_angle
+        from mdnex.sim.observation import SIGNAL_ROUTE_HEADING_RAD, SIGNAL_ROUTE_LATERAL_M
+
+        ck = self.checker
+        tmax = ck.agent_valid.shape[1]
+        codes = {s: k for k, s in enumerate(C.SIGNAL_STATES)}
+        per = []
+        for i, s in enumerate(self.scenes):
+            sig = self.episodes[i].signals() if self.episodes else None
+            if sig is None or not len(sig):
+                per.append(None)
+                continue
+            lane = sig["lane_id"].astype(str)
+            pts = sig[["stop_x_m", "stop_y_m"]].astype(np.float64).groupby(lane, sort=True).first().dropna()
+            if not len(pts):
+                per.append(None)
+                continue
+            ids = pts.index.to_numpy(str)
+            p = pts.to_numpy(np.float64)                                  # (S_i, 2)
+            # project onto the checker's route polyline (zero-length segments skipped)
+            rx, ry, rst = ck.rx[i], ck.ry[i], ck.rst[i]
+            dx, dy = np.diff(rx), np.diff(ry)
+            seg2 = dx * dx + dy * dy
+            qx, qy = p[:, :1] - rx[:-1], p[:, 1:] - ry[:-1]
+            u = np.clip((qx * dx + qy * dy) / np.maximum(seg2, 1e-12), 0.0, 1.0)
+            dist2 = np.where(seg2 > 1e-12, (qx - u * dx) ** 2 + (qy - u * dy) ** 2, np.inf)
+            j = np.argmin(dist2, axis=1)
+            r = np.arange(len(p))
+            st = rst[j] + u[r, j] * np.sqrt(seg2[j])
+            on = np.sqrt(dist2[r, j]) <= SIGNAL_ROUTE_LATERAL_M
+            nav = s.nav_route
+            if nav is not None and not nav.fallback and nav.lane_ids:
+                on &= np.isin(ids, np.asarray(nav.lane_ids, str))
+            else:
+                lane_heading = dict(zip(s.stop_ids, s.stop_heading))
+                h = np.array([lane_heading.get(str(e), np.nan) for e in ids], np.float64)
+                agree = np.abs(wrap_angle(h - np.arctan2(dy[j], dx[j]))) <= SIGNAL_ROUTE_HEADING_RAD
+                on &= np.isnan(h) | agree
+            code = np.full((s.n_frames, len(ids)), -1, np.int8)
+            col = pd.Index(ids).get_indexer(lane)
+            fi = sig["frame_index"].to_numpy(np.int64)
+            keep = (col >= 0) & (fi >= 0) & (fi < s.n_frames)
+            state = sig["state"].astype(str).map(codes).fillna(0).to_numpy(np.int8)
+            code[fi[keep], col[keep]] = state[keep]
+            per.append((np.where(on, st, np.nan), p, code))
+        smax = max([1] + [len(x[1]) for x in per if x is not None])
+        station = np.full((self.b, smax), np.nan)
+        stop_xy = np.full((self.b, smax, 2), np.nan)
+        code = np.full((self.b, tmax, smax), -1, np.int8)
+        for i, x in enumerate(per):
+            if x is not None:
+                k = len(x[1])
+                station[i, :k], stop_xy[i, :k], code[i, : x[2].shape[0], :k] = x
+        self._signal_track = (station, stop_xy, code)
+        return self._signal_track
+
     def _cached(self, i: int, what: str):
         cache = self._obs_cache[i]
         if what in cache:
@@ -245,6 +428,16 @@ class BatchRollout:
                 val = np.array([[s.route_station[-1], *s.route_xy[-1], s.ego_log[-1, 2]]])
         elif what == "camera":
             val = ep.camera_jpeg()
+        elif what == "renderer":  # synthetic episodes: the camera drawn at the simulated state
+            from mdnex.sim.render import CAMERA_RENDERED, EpisodeRenderer, has_render_camera, warn_fallback
+
+            val = None
+            if "camera" in self.inputs and has_render_camera(ep.meta):
+                try:
+                    val = EpisodeRenderer(ep)
+                    self.camera_source[i] = CAMERA_RENDERED
+                except Exception as e:  # broken or missing reference, town not rebuildable: logged images
+                    warn_fallback(ep.episode_id, e, (str(ep.root), ep.episode_id))
         elif what == "camera_frames":
             val = np.array(sorted(self._cached(i, "camera")), np.int64)
         elif what == "can":

@@ -352,6 +352,19 @@ def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_fi
     L += [_md_table(["location", "source", "episodes"], loc.values.tolist()), ""]
     L += [f"![episodes per source and split]({plot_files['sources']})", ""]
 
+    L += ["## Scenario mix", "",
+          "Scenario type of each episode (`scenario` column, docs/format.md): an interaction of that type "
+          "overlaps the episode's judged part; `nominal` has none, `unlabelled` comes from a source without "
+          "scenario tags.", ""]
+    scen = df["scenario"].astype(str) if "scenario" in df else pd.Series(C.SCENARIO_UNLABELLED, index=df.index)
+    order = [v for v in C.SCENARIO_VALUES if v in set(scen)]
+    sc = pd.crosstab(scen, df["split"]).reindex(index=order, columns=splits, fill_value=0)
+    interactive = scen.isin(C.SCENARIO_TYPES)
+    L += [_md_table(["scenario"] + splits + ["total"],
+                    [[v] + [int(sc.loc[v, c]) for c in splits] + [int(sc.loc[v].sum())] for v in order]
+                    + [["**interactive**"] + [int((interactive & (df["split"] == c)).sum()) for c in splits]
+                       + [int(interactive.sum())]]), ""]
+
     L += ["## Distributions", ""]
     rows = []
     for s in sources:

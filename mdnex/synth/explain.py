@@ -69,7 +69,7 @@ def step_labels(town: Town, ego: EgoTrack) -> tuple[list[str], list[str]]:
         elif a < DECEL_MPS2:
             if r == "crosswalk" or (r == "lead" and kind == "pedestrian"):
                 lab = "yield"
-            elif r in ("red", "yellow", "stop_sign") or ego.v[min(k + 15, n - 1)] < STOPPED_MPS:
+            elif r in ("red", "yellow", "stop_sign", "yield") or ego.v[min(k + 15, n - 1)] < STOPPED_MPS:
                 lab = "stop"
             else:
                 lab = "slow"
@@ -125,6 +125,8 @@ def _text(lab: str, causes: list[str], prev: str | None, next_turn: str | None,
             return "the car slows to a stop", "because pedestrians are crossing ahead"
         if "stop_sign" in causes:
             return "the car slows to a stop", "because there is a stop sign at the intersection ahead"
+        if "yield" in causes:
+            return "the car slows to a stop", "because it must let oncoming traffic pass before turning left"
         return "the car slows to a stop", f"because the {who} ahead is stopping"
     if lab == "wait":
         if main == "red":
@@ -133,6 +135,8 @@ def _text(lab: str, causes: list[str], prev: str | None, next_turn: str | None,
             return "the car is stopped", "because pedestrians are crossing in front of it"
         if main == "stop_sign":
             return "the car is stopped", "because it waits its turn at the stop sign"
+        if main == "yield":
+            return "the car waits", "because oncoming traffic has the right of way for its left turn"
         if main == "lane_change_wait":
             return "the car waits", "because the adjacent lane is occupied and it needs to change lanes"
         return "the car is stopped", f"because the {who} in front of it is stopped"
@@ -212,6 +216,8 @@ def scene_tags(town: Town, ego: EgoTrack, explanations: list[Explanation]) -> li
         tags.append("stop sign")
     if "crosswalk" in ego.reason:
         tags.append("yield to pedestrians")
+    if "yield" in ego.reason:
+        tags.append("unprotected left turn")
     if any(r == "lead" for r in ego.reason):
         tags.append("following traffic")
     if not tags:

@@ -18,11 +18,12 @@ import cv2
 import numpy as np
 
 from mdnex.synth import can_bus
+from mdnex.paths import SCENARIO_TAGS_FILE
 from mdnex.synth.camera import Camera, Renderer, optical_to_body, static_scene
 from mdnex.synth.fileio import ensure_dir, write_atomic, write_json
 from mdnex.synth.nuscenes_map import (SEMANTIC_PRIOR_HASH, basemap_png, map_expansion_bytes, semantic_prior_png,
                                       token)
-from mdnex.synth.scene import GeneratedScene, description, explanation_records
+from mdnex.synth.scene import GeneratedScene, description, explanation_records, scenario_records
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot
 
 VERSION = "v1.0-synth"
@@ -136,6 +137,7 @@ class NuScenesWriter:
                                   "map", "sample_annotation", "instance", "category", "attribute", "visibility")}
         self.towns = {}
         self.explanations = []
+        self.scenario_tags = []
         self.bytes = {"camera": 0, "tables": 0, "can_bus": 0, "maps": 0}
         for sub in ("", "samples/CAM_FRONT", "sweeps/CAM_FRONT", "samples/LIDAR_TOP", "maps/expansion",
                     "maps/basemap", "can_bus", VERSION):
@@ -227,19 +229,22 @@ class NuScenesWriter:
         for m, lst in msgs.items():
             self.bytes["can_bus"] += write_json(self.root / "can_bus" / f"{name}_{m}.json", lst)
         self.explanations += explanation_records(g, name, spec.t0_us)
+        self.scenario_tags += scenario_records(g, name, spec.t0_us)
 
     def _renderer(self, town, spec) -> Renderer:
         return cached_renderer(town, self.seed, camera(), spec.time_of_day, spec.weather)
 
     def part(self) -> dict:
         """What :meth:`add_scene` collected (rows, explanations, byte counts), for :meth:`merge`."""
-        return {"t": self.t, "explanations": self.explanations, "bytes": self.bytes, "towns": sorted(self.towns)}
+        return {"t": self.t, "explanations": self.explanations, "scenario_tags": self.scenario_tags,
+                "bytes": self.bytes, "towns": sorted(self.towns)}
 
     def merge(self, part: dict) -> None:
         """Append the rows of scenes written by another writer (e.g. in a worker process)."""
         for k, rows in part["t"].items():
             self.t[k] += rows
         self.explanations += part["explanations"]
+        self.scenario_tags += part["scenario_tags"]
         for k, v in part["bytes"].items():
             self.bytes[k] += v
         from mdnex.synth.scene import town_for
@@ -314,6 +319,7 @@ class NuScenesWriter:
             self.bytes["tables"] += write_json(self.root / VERSION / f"{name}.json", rows, indent=0)
         text = "".join(_jsonl(r) for r in self.explanations)
         write_atomic(self.root / "explanations.jsonl", text.encode())
+        write_atomic(self.root / SCENARIO_TAGS_FILE, "".join(_jsonl(r) for r in self.scenario_tags).encode())
         return dict(self.bytes)
 
 

@@ -8,12 +8,15 @@ from pathlib import Path
 
 import cv2
 
+from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M as REAR_AXLE_TO_CENTER_M
 from mdnex.errors import MdnexError
 from mdnex.parallel import run_items
 from mdnex.synth.fileio import ensure_dir, write_json
+from mdnex.synth.nuscenes_writer import HEIGHT as NUS_HEIGHT, JPEG_QUALITY as NUS_JPEG_QUALITY, WIDTH as NUS_WIDTH
 from mdnex.synth.nuscenes_writer import NuScenesWriter, scene_numbers
 from mdnex.synth.scene import generate, scene_specs, town_for
-from mdnex.synth.waymo_writer import SDC_REAR_TO_CENTER_M, SDC_SIZE_M, SDC_WHEELBASE_M, WaymoWriter
+from mdnex.synth.waymo_writer import FRONT_H, FRONT_W, MAP_OFFSET_M, SDC_REAR_TO_CENTER_M, SDC_SIZE_M, SDC_WHEELBASE_M
+from mdnex.synth.waymo_writer import JPEG_QUALITY as WAYMO_JPEG_QUALITY, WaymoWriter
 
 FORMATS = ("nuscenes", "waymo")
 NUSCENES_WHEELBASE_M = 2.588
@@ -54,11 +57,45 @@ def _work(item: tuple):
         g = generate(spec, town, NUSCENES_WHEELBASE_M)
         w = NuScenesWriter(out / "nuscenes", seed, render)
         w.add_scene(g, number)
-        return w.part()
+        part = w.part()
+        part["render_ref"] = (f"scene-{number:04d}", render_reference(kind, g, seed, render))
+        return part
     ego = (SDC_SIZE_M[0], SDC_SIZE_M[1], SDC_REAR_TO_CENTER_M)
     g = generate(spec, town, SDC_WHEELBASE_M, ego_size=ego)
     w = WaymoWriter(out / "waymo", seed, render)
-    return w.segment_part(g) if kind == "waymo" else w.scenario_part(g, n_steps)
+    part = w.segment_part(g) if kind == "waymo" else w.scenario_part(g, n_steps)
+    part["render_ref"] = (part["name"] if kind == "waymo" else part["id"], render_reference(kind, g, seed, render))
+    return part
+
+
+RENDER_PRODUCTS = {"nuscenes": "nuscenes", "waymo": "waymo_segment", "womd": "womd"}
+RENDER_BLOCK = "render"
+"""Key of the per-scene render references in ``synth.json`` (``scenes`` is the scene count)."""
+
+
+def render_reference(kind: str, g, seed: int, render: bool) -> dict:
+    """What a renderer needs to redraw a scene's front camera: its entry in ``synth.json["render"]``.
+
+    The town is rebuilt from (location, seed); conditions, the scene clock (``t0_us``: scene time 0
+    on the product's clock) and the signal clock shift are the scene's; ``map_offset_m`` is the
+    source frame minus the town frame; ``camera`` is None where the product has no images.
+    """
+    spec, sim = g.spec, g.sim
+    if kind == "nuscenes":
+        veh = "n015" if spec.location.startswith("singapore") else "n008"
+        vehicle = {"name": veh, "wheelbase_m": NUSCENES_WHEELBASE_M, "rear_axle_to_center_m": REAR_AXLE_TO_CENTER_M}
+        cam = {"name": "CAM_FRONT", "width_px": NUS_WIDTH, "height_px": NUS_HEIGHT, "jpeg_quality": NUS_JPEG_QUALITY}
+        offset = [0.0, 0.0]
+    else:
+        vehicle = {"name": "sdc", "wheelbase_m": SDC_WHEELBASE_M, "rear_axle_to_center_m": SDC_REAR_TO_CENTER_M}
+        cam = ({"name": "FRONT", "width_px": FRONT_W, "height_px": FRONT_H, "jpeg_quality": WAYMO_JPEG_QUALITY}
+               if kind == "waymo" else None)
+        offset = [float(v) for v in MAP_OFFSET_M]
+    return {"product": RENDER_PRODUCTS[kind], "scene": spec.name, "location": spec.location, "seed": int(seed),
+            "weather": spec.weather, "time_of_day": spec.time_of_day, "t0_us": int(spec.t0_us),
+            "duration_s": float(spec.duration_s), "signal_clock_s": float(sim.signal_clock_s),
+            "n_tracks": len(sim.tracks), "vehicle": vehicle, "camera": cam if render else None,
+            "map_offset_m": offset}
 
 
 def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> dict:
@@ -106,6 +143,8 @@ def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> 
         summary["waymo"] = {"bytes": w.close(), "segments": len(w.segments), "scenarios": cfg.scenes,
                             "seconds": round(time.perf_counter() - t, 2)}
     summary["generate_seconds"] = round(gen_s, 2)
+    # per scene, keyed by the converters' source id: what a closed-loop renderer needs
+    summary[RENDER_BLOCK] = dict(sorted(res["render_ref"] for res in results.values()))
     # timings stay out of the file so that a seed gives byte-identical output
     write_json(out / "synth.json", _strip_seconds(summary), indent=2)
     return summary

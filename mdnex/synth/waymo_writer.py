@@ -22,9 +22,10 @@ import numpy as np
 
 from mdnex.io import waymo_protos as wp
 from mdnex.io.tfrecord import TFRecordWriter
+from mdnex.paths import SCENARIO_TAGS_FILE
 from mdnex.synth.camera import Camera, Renderer, optical_to_body
 from mdnex.synth.fileio import ensure_dir, write_atomic
-from mdnex.synth.scene import GeneratedScene, explanation_records
+from mdnex.synth.scene import GeneratedScene, explanation_records, scenario_records
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot
 from mdnex.synth.traffic import DT_S
 from mdnex.synth.waymo_map import lane_state, map_features, signal_lanes
@@ -215,6 +216,7 @@ class WaymoWriter:
         self.root = ensure_dir(Path(root))
         self.seed, self.render = seed, render
         self.explanations: list = []
+        self.scenario_tags: list = []
         self.bytes = {"perception": 0, "scenario": 0}
         self.segments: list = []
 
@@ -228,12 +230,14 @@ class WaymoWriter:
         """Write one perception segment; returns what :meth:`merge_segment` needs."""
         info = write_segment(self.root, g, self.seed, self.renderer(g))
         info["explanations"] = explanation_records(g, info["name"], g.spec.t0_us)
+        info["scenario_tags"] = scenario_records(g, info["name"], g.spec.t0_us)
         return info
 
     def merge_segment(self, info: dict) -> None:
         self.bytes["perception"] += info["bytes"]
         self.segments.append(info["name"])
         self.explanations += info["explanations"]
+        self.scenario_tags += info["scenario_tags"]
 
     def add_segment(self, g: GeneratedScene) -> None:
         self.merge_segment(self.segment_part(g))
@@ -242,7 +246,8 @@ class WaymoWriter:
         """Serialised Scenario of one scene and its explanations (written later, in order, by :meth:`write_shards`)."""
         sid = _hex_id("womd", self.seed, g.spec.name)
         payload = scenario_proto(g, sid, n_steps=n_steps, current_index=min(10, n_steps - 1)).SerializeToString()
-        return {"id": sid, "payload": payload, "explanations": explanation_records(g, sid, g.spec.t0_us)}
+        return {"id": sid, "payload": payload, "explanations": explanation_records(g, sid, g.spec.t0_us),
+                "scenario_tags": scenario_records(g, sid, g.spec.t0_us)}
 
     def write_shards(self, parts: list[dict]) -> None:
         out_dir = ensure_dir(self.root / "scenario")
@@ -253,6 +258,7 @@ class WaymoWriter:
                     w.write(p["payload"])
                     self.bytes["scenario"] += len(p["payload"]) + 16
                     self.explanations += p["explanations"]
+                    self.scenario_tags += p["scenario_tags"]
 
     def add_scenarios(self, scenes: list[GeneratedScene], n_steps: int = 91) -> None:
         self.write_shards([self.scenario_part(g, n_steps) for g in scenes])
@@ -261,4 +267,6 @@ class WaymoWriter:
         import json
         text = "".join(json.dumps(r) + "\n" for r in self.explanations)
         write_atomic(self.root / "explanations.jsonl", text.encode())
+        text = "".join(json.dumps(r) + "\n" for r in self.scenario_tags)
+        write_atomic(self.root / SCENARIO_TAGS_FILE, text.encode())
         return dict(self.bytes)

@@ -8,6 +8,7 @@ the same centre samples), which lets a lane change blend two lanes point by poin
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,7 @@ BEND_RADIUS_M = 25.0
 SAMPLE_M = 0.5
 STREET_SPEED_MPS = 40 / 3.6
 AVENUE_SPEED_MPS = 50 / 3.6
+PERMISSIVE_SHARE = 0.5    # share of signalised junctions whose opposite approaches share a green
 LOCATIONS = ("singapore-onenorth", "boston-seaport", "singapore-hollandvillage", "singapore-queenstown")
 
 
@@ -89,10 +91,13 @@ class Approach:
 
 @dataclass(frozen=True)
 class SignalPlan:
-    """Fixed-time protected phases, one per approach, then an optional exclusive pedestrian phase [s].
+    """Fixed-time phases, then an optional exclusive pedestrian phase [s].
 
-    With ``ped_s`` = 0 pedestrians cross whenever approaching traffic can still stop for them
-    (vehicles yield at occupied crosswalks), which keeps the cycle short.
+    ``phases[a]`` is the green slot of approach a; by default every approach has its own
+    (protected) slot. A *permissive* plan gives opposite approaches one shared slot: their
+    left turns then yield to oncoming traffic (unprotected lefts). With ``ped_s`` = 0
+    pedestrians cross whenever approaching traffic can still stop for them (vehicles yield at
+    occupied crosswalks), which keeps the cycle short.
     """
 
     n_approaches: int
@@ -101,28 +106,45 @@ class SignalPlan:
     clear_s: float = 1.5
     ped_s: float = 0.0
     offset_s: float = 0.0
+    phases: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.n_approaches < 1 or min(self.green_s, self.yellow_s, self.clear_s) <= 0 or self.ped_s < 0:
             raise ValueError("SignalPlan needs positive phase durations and approaches")
+        if self.phases and (len(self.phases) != self.n_approaches or min(self.phases) < 0):
+            raise ValueError("SignalPlan.phases needs one slot index >= 0 per approach")
+
+    @property
+    def slots(self) -> np.ndarray:
+        """(A,) green slot per approach."""
+        return np.asarray(self.phases if self.phases else range(self.n_approaches), int)
+
+    @property
+    def permissive(self) -> bool:
+        """Some approaches share a green slot (their left turns are unprotected)."""
+        return len(set(self.slots.tolist())) < self.n_approaches
 
     @property
     def cycle_s(self) -> float:
         ped = self.ped_s + self.clear_s if self.ped_s > 0 else 0.0
-        return self.n_approaches * (self.green_s + self.yellow_s + self.clear_s) + ped
+        return (int(self.slots.max()) + 1) * (self.green_s + self.yellow_s + self.clear_s) + ped
 
     def state(self, approach, t_s) -> np.ndarray:
         """Signal colour code per (approach, t): 0 red, 1 yellow, 2 green (broadcast)."""
         slot = self.green_s + self.yellow_s + self.clear_s
         tc = np.mod(np.asarray(t_s, float) + self.offset_s, self.cycle_s)
-        tr = tc - np.asarray(approach) * slot
+        tr = tc - self.slots[np.asarray(approach)] * slot
         return np.where((tr >= 0) & (tr < self.green_s), 2,
                         np.where((tr >= self.green_s) & (tr < self.green_s + self.yellow_s), 1, 0))
+
+    def green_start(self, approach: int) -> float:
+        """Plan time [s] (before the offset) in the cycle at which ``approach`` turns green."""
+        return float(self.slots[approach] * (self.green_s + self.yellow_s + self.clear_s))
 
     def ped_time_left(self, t_s) -> np.ndarray:
         """Seconds left in the pedestrian phase at t (<= 0 outside it)."""
         tc = np.mod(np.asarray(t_s, float) + self.offset_s, self.cycle_s)
-        start = self.n_approaches * (self.green_s + self.yellow_s + self.clear_s)
+        start = (int(self.slots.max()) + 1) * (self.green_s + self.yellow_s + self.clear_s)
         return np.where((tc >= start) & (tc < start + self.ped_s), start + self.ped_s - tc, 0.0)
 
 
@@ -181,6 +203,23 @@ class Town:
             raise ValueError("lane ids must equal their index")
 
 
+def _opposite_pairs(out_dirs: list) -> tuple[int, ...]:
+    """Green slot per approach with opposite arms (outward directions within ~45 deg of
+    antiparallel) sharing one slot."""
+    slots = [-1] * len(out_dirs)
+    nxt = 0
+    for a, u in enumerate(out_dirs):
+        if slots[a] >= 0:
+            continue
+        slots[a] = nxt
+        for b in range(a + 1, len(out_dirs)):
+            if slots[b] < 0 and float(np.dot(u, out_dirs[b])) < -0.7:
+                slots[b] = nxt
+                break
+        nxt += 1
+    return tuple(slots)
+
+
 def _turn_of(u_in: np.ndarray, u_out: np.ndarray) -> str:
     """Movement from an arm with outward direction u_in into an arm with outward direction u_out."""
     travel = -u_in
@@ -228,7 +267,7 @@ def build_town(location: str, seed: int, nx: int = 4, ny: int = 4) -> Town:
     for n, es in node_edges.items():
         if len(es) >= 3:
             half[n] = max(n_lanes_of(*e) * LANE_WIDTH_M + SHOULDER_M for e in es) + CORNER_M
-    b = _Builder(rng)
+    b = _Builder(rng, pairing_seed=(seed, LOCATIONS.index(location)))
     # --- roads between nodes
     edge_road = {}
     for (na, nb) in edges:
@@ -290,8 +329,9 @@ def build_town(location: str, seed: int, nx: int = 4, ny: int = 4) -> Town:
 class _Builder:
     """Mutable accumulator used only inside :func:`build_town`."""
 
-    def __init__(self, rng: np.random.Generator):
+    def __init__(self, rng: np.random.Generator, pairing_seed: tuple = (0, 0)):
         self.rng = rng
+        self.pairing_seed = pairing_seed
         self.lanes: list[dict] = []
         self.roads: list[dict] = []
         self.junctions: list[Junction] = []
@@ -395,6 +435,10 @@ class _Builder:
                     self.link(cid, lb)
         plan = SignalPlan(len(approaches), offset_s=float(self.rng.uniform(0, 60)))
         control = "stop" if len(approaches) == 3 and self.rng.random() < 0.25 else "signal"
+        # a separate stream, so the geometry stays what it was: half the signalised junctions pair
+        # opposite approaches into one green (permissive lefts); a T pairs its two through arms
+        if control == "signal" and np.random.default_rng([*self.pairing_seed, jid, 13]).random() < PERMISSIVE_SHARE:
+            plan = dataclasses.replace(plan, phases=_opposite_pairs([a["u"] for a in approaches]))
         self.junctions.append(Junction(
             id=jid, center=np.asarray(center, float), half_m=float(half_m), signal=plan, control=control,
             approaches=tuple(Approach(index=a["index"], out_dir=a["u"], road=a["road"], in_lanes=tuple(a["inl"]),
