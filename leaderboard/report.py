@@ -3,10 +3,12 @@
 Layout::
 
     REPORT/
-      index.html            tables (SOTA with reported rows, all metrics, ablations), charts
+      index.html            tables (SOTA with reported rows, all metrics, per scenario type,
+                            ablations), charts
       failures.html         failure browser: per failed episode, model vs expert path over the
                             map with the infraction marked, camera + BEV at that moment, and the
-                            model's explanation there
+                            model's explanation there; a scenario-type filter (plain JS) when
+                            the dataset is given
       img/*.png             charts
       failures/<model>/     per-episode trajectory PNG, camera JPEG, BEV PNG
 
@@ -24,12 +26,14 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from mdnex import constants as C
 from mdnex.constants import DT_S
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard import plots
 from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible, pick
+from mdnex.leaderboard.scenarios import INTERACTIVE, row_order, scenario_labels, scenario_tables
 from mdnex.leaderboard.tables import Table, ablation_table, fmt_value, full_tables, sota_tables, table_html
 
 MAX_FAILURES_PER_MODEL = 12
@@ -41,11 +45,29 @@ tr.privileged{background:#fffaf0}ul.notes{font-size:12px;color:#555}
 .charts img{margin:6px;border:1px solid #ddd}.fail{border:1px solid #ccc;margin:12px 0;padding:8px}
 .fail img{margin:4px;vertical-align:top;border:1px solid #ddd}.expl{font-style:italic}
 .wrap{overflow-x:auto}
-.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}"""
+.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}
+.scen{display:inline-block;padding:1px 6px;border-radius:3px;background:#469;color:#fff;font-size:12px}
+.filter{position:sticky;top:0;background:#fff;padding:6px 0;border-bottom:1px solid #ddd}"""
+SCENARIO_FILTER_ID = "scenario-filter"
+"""``id`` of the failure browser's scenario-type ``<select>``."""
 
 
 def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_") or "model"
+
+
+def _mixed_agents(results: list[ModelResult]) -> bool:
+    return len({r.agents for r in results}) > 1
+
+
+def _name(r: ModelResult, mixed: bool) -> str:
+    """The model's label, with its agent mode where the report holds several."""
+    return f"{r.label} ({r.agents} agents)" if mixed else r.label
+
+
+def _key(r: ModelResult) -> str:
+    """File-name key of a result: its label, plus the agent mode unless the agents replay their logs."""
+    return _slug(r.label if r.agents == "log" else f"{r.label}-{r.agents}")
 
 
 def _page(title: str, body: str) -> str:
@@ -79,6 +101,7 @@ def per_source_table(results: list[ModelResult], sources: dict[str, str]) -> Tab
     """SR, SPL and collision share per (model, source) from the per-episode outcomes; privileged
     (oracle) models last, in their own section."""
     cells, recs = [], []
+    mixed = _mixed_agents(results)
     for r in sorted(results, key=lambda x: x.privileged):
         o = r.outcomes
         if not len(o):
@@ -86,12 +109,14 @@ def per_source_table(results: list[ModelResult], sources: dict[str, str]) -> Tab
         src = o["source"].where(o["source"] != "", o["episode_id"].map(lambda e: sources.get(e, "")))
         for name, g in o.groupby(src.replace("", "unknown")):
             coll = g["collision"].astype(float)
-            rec = {"model": r.label, "privileged": r.privileged, "source": name, "episodes": len(g),
+            rec = {"model": r.label, "agents": r.agents, "privileged": r.privileged, "source": name,
+                   "episodes": len(g),
                    "sr": float(g["success"].mean()),
                    "spl": float(g["spl"].mean()) if g["spl"].notna().any() else None,
                    "collision_rate": float(coll.mean()) if coll.notna().any() else None}
             recs.append(rec)
-            cells.append((r.label, str(name), str(len(g)), fmt_value(rec["sr"], pct=True), fmt_value(rec["spl"]),
+            cells.append((_name(r, mixed), str(name), str(len(g)), fmt_value(rec["sr"], pct=True),
+                          fmt_value(rec["spl"]),
                           fmt_value(rec["collision_rate"])))
     return Table("Results per source (measured)", ("Model", "Source", "Episodes", "SR %", "SPL", "Collision rate"),
                  tuple(cells), tuple(recs), ("per-episode means; CIs omitted for the small per-source samples",),
@@ -206,7 +231,8 @@ def _agent_boxes(ep, frame: int, agent_id) -> list[tuple[np.ndarray, bool]]:
              agent_id is not None and str(a.track_id) == str(agent_id)) for a in ag.itertuples()]
 
 
-def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
+def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str, scenario: str | None = None,
+                  name_shown: str | None = None) -> str:
     rec = r.episode_record(eid) or {}
     inf = _first_infraction(rec)
     frame, t = _frame_of(inf)
@@ -248,7 +274,7 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
     agents = _agent_boxes(ep, frame, inf.get("agent_id")) if ep is not None else []
     traj_png = out / f"{_slug(eid)}_traj.png"
     plots.write_png(traj_png, plots.trajectory_figure(map_df, expert_xy, model_xy, marks,
-                                                      title=f"{eid} ({r.label})", ego_box=box,
+                                                      title=f"{eid} ({name_shown or r.label})", ego_box=box,
                                                       agent_boxes=agents))
     imgs.append((f"{rel_dir}/{traj_png.name}", "model vs expert path, infraction marked"))
     if ep is not None:
@@ -270,9 +296,14 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
             imgs.append((f"{rel_dir}/{p.name}", "BEV at the infraction" + (" (simulated pose)" if pose else "")))
     when = f"frame {frame}" + (f", t = {t:.1f} s" if t is not None else "")
     agent = f", agent {inf['agent_id']}" if inf.get("agent_id") else ""
-    body = [f"<div class='fail' id='{html.escape(_slug(r.label))}-{html.escape(_slug(eid))}'>",
-            f"<h3>{html.escape(eid)} <span class='badge'>{html.escape(name)}</span></h3>",
-            f"<p>model {html.escape(r.label)}; {html.escape(when + agent)}; termination "
+    attrs = ""
+    if scenario is not None:
+        attrs = (f" data-scenario='{html.escape(scenario)}'"
+                 f" data-interactive='{1 if scenario in C.SCENARIO_TYPES else 0}'")
+    tag = f" <span class='scen'>{html.escape(scenario)}</span>" if scenario is not None else ""
+    body = [f"<div class='fail' id='{html.escape(_key(r))}-{html.escape(_slug(eid))}'{attrs}>",
+            f"<h3>{html.escape(eid)} <span class='badge'>{html.escape(name)}</span>{tag}</h3>",
+            f"<p>model {html.escape(name_shown or r.label)}; {html.escape(when + agent)}; termination "
             f"{html.escape(str(pick(rec, ('termination',)) or ''))}"
             + (f"; {html.escape(str(rec['reason']))}" if rec.get("reason") else "") + "</p>",
             f"<p class='expl'>model explanation: {html.escape(expl) if expl else '(none given)'}</p>"]
@@ -283,18 +314,72 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str) -> str:
     return "\n".join(body)
 
 
-def _failure_page(results: list[ModelResult], ds, out: Path, max_per_model: int) -> tuple[str, int]:
-    parts, count = [], 0
-    for r in (x for x in results if not x.open_loop_only):
+def _spread(failed: list[str], scenarios: dict[str, str] | None, k: int) -> list[str]:
+    """At most ``k`` of the failed episodes: the first ones, or with scenario labels, taken in turn from
+    each scenario type (the filter then finds every type that failed); episode order kept."""
+    if len(failed) <= k or not scenarios:
+        return failed[:k]
+    queues: dict[str, list[str]] = {}
+    for e in failed:
+        queues.setdefault(scenarios.get(e, C.SCENARIO_UNLABELLED), []).append(e)
+    order = [s for s in row_order(queues) if s in queues]
+    pick: set[str] = set()
+    while len(pick) < k:
+        for s in order:
+            if queues[s] and len(pick) < k:
+                pick.add(queues[s].pop(0))
+    return [e for e in failed if e in pick]
+
+
+def _scenario_filter(shown: list[str]) -> tuple[str, str]:
+    """The failure browser's scenario-type ``<select>`` over the cards' scenarios (counts in brackets),
+    and the script that hides the other cards."""
+    counts = {s: shown.count(s) for s in set(shown)}
+    n_int = sum(n for s, n in counts.items() if s in C.SCENARIO_TYPES)
+    opts = [f"<option value=''>all scenario types ({len(shown)})</option>"]
+    if n_int:
+        opts.append(f"<option value='{INTERACTIVE}'>{INTERACTIVE}: any interactive type ({n_int})</option>")
+    opts += [f"<option value='{html.escape(s)}'>{html.escape(s)} ({counts[s]})</option>"
+             for s in row_order(counts) if s in counts]
+    script = (f"(function(){{var s=document.getElementById('{SCENARIO_FILTER_ID}');"
+              "var c=document.getElementById('scenario-shown');"
+              "function apply(){var v=s.value,n=0;"
+              "document.querySelectorAll('div.fail').forEach(function(d){"
+              "var sc=d.getAttribute('data-scenario');"
+              f"var ok=!v||sc===v||(v==='{INTERACTIVE}'&&d.getAttribute('data-interactive')==='1');"
+              "d.style.display=ok?'':'none';if(ok){n++;}});c.textContent=n+' shown';}"
+              "s.addEventListener('change',apply);apply();})();")
+    return (f"<p class='filter'><label for='{SCENARIO_FILTER_ID}'>scenario type </label>"
+            f"<select id='{SCENARIO_FILTER_ID}'>{''.join(opts)}</select> <span id='scenario-shown'></span></p>",
+            f"<script>{script}</script>")
+
+
+def _failure_page(results: list[ModelResult], ds, out: Path, max_per_model: int,
+                  scenarios: dict[str, str] | None = None) -> tuple[str, int]:
+    """Failure cards of every closed-loop result; ``scenarios`` (episode id -> scenario type of the
+    dataset, for the results of its fingerprint) adds the scenario filter."""
+    parts, count, shown = [], 0, []
+    closed = [x for x in results if not x.open_loop_only]
+    mixed = _mixed_agents(closed)
+    for r in closed:
         o = r.outcomes
         failed = o.loc[~o["success"].astype(bool), "episode_id"].tolist() if len(o) else []
-        parts.append(f"<h2>{html.escape(r.label)}: {len(failed)} failed of {len(o)} episodes</h2>")
+        labels = scenarios if scenarios and (ds is None or r.dataset_fingerprint == ds.fingerprint) else None
+        name = _name(r, mixed)
+        parts.append(f"<h2>{html.escape(name)}: {len(failed)} failed of {len(o)} episodes</h2>")
         if len(failed) > max_per_model:
-            parts.append(f"<p>showing the first {max_per_model}</p>")
-        rel = f"failures/{_slug(r.label)}"
-        for eid in failed[:max_per_model]:
-            parts.append(_failure_card(r, eid, ds, out / rel, rel))
+            parts.append(f"<p>showing {max_per_model}" + (", taken in turn from each scenario type</p>" if labels
+                                                          else ": the first ones</p>"))
+        rel = f"failures/{_key(r)}"
+        for eid in _spread(failed, labels, max_per_model):
+            scen = labels.get(eid, C.SCENARIO_UNLABELLED) if labels else None
+            parts.append(_failure_card(r, eid, ds, out / rel, rel, scen, name))
             count += 1
+            if scen is not None:
+                shown.append(scen)
+    if shown:
+        select, script = _scenario_filter(shown)
+        parts = [select, *parts, script]
     return "\n".join(parts), count
 
 
@@ -312,6 +397,8 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
 
         ds = Dataset(data)
     sources = dict(zip(ds.episodes["episode_id"], ds.episodes["source"])) if ds is not None else {}
+    labels = scenario_labels(ds.episodes) if ds is not None else None
+    scenarios = dict(zip(labels["episode_id"], labels["scenario"])) if labels is not None else None
     body = [f"<p>{html.escape(intro)}</p>" if intro else "",
             "<p><a href='failures.html'>failure browser</a></p>", "<h2>Leaderboard</h2>"]
     body += [table_html(t) for t in sota_tables(results)]
@@ -319,6 +406,16 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
     body += [table_html(t) for t in full_tables(results)]
     body.append("<h2>Per source</h2>")
     body.append(table_html(per_source_table(results, sources)))
+    body.append("<h2>Per scenario</h2>")
+    same = [r for r in results if not r.open_loop_only and ds is not None and r.dataset_fingerprint == ds.fingerprint]
+    if same:
+        body += [table_html(t) for t in scenario_tables(same, {ds.fingerprint: labels})]
+        if len(same) < len([r for r in results if not r.open_loop_only]):
+            body.append("<p class='notes'>results on another dataset than the one given have no per-scenario "
+                        "table</p>")
+    else:
+        body.append("<p class='notes'>per-scenario results need the evaluated dataset (its episodes table "
+                    "holds the scenario types)</p>")
     if any(r.ablation for r in results):
         body.append("<h2>Ablations</h2>")
         body += [table_html(t) for t in ablation_table(results)]
@@ -341,7 +438,7 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
                         f"<td>{s.get('peak_rss_mb', 0):.0f}</td><td>{html.escape(str(s.get('status', '')))}</td>"
                         f"<td>{html.escape(str(s.get('warning') or s.get('error') or ''))}</td></tr>")
         body.append("</tbody></table>")
-    fail_body, n_fail = _failure_page(results, ds, out, max_failures_per_model)
+    fail_body, n_fail = _failure_page(results, ds, out, max_failures_per_model, scenarios)
     if ds is None:
         fail_body = "<p>no dataset given: map, camera and BEV views are omitted</p>" + fail_body
     index, failures = out / "index.html", out / "failures.html"

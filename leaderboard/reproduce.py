@@ -2,11 +2,17 @@
 
 Stages (each a child process; markers under ``OUT/.stages``; timings in ``OUT/stages.json``)::
 
-    synth            mdnex synth --out OUT/raw                       (only without --data)
-    convert-*        mdnex convert nuscenes|waymo ... --window-s W --stride-s S   (rules' episode window)
-    subset           mdnex subset --preset md-nex-outdoor-nw ... (test floor: min_test_episodes)
-    evaluate-<model> mdnex evaluate DS --model M --split test --mode closed-loop --out OUT/eval/v<major>-<rules hash>/<model>
-    report           leaderboard tables (OUT/leaderboard.*), comparison table, HTML report (OUT/report/)
+    synth                     mdnex synth --out OUT/raw                     (only without --data)
+    convert-*                 mdnex convert nuscenes|waymo ... --window-s W --stride-s S (rules' episode window)
+    subset                    mdnex subset --preset md-nex-outdoor-nw ...   (test floor: min_test_episodes)
+    evaluate-<model>          mdnex evaluate DS --model M --split test --mode closed-loop --agents log
+                              --out OUT/eval/v<major>-<rules hash8>/log/<model>
+    evaluate-<model>-reactive the same with --agents reactive, --out OUT/eval/v<major>-<rules hash8>/reactive/<model>
+    report                    leaderboard tables (OUT/leaderboard.*), per-scenario tables (OUT/scenarios.*),
+                              comparison table, HTML report (OUT/report/)
+
+Every bundled model (:data:`mdnex.plugin.BUILTIN_MODELS`) is evaluated in every agent mode
+(:data:`AGENTS`: logged and reactive agents) unless the configuration names fewer.
 
 Other parts are driven through their command lines, checked up front by introspecting
 the installed ``mdnex`` click commands, so a missing part fails before any work starts.
@@ -23,13 +29,20 @@ from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard.stages import STAGES_JSON, Stage, StageRecord, run_pipeline
 from mdnex.metrics.rules import DEFAULT_RULES
+from mdnex.plugin import BUILTIN_MODELS
+from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
 
-DEFAULT_MODELS = ("expert", "pure-pursuit", "constant-velocity", "physnav-dg", "random", "xyz-drive")
+DEFAULT_MODELS = tuple(BUILTIN_MODELS)
+"""Every bundled model, in :data:`mdnex.plugin.BUILTIN_MODELS` order (the one list of them)."""
+AGENTS = AGENT_MODES
+"""Agent modes evaluated by default: agents replay their logs, then react (``mdnex evaluate --agents``)."""
 PRESET = "md-nex-outdoor-nw"
 COMPARE = ("physnav-dg", "xyz-drive")
 """The measured models of the headline comparison (paper Table 2)."""
 DEFAULT_MIN_TEST_EPISODES = 50
 RAW, DATASETS, EVAL, REPORT = "raw", "datasets", "eval", "report"
+SCENARIOS_MD, SCENARIOS_CSV = "scenarios.md", "scenarios.csv"
+"""Per-scenario SR % / CR per model (printed at the end) and the per-scenario records with CIs."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +52,8 @@ class ReproduceConfig:
     out: Path
     data: tuple[Path, ...] = ()
     models: tuple[str, ...] = DEFAULT_MODELS
+    agents: tuple[str, ...] = AGENTS
+    """Agent modes; each model is evaluated once per mode, into its own folder (:func:`eval_dir`)."""
     quiet: bool = False
     scenes: int | None = None
     seed: int = 0
@@ -56,6 +71,11 @@ class ReproduceConfig:
             raise ValueError("ReproduceConfig: at least one model")
         if len(set(self.models)) != len(self.models):
             raise ValueError("ReproduceConfig: a model is listed twice")
+        if not self.agents or len(set(self.agents)) != len(self.agents):
+            raise ValueError("ReproduceConfig: at least one agent mode, none twice")
+        bad = [a for a in self.agents if a not in AGENT_MODES]
+        if bad:
+            raise ValueError(f"ReproduceConfig: unknown agent mode {bad[0]!r}; choose from {', '.join(AGENT_MODES)}")
         if self.min_test_episodes < 0 or self.workers < 1 or self.jobs < 1:
             raise ValueError("ReproduceConfig: min_test_episodes >= 0, workers >= 1 and jobs >= 1")
         if self.scenes is not None and self.scenes < 1:
@@ -100,19 +120,17 @@ def _quiet(opts: set[str], quiet: bool) -> list[str]:
     return ["-q"] if quiet and ("-q" in opts or "--quiet" in opts) else []
 
 
-BUNDLED = {"xyz-drive": "mdnex.models.xyz_drive:XYZDrivePlugin"}
-"""Where a bundled model lives when its entry point is not registered in this installation."""
+BUNDLED = BUILTIN_MODELS
+"""Where each bundled model lives (the plugin registry's table, not a copy)."""
 
 
 def model_spec(name: str) -> str:
-    """The ``--model`` value for ``name``: the installed entry point, else the bundled class path."""
-    try:
-        from mdnex.plugin import installed_models
+    """The ``--model`` value for ``name``: the name when ``mdnex evaluate`` resolves it (an installed
+    entry point or a bundled model), else the bundled class path, else ``name`` as given."""
+    from mdnex.plugin import installed_models
 
-        if name in installed_models():
-            return name
-    except ImportError:
-        pass
+    if name in installed_models():
+        return name
     return BUNDLED.get(name, name)
 
 
@@ -209,23 +227,31 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
         argv.append("--overwrite")
     stages.append(Stage("subset", tuple(argv + _quiet(so, cfg.quiet)), outputs=(bench,), after=conv_names))
     eo = _require("evaluate")
+    if "--agents" not in eo and set(cfg.agents) != {AGENTS_LOG}:
+        raise MdnexError("reproduce", "'mdnex evaluate' of this installation has no --agents (reactive agents)")
     evals = []
     ckpts = dict(cfg.checkpoints)
-    evals_dir = eval_dir(cfg.rules)
-    for m in cfg.models:
-        res = f"{evals_dir}/{m}"
-        ck = ["--checkpoint", str(Path(ckpts[m]).resolve())] if m in ckpts else []
-        argv = ["evaluate", str(out / bench), "--model", model_spec(m), *ck, *_opt(eo, "--split", cfg.split),
-                *_opt(eo, "--mode", "closed-loop"), *_opt(eo, "--rules", cfg.rules),
-                *_opt(eo, "--workers", cfg.workers), "--out", str(out / res)]
-        stages.append(Stage(f"evaluate-{m}", tuple(argv + _quiet(eo, cfg.quiet)),
-                            outputs=(f"{res}/summary.json",), after=("subset",)))
-        evals.append(f"evaluate-{m}")
+    for agents in cfg.agents:
+        for m in cfg.models:
+            res = f"{eval_dir(cfg.rules, agents)}/{m}"
+            ck = ["--checkpoint", str(Path(ckpts[m]).resolve())] if m in ckpts else []
+            argv = ["evaluate", str(out / bench), "--model", model_spec(m), *ck, *_opt(eo, "--split", cfg.split),
+                    *_opt(eo, "--mode", "closed-loop"), *_opt(eo, "--agents", agents), *_opt(eo, "--rules", cfg.rules),
+                    *_opt(eo, "--workers", cfg.workers), "--out", str(out / res)]
+            name = evaluate_stage(m, agents)
+            stages.append(Stage(name, tuple(argv + _quiet(eo, cfg.quiet)),
+                                outputs=(f"{res}/summary.json",), after=("subset",)))
+            evals.append(name)
     stages.append(Stage("report", func="mdnex.leaderboard.reproduce:finish",
                         kwargs={"out": str(out), "data": str(out / bench), "models": list(cfg.models),
-                                "evals": evals_dir},
-                        outputs=(f"{REPORT}/index.html", "leaderboard.md"), after=tuple(evals)))
+                                "evals": eval_dir(cfg.rules), "agents": list(cfg.agents)},
+                        outputs=(f"{REPORT}/index.html", "leaderboard.md", SCENARIOS_MD), after=tuple(evals)))
     return stages
+
+
+def evaluate_stage(model: str, agents: str = AGENTS_LOG) -> str:
+    """Stage name of one evaluation: ``evaluate-<model>`` (logged agents), ``evaluate-<model>-<agents>``."""
+    return f"evaluate-{model}" if agents == AGENTS_LOG else f"evaluate-{model}-{agents}"
 
 
 # --- final stage -----------------------------------------------------------------------------------
@@ -245,31 +271,65 @@ def comparison_tables(results):
     return out
 
 
-def eval_dir(rules: str) -> str:
+def eval_dir(rules: str, agents: str | None = None) -> str:
     """``eval/v<major>-<hash8>``: results of each rules file in their own folder, never mixed (and a
-    changed rules file reruns the evaluations instead of reusing them)."""
+    changed rules file reruns the evaluations instead of reusing them); with ``agents``,
+    ``eval/v<major>-<hash8>/<agents>``: each agent mode in its own folder below it."""
     from mdnex.metrics.rules import load_rules
 
     r = load_rules(rules)
-    return f"{EVAL}/v{r.version.split('.')[0]}-{r.hash[:8]}"
+    base = f"{EVAL}/v{r.version.split('.')[0]}-{r.hash[:8]}"
+    return base if agents is None else f"{base}/{agents}"
 
 
-def finish(out: str, data: str | None, models: list[str], evals: str = EVAL) -> None:
-    """Leaderboard files, the comparison table and the HTML report from ``OUT/<evals>/*``."""
+def result_dirs(evals: Path, models: list[str], agents: list[str] | None) -> dict[str, list[Path]]:
+    """{agent mode: evaluation folders holding a summary} under ``evals`` (``eval/v<major>-<hash8>``).
+
+    ``agents`` None: the layout before agent modes (``evals/<model>``, logged agents). Otherwise
+    ``evals/<agents>/<model>``; for logged agents a model found only at ``evals/<model>`` (an output
+    folder of that layout) is read from there."""
+    if agents is None:
+        return {AGENTS_LOG: [evals / m for m in models if (evals / m / "summary.json").exists()]}
+    out: dict[str, list[Path]] = {}
+    for a in agents:
+        found = []
+        for m in models:
+            for d in (evals / a / m, *((evals / m,) if a == AGENTS_LOG else ())):
+                if (d / "summary.json").exists():
+                    found.append(d)
+                    break
+        out[a] = found
+    return out
+
+
+def finish(out: str, data: str | None, models: list[str], evals: str = EVAL, agents: list[str] | None = None) -> None:
+    """Leaderboard files, per-scenario tables, the comparison table and the HTML report from the
+    evaluations under ``OUT/<evals>`` (:func:`result_dirs`)."""
     from mdnex.leaderboard.report import write_report
     from mdnex.leaderboard.results import load_results
+    from mdnex.leaderboard.scenarios import load_scenarios, scenario_summary_tables, scenario_tables
     from mdnex.leaderboard.tables import full_tables, render, sota_tables
 
     o = Path(out)
-    dirs = [o / evals / m for m in models if (o / evals / m / "summary.json").exists()]
-    if not dirs:
+    by_mode = result_dirs(o / evals, models, agents)
+    if not any(by_mode.values()):
         raise MdnexError(o / evals, "no evaluation results")
-    results = load_results(dirs)
+    results = load_results([d for dirs in by_mode.values() for d in dirs])
     sota, full = sota_tables(results), full_tables(results)
-    write_bytes_atomic(o / "leaderboard.md", (render(sota, "md") + "\n" + render(full, "md")).encode())
+    closed = [r for r in results if not r.open_loop_only]
+    scen, summary = [], []
+    if data and Path(data).is_dir():
+        fp, labels = load_scenarios(data)
+        closed = [r for r in closed if r.dataset_fingerprint == fp]
+        if closed:
+            scen, summary = scenario_tables(closed, {fp: labels}), scenario_summary_tables(closed, {fp: labels})
+    write_bytes_atomic(o / "leaderboard.md", "\n".join(render(t, "md") for t in (sota, full, scen) if t).encode())
     write_bytes_atomic(o / "leaderboard.json", render(sota + full, "json").encode())
     write_bytes_atomic(o / "leaderboard.csv", render(full, "csv").encode())
     write_bytes_atomic(o / "leaderboard.tex", render(sota, "latex").encode())
+    write_bytes_atomic(o / SCENARIOS_MD, (render(summary, "md") if summary else
+                                          "no per-scenario results (no dataset episodes table)\n").encode())
+    write_bytes_atomic(o / SCENARIOS_CSV, render(scen, "csv").encode())
     write_bytes_atomic(o / "comparison.md", render(comparison_tables(results), "md").encode())
     stages = []
     if (o / STAGES_JSON).exists():
@@ -277,17 +337,19 @@ def finish(out: str, data: str | None, models: list[str], evals: str = EVAL) -> 
     write_report(results, o / REPORT, data=data if data and Path(data).is_dir() else None,
                  title="MD-NEX Outdoor-Driving: mdnex reproduce",
                  intro="Measured rows: closed-loop evaluation by mdnex on the test split of the "
-                       f"{PRESET} subset. Reported rows: published numbers, shown for reference only.",
+                       f"{PRESET} subset, agent modes: {', '.join(a for a, d in by_mode.items() if d)} (one table each). "
+                       "Reported rows: published numbers, shown for reference only.",
                  stages=stages)
 
 
 def reproduce(cfg: ReproduceConfig, echo=print) -> list[StageRecord]:
-    """Run (or resume) the whole job; prints the comparison table at the end."""
+    """Run (or resume) the whole job; prints the comparison table and the per-scenario SR / CR at the end."""
     stages = plan(cfg)
     records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo, jobs=cfg.jobs)
-    comp = Path(cfg.out) / "comparison.md"
-    if comp.exists():
-        echo(comp.read_text())
+    for name in ("comparison.md", SCENARIOS_MD):
+        p = Path(cfg.out) / name
+        if p.exists():
+            echo(p.read_text())
     total = sum(r.wall_s for r in records if r.status == "done")
     peak = max((r.peak_rss_mb for r in records), default=0.0)
     echo(f"report: {Path(cfg.out) / REPORT / 'index.html'}; stages: {Path(cfg.out) / STAGES_JSON} "

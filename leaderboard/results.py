@@ -409,13 +409,15 @@ def merge_open_loop(results: list[ModelResult]) -> list[ModelResult]:
 
 
 def load_results(paths) -> list[ModelResult]:
-    """Load folders; open-loop runs merge into their closed-loop rows; duplicate labels get the folder name."""
+    """Load folders; open-loop runs merge into their closed-loop rows; a label that repeats within one
+    rules / dataset / agent mode (:attr:`ModelResult.base_key`) gets the folder name. One model run in
+    both agent modes keeps its name: the two runs never share a table (its title names the mode)."""
     results = merge_open_loop([load_result(p) for p in paths])
-    seen: dict[str, int] = {}
+    seen: dict[tuple, int] = {}
     out = []
     for r in results:  # two runs of one model stay distinguishable
-        n = seen.get(r.label, 0)
-        seen[r.label] = n + 1
+        n = seen.get((r.base_key, r.label), 0)
+        seen[(r.base_key, r.label)] = n + 1
         out.append(r if n == 0 else ModelResult(r.path, r.summary, r.outcomes, f"{r.label} ({r.path.name})"))
     return out
 

@@ -1,5 +1,6 @@
 """The ``pdm-planner`` baseline: reaches the goal on a free road, stops behind a parked car that the
-blind ``pure-pursuit`` runs into, and waits at a red stop point that a blind policy runs."""
+blind ``pure-pursuit`` runs into, keeps to one side of its lane past a car that juts into it, and
+waits at a red stop point that a blind policy runs; single queries for signals and road users."""
 
 from __future__ import annotations
 

@@ -36,7 +36,7 @@ BASELINES = {n: t for n, t in BUILTIN_MODELS.items() if t.startswith("mdnex.mode
 
 
 def test_builtin_names_resolve():
-    assert len(BASELINES) == 5
+    assert len(BASELINES) == 6
     for name, target in BASELINES.items():
         cls = resolve_model_class(name)
         assert cls.name == name and f"{cls.__module__}:{cls.__qualname__}" == target

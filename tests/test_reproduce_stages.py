@@ -118,3 +118,32 @@ def test_independent_stages_run_together_dependent_ones_wait(tmp_path, env):
     assert c[0] >= a[1]                          # c started after its dependency ended
     with pytest.raises(ValueError, match="do not come before it"):
         run_pipeline([Stage("x", func=fn, kwargs={}, after=("y",))], out, quiet=True, echo=lambda s: None)
+
+
+def test_plan_evaluates_every_bundled_model_in_both_agent_modes(tmp_path):
+    from mdnex.leaderboard.reproduce import (DEFAULT_MODELS, ReproduceConfig, eval_dir, evaluate_stage, plan,
+                                             result_dirs)
+    from mdnex.plugin import BUILTIN_MODELS
+
+    assert DEFAULT_MODELS == tuple(BUILTIN_MODELS) and "pdm-planner" in DEFAULT_MODELS
+    st = plan(ReproduceConfig(out=tmp_path))
+    evals = [f"evaluate-{m}" for m in DEFAULT_MODELS] + [f"evaluate-{m}-reactive" for m in DEFAULT_MODELS]
+    assert [s.name for s in st] == ["synth", "convert-nuscenes", "convert-waymo", "subset", *evals, "report"]
+    by = {s.name: s for s in st}
+    for m in DEFAULT_MODELS:
+        for agents in ("log", "reactive"):
+            argv = by[evaluate_stage(m, agents)].argv
+            assert argv[argv.index("--agents") + 1] == agents
+            assert argv[argv.index("--out") + 1] == str(tmp_path.resolve() / eval_dir("v2", agents) / m)
+    assert by["report"].after == tuple(evals) and by["report"].kwargs["agents"] == ["log", "reactive"]
+    only = plan(ReproduceConfig(out=tmp_path, models=("random",), agents=("reactive",)))
+    assert [s.name for s in only][-2:] == ["evaluate-random-reactive", "report"]
+    with pytest.raises(ValueError, match="unknown agent mode"):
+        ReproduceConfig(out=tmp_path, agents=("replay",))
+    # results of the layout before agent modes (eval/v2-<hash>/<model>) still count as logged agents
+    base = tmp_path / eval_dir("v2")
+    for d in (base / "expert", base / "reactive" / "expert", base / "log" / "random"):
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text("{}")
+    found = result_dirs(base, ["expert", "random"], ["log", "reactive"])
+    assert found == {"log": [base / "expert", base / "log" / "random"], "reactive": [base / "reactive" / "expert"]}

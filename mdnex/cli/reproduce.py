@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from mdnex.cli import main
+from mdnex.sim.reactive import AGENT_MODES
 
 
 @main.command("reproduce")
@@ -14,9 +15,11 @@ from mdnex.cli import main
               help="Real nuScenes dataroot(s) and/or Waymo file folders; default: the embedded synth world.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("mdnex-reproduce"),
               show_default=True, help="Work and output folder (a rerun resumes it).")
-@click.option("--models", default=",".join(("expert", "pure-pursuit", "constant-velocity", "physnav-dg",
-                                             "random", "xyz-drive")),
-              show_default=True, help="Comma-separated model names to evaluate.")
+@click.option("--models", default=None,
+              help="Comma-separated model names to evaluate [default: every bundled model "
+                   "(mdnex.plugin.BUILTIN_MODELS)].")
+@click.option("--agents", default=",".join(AGENT_MODES), show_default=True,
+              help="Comma-separated agent modes; each model is evaluated once per mode (mdnex evaluate --agents).")
 @click.option("--scenes", type=click.IntRange(min=1), default=None, help="Scenes per format for mdnex synth.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Synth seed.")
 @click.option("--min-test-episodes", type=click.IntRange(min=0), default=None,
@@ -28,11 +31,12 @@ from mdnex.cli import main
 @click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
               help="Independent stages run at once (converters; evaluations of different models).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars (stage lines still print).")
-def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, checkpoints, workers, jobs, quiet) -> None:
+def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, checkpoints, workers, jobs, quiet) -> None:
     """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""
-    from mdnex.leaderboard.reproduce import DEFAULT_MIN_TEST_EPISODES, ReproduceConfig, reproduce
+    from mdnex.leaderboard.reproduce import DEFAULT_MIN_TEST_EPISODES, DEFAULT_MODELS, ReproduceConfig, reproduce
 
-    names = tuple(m.strip() for m in models.split(",") if m.strip())
+    names = DEFAULT_MODELS if models is None else tuple(m.strip() for m in models.split(",") if m.strip())
+    modes = tuple(a.strip() for a in agents.split(",") if a.strip())
     if min_test_episodes is None:
         min_test_episodes = 1 if data else DEFAULT_MIN_TEST_EPISODES
     pairs = []
@@ -44,7 +48,7 @@ def reproduce_cmd(data, out, models, scenes, seed, min_test_episodes, checkpoint
             raise click.BadParameter(f"no such checkpoint {path!r}", param_hint="--checkpoint")
         pairs.append((model.strip(), path))
     try:
-        cfg = ReproduceConfig(out=out, data=tuple(data), models=names, quiet=quiet, scenes=scenes, seed=seed,
+        cfg = ReproduceConfig(out=out, data=tuple(data), models=names, agents=modes, quiet=quiet, scenes=scenes, seed=seed,
                               min_test_episodes=min_test_episodes, workers=workers, jobs=jobs,
                               checkpoints=tuple(pairs))
     except ValueError as e:

@@ -194,7 +194,7 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_s
     want = [("car", 0.8), ("truck", 0.12), ("bus", 0.08)]
     kinds = [k for k, _ in want]
     probs = np.array([p for _, p in want])
-    for n, bike in ((config.n_vehicles, False), (config.n_cyclists, True)):
+    for n, bike in ((config.n_cyclists, True), (config.n_vehicles, False)):  # bikes first: kerb lanes fill up
         tries = 0
         count = 0
         while count < n and tries < n * 30:

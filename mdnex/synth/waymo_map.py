@@ -43,11 +43,14 @@ def map_features(town: Town, offset: np.ndarray, center: np.ndarray | None = Non
             specs.append((("div", k, 1), geom.offset(r.center, k * LANE_WIDTH_M)[::-1], broken))
         specs.append((("edge", -1), geom.offset(r.center, -r.n_lanes * LANE_WIDTH_M), solid))
         specs.append((("edge", 1), geom.offset(r.center, r.n_lanes * LANE_WIDTH_M)[::-1], solid))
+        # a road's lines go with it whole: the lanes near the centre refer to them as boundaries
+        road_near = any(_near(xy, center, radius_m) for _, xy, _ in specs) or any(
+            _near(town.lanes[lid].xy, center, radius_m) for lid in r.fwd_lanes + r.bwd_lanes)
         for key, xy, typ in specs:
             fid = LINE_ID0 + n_line
             n_line += 1
             line_ids[(r.id, key)] = (fid, typ)
-            if not _near(xy, center, radius_m):
+            if not road_near:
                 continue
             f = wp.MapFeature(id=fid)
             f.road_line.type = typ

@@ -18,7 +18,10 @@ What it simplifies:
 * no learned offset (PDM-Hybrid's correction network): it is purely rule-based;
 * no lane-graph search: the centreline is the navigation route given at reset
   (``EpisodeInfo.route``), densified by :class:`~mdnex.models.baselines.tracking.DenseRoute`;
-* constant-velocity forecasts (box heading held), no map-aware prediction;
+* constant-velocity forecasts without a map: a road user near the route that heads along it or
+  against it keeps its speed along the route at its lateral offset (so oncoming and leading
+  traffic follows the road's bends instead of drifting across it), any other one moves in a
+  straight line with its box heading held;
 * simplified scoring: no speed-limit term (lane limits are not observed), no
   driving-direction term, comfort from bounds on acceleration, lateral acceleration and
   yaw rate only (no jerk), at fault reduced to "the ego moves and the other box is not
@@ -28,13 +31,14 @@ What it simplifies:
 
 Speed control of a proposal: :func:`mdnex.sim.reactive.idm_accel` (the reactive agents'
 IDM) with respect to the nearest of (a) the forecast agent boxes that overlap the ego's
-corridor ahead on the route at that time (lead vehicles, and pedestrians, cyclists or
-vehicles crossing into the corridor) and (b) the signalised stop points on the route ahead:
-red ones that braking within the rollout's limit can still stop for, yellow ones only where
-comfortable braking can. The speed is ramped to rest at the goal (``v <= sqrt(2 b d_goal)``,
-never moving on once there), so the ego ends in the goal band whatever the goal's kind: a
-stop goal (route shorter than the rules' ``goal_stationary_below_m``) is reached at rest
-and held there, the others end on entering the band.
+corridor ahead on the route at that time or within the next second (lead vehicles, and
+pedestrians, cyclists or vehicles crossing into the corridor) and (b) the signalised stop
+points on the route ahead: red ones that braking within the rollout's limit can still stop
+for, yellow ones only where comfortable braking can. A speed scale of 0 brakes to rest
+instead. The speed is ramped to rest at the goal (``v <= sqrt(2 b d_goal)``, never moving
+on once there), so the ego ends in the goal band whatever the goal's kind: a stop goal
+(route shorter than the rules' ``goal_stationary_below_m``) is reached at rest and held
+there, the others end on entering the band.
 """
 
 from __future__ import annotations
@@ -69,6 +73,10 @@ FORECAST_STEP_S = 0.5
 """Agent boxes are placed on the route every this many seconds of the horizon (linear in between)."""
 ANTICIPATE_S = 1.0
 """The IDM follows an agent from this long before its forecast box enters the ego's corridor [s]."""
+ALONG_LATERAL_M = 6.0
+ALONG_HEADING_RAD = 0.4363323129985824
+"""Road users within ALONG_LATERAL_M of the route whose box heads along it or against it within this
+angle (25 degrees) are forecast along the route (constant speed, constant lateral offset)."""
 CORRIDOR_MARGIN_M = 0.4
 """An agent box blocks the ego's corridor when it comes within this of the ego's side [m]."""
 STOP_MARGIN_M = 0.5
@@ -112,18 +120,19 @@ def pursuit_steer_batch(x, y, yaw, target_x, target_y, wheelbase_m) -> np.ndarra
 def box_overlaps(ego: np.ndarray, other: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """:func:`~mdnex.metrics.boxes.obb_overlap` of every ego box (5, K, B, Q) with every other box
     (5, K, B, A) of its time step and episode where ``mask`` (K, B, Q, A); boxes are centre x, y, yaw,
-    length, width. Only the pairs whose bounding circles meet go through the exact test."""
-    ex, ey, er = ego[0][..., None], ego[1][..., None], 0.5 * np.hypot(ego[3], ego[4])[..., None]
-    ox, oy, orad = other[0][:, :, None], other[1][:, :, None], 0.5 * np.hypot(other[3], other[4])[:, :, None]
-    dx, dy, reach = ox - ex, oy - ey, er + orad
-    near = mask & (dx * dx + dy * dy <= reach * reach)
-    out = np.zeros(near.shape, bool)
-    k, b, q, a = np.nonzero(near)
+    length, width. Only the boxes that come near the disc holding all Q ego boxes of their step go
+    through the exact test."""
+    cx, cy = ego[0].mean(axis=-1), ego[1].mean(axis=-1)                           # (K, B)
+    er = 0.5 * np.hypot(ego[3], ego[4])
+    spread = (np.hypot(ego[0] - cx[..., None], ego[1] - cy[..., None]) + er).max(axis=-1)
+    reach = spread[..., None] + 0.5 * np.hypot(other[3], other[4])                # (K, B, A)
+    near = (other[0] - cx[..., None]) ** 2 + (other[1] - cy[..., None]) ** 2 <= reach * reach
+    out = np.zeros(mask.shape, bool)
+    k, b, a = np.nonzero(near)
     if len(k):
-        kb = k * near.shape[1] + b
-        ie, io = kb * near.shape[2] + q, kb * near.shape[3] + a
-        e, o = ego.reshape(5, -1)[:, ie], other.reshape(5, -1)[:, io]
-        out[k, b, q, a] = obb_overlap(*e, *o)
+        e = ego[:, k, b, :]                                                       # (5, n, Q)
+        o = other[:, k, b, a][..., None]                                          # (5, n, 1)
+        out[k, b, :, a] = obb_overlap(*e, *o) & mask[k, b, :, a]
     return out
 
 
@@ -353,8 +362,9 @@ class PDMPlannerModel(ModelPlugin):
         for k in range(b):
             j = best[k]
             g = float(gap0[k, j]) if gap0 is not None else np.inf
-            cause = None
-            if np.isfinite(g) and g < 2.0 * (IDM.min_gap_m + v0[k] * IDM.headway_s) + v0[k] ** 2 / IDM.decel_comfort_mps2:
+            cause = None      # the IDM's obstacle, when near enough to shape the speed
+            close = 2.0 * (IDM.min_gap_m + v0[k] * IDM.headway_s) + v0[k] ** 2 / IDM.decel_comfort_mps2
+            if np.isfinite(g) and g < close:
                 cause = "stop" if lead0[k, j] >= n_agents else "agent"
             near_goal = s_goal[k] - s_ego[k] < v0[k] ** 2 / (2.0 * GOAL_DECEL_MPS2) + 3.0
             why.append(_explain(bool(collide[k, j]), cause, near_goal, float(v0[k]), float(v_first[k]),
@@ -362,8 +372,29 @@ class PDMPlannerModel(ModelPlugin):
         return steer_out, speed_norm, why
 
     # --- inputs --------------------------------------------------------------------------------------
+    def _locate(self, base, last, s_ego, px, py):
+        """Points (B, ...) on the route near the ego: (station, lateral, route x/y/cos/sin, inside the
+        searched window from 10 m behind to 80 m ahead). The nearest sample of a 2 m grid of that
+        window, then two tangent steps."""
+        win = s_ego[:, None] + np.arange(-10.0, 80.0 + 1e-9, 2.0)[None, :]             # (B, W)
+        w = self._at(base[:, None], last[:, None], win)
+        extra = (None,) * (px.ndim - 1)
+        wx, wy = w[(slice(None),) + extra + (slice(None), 0)], w[(slice(None),) + extra + (slice(None), 1)]
+        nearest = np.argmin((px[..., None] - wx) ** 2 + (py[..., None] - wy) ** 2, axis=-1)
+        s0 = np.take_along_axis(win[(slice(None),) + extra], nearest[..., None], axis=-1)[..., 0]
+        bb, lb = base[(slice(None),) + extra], last[(slice(None),) + extra]
+        s1, _, _ = self._project(bb, lb, s0, px, py)
+        st, lat, r = self._project(bb, lb, s1, px, py)
+        inside = (st > s_ego[(slice(None),) + extra] - 9.0) & (st < s_ego[(slice(None),) + extra] + 79.0)
+        return st, lat, r, inside
+
     def _forecast(self, a: np.ndarray, base, last, s_ego, width, n_steps: int, dt: float) -> dict:
         """Constant-velocity agent boxes over the horizon and their place along the route.
+
+        A road user near the route (within ALONG_LATERAL_M) heading along it or against it (within
+        ALONG_HEADING_RAD) keeps its speed along the route at its lateral offset, so that oncoming
+        and leading traffic follows the road's bends; every other one moves in a straight line at
+        its velocity, its box heading held.
 
         ``boxes`` (B, K+1, A, 5), ``valid`` (B, A), ``cls`` (B, A); every FORECAST_STEP_S (the
         ``coarse`` steps): ``station`` (B, J, A) of the box centres, ``half_len`` (B, J, A) their
@@ -385,24 +416,31 @@ class PDMPlannerModel(ModelPlugin):
         out = {"boxes": boxes, "valid": valid, "cls": cls, "n": na, "coarse": coarse}
         if na == 0:
             return out
+        # road users along the route: constant speed along it, constant lateral offset
+        s0, l0, r0, inside0 = self._locate(base, last, s_ego, z[..., 0], z[..., 1])         # (B, A)
+        rel0 = z[..., 2] - np.arctan2(r0[..., 3], r0[..., 2])
+        along = (valid & inside0 & (np.abs(l0) < ALONG_LATERAL_M)
+                 & (np.abs(np.cos(rel0)) > np.cos(ALONG_HEADING_RAD)))
+        if along.any():
+            v_s = z[..., 5] * r0[..., 2] + z[..., 6] * r0[..., 3]
+            sa = s0[:, None, :] + v_s[:, None, :] * t[None, :, None]                         # (B, K+1, A)
+            ra = self._at(base[:, None, None], last[:, None, None], sa)
+            keep = along[:, None, :]
+            boxes[..., 0] = np.where(keep, ra[..., 0] - l0[:, None, :] * ra[..., 3], boxes[..., 0])
+            boxes[..., 1] = np.where(keep, ra[..., 1] + l0[:, None, :] * ra[..., 2], boxes[..., 1])
+            boxes[..., 2] = np.where(keep, np.arctan2(ra[..., 3], ra[..., 2]) + rel0[:, None, :], boxes[..., 2])
+        # every FORECAST_STEP_S: where the boxes are along the route, and whose corridor they block
         cb = boxes[:, coarse]
-        px, py = cb[..., 0], cb[..., 1]                                               # (B, J, A)
-        # the nearest sample of a 2 m window of the route ahead, then two tangent steps
-        win = s_ego[:, None] + np.arange(-10.0, 80.0 + 1e-9, 2.0)[None, :]             # (B, W)
-        w = self._at(base[:, None], last[:, None], win)
-        d2 = (px[..., None] - w[:, None, None, :, 0]) ** 2 + (py[..., None] - w[:, None, None, :, 1]) ** 2
-        s0 = win[np.arange(b)[:, None, None], np.argmin(d2, axis=-1)]
-        bb, lb = base[:, None, None], last[:, None, None]
-        s1, _, _ = self._project(bb, lb, s0, px, py)
-        st, lat, r = self._project(bb, lb, s1, px, py)
-        rel = z[:, None, :, 2] - np.arctan2(r[..., 3], r[..., 2])
+        st, lat, r, inside = self._locate(base, last, s_ego, cb[..., 0], cb[..., 1])         # (B, J, A)
+        rel = cb[..., 2] - np.arctan2(r[..., 3], r[..., 2])
         ac, as_ = np.abs(np.cos(rel)), np.abs(np.sin(rel))
         ln, wd = z[:, None, :, 3], z[:, None, :, 4]
         reach = 0.5 * width[:, None, None, None] + (0.5 * (ln * as_ + wd * ac))[:, None] + CORRIDOR_MARGIN_M
-        inside = (st > win[:, :1, None] + 1.0) & (st < win[:, -1:, None] - 1.0)
         block = (np.abs(lat[:, None] - self._offsets[None, :, None, None]) < reach) & (inside & valid[:, None])[:, None]
-        out.update(station=st, half_len=0.5 * (ln * ac + wd * as_),
-                   v_lon=z[:, None, :, 5] * r[..., 2] + z[:, None, :, 6] * r[..., 3], block=block)
+        v_lon = z[:, None, :, 5] * r[..., 2] + z[:, None, :, 6] * r[..., 3]
+        if along.any():
+            v_lon = np.where(along[:, None, :], v_s[:, None, :], v_lon)
+        out.update(station=st, half_len=0.5 * (ln * ac + wd * as_), v_lon=v_lon, block=block)
         return out
 
     def _stops(self, sig, idx, b, base, last, s_ego, front, v0, model: RolloutModel) -> np.ndarray:
