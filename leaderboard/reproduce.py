@@ -334,10 +334,11 @@ def finish(out: str, data: str | None, models: list[str], evals: str = EVAL, age
     stages = []
     if (o / STAGES_JSON).exists():
         stages = json.loads((o / STAGES_JSON).read_text()).get("stages", [])
+    modes = ", ".join(a for a, d in by_mode.items() if d)
     write_report(results, o / REPORT, data=data if data and Path(data).is_dir() else None,
                  title="MD-NEX Outdoor-Driving: mdnex reproduce",
                  intro="Measured rows: closed-loop evaluation by mdnex on the test split of the "
-                       f"{PRESET} subset, agent modes: {', '.join(a for a, d in by_mode.items() if d)} (one table each). "
+                       f"{PRESET} subset, agent modes: {modes} (one table each). "
                        "Reported rows: published numbers, shown for reference only.",
                  stages=stages)
 

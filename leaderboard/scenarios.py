@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Mapping
 
@@ -99,20 +100,26 @@ def row_order(labels) -> list[str]:
 
 # --- per-episode values --------------------------------------------------------------------------
 
-def _rules_of(r: ModelResult):
-    """The bundled rules file with the run's rules hash, or None."""
+@lru_cache(maxsize=1)
+def _bundled_rules() -> dict:
+    """{rules hash: Rules} of the rules files that ship with mdnex."""
     try:
         from mdnex.metrics.rules import RULES_DIR, load_rules
     except ImportError:
-        return None
+        return {}
+    out = {}
     for p in sorted(Path(RULES_DIR).glob("*.yaml")):
         try:
             rules = load_rules(str(p))
         except (OSError, KeyError, ValueError, TypeError):
             continue
-        if rules.hash == r.rules_hash:
-            return rules
-    return None
+        out[rules.hash] = rules
+    return out
+
+
+def _rules_of(r: ModelResult):
+    """The bundled rules file with the run's rules hash, or None."""
+    return _bundled_rules().get(r.rules_hash)
 
 
 def bootstrap_settings(r: ModelResult) -> tuple[int, float, int]:
@@ -237,24 +244,29 @@ def scenario_tables(results: list[ModelResult], episodes: Mapping[str, pd.DataFr
 def scenario_summary_tables(results: list[ModelResult], episodes: Mapping[str, pd.DataFrame],
                             title: str = "Per scenario: SR % / collision rate") -> list[Table]:
     """Compact view for a terminal: one row per model, one ``SR % / CR`` column per scenario row
-    (no CIs; :func:`scenario_tables` has them), one table per compatible group."""
+    that has episodes in the group (no CIs; :func:`scenario_tables` has them), one table per
+    compatible group."""
     groups = _groups(results, False)
     several = _several_tracks(groups)
     tables = []
     for g in groups:
         labels = scenario_labels(_episodes_for(g, episodes))
-        per = [scenario_metrics(r, labels) for r in g]
-        names = [row.scenario for row in per[0]] if per else []
-        counts = {row.scenario: row.episodes for row in per[0]} if per else {}
+        per = [{row.scenario: row for row in scenario_metrics(r, labels)} for r in g]
+        counts = {n: max(rows[n].episodes for rows in per) for n in per[0]} if per else {}
+        names = [n for n, k in counts.items() if k]
+        empty = [n for n, k in counts.items() if not k]
         cols = ("Model", *(f"{n} ({counts[n]})" for n in names))
         cells, recs = [], []
         for r, rows in zip(g, per):
-            cells.append((r.label, *(DASH if not row.episodes else
-                                     f"{fmt_value(row.values['sr'], pct=True)} / "
-                                     f"{fmt_value(row.values['collision_rate'], digits=2)}" for row in rows)))
+            cells.append((r.label, *(DASH if not rows[n].episodes else
+                                     f"{fmt_value(rows[n].values['sr'], pct=True)} / "
+                                     f"{fmt_value(rows[n].values['collision_rate'], digits=2)}" for n in names)))
             recs.append({"model": r.label, "privileged": r.privileged, "agents": r.agents, "track": r.track,
-                         **{f"{row.scenario}.{m}": row.values[m] for row in rows for m in ("sr", "collision_rate")}})
+                         **{f"{n}.{m}": rows[n].values[m] for n in names for m in ("sr", "collision_rate")}})
+        notes = ["cells: SR % / collision rate; column heads give the episodes per scenario; "
+                 "CIs in the per-scenario table"]
+        if empty:
+            notes.append("no episode of: " + ", ".join(empty))
         tables.append(Table(_group_title(title, g, len(groups) > 1, several), cols, tuple(cells), tuple(recs),
-                            ("cells: SR % / collision rate; column heads give the episodes per scenario; "
-                             "CIs in the per-scenario table",), "scenarios_summary", _group_meta(g)))
+                            tuple(notes), "scenarios_summary", _group_meta(g)))
     return tables

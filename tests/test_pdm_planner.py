@@ -18,7 +18,8 @@ from mdnex.eval.loop import run_closed_loop
 from mdnex.format.records import VehicleSpec
 from mdnex.io.writer import DatasetWriter
 from mdnex.metrics.rules import load_rules
-from mdnex.models.baselines.tracking import lookahead_m, pure_pursuit_steer
+from mdnex.models.baselines.tracking import (lookahead_array, lookahead_m, pure_pursuit_steer,
+                                             pure_pursuit_steer_array)
 from mdnex.plugin import EpisodeInfo, load_model
 from mdnex.sim.observation import AGENT_OBS_FIELDS, SIGNAL_OBS_FIELDS, Observations
 from test_eval_world import world_ds  # noqa: F401  (fixture)
@@ -224,10 +225,10 @@ def test_batched_pursuit_matches_the_tracker():
 
     rng = np.random.default_rng(0)
     v = rng.uniform(0, 30, 50)
-    np.testing.assert_allclose(P.lookahead_batch(v), [lookahead_m(float(a)) for a in v])
+    np.testing.assert_allclose(lookahead_array(v), [lookahead_m(float(a)) for a in v])
     pose = rng.normal(size=(50, 3))
     tgt = pose[:, :2] + rng.normal(scale=5.0, size=(50, 2))
-    got = P.pursuit_steer_batch(pose[:, 0], pose[:, 1], pose[:, 2], tgt[:, 0], tgt[:, 1], 2.7)
+    got = pure_pursuit_steer_array(pose[:, 0], pose[:, 1], pose[:, 2], tgt[:, 0], tgt[:, 1], 2.7)
     want = [pure_pursuit_steer(*p, *t, 2.7) for p, t in zip(pose, tgt)]
     np.testing.assert_allclose(got, want, atol=1e-12)
 

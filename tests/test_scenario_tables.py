@@ -93,6 +93,8 @@ def test_scenario_table_never_mixes_agent_modes(tmp_path):
     assert "#### Privileged (oracle) — not ranked" in md and "| m1 | lead_brake | 3 |" in md
     compact = scenario_summary_tables(results, {FINGERPRINT: EPISODES})
     assert len(compact) == 2 and compact[0].columns[1] == "lead_brake (3)"
+    assert not any(c.startswith("ped_crosswalk") for c in compact[0].columns)  # empty types: in a note
+    assert any("ped_crosswalk" in n for n in compact[0].notes)
     assert {rec["agents"] for rec in compact[1].records} == {"reactive"}
 
 
@@ -188,3 +190,24 @@ def test_scenario_filter_hides_other_cards_in_chromium(labelled, tmp_path, chrom
     assert cards and {s for s, hidden in cards if not hidden} == {"cut_in"}
     assert sum(not hidden for _, hidden in cards) == 2  # m1 and m1 reactive failed the cut-in episode
     assert "2 shown" in dom.stdout
+
+
+def test_evaluator_records_give_the_headline_values(tmp_path):
+    """On the evaluator's outcome records the ``all`` row is ``summarize``'s headline, CIs included."""
+    from mdnex.metrics.aggregate import summarize
+    from mdnex.metrics.rules import load_rules
+    from test_leaderboard_tables import _evaluator_run
+
+    rules = load_rules()
+    ok = list(np.random.default_rng(3).random(12) < 0.6)
+    (r,) = load_results([_evaluator_run(tmp_path / "run", ok, rules.hash)])
+    episodes = pd.DataFrame({"episode_id": [f"e{i}" for i in range(12)],
+                             "scenario": ["cut_in", "nominal", "stop_sign"] * 4})
+    rows = _rows(r, episodes)
+    head = summarize(list(r.episode_outcomes.values()), rules, r.dataset_fingerprint, "m")
+    for m in ("sr", "spl", "collision_rate"):
+        assert rows[ALL].values[m] == pytest.approx(head[m])
+        assert rows[ALL].ci95[m] == pytest.approx(tuple(head[f"{m}_ci95"]))
+    # collision from the rules' counted infractions (OFF_ROAD and CONTACT on every failure)
+    assert rows["cut_in"].values["collision_rate"] == pytest.approx(1 - np.mean(ok[0::3]))
+    assert rows[INTERACTIVE].episodes == 8 and rows["nominal"].episodes == 4

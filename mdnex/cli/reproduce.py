@@ -31,7 +31,8 @@ from mdnex.sim.reactive import AGENT_MODES
 @click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
               help="Independent stages run at once (converters; evaluations of different models).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars (stage lines still print).")
-def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, checkpoints, workers, jobs, quiet) -> None:
+def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, checkpoints, workers, jobs,
+                  quiet) -> None:
     """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""
     from mdnex.leaderboard.reproduce import DEFAULT_MIN_TEST_EPISODES, DEFAULT_MODELS, ReproduceConfig, reproduce
 
@@ -48,8 +49,8 @@ def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, ch
             raise click.BadParameter(f"no such checkpoint {path!r}", param_hint="--checkpoint")
         pairs.append((model.strip(), path))
     try:
-        cfg = ReproduceConfig(out=out, data=tuple(data), models=names, agents=modes, quiet=quiet, scenes=scenes, seed=seed,
-                              min_test_episodes=min_test_episodes, workers=workers, jobs=jobs,
+        cfg = ReproduceConfig(out=out, data=tuple(data), models=names, agents=modes, quiet=quiet, scenes=scenes,
+                              seed=seed, min_test_episodes=min_test_episodes, workers=workers, jobs=jobs,
                               checkpoints=tuple(pairs))
     except ValueError as e:
         raise click.UsageError(str(e)) from None

@@ -50,8 +50,8 @@ import numpy as np
 
 from mdnex import constants as C
 from mdnex.metrics.boxes import obb_overlap
-from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_m,
-                                             pure_pursuit_steer, timed_speed_mps)
+from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_array, lookahead_m,
+                                             pure_pursuit_steer, pure_pursuit_steer_array, timed_speed_mps)
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim import bicycle
 from mdnex.sim.bicycle import RolloutModel
@@ -100,21 +100,6 @@ OBJECT_COLLISION_FACTOR = 0.5
 IDM = IDMParams(accel_max_mps2=1.5, decel_comfort_mps2=3.0, decel_max_mps2=8.0, min_gap_m=2.0,
                 headway_s=1.5, delta=4.0)
 """The ego's IDM: the reactive agents' parameters with a livelier 1.5 m/s^2 acceleration."""
-
-
-def lookahead_batch(speed_mps: np.ndarray) -> np.ndarray:
-    """:func:`~mdnex.models.baselines.tracking.lookahead_m` (its defaults) over an array of speeds."""
-    return np.minimum(np.maximum(3.0 + 0.6 * speed_mps, 3.0), 15.0)
-
-
-def pursuit_steer_batch(x, y, yaw, target_x, target_y, wheelbase_m) -> np.ndarray:
-    """:func:`~mdnex.models.baselines.tracking.pure_pursuit_steer` over arrays (broadcast): the
-    front-wheel angle that puts the rear axle on the arc through the target point."""
-    dx, dy = target_x - x, target_y - y
-    c, s = np.cos(yaw), np.sin(yaw)
-    ly = c * dy - s * dx
-    ld2 = dx * dx + dy * dy
-    return np.where(ld2 < 1e-6, 0.0, np.arctan(2.0 * wheelbase_m * ly / np.maximum(ld2, 1e-6)))
 
 
 def box_overlaps(ego: np.ndarray, other: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -314,10 +299,10 @@ class PDMPlannerModel(ModelPlugin):
         inf, zero = np.full((b, q), np.inf), np.zeros((b, q))
         two, bq2, lq2 = np.empty((b, q, 2)), bq[..., None], lq[..., None]
         gap0 = lead0 = None
-        r = self._at(bq, lq, s + lookahead_batch(v))          # the pure-pursuit target of step 0
+        r = self._at(bq, lq, s + lookahead_array(v))          # the pure-pursuit target of step 0
         for k in range(n_steps):
             # pure pursuit to the offset centreline, one speed-scheduled look-ahead ahead
-            st = pursuit_steer_batch(x, y, yaw, r[..., 0] - off * r[..., 3], r[..., 1] + off * r[..., 2], wbq)
+            st = pure_pursuit_steer_array(x, y, yaw, r[..., 0] - off * r[..., 3], r[..., 1] + off * r[..., 2], wbq)
             # IDM with respect to the nearest obstacle in the corridor ahead (agent or stop point)
             if cand is None:
                 gap, dv = inf, zero
@@ -336,7 +321,7 @@ class PDMPlannerModel(ModelPlugin):
             # the new station (one tangent step from dead reckoning) and the next step's target, in one lookup
             s_pred = s + v * dt
             two[..., 0] = s_pred
-            np.add(s_pred, lookahead_batch(v), out=two[..., 1])
+            np.add(s_pred, lookahead_array(v), out=two[..., 1])
             both = self._at(bq2, lq2, two)
             rp, r = both[..., 0, :], both[..., 1, :]
             dx, dy = x - rp[..., 0], y - rp[..., 1]

@@ -94,21 +94,31 @@ class DenseRoute:
         return float(np.interp(s, self.station, self.x)), float(np.interp(s, self.station, self.y))
 
 
+def pure_pursuit_steer_array(x, y, yaw, target_x, target_y, wheelbase_m) -> np.ndarray:
+    """Front-wheel angle [rad] that puts the rear axle on the arc through the target point (arrays, broadcast)."""
+    dx, dy = np.subtract(target_x, x), np.subtract(target_y, y)
+    ly = np.cos(yaw) * dy - np.sin(yaw) * dx
+    ld2 = dx * dx + dy * dy
+    # kappa = 2 sin(alpha) / l_d = 2 * ly / l_d^2
+    return np.where(ld2 < 1e-6, 0.0, np.arctan(2.0 * np.asarray(wheelbase_m) * ly / np.maximum(ld2, 1e-6)))
+
+
 def pure_pursuit_steer(x: float, y: float, yaw: float, target_x: float, target_y: float,
                        wheelbase_m: float) -> float:
-    """Front-wheel angle [rad] that puts the rear axle on the arc through the target point."""
-    lx, ly = to_local(target_x, target_y, x, y, yaw)
-    ld2 = float(lx * lx + ly * ly)
-    if ld2 < 1e-6:
-        return 0.0
-    # kappa = 2 sin(alpha) / l_d = 2 * ly / l_d^2
-    return float(np.arctan(2.0 * wheelbase_m * ly / ld2))
+    """:func:`pure_pursuit_steer_array` of one pose [rad]."""
+    return float(pure_pursuit_steer_array(x, y, yaw, target_x, target_y, wheelbase_m))
+
+
+def lookahead_array(speed_mps, base_m: float = 3.0, gain_s: float = 0.6, lo_m: float = 3.0,
+                    hi_m: float = 15.0) -> np.ndarray:
+    """Speed-scheduled pure-pursuit look-ahead distance [m] (arrays)."""
+    return np.clip(base_m + gain_s * np.asarray(speed_mps, float), lo_m, hi_m)
 
 
 def lookahead_m(speed_mps: float, base_m: float = 3.0, gain_s: float = 0.6,
                 lo_m: float = 3.0, hi_m: float = 15.0) -> float:
     """Speed-scheduled pure-pursuit look-ahead distance [m]."""
-    return float(np.clip(base_m + gain_s * speed_mps, lo_m, hi_m))
+    return float(lookahead_array(speed_mps, base_m, gain_s, lo_m, hi_m))
 
 
 def curvature_speed_limit(route: DenseRoute, station_m: float, cruise_mps: float,
