@@ -10,8 +10,9 @@ a non-privileged plugin reads nothing derived from the logged ego motion:
   manoeuvre tags) nor the expert labels: those are :data:`PRIVILEGED_RESET_FIELDS`.
 - **per query** (:class:`~mdnex.sim.observation.Observations`): :data:`ALWAYS_FIELDS`
   plus, per declared input, :data:`INPUT_FIELDS`: the simulated ego state; CAN computed
-  from the simulated state; the latest logged camera image at or before the simulated time
-  with its age and stale flag; the BEV crop at the simulated pose (its route layer drawn
+  from the simulated state; the front camera rendered at the simulated state (synthetic
+  episodes, :mod:`mdnex.sim.render`) or the latest logged image at or before the simulated
+  time with its age and stale flag (real logs); the BEV crop at the simulated pose (its route layer drawn
   from the navigation route); the next navigation waypoint; the tracked road users around
   the simulated pose (``agents``: the log, or the reactive simulation under ``--agents
   reactive``) and the signal states of the stop points on the route ahead

@@ -1,9 +1,11 @@
 """Log-replay closed-loop simulator: B episodes stepping together as arrays.
 
 The ego follows the rollout model (``mdnex/sim/bicycle.py``) under the model's actions;
-every other road user replays its log (non-reactive). The camera image is a logged one
+every other road user replays its log (``agents="log"``) or, for vehicles, reacts with IDM
+(``"reactive"``, :mod:`mdnex.sim.reactive`). Synthetic episodes get their front camera
+rendered at the simulated state (:mod:`mdnex.sim.render`); real logs get a logged image
 (rules v2: the latest at or before the simulated time, with its age), flagged *stale*
-once the ego leaves a trust region around the logged pose; the BEV crop, next waypoint,
+once the ego leaves a trust region around the logged pose. The BEV crop, next waypoint,
 ego state and (v2) CAN are computed at the simulated state. Under rules v2 the route,
 the BEV route layer and the waypoints come from the navigation route (map lanes), never
 from the logged path. Each step runs the rule tests of :mod:`mdnex.metrics.checker`.
