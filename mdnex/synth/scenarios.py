@@ -6,9 +6,10 @@ signal. :func:`stage` picks an ego start that fits the type and returns the acto
 settings the traffic simulation adds (:class:`Staging`). The expert then drives it as the
 simulation's careful driver does (IDM with yielding rules): that is the log.
 
-The interaction is *timed* in scene time (0 = end of the warm-up): triggers open at
-``gate_s`` (a quarter to two fifths into the scene), so the interaction sits inside most
-evaluation windows of the scene rather than in the warm-up.
+The interaction is placed in scene time (0 = end of the warm-up): scripted movers act from
+``gate_s`` (a quarter to two fifths into the scene) and staged stations are chosen where a
+free drive reaches them after it; staged pedestrians step out by distance to the ego. The
+interaction then sits inside most evaluation windows of the scene rather than in the warm-up.
 """
 
 from __future__ import annotations
@@ -110,13 +111,17 @@ class Staging:
     """What the simulation adds to a scene for its scenario."""
 
     scenario: str
-    gate_s: float                          # triggers open at this scene time [s]
+    gate_s: float                          # scripted movers act from this scene time [s]
     movers: list = field(default_factory=list)        # extra mover dicts (traffic.simulate layout) with "script"
     crossers: list = field(default_factory=list)      # (crosswalk-like, speed, start_side_a, trigger_m, careless)
     signal_clock_s: float = 0.0
     keep_lanes: frozenset = frozenset()    # random movers are not placed on these lanes
     ref: int | None = None                 # reason_ref of the interaction (junction / crossing id); None: a staged mover
     midblock: tuple | None = None          # (s0, s1, crossing id) of a mid-block crossing on the ego's path
+
+    def __post_init__(self) -> None:
+        if self.scenario not in C.SCENARIO_TYPES:
+            raise ValueError(f"Staging: unknown scenario type {self.scenario!r}")
 
 
 @dataclass(frozen=True)
@@ -192,7 +197,8 @@ def _stage(scenario, town, ego_lanes, changes, ego_path, s_ego, v_ego, warmup_s,
         out.keep_lanes = _lanes_until(ego_path, s_m)
         return out
     if scenario == "cut_in":
-        # a car in the adjacent lane paces the ego just ahead of it, then cuts in (CUT_IN_WARMUP_S)
+        # a car in the adjacent lane paces the ego just ahead of it, then cuts in (on the first lane:
+        # STAGED_WARMUP_S keeps the warm-up short)
         nbr = start.left if start.left >= 0 else start.right
         if nbr < 0 or 0 in changes or start.length_m < 100.0:
             return None
