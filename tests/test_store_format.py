@@ -10,6 +10,7 @@ import pytest
 import shapely
 
 import mdnex
+from mdnex import constants as C
 from episode_factory import make_episode, write_dataset
 from mdnex import paths
 from mdnex.errors import FormatVersionError, MdnexError
@@ -64,7 +65,21 @@ def test_newer_major_version_is_refused(tmp_path):
     (root / paths.MANIFEST).write_text(json.dumps(m))
     with pytest.raises(FormatVersionError) as e:
         mdnex.open_dataset(root)
-    assert "2.0.0" in str(e.value) and "1.0.0" in str(e.value) and "\n" not in str(e.value)
+    assert "2.0.0" in str(e.value) and C.FORMAT_VERSION in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_1_0_dataset_reads_with_unlabelled_scenarios(tmp_path):
+    """Format 1.1 added the episodes' ``scenario`` column; a 1.0 dataset reads as unlabelled."""
+    import pyarrow.parquet as pq
+
+    root = write_dataset(tmp_path / "ds", 2)
+    table = pq.read_table(root / paths.EPISODES_TABLE)
+    pq.write_table(table.drop(["scenario"]), root / paths.EPISODES_TABLE)
+    m = json.loads((root / paths.MANIFEST).read_text())
+    m["format_version"] = "1.0.0"
+    (root / paths.MANIFEST).write_text(json.dumps(m))
+    eps = mdnex.open_dataset(root).episodes
+    assert list(eps["scenario"]) == [C.SCENARIO_UNLABELLED] * 2
 
 
 def test_bad_records_are_rejected(tmp_path):

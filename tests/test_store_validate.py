@@ -116,3 +116,42 @@ def test_info_json_and_clean_validate(ds):
 def test_cli_bad_input_is_one_line(tmp_path):
     r = CliRunner().invoke(main, ["info", str(tmp_path / "missing")])
     assert r.exit_code == 2 and "Traceback" not in r.output
+
+
+def _set_manifest(ds, **counts):
+    m = json.loads((ds / paths.MANIFEST).read_text())
+    m["counts"].update(counts)
+    (ds / paths.MANIFEST).write_text(json.dumps(m))
+
+
+def test_failed_ledger_items_are_a_problem(ds):
+    _set_manifest(ds, failed_items=2)
+    problems = validate_dataset(ds)
+    assert len(problems) == 1 and "2 conversion item(s) failed" in problems[0]
+    r = CliRunner().invoke(main, ["validate", str(ds), "-q"])
+    assert r.exit_code == 1
+
+
+def test_an_empty_dataset_is_a_problem(ds):
+    table = pq.read_table(ds / paths.EPISODES_TABLE)
+    pq.write_table(table.slice(0, 0), ds / paths.EPISODES_TABLE)
+    problems = validate_dataset(ds)
+    assert any("no episodes" in p for p in problems)
+
+
+@pytest.mark.parametrize("command", ["validate", "subset", "export-mcap", "evaluate"])
+def test_a_tampered_episode_id_is_one_line(ds, tmp_path, command):
+    table = pq.read_table(ds / paths.EPISODES_TABLE)
+    ids = table.column("episode_id").to_pylist()
+    ids[0] = "../../x"
+    table = table.set_column(table.schema.get_field_index("episode_id"), "episode_id", pa.array(ids))
+    pq.write_table(table, ds / paths.EPISODES_TABLE)
+    argv = {"validate": ["validate", str(ds), "-q"],
+            "subset": ["subset", "--from", str(ds), "--to", str(tmp_path / "sub")],
+            "export-mcap": ["export-mcap", str(ds), "--episode", "ep-0001", "--out", str(tmp_path / "e.mcap")],
+            "evaluate": ["evaluate", str(ds), "--model", "expert", "--split", "all", "--out",
+                         str(tmp_path / "ev"), "-q"]}[command]
+    r = CliRunner().invoke(main, argv)
+    assert r.exit_code != 0
+    assert "Traceback" not in r.output and r.exception is None or isinstance(r.exception, SystemExit)
+    assert "unsafe id" in r.output and "../../x" in r.output

@@ -125,7 +125,9 @@ def test_version_mismatch_names_both(two, tmp_path):
     (newer / "mdnex.json").write_text(json.dumps(mf))
     with pytest.raises(MdnexError) as ei:
         make_subset([a, newer], tmp_path / "x", Selection())
-    assert "2.0.0" in str(ei.value) and "1.0.0" in str(ei.value)
+    from mdnex import constants as C
+
+    assert "2.0.0" in str(ei.value) and C.FORMAT_VERSION in str(ei.value)
 
 
 def test_conflicting_duplicate_ids(two, tmp_path):

@@ -188,7 +188,13 @@ class Dataset:
 
     @cached_property
     def episodes(self) -> pd.DataFrame:
-        return read_table(self.root / paths.EPISODES_TABLE, S.EPISODES, added=S.EPISODES_ADDED).to_pandas()
+        df = read_table(self.root / paths.EPISODES_TABLE, S.EPISODES, added=S.EPISODES_ADDED).to_pandas()
+        for eid in df["episode_id"]:
+            try:  # an id is a folder name: a tampered one (``../x``) must not reach the file system
+                paths.check_id(str(eid))
+            except ValueError as e:
+                raise MdnexError(self.root / paths.EPISODES_TABLE, str(e)) from None
+        return df
 
     def __len__(self) -> int:
         return len(self.episodes)

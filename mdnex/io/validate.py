@@ -81,11 +81,18 @@ def validate_dataset(path: str | Path, progress: bool = False) -> list[str]:
         return [str(e)]
     problems = []
     rows = episodes.to_dict("records")
+    manifest_path = Path(path) / paths.MANIFEST
+    if not rows:
+        problems.append(f"{Path(path) / paths.EPISODES_TABLE}: the dataset has no episodes")
+    failed = int(ds.manifest.get("counts", {}).get("failed_items") or 0)
+    if failed:
+        problems.append(f"{manifest_path}: {failed} conversion item(s) failed (see {paths.LEDGER_DIR}/; "
+                        "a rerun of the converter retries them)")
     for row in tqdm(rows, desc="validate", disable=not progress, leave=False):
         problems += _check_episode(ds, row)
     fp = dataset_fingerprint({r["episode_id"]: r["fingerprint"] for r in rows})
     if fp != ds.fingerprint:
-        problems.append(f"{Path(path) / paths.MANIFEST}: dataset fingerprint mismatch with the episodes table")
+        problems.append(f"{manifest_path}: dataset fingerprint mismatch with the episodes table")
     if ds.manifest.get("counts", {}).get("episodes") != len(rows):
-        problems.append(f"{Path(path) / paths.MANIFEST}: episode count differs from the episodes table")
+        problems.append(f"{manifest_path}: episode count differs from the episodes table")
     return problems
