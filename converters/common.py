@@ -18,7 +18,7 @@ from mdnex.errors import MdnexError
 from mdnex.format.records import GlobalOrigin
 from mdnex.geometry.route import build_waypoints, next_waypoints, path_stations, project_stations, waypoint_observation
 from mdnex.geometry.se2 import to_local, wrap_angle
-from mdnex.paths import SCENARIO_TAGS_FILE
+from mdnex.paths import SCENARIO_TAGS_FILE, SYNTH_MANIFEST
 from mdnex.sim.bicycle import RolloutModel, labels_from_path, smooth_path
 
 LABEL_SMOOTHING_SIGMA_FRAMES = 2.0
@@ -153,10 +153,6 @@ def explanations_for(table: pd.DataFrame | None, source_id: str) -> pd.DataFrame
     return rows if len(rows) else None
 
 
-SYNTH_MARKER = "synth.json"
-"""Written by ``mdnex synth`` at the root of its output; raw files below it are synthetic."""
-
-
 def portable_source_paths(paths: tuple[str, ...], keep: int = 2) -> tuple[str, ...]:
     """Source files as their last ``keep`` path components (e.g. ``scenario/training.tfrecord-00001``).
 
@@ -169,7 +165,7 @@ def portable_source_paths(paths: tuple[str, ...], keep: int = 2) -> tuple[str, .
 def is_synthetic(path: str | Path, levels: int = 3) -> bool:
     """True when a ``mdnex synth`` marker sits in the file's folder or up to ``levels`` above it."""
     folder = Path(path).resolve().parent
-    return any((p / SYNTH_MARKER).exists() for p in [folder, *folder.parents][: levels + 1])
+    return any((p / SYNTH_MANIFEST).exists() for p in [folder, *folder.parents][: levels + 1])
 
 
 RENDER_KEY = "render"
@@ -182,7 +178,7 @@ def read_render_references(folder: str | Path, levels: int = 3) -> dict[str, dic
     written before render references existed)."""
     folder = Path(folder).resolve()
     for p in [folder, *folder.parents][: levels + 1]:
-        path = p / SYNTH_MARKER
+        path = p / SYNTH_MANIFEST
         if not path.is_file():
             continue
         try:

@@ -29,6 +29,8 @@ EPISODES_DIR = "episodes"
 EPISODE_META = "meta.json"
 REGION_RASTER = "region.npz"
 TMP_PREFIX = ".tmp-"
+SYNTH_MANIFEST = "synth.json"
+"""Written by ``mdnex synth`` at the root of its output (seed, counts, render references)."""
 SCENARIO_TAGS_FILE = "scenario_tags.jsonl"
 """Beside a raw dataroot (as ``explanations.jsonl``): scenario-type tags with time spans, one JSON
 object per line (source_id, start_us, end_us, type); ``mdnex synth`` writes it."""

@@ -24,10 +24,14 @@ from mdnex.parallel import EXECUTORS
               help="Window start spacing [s] (default: --window-s).")
 @click.option("--executor", type=click.Choice(EXECUTORS), default="local", show_default=True)
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
+@click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def convert_nuscenes_cmd(dataroot, version, out, scenes, workers, window_s, stride_s, executor, address, quiet):
+def convert_nuscenes_cmd(dataroot, version, out, scenes, workers, window_s, stride_s, executor, address, force, quiet):
     """Convert nuScenes scenes into OUT; a rerun converts only failed or missing scenes."""
     from mdnex.converters.nuscenes import convert_nuscenes
+    from mdnex.io.outputs import check_output_folder
+
+    check_output_folder(out, "dataset", [dataroot], force=force)
 
     if stride_s is not None and window_s is None:
         raise click.UsageError("--stride-s needs --window-s")

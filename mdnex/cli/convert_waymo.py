@@ -30,10 +30,17 @@ def print_summary(name: str, summary: dict) -> None:
 @click.option("--stride-s", type=float, default=None, help="Window start spacing [s] (default: window length).")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
+@click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
 @quiet_option
-def convert_waymo_cmd(inputs, out, workers, window_s, stride_s, executor, address, quiet) -> None:
+def convert_waymo_cmd(inputs, out, workers, window_s, stride_s, executor, address, force, quiet) -> None:
     """Convert Waymo Open Dataset files (motion and perception) into an MD-NEX dataset."""
+    from pathlib import Path
+
     from mdnex.converters.waymo.convert import convert_waymo
+    from mdnex.io.outputs import check_output_folder
+
+    # folders are read whole, so the output must not lie inside one; a glob reads only its matches
+    check_output_folder(out, "dataset", [p for p in inputs if Path(p).exists()], force=force)
 
     summary = convert_waymo(list(inputs), out, workers=workers, window_s=window_s, stride_s=stride_s,
                             executor=executor, address=address, quiet=quiet,

@@ -68,10 +68,14 @@ def validate(dataset: str, quiet: bool) -> None:
 @click.argument("dataset", type=click.Path())
 @click.option("--episode", "episode_id", required=True, help="Episode id.")
 @click.option("--out", "out", required=True, type=click.Path(), help="Output .mcap file.")
-def export_mcap(dataset: str, episode_id: str, out: str) -> None:
+@click.option("--force", is_flag=True, help="Overwrite an existing file that is not an MCAP file.")
+def export_mcap(dataset: str, episode_id: str, out: str, force: bool) -> None:
     """Export one episode to an MCAP file with Foxglove schemas."""
     from mdnex.io.mcap_export import export_episode
+    from mdnex.io.outputs import check_output_file
     from mdnex.io.reader import Dataset
+
+    check_output_file(out, [dataset], force=force)
 
     counts = export_episode(Dataset(dataset).episode(episode_id), out)
     click.echo(f"{out}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))

@@ -49,11 +49,15 @@ def parse_model_args(pairs: tuple[str, ...]) -> dict:
               help="Closed loop: agents replay their logs, or vehicles react (IDM along their logged paths).")
 @click.option("--out", "out", required=True, type=click.Path(), help="Results folder (resumable).")
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the headline.")
+@click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
 @quiet_option
 def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, executor, address, rules,
-                 batch_size, limit, latency_budget, agents, out, as_json, quiet):
+                 batch_size, limit, latency_budget, agents, out, as_json, force, quiet):
     """Evaluate MODEL on DATASET and write OUT/summary.json plus per-episode results."""
     from mdnex.eval.runner import evaluate
+    from mdnex.io.outputs import check_output_folder
+
+    check_output_folder(out, "results", [dataset], force=force)
 
     summary = evaluate(dataset, model, out, checkpoint=checkpoint, model_kwargs=parse_model_args(model_args),
                        split=split, mode=mode, workers=workers, executor=executor, address=address, rules=rules,

@@ -29,10 +29,15 @@ def _formats(ctx, param, value: str) -> tuple:
 @click.option("--no-images", is_flag=True, help="Skip camera rendering (tables, CAN, maps and labels only).")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1, max=256),
               help="Processes; the files are identical for any worker count.")
+@click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress output.")
-def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool, workers: int, quiet: bool) -> None:
+def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool, workers: int, force: bool,
+          quiet: bool) -> None:
     """Generate the procedural town as DIR/nuscenes (v1.0-synth) and DIR/waymo (Scenario + Frame TFRecords)."""
+    from mdnex.io.outputs import check_output_folder
     from mdnex.synth.run import SynthConfig, synthesize
+
+    check_output_folder(out_dir, "synth", force=force)
 
     cfg = SynthConfig(scenes=scenes, seed=seed, formats=formats, render=not no_images)
     done = [0]

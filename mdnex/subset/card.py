@@ -139,10 +139,6 @@ def _lineage_summary(df: pd.DataFrame) -> dict[str, dict[str, Counter]]:
     return out
 
 
-SYNTH_MARKER = "synth.json"
-"""File ``mdnex synth`` writes at the root of its output; found above a source file, it marks synthetic data."""
-
-
 def synthetic_sources(df: pd.DataFrame) -> list[str]:
     """Sources with synthetic episodes: a ``synth`` source dataset, a ``synthetic`` tag, or raw files
     (absolute paths) below an ``mdnex synth`` output folder."""
@@ -157,7 +153,7 @@ def synthetic_sources(df: pd.DataFrame) -> list[str]:
             continue
         for parent in list(p.parents)[:4]:
             if parent not in seen:
-                seen[parent] = (parent / SYNTH_MARKER).is_file()
+                seen[parent] = (parent / paths.SYNTH_MANIFEST).is_file()
             if seen[parent]:
                 found.add(src)
                 break

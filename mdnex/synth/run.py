@@ -10,6 +10,7 @@ import cv2
 
 from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M as REAR_AXLE_TO_CENTER_M
 from mdnex.errors import MdnexError
+from mdnex.paths import SYNTH_MANIFEST
 from mdnex.parallel import run_items
 from mdnex.synth.fileio import ensure_dir, write_json
 from mdnex.synth.nuscenes_writer import HEIGHT as NUS_HEIGHT, JPEG_QUALITY as NUS_JPEG_QUALITY, WIDTH as NUS_WIDTH
@@ -106,6 +107,8 @@ def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> 
     out = ensure_dir(Path(out))
     cv2.setNumThreads(1)
     summary: dict = {"seed": cfg.seed, "scenes": cfg.scenes, "formats": list(cfg.formats)}
+    if not (out / SYNTH_MANIFEST).exists():  # marks the folder as ours from the start (an interrupted run resumes)
+        write_json(out / SYNTH_MANIFEST, dict(summary, complete=False), indent=2)
     tick = progress or (lambda *a: None)
     n_steps = int(round(cfg.scenario_s * 10)) + 1
     items = []
@@ -146,7 +149,7 @@ def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> 
     # per scene, keyed by the converters' source id: what a closed-loop renderer needs
     summary[RENDER_BLOCK] = dict(sorted(res["render_ref"] for res in results.values()))
     # timings stay out of the file so that a seed gives byte-identical output
-    write_json(out / "synth.json", _strip_seconds(summary), indent=2)
+    write_json(out / SYNTH_MANIFEST, _strip_seconds(summary), indent=2)
     return summary
 
 
