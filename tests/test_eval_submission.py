@@ -30,7 +30,7 @@ def expert_predictions(root) -> pd.DataFrame:
 
 def test_expert_submission_scores_near_zero(world_ds, tmp_path):
     sub = tmp_path / "sub.parquet"
-    write_submission(sub, expert_predictions(world_ds))
+    write_submission(sub, expert_predictions(world_ds), mdnex.open_dataset(world_ds).fingerprint)
     r = CliRunner().invoke(main, ["score", str(world_ds), "--submission", str(sub), "--out", str(tmp_path / "o")])
     assert r.exit_code == 0, r.output
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
@@ -65,13 +65,36 @@ def test_score_equals_open_loop_evaluate(world_ds, tmp_path):
 ])
 def test_invalid_submissions(world_ds, tmp_path, mutate, message):
     sub = tmp_path / "bad.parquet"
-    mutate(expert_predictions(world_ds)).to_parquet(sub)
+    _write_bound(mutate(expert_predictions(world_ds)), sub, mdnex.open_dataset(world_ds).fingerprint)
     with pytest.raises(MdnexError) as e:
         score_submission(world_ds, sub, tmp_path / "o")
     assert message in str(e.value) and "\n" not in str(e.value), str(e.value)
     assert str(sub) in str(e.value)
     r = CliRunner().invoke(main, ["score", str(world_ds), "--submission", str(sub), "--out", str(tmp_path / "o")])
     assert r.exit_code != 0 and message in r.output and "Traceback" not in r.output
+
+
+def _write_bound(df: pd.DataFrame, path, fingerprint: str) -> None:
+    """Any DataFrame, bound to a dataset like write_submission does (so schema errors still show)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from mdnex.eval.submission import FINGERPRINT_KEY
+
+    table = pa.Table.from_pandas(df)
+    pq.write_table(table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                                  FINGERPRINT_KEY: fingerprint.encode()}), path)
+
+
+def test_a_submission_is_bound_to_its_dataset(world_ds, tmp_path):
+    sub = tmp_path / "sub.parquet"
+    expert_predictions(world_ds).to_parquet(sub)          # no fingerprint
+    with pytest.raises(MdnexError, match="carries no dataset fingerprint"):
+        score_submission(world_ds, sub, tmp_path / "o")
+    write_submission(sub, expert_predictions(world_ds), "f" * 64)   # made on another dataset (other windows)
+    r = CliRunner().invoke(main, ["score", str(world_ds), "--submission", str(sub), "--out", str(tmp_path / "o")])
+    assert r.exit_code != 0 and "was made on dataset ffffffffffff" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "o" / "summary.json").exists()
 
 
 def test_not_parquet(world_ds, tmp_path):

@@ -205,7 +205,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     write_json_atomic(out / SUMMARY_FILE, summary)
     write_episodes_table(out, results)
     if mode == "open-loop":
-        write_predictions(out / PREDICTIONS_FILE, results)
+        write_predictions(out / PREDICTIONS_FILE, results, ds.fingerprint)
     if errors:
         write_json_atomic(out / "errors.json", dict(sorted(errors.items())))
     elif (out / "errors.json").exists():
@@ -244,8 +244,8 @@ def latency_stats(results: Iterable[EpisodeResult]) -> dict:
             "p95_s": float(np.percentile(a, 95)), "max_s": float(a.max())}
 
 
-def write_predictions(path: Path, results: Iterable[EpisodeResult]) -> None:
-    """The open-loop answers of every fault-free episode in the submission schema."""
+def write_predictions(path: Path, results: Iterable[EpisodeResult], dataset_fingerprint: str) -> None:
+    """The open-loop answers of every fault-free episode in the submission schema, bound to the dataset."""
     import pandas as pd
 
     from mdnex.eval.submission import write_submission
@@ -257,5 +257,5 @@ def write_predictions(path: Path, results: Iterable[EpisodeResult]) -> None:
     df = df.rename(columns={"steer_rad": "steering"})[["episode_id", "frame_index", "steering", "speed_norm",
                                                         "explanation"]]
     tmp = path.with_name(".tmp-" + path.name)
-    write_submission(tmp, df)
+    write_submission(tmp, df, dataset_fingerprint)
     tmp.replace(path)

@@ -22,7 +22,19 @@ from mdnex.metrics.openloop import pool_open_loop
 from mdnex.metrics.rules import DEFAULT_RULES
 
 REQUIRED = {"episode_id": "string", "frame_index": "integer", "steering": "number", "speed_norm": "number"}
+FINGERPRINT_KEY = b"mdnex.dataset_fingerprint"
+"""Parquet file metadata: the fingerprint of the dataset the predictions were made on."""
 OPTIONAL = {"explanation": "string"}
+
+
+def submission_fingerprint(path: str | Path) -> str | None:
+    """The dataset fingerprint a submission file is bound to (None when it carries none)."""
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowException) as e:
+        raise MdnexError(path, f"not a readable Parquet file ({str(e).splitlines()[0]})") from None
+    fp = meta.get(FINGERPRINT_KEY)
+    return fp.decode() if fp else None
 
 
 def read_submission(path: str | Path) -> pd.DataFrame:
@@ -130,6 +142,12 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
     rules_obj = load_rules(rules)
     ds = mdnex.open_dataset(dataset)
     df = read_submission(submission)
+    bound = submission_fingerprint(submission)
+    if bound is None:
+        raise MdnexError(submission, "carries no dataset fingerprint (Parquet metadata "
+                                     f"{FINGERPRINT_KEY.decode()!r}); write it with mdnex.eval.submission.write_submission")
+    if bound != ds.fingerprint:
+        raise MdnexError(submission, f"was made on dataset {bound[:12]}, not on {dataset} ({ds.fingerprint[:12]})")
     per = validate_submission(df, ds, split, rules_obj, str(submission))
     recs, rows = [], []
     for eid, pred in per.items():
@@ -166,9 +184,11 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def write_submission(path: str | Path, predictions: pd.DataFrame) -> None:
-    """Write predictions (episode_id, frame_index, steering, speed_norm[, explanation]) in the schema."""
+def write_submission(path: str | Path, predictions: pd.DataFrame, dataset_fingerprint: str) -> None:
+    """Write predictions (episode_id, frame_index, steering, speed_norm[, explanation]) in the schema,
+    bound to the dataset they were made on (its fingerprint, ``mdnex.open_dataset(DS).fingerprint``)."""
     cols = list(REQUIRED) + [c for c in OPTIONAL if c in predictions.columns]
     schema = pa.schema([("episode_id", pa.string()), ("frame_index", pa.int32()), ("steering", pa.float64()),
-                        ("speed_norm", pa.float64())] + ([("explanation", pa.string())] if "explanation" in cols else []))
+                        ("speed_norm", pa.float64())] + ([("explanation", pa.string())] if "explanation" in cols else []),
+                       metadata={FINGERPRINT_KEY: str(dataset_fingerprint).encode()})
     pq.write_table(pa.Table.from_pandas(predictions[cols], schema=schema, preserve_index=False), path)
