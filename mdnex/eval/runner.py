@@ -70,6 +70,7 @@ def _run_group(episodes, model, rules, item: "EvalItem") -> list[EpisodeResult]:
 def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
     """Evaluate one work item (runs in a worker process). Bad episodes come back as ItemError."""
     import mdnex
+    from mdnex.io.validate import verify_episode
     from mdnex.metrics.rules import load_rules
 
     rules = load_rules(item.rules)
@@ -78,7 +79,7 @@ def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
     for eid in item.episode_ids:
         try:
             ep = ds.episode(eid)
-            ep.route()  # touch the tables every loop needs, so a broken episode fails alone
+            verify_episode(ds, ep.meta)  # integrity at use: a tampered or bit-flipped episode is not scored
             episodes.append(ep)
         except MdnexError as e:
             errors.append(ItemError(eid, str(e)))

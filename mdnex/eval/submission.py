@@ -137,6 +137,7 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
     import mdnex
     from mdnex.eval.summary import _clean, hardware
     from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
+    from mdnex.io.validate import verify_episode
     from mdnex.metrics.rules import load_rules
 
     rules_obj = load_rules(rules)
@@ -151,8 +152,9 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
     per = validate_submission(df, ds, split, rules_obj, str(submission))
     recs, rows = [], []
     for eid, pred in per.items():
-        rec = episode_metrics(ds.episode(eid), pred["steering"].to_numpy(float), pred["speed_norm"].to_numpy(float),
-                              rules_obj)
+        ep = ds.episode(eid)
+        verify_episode(ds, ep.meta)  # integrity at use: never score against a tampered episode
+        rec = episode_metrics(ep, pred["steering"].to_numpy(float), pred["speed_norm"].to_numpy(float), rules_obj)
         recs.append(rec)
         rows.append(episode_row(eid, rec, rules_obj))
     has_expl = "explanation" in df.columns

@@ -50,7 +50,13 @@ def _check_episode(ds: Dataset, row: dict) -> list[str]:
         except (ValueError, TypeError) as e:
             problems.append(f"{paths.table_path(root, eid, 'bev')}: row {i}: {e}")
             break
-    region = None
+    return problems + _content_problems(edir, row, tables, compare=not problems)
+
+
+def _content_problems(edir: Path, row: dict, tables: dict, compare: bool = True) -> list[str]:
+    """Unreadable region raster or meta, and (``compare``) a content that no longer hashes to the
+    fingerprint its row states; one line each."""
+    problems, region, meta = [], None, None
     rp = edir / paths.REGION_RASTER
     if rp.exists():
         try:
@@ -62,12 +68,23 @@ def _check_episode(ds: Dataset, row: dict) -> list[str]:
         meta = json.loads((edir / paths.EPISODE_META).read_text())["row"]
     except (OSError, ValueError, KeyError):
         problems.append(f"{edir / paths.EPISODE_META}: missing or broken")
-        meta = None
-    if not problems and meta is not None:
+    if compare and not problems:
         got = episode_fingerprint(meta, tables, region)
         if got != row["fingerprint"] or got != meta["fingerprint"]:
             problems.append(f"{edir}: fingerprint mismatch (stored {row['fingerprint'][:12]}, content {got[:12]})")
     return problems
+
+
+def verify_episode(ds: Dataset, row: dict) -> None:
+    """Integrity at use: raise a one-line MdnexError when an episode's tables, region raster or meta
+    no longer hash to the fingerprint of its episodes row (a bit flip, a tampered table)."""
+    eid = row["episode_id"]
+    root = ds.episode_root(eid)
+    tables = {name: read_table(paths.table_path(root, eid, name), S.EPISODE_SCHEMAS[name])
+              for name in paths.EPISODE_TABLES}
+    problems = _content_problems(paths.episode_dir(root, eid), row, tables)
+    if problems:
+        raise MdnexError(f"episode {eid}", problems[0] + "; it is not scored")
 
 
 def validate_dataset(path: str | Path, progress: bool = False) -> list[str]:
