@@ -96,3 +96,29 @@ def test_export_mcap_over_a_dataset_file_is_refused(tmp_path):
     other.write_text("mine\n")
     _refused(["export-mcap", str(ds), "--episode", "ep-0000", "--out", str(other)], tmp_path / "ds", "not an MCAP")
     assert other.read_text() == "mine\n"
+
+
+def test_a_rerun_with_other_windows_is_refused(nus_root, tmp_path):
+    out = tmp_path / "ds"
+    base = ["convert", "nuscenes", "--dataroot", str(nus_root), "--version", "v1.0-synth", "--out", str(out), "-q"]
+    r = CliRunner().invoke(main, base + ["--window-s", "4"])
+    assert r.exit_code == 0, r.output
+    _refused(base + ["--window-s", "2"], out, "window_s=4.0 (now 2.0)")
+    r = CliRunner().invoke(main, base + ["--window-s", "4"])   # the same parameters resume
+    assert r.exit_code == 0 and "1 already done" in r.output, r.output
+
+
+def test_a_second_writer_is_told_who_holds_the_folder(nus_root, tmp_path):
+    from mdnex.io.writer import DatasetWriter
+
+    out = tmp_path / "ds"
+    holder = DatasetWriter(out, "mdnex convert nuscenes (first)",
+                           params={"converter": "nuscenes", "version": "v1.0-synth", "window_s": None,
+                                   "stride_s": None})
+    with holder.exclusive():
+        r = CliRunner().invoke(main, ["convert", "nuscenes", "--dataroot", str(nus_root), "--version", "v1.0-synth",
+                                      "--out", str(out), "-q"])
+        assert r.exit_code == 2 and "is being written by pid" in r.output and "(first)" in r.output, r.output
+    r = CliRunner().invoke(main, ["convert", "nuscenes", "--dataroot", str(nus_root), "--version", "v1.0-synth",
+                                  "--out", str(out), "-q"])
+    assert r.exit_code == 0, r.output

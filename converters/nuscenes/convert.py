@@ -73,12 +73,14 @@ def convert_nuscenes(dataroot: str | Path, version: str, out: str | Path, scenes
         if unknown:
             raise MdnexError(Path(dataroot) / version / "scene.json", f"unknown scenes {', '.join(unknown[:5])}")
         names = [n for n in names if n in set(scenes)]
-    writer = DatasetWriter(out, command)
-    todo = [n for n in names if not writer.is_done(n)]
-    fn = functools.partial(_convert_scene, dataroot=dataroot, version=version, scenes=tuple(todo), out=str(out),
-                           command=command, window_s=window_s, stride_s=stride_s)
-    _, episodes, failed = run_and_record(writer, fn, todo, workers=workers, executor=executor, address=address,
-                                         desc=None if quiet else "nuscenes", quiet=quiet)
-    manifest = writer.finalize() if finalize else None
+    writer = DatasetWriter(out, command, params={"converter": "nuscenes", "version": version, "window_s": window_s,
+                                                 "stride_s": stride_s})
+    with writer.exclusive():
+        todo = [n for n in names if not writer.is_done(n)]
+        fn = functools.partial(_convert_scene, dataroot=dataroot, version=version, scenes=tuple(todo), out=str(out),
+                               command=command, window_s=window_s, stride_s=stride_s)
+        _, episodes, failed = run_and_record(writer, fn, todo, workers=workers, executor=executor, address=address,
+                                             desc=None if quiet else "nuscenes", quiet=quiet)
+        manifest = writer.finalize() if finalize else None
     return {"converted": len(todo) - len(failed), "skipped": len(names) - len(todo), "failed": failed,
             "episodes": episodes, "manifest": manifest}

@@ -393,12 +393,15 @@ def convert_scenarionet(input_dir: str | os.PathLike, out_dir: str | os.PathLike
     """Import a ScenarioNet folder into the dataset at ``out_dir`` (create or resume)."""
     from mdnex.io.writer import DatasetWriter
 
-    writer = DatasetWriter(out_dir, command)
+    writer = DatasetWriter(out_dir, command, params={"converter": "scenarionet", "window_s": window_s,
+                                                     "stride_s": stride_s})
     files = [str(p.resolve()) for p in scenario_files(input_dir)]
-    todo = [f for f in files if not writer.is_done(f)]
-    fn = functools.partial(convert_file, out_dir=str(out_dir), command=command, window_s=window_s, stride_s=stride_s)
-    converted, n_eps, failed = run_and_record(writer, fn, todo, workers=workers,
-                                              desc=None if quiet else "scenarionet", quiet=quiet)
-    manifest = writer.finalize()
+    with writer.exclusive():
+        todo = [f for f in files if not writer.is_done(f)]
+        fn = functools.partial(convert_file, out_dir=str(out_dir), command=command, window_s=window_s,
+                               stride_s=stride_s)
+        converted, n_eps, failed = run_and_record(writer, fn, todo, workers=workers,
+                                                  desc=None if quiet else "scenarionet", quiet=quiet)
+        manifest = writer.finalize()
     return {"items": len(files), "converted": converted, "skipped": len(files) - len(todo),
             "episodes_written": n_eps, "failed": failed, "manifest": manifest}

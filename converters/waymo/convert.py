@@ -176,18 +176,19 @@ def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 
     from mdnex.converters.common import run_and_record
     from mdnex.io.writer import DatasetWriter
 
-    writer = DatasetWriter(out_dir, command)
+    writer = DatasetWriter(out_dir, command, params={"converter": "waymo", "window_s": window_s, "stride_s": stride_s})
     items = plan_items(inputs)
-    # A file that failed as a whole before and now splits into records is resolved at file level.
-    stale = writer.failures()
-    for path in {it.path for it in items if it.kind in ("scenario", "tf_example") and it.path in stale}:
-        writer.write_item(path, [])
-    todo = [it for it in items if not writer.is_done(it.item_id)]
-    fn = functools.partial(convert_item, out_dir=str(out_dir), command=command, window_s=window_s,
-                           stride_s=stride_s)
-    converted, n_eps, failed = run_and_record(writer, fn, todo, item_id=lambda it: it.item_id, workers=workers,
-                                              executor=executor, address=address,
-                                              desc=None if quiet else "waymo", quiet=quiet)
-    manifest = writer.finalize()
+    with writer.exclusive():
+        # A file that failed as a whole before and now splits into records is resolved at file level.
+        stale = writer.failures()
+        for path in {it.path for it in items if it.kind in ("scenario", "tf_example") and it.path in stale}:
+            writer.write_item(path, [])
+        todo = [it for it in items if not writer.is_done(it.item_id)]
+        fn = functools.partial(convert_item, out_dir=str(out_dir), command=command, window_s=window_s,
+                               stride_s=stride_s)
+        converted, n_eps, failed = run_and_record(writer, fn, todo, item_id=lambda it: it.item_id, workers=workers,
+                                                  executor=executor, address=address,
+                                                  desc=None if quiet else "waymo", quiet=quiet)
+        manifest = writer.finalize()
     return {"items": len(items), "converted": converted, "skipped": len(items) - len(todo),
             "episodes_written": n_eps, "failed": failed, "manifest": manifest}

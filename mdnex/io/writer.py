@@ -9,6 +9,7 @@ from the per-episode ``meta.json`` files, so it is cheap and idempotent.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -141,7 +142,9 @@ def _pid_alive(pid: int) -> bool:
 class DatasetWriter:
     """Writes episodes into ``root`` atomically, with a per-item ledger (create or resume)."""
 
-    def __init__(self, root: str | os.PathLike, command: str):
+    def __init__(self, root: str | os.PathLike, command: str, params: dict | None = None):
+        """``params``: the conversion parameters (converter, windows, stride, version...). They are
+        part of the ledger: a rerun with other parameters is refused instead of mixing episodes."""
         self.root = Path(root)
         self.command = command
         try:
@@ -150,7 +153,51 @@ class DatasetWriter:
         except OSError as e:
             raise MdnexError(self.root, f"cannot create the dataset folder ({e.strerror})") from None
         self._check_existing_version()
+        if params is not None:
+            self._check_params(params)
         self._remove_stale_temps()
+
+    def _check_params(self, params: dict) -> None:
+        p = self.root / paths.LEDGER_DIR / PARAMS_FILE
+        want = json.loads(json.dumps(params, sort_keys=True, default=str))
+        if p.exists():
+            try:
+                have = json.loads(p.read_text())
+            except (OSError, ValueError):
+                raise MdnexError(p, "unreadable conversion parameters") from None
+            if have != want:
+                diff = ", ".join(f"{k}={have.get(k)!r} (now {want.get(k)!r})" for k in sorted(set(have) | set(want))
+                                 if have.get(k) != want.get(k))
+                raise MdnexError(self.root, f"was converted with other parameters: {diff}; "
+                                            "convert into another --out")
+        elif any(self.root.joinpath(paths.LEDGER_DIR).glob("*.json")):
+            raise MdnexError(self.root, "holds a conversion without recorded parameters; convert into another --out")
+        else:
+            write_json_atomic(p, want)
+
+    @contextlib.contextmanager
+    def exclusive(self):
+        """Hold the folder's advisory lock while converting: a second writer says who holds it and stops."""
+        import fcntl
+
+        lock = self.root / paths.LEDGER_DIR / LOCK_FILE
+        f = open(lock, "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            f.close()
+            raise MdnexError(self.root, f"is being written by {holder}; wait for it or convert into another --out") \
+                from None
+        try:
+            f.seek(0)
+            f.truncate()
+            f.write(f"pid {os.getpid()} ({self.command})")
+            f.flush()
+            yield self
+        finally:
+            f.close()
 
     def _check_existing_version(self) -> None:
         from mdnex.io.manifest import check_format_version
@@ -223,6 +270,13 @@ class DatasetWriter:
                 from mdnex.subset.card import write_data_card
                 write_data_card(self.root)
         return manifest
+
+
+PARAMS_FILE = "conversion-parameters"
+"""In the ledger folder (JSON, kept apart from the ``*.json`` item entries): the conversion
+parameters every item of the dataset was converted with."""
+LOCK_FILE = ".lock"
+"""In the ledger folder: the advisory lock of the process converting into the dataset."""
 
 
 def _ledger_key(item_id: str) -> str:
