@@ -174,3 +174,38 @@ def test_broken_episode_file_is_reported_and_the_rest_scores(world_ds, tmp_path)
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["episodes"] == 8 and list(s["not_evaluated"]["errors"]) == ["left-1-w01"]
     assert not (tmp_path / "o" / "episodes" / "left-1-w01.json").exists()
+
+
+EXITING = textwrap.dedent('''
+    import sys
+    import numpy as np
+    from mdnex.models.baselines.pure_pursuit import PurePursuitModel
+    from mdnex.sim.observation import Actions
+
+    class Exiting(PurePursuitModel):
+        """Pure pursuit that calls sys.exit on one episode and answers with the wrong length on another."""
+        name = "exiting"
+        description = "Pure pursuit that exits or miscounts on chosen episodes."
+
+        def act(self, obs):
+            a = super().act(obs)
+            if "straight-0-w00" in obs.episode_ids and obs.frame_index[0] >= 3:
+                sys.exit(3)
+            if "left-1-w00" in obs.episode_ids and obs.frame_index[0] == 4:
+                return Actions(np.append(a.steer_rad, 0.0), np.append(a.speed_norm, 0.0))
+            return a
+''')
+
+
+def test_sys_exit_and_a_wrong_length_fail_only_their_episodes(world_ds, tmp_path):  # noqa: F811
+    f = tmp_path / "exiting_model.py"
+    f.write_text(EXITING)
+    s = evaluate(world_ds, f"{f}:Exiting", tmp_path / "o", split="all", quiet=True)
+    per = {json.loads(p.read_text())["episode_id"]: json.loads(p.read_text())
+           for p in (tmp_path / "o" / "episodes").glob("*.json")}
+    bad = {e for e, r in per.items() if r.get("status") == "failed" or r.get("reason")}
+    assert bad == {"straight-0-w00", "left-1-w00"}, bad
+    reasons = {e: per[e].get("reason") or "" for e in bad}
+    assert "SystemExit" in reasons["straight-0-w00"]
+    assert "2 actions for 1 episodes" in reasons["left-1-w00"]
+    assert s["episodes"] == len(per) and s["sr"] > 0

@@ -22,6 +22,10 @@ import numpy as np
 from mdnex.plugin import EpisodeInfo
 from mdnex.sim.observation import Actions, Observations
 
+PLUGIN_FAULTS = (Exception, SystemExit)
+"""What a plugin call may raise without ending the run: any exception, and ``sys.exit()`` (a
+plugin's exit is its own fault, never the harness's exit code)."""
+
 DEFAULT_LATENCY_BUDGET_S = 1.0
 """Per-query budget when the rules give none (nuPlan's 1 s per iteration)."""
 STEER_SANITY_RAD = np.pi / 2
@@ -103,13 +107,13 @@ class ModelGuard:
         try:
             self.plugin.reset(list(infos))
             return {}
-        except Exception:
+        except PLUGIN_FAULTS:
             pass
         failures = {}
         for i, info in enumerate(infos):
             try:
                 self.plugin.reset([info])
-            except Exception as e:
+            except PLUGIN_FAULTS as e:
                 failures[i] = "reset: " + _one_line(e)
         return failures
 
@@ -119,10 +123,11 @@ class ModelGuard:
         try:
             out = self.plugin.act(obs)
             err = None
-        except Exception as e:
+        except PLUGIN_FAULTS as e:
             out, err = None, e
         elapsed = time.perf_counter() - t0
-        if err is not None and n > 1:
+        wrong_length = isinstance(out, Actions) and len(out.steer_rad) != n
+        if (err is not None or wrong_length) and n > 1:  # find the faulty queries; the others stand
             return self._act_singly(obs)
         if err is not None:
             return self._failed_all(n, _one_line(err), elapsed)
@@ -176,7 +181,7 @@ class ModelGuard:
             t0 = time.perf_counter()
             try:
                 out, err = self.plugin.act(subset(obs, [i])), None
-            except Exception as e:
+            except PLUGIN_FAULTS as e:
                 out, err = None, e
             dt = time.perf_counter() - t0
             total += dt
