@@ -72,7 +72,8 @@ def test_latency_overrun_fails_the_whole_call():
 
 @pytest.mark.parametrize("ret, needle", [
     (lambda o: (np.zeros(len(o)), np.zeros(len(o))), "not Actions"),
-    (lambda o: Actions(np.zeros(len(o) - 1), np.zeros(len(o) - 1)), "2 actions for 3 episodes"),
+    # a wrong length is retried episode by episode (so innocent episodes of a batch stand): 0 for 1
+    (lambda o: Actions(np.zeros(len(o) - 1), np.zeros(len(o) - 1)), "0 actions for 1 episodes"),
     (lambda o: Actions(np.zeros(len(o)), np.zeros(len(o)), explanation=("a", 3, "c")), "non-string explanation"),
     (lambda o: Actions(np.zeros(len(o)), np.zeros(len(o)), explanation=("a",)), "1 explanations"),
     (lambda o: Actions(np.zeros(len(o)), np.full(len(o), -0.2)), "outside [0, 1]"),
