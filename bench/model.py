@@ -1,6 +1,10 @@
 """XYZ-Drive figures: parameter counts (paper config, meta device), CPU latency per query step
 (tiny, batch 1 and 16), training steps/s (tiny, batch 16).
 
+``python -m bench model --config paper`` instead builds the paper config (random weights) in
+bf16 on a CUDA device and times one forward pass per query at batch 1 and 16 against the
+paper's 100 ms control window; without a CUDA device it says so and reports no figure.
+
 Anchor, same run: the ``pure-pursuit`` baseline's ``act`` latency on the same observations.
 Reported anchor (model-facts.md section 4, not re-run): a timm-based tiny stack of the same
 shape trained at 1.41-1.57 s per step at batch 8 on this kind of 2-core CPU. No GPU is used.
@@ -8,6 +12,7 @@ shape trained at 1.41-1.57 s per step at batch 8 on this kind of 2-core CPU. No 
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -95,7 +100,62 @@ def _train_rate(steps: int = 6) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def main() -> dict:
+PAPER_WINDOW_S = 0.1
+"""The paper's control period: a 10 Hz query has 100 ms for its forward pass."""
+
+
+def forward_latency(config: str, device: str, dtype: torch.dtype, batches=(1, 16)) -> dict:
+    """Median forward time [s] per call of the ``config`` model (random weights) on ``device``."""
+    from mdnex.models.xyz_drive import build_model, get_config
+
+    cfg = get_config(config)
+    with torch.device(device):
+        model = build_model(cfg).to(dtype=dtype).eval()
+    px = cfg.vision.image_px
+    out = {}
+    for b in batches:
+        g = torch.Generator(device=device).manual_seed(0)
+        batch = {"camera": torch.rand(b, 3, px, px, generator=g, device=device, dtype=dtype),
+                 "bev": (torch.rand(b, len(cfg.bev_layers), cfg.map_px, cfg.map_px, generator=g, device=device)
+                         > 0.8).to(dtype),
+                 "goal": torch.randn(b, 5, generator=g, device=device, dtype=dtype),
+                 "ego": torch.rand(b, 4, generator=g, device=device, dtype=dtype)}
+
+        def call():
+            with torch.no_grad():
+                model(batch)
+            if device.startswith("cuda"):
+                torch.cuda.synchronize()
+
+        out[f"batch_{b}"] = round(_time(call), 5)
+    return out
+
+
+def paper_on_gpu() -> dict:
+    """The paper config in bf16 on the CUDA device, or a note that one is needed."""
+    if not torch.cuda.is_available():
+        print("bench model --config paper needs a CUDA GPU (the paper config is 10.7 B parameters in bf16); "
+              "none here, so no figure", file=sys.stderr)
+        return {"config": "paper", "device": "none", "figure": None,
+                "note": "needs a CUDA GPU; no figure on a CPU-only machine"}
+    lat = forward_latency("paper", "cuda", torch.bfloat16)
+    return {"config": "paper", "device": torch.cuda.get_device_name(0), "dtype": "bfloat16",
+            "forward_s_per_call": lat, "paper_window_s": PAPER_WINDOW_S,
+            "within_window": {k: v <= PAPER_WINDOW_S for k, v in lat.items()}}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m bench model")
+    parser.add_argument("--config", choices=("tiny", "paper"), default="tiny",
+                        help="tiny: CPU figures (default); paper: bf16 forward latency on a CUDA GPU")
+    if parser.parse_args(argv or []).config == "paper":
+        return paper_on_gpu()
+    return tiny_figures()
+
+
+def tiny_figures() -> dict:
     from mdnex.models.baselines.pure_pursuit import PurePursuitModel
     from mdnex.models.xyz_drive import DEFAULT_CHECKPOINT, info
     from mdnex.models.xyz_drive.plugin import XYZDrivePlugin

@@ -140,6 +140,11 @@ class ModelPlugin:
     def config_hash(self) -> str:
         return default_config_hash(type(self), self.config(), getattr(self, "_checkpoint", None))
 
+    def training_lineage(self) -> dict | None:
+        """What a learned model was trained on (:func:`mdnex.io.training_lineage.training_lineage`
+        keys), or None. ``mdnex evaluate`` refuses episodes that share a log with it."""
+        return None
+
     @classmethod
     def info(cls, config: str | None = None) -> dict:
         """A description for ``mdnex models --info`` (models may add parameter counts)."""

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.models.xyz_drive import ABLATIONS, build_model, info, tiny
 from mdnex.models.xyz_drive.config import XYZDriveConfig, apply_ablation, paper
@@ -63,8 +64,18 @@ def test_every_ablation_builds_and_changes_what_it_claims(model):
         a2 = build_model(apply_ablation(base, "A2")).eval()
         assert torch.allclose(a2(b)["steer_rad"], a2(dict(b, bev=1 - b["bev"]))["steer_rad"])  # map unseen
         assert not torch.allclose(model(b)["steer_rad"], model(moved)["steer_rad"])
-    d1 = build_model(apply_ablation(base, "D1"))
-    assert not any(p.requires_grad for n, p in d1.backbone.named_parameters() if ".layers." in n)
+    route = C.BEV_LAYERS.index("route")
+    rerouted = b["bev"].clone()
+    rerouted[:, route] = 1 - rerouted[:, route]
+    with torch.no_grad():  # A1: no route anywhere: neither the goal nor the BEV route layer moves it
+        assert torch.allclose(a1(b)["steer_rad"], a1(dict(b, bev=rerouted))["steer_rad"])
+        assert not torch.allclose(model(b)["steer_rad"], model(dict(b, bev=rerouted))["steer_rad"])
+        a3 = build_model(apply_ablation(base, "A3")).eval()  # vision only: no map, goal or ego token
+        blind = dict(b, bev=1 - b["bev"], goal=b["goal"] + 7.0, ego=b["ego"] + 1.0)
+        assert torch.allclose(a3(b)["steer_rad"], a3(blind)["steer_rad"])
+        assert torch.allclose(a3(b)["speed_norm"], a3(blind)["speed_norm"])
+    d1 = build_model(apply_ablation(base, "D1"))  # every backbone parameter, embeddings and LM head included
+    assert not any(p.requires_grad for p in d1.backbone.parameters())
     assert build_model(apply_ablation(base, "C2")).vision.spec.kind == "resnet"
     with torch.no_grad():
         for aid in ("B1", "B2", "C1", "C2", "D2", "E1", "E2"):

@@ -23,6 +23,9 @@ from mdnex.errors import MdnexError
 @click.option("--split", default="train", show_default=True, help="Episodes of this split; 'all' for every episode.")
 @click.option("--frame-stride", type=int, default=1, show_default=True, help="Use every n-th query frame.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--route-inputs", type=click.Choice(["navigation", "logged"]), default="navigation", show_default=True,
+              help="Route inputs to train on: the rules' navigation route (what the closed loop gives) "
+                   "or the stored logged-path ones.")
 @click.option("--threads", type=int, default=1, show_default=True,
               help="torch CPU threads (the tiny model gains nothing from more; busy CPUs make them slower).")
 @click.option("--save-every", type=int, default=100, show_default=True, help="Resume-state interval [steps].")
@@ -30,7 +33,7 @@ from mdnex.errors import MdnexError
 @click.option("--out", required=True, type=click.Path(), help="Checkpoint file (*.safetensors) or folder.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
 def train_cmd(dataset, model_name, config_name, ablation, epochs, max_steps, batch_size, lr, split, frame_stride,
-              seed, threads, save_every, no_resume, out, quiet) -> None:
+              seed, route_inputs, threads, save_every, no_resume, out, quiet) -> None:
     """Train XYZ-Drive on DATASET and write the checkpoint OUT (+ .json, .loss.png, .train.safetensors)."""
     if model_name != "xyz-drive":
         raise MdnexError(model_name, "only xyz-drive can be trained by mdnex train")
@@ -41,7 +44,7 @@ def train_cmd(dataset, model_name, config_name, ablation, epochs, max_steps, bat
     try:
         options = TrainOptions(epochs=epochs, max_steps=max_steps, batch_size=batch_size, lr=lr,
                                split=None if split == "all" else split, frame_stride=frame_stride,
-                               save_every=save_every, threads=threads)
+                               save_every=save_every, threads=threads, route_inputs=route_inputs)
     except ValueError as e:
         raise MdnexError("mdnex train", str(e)) from None
     command = "mdnex " + " ".join(shlex.quote(a) for a in sys.argv[1:])

@@ -22,6 +22,8 @@ import numpy as np
 from mdnex.geometry.route import path_stations, waypoint_observation
 from mdnex.geometry.se2 import to_local
 from mdnex.raster.region import RegionRaster
+from mdnex.sim.observation import GOAL_FIELDS
+from mdnex.train.navigation import NavigationInputs, redraw_route_bit
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,10 +39,12 @@ class EpisodeGeometry:
     waypoint_index: np.ndarray     # (N,) next waypoint row per frame
     signal_states: tuple           # (N,) dict lane_id -> state, or None
     wheelbase_m: float
+    navigation: NavigationInputs | None = None  # v2 inputs: goal and route layer from the navigation route
 
 
-def load_geometry(ep, fr) -> EpisodeGeometry | None:
-    """The geometry of an episode, or None when it has no region raster."""
+def load_geometry(ep, fr, navigation: NavigationInputs | None = None) -> EpisodeGeometry | None:
+    """The geometry of an episode, or None when it has no region raster; ``navigation``: the v2 route
+    inputs that replace the stored route in perturbed samples."""
     arrays = ep.region()
     if arrays is None:
         return None
@@ -58,7 +62,7 @@ def load_geometry(ep, fr) -> EpisodeGeometry | None:
                 states[int(f)] = dict(zip(g["lane_id"], g["state"]))
     wi = np.clip(fr["waypoint_index"].fillna(0).to_numpy(int), 0, max(len(route) - 1, 0))
     return EpisodeGeometry(region, x, y, yaw, path_stations(x, y), route[["x_m", "y_m", "yaw_rad"]].to_numpy(float),
-                           wi, tuple(states), float(ep.vehicle.wheelbase_m))
+                           wi, tuple(states), float(ep.vehicle.wheelbase_m), navigation)
 
 
 def _pursuit_steer(g: EpisodeGeometry, f: int, px: float, py: float, pyaw: float, v: float,
@@ -80,11 +84,14 @@ def perturb(g: EpisodeGeometry, f: int, dy_m: float, dyaw_rad: float, speed_mps:
     x, y, yaw = g.x[f], g.y[f], g.yaw[f]
     px, py, pyaw = x - np.sin(yaw) * dy_m, y + np.cos(yaw) * dy_m, yaw + dyaw_rad
     words = g.region.crop_words(px, py, pyaw, g.signal_states[f])
-    w = g.waypoints[g.waypoint_index[f]] if len(g.waypoints) else np.array([x, y, yaw])
-    obs = waypoint_observation(np.array([px]), np.array([py]), np.array([pyaw]), np.array([w[0]]),
-                               np.array([w[1]]), np.array([w[2]]))
-    goal = np.array([obs[k][0] for k in ("wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m",
-                                          "wp_rel_yaw_rad")], np.float32)
+    if g.navigation is not None:  # the closed loop's inputs: the navigation route, not the logged one
+        redraw_route_bit(words, g.navigation.route.xy, px, py, pyaw, g.region.resolution_mpp)
+        goal = g.navigation.goal_at(f, px, py, pyaw)
+    else:
+        w = g.waypoints[g.waypoint_index[f]] if len(g.waypoints) else np.array([x, y, yaw])
+        obs = waypoint_observation(np.array([px]), np.array([py]), np.array([pyaw]), np.array([w[0]]),
+                                   np.array([w[1]]), np.array([w[2]]))
+        goal = np.array([obs[k][0] for k in GOAL_FIELDS], np.float32)
     corr = _pursuit_steer(g, f, px, py, pyaw, speed_mps, max_steer) - _pursuit_steer(g, f, x, y, yaw, speed_mps,
                                                                                      max_steer)
     return words, goal, float(np.clip(expert_steer + corr, -max_steer, max_steer))

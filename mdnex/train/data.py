@@ -17,9 +17,11 @@ import torch
 from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.io.torch_dataset import decode_camera
+from mdnex.metrics.config import MetricConfig
 from mdnex.models.xyz_drive.explain_score import AUTO_RATIONALE, executed_maneuvers
 from mdnex.raster.codec import decode_bev, pack_layers, unpack_layers
 from mdnex.sim.observation import GOAL_FIELDS
+from mdnex.train.navigation import NavigationInputs, navigation_inputs, redraw_route_bit
 
 N_OBSTACLES = 6
 """Nearest agents kept per sample for the collision term (3 discs each)."""
@@ -37,6 +39,9 @@ class SampleSpec:
     frame_stride: int = 1
     auto_rationales: bool = True
     recovery: bool = True          # keep region rasters for perturbed recovery samples (train.augment)
+    navigation: MetricConfig | None = None
+    """Rules whose navigation route replaces the stored (logged) route inputs: the next waypoint and
+    the BEV route layer, as the closed loop gives them (:mod:`mdnex.train.navigation`); None = stored."""
 
     def __post_init__(self) -> None:
         if self.image_px < 16 or self.horizon_steps < 1 or self.frame_stride < 1:
@@ -176,8 +181,10 @@ def _agent_discs(agents, frames, frame_idx: np.ndarray, horizon: int) -> np.ndar
     return out
 
 
-def episode_samples(ep, spec: SampleSpec) -> tuple[dict[str, np.ndarray], list[str], np.ndarray]:
-    """Arrays of one episode's query frames (see :class:`SampleSet`)."""
+def episode_samples(ep, spec: SampleSpec) -> tuple[dict[str, np.ndarray], list[str], np.ndarray,
+                                                   NavigationInputs | None]:
+    """Arrays of one episode's query frames (see :class:`SampleSet`), their explanation targets and
+    reference flags, and the navigation inputs when ``spec.navigation`` asks for them."""
     where = f"episode {ep.episode_id}"
     fr = ep.frames()
     n = len(fr)
@@ -218,6 +225,13 @@ def episode_samples(ep, spec: SampleSpec) -> tuple[dict[str, np.ndarray], list[s
                 words[i] = pack_layers(decode_bev(b))
             except ValueError as e:
                 raise MdnexError(where, f"BEV crop of frame {int(f)}: {e}") from None
+    nav = navigation_inputs(ep, fr, spec.navigation) if spec.navigation is not None else None
+    if nav is not None:
+        arrays["goal"] = nav.goal[q]
+        x, y, yaw = (fr[c].to_numpy(float) for c in ("x_m", "y_m", "yaw_rad"))
+        for i, f in enumerate(q):
+            if int(f) in by_frame:
+                redraw_route_bit(words[i], nav.route.xy, x[f], y[f], yaw[f])
     arrays["bev_words"] = words
     arrays["obstacles"] = _agent_discs(ep.agents(), fr, q, spec.horizon_steps)
     v = ep.vehicle
@@ -228,19 +242,23 @@ def episode_samples(ep, spec: SampleSpec) -> tuple[dict[str, np.ndarray], list[s
     nxt[:-1] = np.where(gap <= PAIR_MAX_GAP, np.arange(1, len(q)), -1)
     arrays["next_local"] = nxt
     texts, has = _explanation_targets(ep, q, fr, spec.auto_rationales)
-    return arrays, texts, has
+    return arrays, texts, has, nav
 
 
 def select_episodes(ds, split: str | None, fraction: float, seed: int) -> list[str]:
-    """Episode ids of ``split`` (all when the split is empty or None), a deterministic ``fraction`` of them."""
+    """Episode ids of ``split`` (all when the split is empty or None); with ``fraction`` < 1, the episodes
+    of a deterministic ``fraction`` of its logs (``log_id``): windows of one log overlap in time, so
+    subsampling windows would still show nearly every log."""
     ids = ds.episode_ids(split) if split else ds.episode_ids()
     if split and not ids:
         raise MdnexError(ds.root, f"no episodes in split {split!r} (run mdnex split first or pass --split all)")
     ids = sorted(ids)
     if fraction < 1.0:
-        rng = np.random.default_rng(seed)
-        k = max(1, int(round(fraction * len(ids))))
-        ids = sorted(rng.choice(ids, size=k, replace=False).tolist())
+        log_of = ds.episodes.set_index("episode_id").loc[ids, "log_id"].astype(str)
+        logs = sorted(set(log_of))
+        k = max(1, int(round(fraction * len(logs))))
+        keep = set(np.random.default_rng(seed).choice(logs, size=k, replace=False).tolist())
+        ids = [e for e in ids if log_of[e] in keep]
     return ids
 
 
@@ -250,11 +268,11 @@ def build_samples(ds, episode_ids: list[str], spec: SampleSpec, progress=None) -
     base = 0
     for eid in episode_ids:
         ep = ds.episode(eid)
-        arrays, t, h = episode_samples(ep, spec)
+        arrays, t, h, nav = episode_samples(ep, spec)
         if spec.recovery:
             from mdnex.train.augment import load_geometry
 
-            geoms.append(load_geometry(ep, ep.frames()))
+            geoms.append(load_geometry(ep, ep.frames(), nav))
         else:
             geoms.append(None)
         nl = arrays.pop("next_local")

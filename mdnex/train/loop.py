@@ -20,6 +20,8 @@ import numpy as np
 import torch
 
 from mdnex.errors import MdnexError
+from mdnex.io.training_lineage import training_lineage
+from mdnex.metrics.config import ROUTE_LOGGED, ROUTE_NAVIGATION, metric_config
 from mdnex.models.xyz_drive import build_model
 from mdnex.models.xyz_drive.checkpoint import save_checkpoint
 from mdnex.models.xyz_drive.config import XYZDriveConfig
@@ -51,8 +53,13 @@ class TrainOptions:
     recovery_yaw_rad: float = 0.2        # |dyaw| <= this
     speed_recovery_share: float = 0.3    # anchors whose ego speed input is scaled (label kept)
     speed_recovery_range: tuple[float, float] = (0.3, 1.3)
+    route_inputs: str = ROUTE_NAVIGATION
+    """``navigation``: the next waypoint and BEV route layer of the rules' navigation route, as the
+    closed loop gives them (:mod:`mdnex.train.navigation`); ``logged``: the stored (logged-path) ones."""
 
     def __post_init__(self) -> None:
+        if self.route_inputs not in (ROUTE_NAVIGATION, ROUTE_LOGGED):
+            raise ValueError(f"TrainOptions.route_inputs must be {ROUTE_NAVIGATION!r} or {ROUTE_LOGGED!r}")
         if self.batch_size < 2 or self.lr <= 0 or self.epochs <= 0:
             raise ValueError("TrainOptions: batch_size >= 2, lr > 0 and epochs > 0 are required")
         if self.max_steps is not None and self.max_steps < 1:
@@ -203,11 +210,13 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     if options.threads:
         torch.set_num_threads(options.threads)
     torch.manual_seed(config.seed)
-    rules = load_rules().rollout
+    all_rules = load_rules()
+    rules = all_rules.rollout
     ds = mdnex.open_dataset(dataset_path)
     ids = select_episodes(ds, options.split, config.train_fraction, config.seed)
+    nav_cfg = metric_config(all_rules) if options.route_inputs == ROUTE_NAVIGATION else None
     spec = SampleSpec(image_px=config.vision.image_px, frame_stride=options.frame_stride,
-                      horizon_steps=int(round(config.coll_horizon_s / rules.dt_s)))
+                      horizon_steps=int(round(config.coll_horizon_s / rules.dt_s)), navigation=nav_cfg)
     t0 = time.time()
     samples = build_samples(ds, ids, spec)
     log(f"{len(samples)} samples from {len(ids)} episodes ({time.time() - t0:.1f} s)")
@@ -219,7 +228,7 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     total = int(math.ceil(options.epochs * steps_per_epoch))
     if options.max_steps is not None:  # wins over epochs
         total = options.max_steps
-    meta = {"dataset": str(dataset_path), "dataset_fingerprint": ds.fingerprint, "command": command,
+    meta = {"dataset": str(dataset_path), **training_lineage(ds, ids), "command": command,
             "split": options.split, "episodes": len(ids), "samples": len(samples), "total_steps": total,
             "options": asdict(options)}
     step, history = 0, []

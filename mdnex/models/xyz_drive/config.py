@@ -162,6 +162,8 @@ class XYZDriveConfig:
             raise ValueError("train_fraction must be in (0, 1]")
         if self.map_resolution_mpp not in C.BEV_RESOLUTIONS_MPP:
             raise ValueError(f"map_resolution_mpp must be one of {C.BEV_RESOLUTIONS_MPP}")
+        if not self.bev_layers or not set(self.bev_layers) <= set(C.BEV_LAYERS):
+            raise ValueError(f"bev_layers must be a non-empty subset of {C.BEV_LAYERS}")
         if not (self.use_vision or self.use_map):
             raise ValueError("at least one of use_vision / use_map is needed (the mixer needs keys)")
         if self.vision_encoder not in dict(self.vision_specs):
@@ -270,13 +272,28 @@ class Ablation:
 
 
 def _frozen(c: XYZDriveConfig) -> XYZDriveConfig:
-    return c.replace(backbone=dataclasses.replace(c.backbone, n_trainable_layers=0))
+    """D1: every backbone parameter frozen, token embeddings and LM head included."""
+    return c.replace(backbone=dataclasses.replace(c.backbone, n_trainable_layers=0, train_embeddings=False))
+
+
+ROUTE_FREE_BEV_LAYERS = tuple(n for n in C.BEV_LAYERS if n != "route")
+"""The BEV layers without the route polyline: A1 and A3 keep no route information in any input."""
+
+
+def _no_goal(c: XYZDriveConfig) -> XYZDriveConfig:
+    """A1: no goal tokens and no BEV route layer (the route would otherwise reach the model as a map layer)."""
+    return c.replace(use_goal=False, bev_layers=ROUTE_FREE_BEV_LAYERS)
+
+
+def _vision_only(c: XYZDriveConfig) -> XYZDriveConfig:
+    """A3: the camera alone: no map, goal or ego-state tokens."""
+    return c.replace(use_map=False, use_goal=False, use_ego=False)
 
 
 _ROWS = (
-    ("A1", "no goal tokens", lambda c: c.replace(use_goal=False), 90, 0.75),
+    ("A1", "no goal tokens", _no_goal, 90, 0.75),
     ("A2", "no map tokens", lambda c: c.replace(use_map=False), 88, 0.73),
-    ("A3", "vision only", lambda c: c.replace(use_map=False, use_goal=False), 84, 0.70),
+    ("A3", "vision only", _vision_only, 84, 0.70),
     ("B1", "concatenation instead of cross-attention", lambda c: c.replace(fusion="concat"), 92, 0.77),
     ("B2", "late fusion (after the LLM)", lambda c: c.replace(fusion="late"), 91, 0.76),
     ("C1", "ViT-B/16 vision encoder", lambda c: c.replace(vision_encoder="vit_b16"), 93, 0.78),

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mdnex import constants as C
 from mdnex.models.xyz_drive.backbone import Backbone
 from mdnex.models.xyz_drive.config import XYZDriveConfig
 from mdnex.models.xyz_drive.encoders import MapEncoder, VisionEncoder
@@ -76,6 +77,8 @@ class XYZDrive(nn.Module):
         self.act_head = ActHead(d, c.head_hidden, c.max_steer_rad)
         self.monitor = CollisionMonitor(c.monitor_width)
         self._ego_idx = [EGO_FIELDS.index(f) for f in c.ego_inputs]
+        # channels of the stored crop (all of C.BEV_LAYERS) this config reads; None = all of them
+        self._bev_idx = None if c.bev_layers == C.BEV_LAYERS else [C.BEV_LAYERS.index(n) for n in c.bev_layers]
 
     # --- parts ---------------------------------------------------------------------------------
     def parts(self) -> dict[str, nn.Module | nn.Parameter]:
@@ -100,7 +103,8 @@ class XYZDrive(nn.Module):
         if self.vision is not None:
             toks.append(self.vision(batch["camera"]) + self.type_emb[0])
         if self.map_encoder is not None:
-            toks.append(self.map_encoder(batch["bev"]) + self.type_emb[1])
+            bev = batch["bev"] if self._bev_idx is None else batch["bev"][:, self._bev_idx]
+            toks.append(self.map_encoder(bev) + self.type_emb[1])
         return torch.cat(toks, 1)
 
     def goal_tokens(self, goal: torch.Tensor) -> torch.Tensor:

@@ -56,6 +56,12 @@ class XYZDrivePlugin(ModelPlugin):
     def from_checkpoint(cls, path: str | Path, **config: Any) -> "XYZDrivePlugin":
         return cls(checkpoint=str(path), **config)
 
+    def training_lineage(self) -> dict | None:
+        """The checkpoint sidecar's record of its training data (None keys for old checkpoints)."""
+        from mdnex.io.training_lineage import LINEAGE_KEYS
+
+        return {k: self.sidecar.get(k) for k in LINEAGE_KEYS}
+
     @classmethod
     def info(cls, config: str | None = None) -> dict:
         from mdnex.models.xyz_drive import info as model_info
