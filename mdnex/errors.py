@@ -11,6 +11,11 @@ class MdnexError(Exception):
         self.what = " ".join(str(what).split())
         super().__init__(f"{self.where}: {self.what}")
 
+    def __reduce__(self):
+        # rebuilt from (where, what), not from the formatted message, so an error raised in a
+        # worker process reaches the parent as itself
+        return type(self), (self.where, self.what)
+
 
 class FormatVersionError(MdnexError):
     """The dataset was written by a newer, incompatible major format version."""

@@ -297,3 +297,13 @@ def test_kill_9_of_a_converter_leaves_no_workers_and_a_rerun_completes(tmp_path)
     assert rerun.returncode == 0, rerun.stderr
     assert done() == n and len(mdnex.open_dataset(out).episodes) == n
     print(f"killed with {before} of {n} scenes done; workers {workers} gone; rerun: {rerun.stdout.strip()}")
+
+
+def test_an_mdnex_error_from_a_worker_keeps_its_one_line_message():
+    import pickle
+
+    from mdnex.errors import FormatVersionError, MdnexError
+
+    for cls in (MdnexError, FormatVersionError):
+        e = pickle.loads(pickle.dumps(cls("scene-0003", "truncated  file")))
+        assert type(e) is cls and str(e) == "scene-0003: truncated file"

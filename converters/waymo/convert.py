@@ -2,11 +2,14 @@
 
 Work items (one ledger entry each): a WOMD Scenario or tf.Example record (``FILE@OFFSET``),
 a perception segment file (all its ``Frame`` records) or a v2 Parquet segment
-(``ROOT#SEGMENT``). A damaged file or record fails only its own item.
+(``ROOT#SEGMENT``). A damaged file or record fails only its own item: the records before a
+damaged stretch of a TFRecord file still convert and the stretch is its own failed ledger entry
+``FILE@OFFSET`` (offset of the bad record); with ``resync`` the records after it convert too.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import glob
 import os
@@ -18,6 +21,8 @@ from mdnex.io import tfrecord
 from mdnex.converters.waymo.wire import detect_record_type
 
 TFRECORD_PATTERNS = ("*.tfrecord", "*.tfrecord-*", "*.tfrecord.gz", "*.tfrecords")
+RECORD_KINDS = ("scenario", "tf_example")
+"""Work item kinds that are one TFRecord record each."""
 
 
 @dataclass(frozen=True)
@@ -30,6 +35,8 @@ class WorkItem:
     offset: int = -1
     segment: str = ""
     error: str = ""
+    stale_damage: tuple[str, ...] = ()
+    """Frame segments: ``FILE@OFFSET`` damage entries an earlier run recorded (resolved when gone)."""
 
 
 def _expand(inputs: list[str]) -> list[Path]:
@@ -62,12 +69,41 @@ def _expand(inputs: list[str]) -> list[Path]:
     return uniq
 
 
-def _is_gzip(path: str | Path) -> bool:
-    with open(path, "rb") as f:
-        return f.read(2) == b"\x1f\x8b"
+def record_file(item_id: str) -> str:
+    """The file a ``FILE`` or ``FILE@OFFSET`` item id names (other ids are returned as they are)."""
+    head, sep, tail = item_id.rpartition("@")
+    return head if sep and tail.isdigit() else item_id
 
 
-def plan_items(inputs: list[str]) -> list[WorkItem]:
+def _plan_file(p: Path, resync: bool) -> list[WorkItem]:
+    """Work items of one TFRecord file; a damaged stretch becomes a ``bad`` item ``FILE@OFFSET``.
+
+    The file's kind comes from its first valid record. Records are located by their CRC-checked
+    length fields; a broken chain (damaged length, truncation) ends the file there unless ``resync``.
+    """
+    skipped: list[tfrecord.TFRecordDamage] = []
+    first = next(tfrecord.iter_records(p, resync=resync, skipped=skipped), None)
+    if first is None:
+        raise skipped[0] if skipped else MdnexError(p, "empty TFRecord file (no records)")
+    kind = detect_record_type(first[1])
+    if kind is None:
+        raise MdnexError(p, f"record at byte offset {first[0]}: not a Scenario, Frame or tf.Example proto")
+    if kind == "e2ed_frame":
+        raise MdnexError(p, "end-to-end driving (E2ED) frames are not supported by this converter")
+    if kind == "frame":
+        return [WorkItem(str(p), "frame", str(p))]
+    offsets: list[int] = []
+    damage: list[tfrecord.TFRecordDamage] = []
+    try:
+        for o in tfrecord.iter_offsets(p, resync=resync, skipped=damage):
+            offsets.append(o)
+    except tfrecord.TFRecordDamage as e:
+        damage.append(e)
+    return ([WorkItem(f"{p}@{o}", kind, str(p), offset=o) for o in offsets]
+            + [WorkItem(f"{p}@{d.offset}", "bad", str(p), offset=d.offset, error=d.what) for d in damage])
+
+
+def plan_items(inputs: list[str], resync: bool = False) -> list[WorkItem]:
     """Work items of all inputs; an unreadable file becomes one ``bad`` item carrying its error."""
     from mdnex.converters.waymo.v2 import is_v2_root, v2_segments
 
@@ -77,53 +113,32 @@ def plan_items(inputs: list[str]) -> list[WorkItem]:
             items += [WorkItem(f"{p}#{seg}", "v2", str(p), segment=seg) for seg in v2_segments(p)]
             continue
         try:
-            first = next(tfrecord.iter_records(p), None)
-            if first is None:
-                raise MdnexError(p, "empty TFRecord file (no records)")
-            kind = detect_record_type(first[1])
-            if kind is None:
-                raise MdnexError(p, "record at byte offset 0: not a Scenario, Frame or tf.Example proto")
-            if kind == "e2ed_frame":
-                raise MdnexError(p, "end-to-end driving (E2ED) frames are not supported by this converter")
-            if kind == "frame":
-                items.append(WorkItem(str(p), "frame", str(p)))
-            else:
-                offsets = ([o for o, _ in tfrecord.iter_records(p, verify=False)] if _is_gzip(p)
-                           else tfrecord.record_offsets(p))
-                items += [WorkItem(f"{p}@{o}", kind, str(p), offset=o) for o in offsets]
+            items += _plan_file(p, resync)
         except MdnexError as e:
             items.append(WorkItem(str(p), "bad", str(p), error=e.what))
     return items
 
 
-def _read_record(item: WorkItem) -> bytes:
-    if _is_gzip(item.path):
-        for off, payload in tfrecord.iter_records(item.path):
-            if off == item.offset:
-                return payload
-        raise MdnexError(item.path, f"no record at byte offset {item.offset}")
-    return tfrecord.read_record_at(item.path, item.offset)
-
-
-def decode_item(item: WorkItem):
-    """The :class:`WaymoLog` of one work item (raises MdnexError on bad input)."""
+def decode_item(item: WorkItem, resync: bool = False):
+    """The :class:`WaymoLog` of one work item (raises MdnexError on bad input); ``resync``: a
+    perception segment goes on reading after a damaged stretch."""
     if item.kind == "bad":
         raise MdnexError(item.path, item.error or "unreadable")
     if item.kind == "scenario":
         from mdnex.converters.waymo.scenario import parse_scenario, scenario_to_log
 
         where = f"{item.path}@{item.offset}"
-        payload = _read_record(item)
+        payload = tfrecord.read_record_at(item.path, item.offset)
         return scenario_to_log(parse_scenario(payload, where), where, item.path, payload)
     if item.kind == "tf_example":
         from mdnex.converters.waymo.tfexample import example_to_log, parse_example
 
         where = f"{item.path}@{item.offset}"
-        return example_to_log(parse_example(_read_record(item), where), where, item.path)
+        return example_to_log(parse_example(tfrecord.read_record_at(item.path, item.offset), where), where, item.path)
     if item.kind == "frame":
         from mdnex.converters.waymo.perception import segment_to_log
 
-        return segment_to_log(item.path)
+        return segment_to_log(item.path, resync)
     if item.kind == "v2":
         from mdnex.converters.waymo.v2 import v2_segment_to_log
 
@@ -131,9 +146,27 @@ def decode_item(item: WorkItem):
     raise MdnexError(item.item_id, f"unknown work item kind {item.kind!r}")
 
 
+def _record_segment_damage(writer, item: WorkItem, log) -> set[str]:
+    """Ledger failures ``FILE@OFFSET`` for the damaged stretches of a converted segment; returns their keys."""
+    from mdnex.converters.waymo.perception import TRUNCATED_TAG
+
+    ts = log.timestamps_us
+    kept = f"converted the {len(ts)} frames ({(ts[-1] - ts[0]) * 1e-6:.1f} s) kept, tagged {TRUNCATED_TAG}"
+    keys = set()
+    for d in log.source_damage:
+        key = f"{item.path}@{d.offset}"
+        writer.record_failure(key, f"{d}; {kept}")
+        keys.add(key)
+    return keys
+
+
 def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | None,
-                 stride_s: float | None) -> list[str]:
-    """Decode, assemble and write one work item; returns the written episode ids."""
+                 stride_s: float | None, resync: bool = False) -> list[str]:
+    """Decode, assemble and write one work item; returns the written episode ids.
+
+    A damaged perception segment that still gives episodes writes them and records each damaged
+    stretch as its own failed ledger entry ``FILE@OFFSET``; one that gives none fails as a whole.
+    """
     from mdnex.converters.assemble import assemble_episodes
     from mdnex.converters.waymo.log import to_source_log
     from mdnex.io.writer import DatasetWriter
@@ -141,7 +174,7 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     from mdnex.converters.common import (explanations_for, is_synthetic, portable_source_paths, read_explanations,
                                          read_scenario_tags)
 
-    log = decode_item(item)
+    log = decode_item(item, resync)
     try:
         source_log = to_source_log(log)
     except ValueError as e:
@@ -162,14 +195,27 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     from mdnex.converters.common import add_render_reference, read_render_references  # synth.json render block
     add_render_reference(source_log.lineage, read_render_references(Path(item.path).parent), source_log.source_id)
     episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
-    return DatasetWriter(out_dir, command).write_item(item.item_id, episodes)
+    writer = DatasetWriter(out_dir, command)
+    found: set[str] = set()
+    if log.source_damage:
+        if not episodes:
+            span_s = (log.timestamps_us[-1] - log.timestamps_us[0]) * 1e-6
+            raise MdnexError(item.path, f"{'; '.join(d.what for d in log.source_damage)}; the {span_s:.1f} s of "
+                                        f"intact frames hold no {window_s:g} s window: segment not converted")
+        found = _record_segment_damage(writer, item, log)  # before the segment is done: a crash leaves it to redo
+    ids = writer.write_item(item.item_id, episodes)
+    for key in set(item.stale_damage) - found:
+        writer.write_item(key, [])
+    return ids
 
 
 def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 1, window_s: float | None = None,
                   stride_s: float | None = None, executor: str = "local", address: str | None = None,
-                  quiet: bool = True, command: str = "mdnex convert waymo") -> dict:
+                  quiet: bool = True, command: str = "mdnex convert waymo", resync: bool = False) -> dict:
     """Convert Waymo inputs into the dataset at ``out_dir`` (create or resume).
 
+    ``resync``: after a damaged stretch of a TFRecord file, go on at the next valid record (each
+    skipped stretch is a failed ledger entry) instead of ending the file there.
     Returns a summary: items, converted, skipped (already done), episodes, failed {item: message},
     and the manifest.
     """
@@ -177,18 +223,39 @@ def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 
     from mdnex.io.writer import DatasetWriter
 
     writer = DatasetWriter(out_dir, command, params={"converter": "waymo", "window_s": window_s, "stride_s": stride_s})
-    items = plan_items(inputs)
+    items = plan_items(inputs, resync)
     with writer.exclusive():
-        # A file that failed as a whole before and now splits into records is resolved at file level.
         stale = writer.failures()
-        for path in {it.path for it in items if it.kind in ("scenario", "tf_example") and it.path in stale}:
-            writer.write_item(path, [])
-        todo = [it for it in items if not writer.is_done(it.item_id)]
+        planned = {it.item_id for it in items}
+        # Failures of a file planned record by record that this plan no longer has: the file failed
+        # as a whole before and now splits into records, or a damaged stretch was repaired.
+        record_files = {it.path for it in items if it.kind in RECORD_KINDS}
+        for key in stale:
+            if key not in planned and record_file(key) in record_files:
+                writer.write_item(key, [])
+        # A segment with recorded damage is read again (the file may have been repaired).
+        damage_of: dict[str, list[str]] = {}
+        for key in stale:
+            if record_file(key) != key:
+                damage_of.setdefault(record_file(key), []).append(key)
+        items = [dataclasses.replace(it, stale_damage=tuple(damage_of.get(it.path, ()))) if it.kind == "frame" else it
+                 for it in items]
+        todo = [it for it in items if it.stale_damage or not writer.is_done(it.item_id)]
         fn = functools.partial(convert_item, out_dir=str(out_dir), command=command, window_s=window_s,
-                               stride_s=stride_s)
+                               stride_s=stride_s, resync=resync)
         converted, n_eps, failed = run_and_record(writer, fn, todo, item_id=lambda it: it.item_id, workers=workers,
                                                   executor=executor, address=address,
                                                   desc=None if quiet else "waymo", quiet=quiet)
+        # A segment that failed as a whole names its damage in its own message; one that converted
+        # has each damaged stretch as a failure of its own, recorded by its worker.
+        for it in todo:
+            if it.item_id in failed:
+                for key in it.stale_damage:
+                    writer.write_item(key, [])
+        segments = {it.path for it in todo if it.kind == "frame" and it.item_id not in failed}
+        found = {key: msg for key, msg in writer.failures().items()
+                 if record_file(key) != key and record_file(key) in segments}
+        failed.update(found)
         manifest = writer.finalize()
-    return {"items": len(items), "converted": converted, "skipped": len(items) - len(todo),
+    return {"items": len(items) + len(found), "converted": converted, "skipped": len(items) - len(todo),
             "episodes_written": n_eps, "failed": failed, "manifest": manifest}

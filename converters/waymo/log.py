@@ -16,6 +16,7 @@ import pandas as pd
 from mdnex import constants as C
 from mdnex.format.records import CameraCalibration, VehicleSpec
 from mdnex.geometry.se2 import wrap_angle
+from mdnex.io.tfrecord import TFRecordDamage
 
 WAYMO_SDC_LENGTH_M = 5.286
 WAYMO_SDC_WIDTH_M = 2.332
@@ -157,6 +158,8 @@ class WaymoLog:
     tags: tuple[str, ...] = ()
     source_files: tuple[str, ...] = ()
     lineage: dict[str, Any] = field(default_factory=dict)
+    source_damage: tuple[TFRecordDamage, ...] = ()
+    """Damaged TFRecord stretches the log was read around (perception segments)."""
 
     def __post_init__(self) -> None:
         n = len(self.timestamps_us)

@@ -6,6 +6,10 @@ frame, so no offset is applied. ``laser_labels`` are 7-DoF boxes in that vehicle
 are moved to the world frame with the same pose. ``map_features`` (first frame only) are in
 the world frame; when ``map_pose_offset`` is present it is added to all positions so ego and
 agents line up with the map. The FRONT camera gives the episode images.
+
+A damaged segment file (CRC mismatch, truncation) keeps the frames before the damage, and with
+``resync`` also those after it; short holes are bridged, the log is tagged ``truncated_source``
+and converts only when the frames kept span :data:`MIN_DAMAGED_LOG_S`.
 """
 
 from __future__ import annotations
@@ -30,6 +34,15 @@ POSE_TIME_OFFSET_US = 50_000
 """Frame time = ``timestamp_micros`` (start of the top-lidar spin) + this: ``Frame.pose`` holds the
 pose of roughly the middle of the 100 ms spin, and the camera exposures are centred near it."""
 CAMERA_NAMES = wp.enum_names(wp.CameraName, "Name")
+MAX_BRIDGED_HOLE_US = 500_000
+"""Damaged segments: frames on both sides of a time hole up to this long [us] stay one log (the
+missing frames are bridged like ego dropouts, flagged ``pose_interpolated``); a longer hole splits
+the frames and the longest part is kept, so no long stretch of ego motion is invented."""
+MIN_DAMAGED_LOG_S = 4.0
+"""A damaged segment converts only when the frames kept span at least this long [s]: an episode's
+goal lies 2 s before its end and the goal test opens 2 s before that (metrics/rules/v1.yaml)."""
+TRUNCATED_TAG = "truncated_source"
+"""Tag of the episodes of a damaged segment: part of the segment's frames is missing."""
 _OPTICAL_TO_WAYMO_CAMERA = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], float)
 """mdnex camera axes (x right, y down, z forward) expressed in Waymo camera axes (x forward, y left, z up)."""
 
@@ -116,13 +129,19 @@ def parse_frame(payload: bytes, where: str):
         raise MdnexError(where, f"not a valid Frame proto ({type(e).__name__})") from None
 
 
-def read_segment(path: str | Path, cameras: tuple[str, ...] | None = ("FRONT",)) -> list[FrameContents]:
-    """All frames of a segment file, in time order, keeping only the images of ``cameras``."""
-    out = []
-    for off, payload in tfrecord.iter_records(path):
-        out.append(frame_contents(parse_frame(payload, f"{path}@{off}"), f"{path}@{off}", cameras))
+def read_segment(path: str | Path, cameras: tuple[str, ...] | None = ("FRONT",),
+                 resync: bool = False) -> tuple[list[FrameContents], list[tfrecord.TFRecordDamage]]:
+    """The readable frames of a segment file, in time order, keeping only the images of ``cameras``,
+    and the damaged stretches met: the first one ends the read, or with ``resync`` each is skipped."""
+    out: list[FrameContents] = []
+    damage: list[tfrecord.TFRecordDamage] = []
+    try:
+        for off, payload in tfrecord.iter_records(path, resync=resync, skipped=damage):
+            out.append(frame_contents(parse_frame(payload, f"{path}@{off}"), f"{path}@{off}", cameras))
+    except tfrecord.TFRecordDamage as e:
+        damage.append(e)
     if not out:
-        raise MdnexError(path, "empty TFRecord file (no frames)")
+        raise damage[0] if damage else MdnexError(path, "empty TFRecord file (no frames)")
     out.sort(key=lambda f: f.timestamp_us)
     ts = np.array([f.timestamp_us for f in out])
     if np.any(np.diff(ts) <= 0):
@@ -130,7 +149,15 @@ def read_segment(path: str | Path, cameras: tuple[str, ...] | None = ("FRONT",))
     names = {f.context_name for f in out}
     if len(names) > 1:
         raise MdnexError(path, f"frames of {len(names)} different segments in one file")
-    return out
+    return out, damage
+
+
+def _longest_run(frames: list[FrameContents]) -> list[FrameContents]:
+    """The longest stretch of frames (the earliest on ties) without a hole over MAX_BRIDGED_HOLE_US."""
+    t = np.array([f.timestamp_us for f in frames])
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(t) > MAX_BRIDGED_HOLE_US) + 1, [len(frames)]])
+    k = int(np.argmax(np.diff(bounds)))
+    return frames[bounds[k]:bounds[k + 1]]
 
 
 def _labels_world(frames: list[FrameContents], offset: np.ndarray):
@@ -166,14 +193,23 @@ def _labels_world(frames: list[FrameContents], offset: np.ndarray):
     return list(ids), classes, values, valid
 
 
-def segment_to_log(path: str | Path) -> WaymoLog:
-    """Decode a perception segment file into a :class:`WaymoLog`."""
+def segment_to_log(path: str | Path, resync: bool = False) -> WaymoLog:
+    """Decode a perception segment file into a :class:`WaymoLog`.
+
+    A damaged file gives the log of the frames kept around the damage (``source_damage`` lists it)
+    or, when they span less than MIN_DAMAGED_LOG_S, raises one line naming the damage.
+    """
     path = str(path)
-    frames = read_segment(path)
+    read, damage = read_segment(path, resync=resync)
+    frames = _longest_run(read) if damage else read
+    span_s = (frames[-1].timestamp_us - frames[0].timestamp_us) * 1e-6
+    if damage and span_s < MIN_DAMAGED_LOG_S:
+        raise MdnexError(path, f"{'; '.join(d.what for d in damage)}; the intact frames span {span_s:.1f} s, "
+                               f"under the {MIN_DAMAGED_LOG_S:g} s a damaged segment needs: segment not converted")
     name = frames[0].context_name or Path(path).stem
     poses = np.stack([f.world_from_vehicle for f in frames])
-    offset = next((f.map_pose_offset for f in frames if f.map_pose_offset is not None), None)
-    map_feats = next((f.map_features for f in frames if f.map_features), [])
+    offset = next((f.map_pose_offset for f in read if f.map_pose_offset is not None), None)
+    map_feats = next((f.map_features for f in read if f.map_features), [])
     off = offset if (offset is not None and map_feats) else np.zeros(3)
     t_src = np.array([f.timestamp_us for f in frames], np.int64) + POSE_TIME_OFFSET_US
     yaw = np.arctan2(poses[:, 1, 0], poses[:, 0, 0])
@@ -191,23 +227,30 @@ def segment_to_log(path: str | Path) -> WaymoLog:
             pose_t, jpeg = f.images["FRONT"]
             t_img = int(round(pose_t * 1e6)) if pose_t > 0 else f.timestamp_us + POSE_TIME_OFFSET_US
             cams.append(CameraFrame(t_img, jpeg, path))
-    cal = next((f.calibrations["FRONT"] for f in frames if "FRONT" in f.calibrations), None)
+    cal = next((f.calibrations["FRONT"] for f in read if "FRONT" in f.calibrations), None)
     stats = frames[0].stats
     tags = ["waymo", "perception"]
     for key in ("time_of_day", "weather"):
         if stats.get(key):
             tags.append(f"{key}:{stats[key].lower()}")
+    lineage_damage: dict[str, dict] = {}
+    if damage:
+        tags.append(TRUNCATED_TAG)
+        lineage_damage["source_damage"] = {"errors": [d.what for d in damage], "resync": resync,
+                                           "frames_read": len(read), "frames_kept": len(frames),
+                                           "span_kept_s": round(span_s, 3)}
     return WaymoLog(
         source_dataset="waymo-perception", source_id=name, log_id=name,
         location=stats.get("location") or "unknown", timestamps_us=grid, ego_x_m=ex, ego_y_m=ey, ego_z_m=ez,
         ego_yaw_rad=eyaw, ego_interpolated=einterp, vehicle=vehicle, agents=agents, map=map_df,
         signals=M.signals_table([]).assign(frame_index=np.zeros(0, np.int32)), cameras=cams,
         camera_calibration=camera_calibration(cal, path) if cal is not None else None,
-        tags=tuple(tags), source_files=(path,),
+        tags=tuple(tags), source_files=(path,), source_damage=tuple(damage),
         lineage={"labels": "inverse-rollout-model",
                  "ego_reference": "Frame.pose vehicle frame, origin taken as the rear-axle centre",
                  "ego_size": "Waymo SDC box 5.286 x 2.332 x 2.330 m (not in the Frame format)",
                  "n_source_frames": len(frames), "map_features": map_report,
                  "frame_time": "timestamp_micros + 50 ms (pose mid-spin)",
                  "map_pose_offset_applied": [float(v) for v in off] if offset is not None and map_feats else None,
-                 "stats": stats, "agents_from": "laser_labels (vehicle frame -> world via Frame.pose)"})
+                 "stats": stats, "agents_from": "laser_labels (vehicle frame -> world via Frame.pose)",
+                 **lineage_damage})

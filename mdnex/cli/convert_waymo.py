@@ -31,9 +31,17 @@ def print_summary(name: str, summary: dict) -> None:
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
 @click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
+@click.option("--resync", is_flag=True,
+              help="Go on after damage in a TFRecord file: scan to the next valid record and convert what "
+                   "follows, reporting each skipped byte range. Without it, reading stops at damage that breaks "
+                   "the record chain, and a perception segment at any damage (docs/waymo.md).")
 @quiet_option
-def convert_waymo_cmd(inputs, out, workers, window_s, stride_s, executor, address, force, quiet) -> None:
-    """Convert Waymo Open Dataset files (motion and perception) into an MD-NEX dataset."""
+def convert_waymo_cmd(inputs, out, workers, window_s, stride_s, executor, address, force, resync, quiet) -> None:
+    """Convert Waymo Open Dataset files (motion and perception) into an MD-NEX dataset.
+
+    The records before a damaged or truncated part of a TFRecord file convert; the damage is one
+    failed item naming the file and the byte offset of the bad record.
+    """
     from pathlib import Path
 
     from mdnex.converters.waymo.convert import convert_waymo
@@ -43,6 +51,6 @@ def convert_waymo_cmd(inputs, out, workers, window_s, stride_s, executor, addres
     check_output_folder(out, "dataset", [p for p in inputs if Path(p).exists()], force=force)
 
     summary = convert_waymo(list(inputs), out, workers=workers, window_s=window_s, stride_s=stride_s,
-                            executor=executor, address=address, quiet=quiet,
+                            executor=executor, address=address, quiet=quiet, resync=resync,
                             command="mdnex convert waymo " + " ".join(sys.argv[3:]))
     print_summary("waymo", summary)
