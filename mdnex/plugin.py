@@ -325,6 +325,17 @@ class LoadedModel:
             raise MdnexError(self.name, f"counting parameters failed: {type(e).__name__}: {e}") from e
         return None
 
+    def training_lineage(self) -> dict | None:
+        """``plugin.training_lineage()`` when the plugin defines it (what a checkpoint was trained on), else None."""
+        fn = getattr(self.plugin, "training_lineage", None)
+        if not callable(fn):
+            return None
+        try:
+            value = fn()
+        except Exception as e:
+            raise MdnexError(self.name, f"training_lineage() failed: {type(e).__name__}: {e}") from e
+        return dict(value) if value else None
+
     def identity(self) -> dict:
         """The ``model`` record of results: id, class, config hash, checkpoint, kwargs, parameters."""
         return {"name": self.name, "spec": self.spec, "parameters": self.parameter_count(),

@@ -14,6 +14,8 @@ from mdnex.errors import MdnexError
 from mdnex.eval import evaluate
 from test_eval_world import world_ds  # noqa: F401  (fixture)
 
+pytestmark = pytest.mark.chaos
+
 BROKEN = textwrap.dedent('''
     import time
     import numpy as np

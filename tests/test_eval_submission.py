@@ -86,6 +86,7 @@ def _write_bound(df: pd.DataFrame, path, fingerprint: str) -> None:
                                                   FINGERPRINT_KEY: fingerprint.encode()}), path)
 
 
+@pytest.mark.chaos
 def test_a_submission_is_bound_to_its_dataset(world_ds, tmp_path):
     sub = tmp_path / "sub.parquet"
     expert_predictions(world_ds).to_parquet(sub)          # no fingerprint

@@ -3,29 +3,27 @@ non-empty folders mdnex did not make are refused with one line, and no pre-exist
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
+from chaos import tree_hashes
 from episode_factory import write_dataset
 from mdnex import paths
 from mdnex.cli import main
 
 
-def _hashes(root: Path) -> dict:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+pytestmark = pytest.mark.chaos
 
 
 def _refused(argv: list[str], watched: Path, needle: str) -> None:
-    before = _hashes(watched)
+    before = tree_hashes(watched)
     r = CliRunner().invoke(main, argv)
     assert r.exit_code != 0, r.output
     assert "Traceback" not in r.output and needle in r.output, r.output
     assert len([ln for ln in r.output.strip().splitlines() if ln.strip()]) == 1, r.output
-    assert _hashes(watched) == before, "a pre-existing file changed"
+    assert tree_hashes(watched) == before, "a pre-existing file changed"
 
 
 @pytest.fixture
@@ -87,6 +85,17 @@ def test_evaluate_into_a_foreign_folder_is_refused(tmp_path, user_folder):
 
 def test_synth_into_a_foreign_folder_is_refused(user_folder):
     _refused(["synth", "--out", str(user_folder), "--scenes", "1", "-q"], user_folder, "not made by mdnex")
+
+
+def test_train_into_a_foreign_folder_or_its_dataset_is_refused(tmp_path, user_folder):
+    ds = write_dataset(tmp_path / "ds", 1)
+    _refused(["train", str(ds), "--max-steps", "1", "--out", str(user_folder), "-q"], user_folder, "not made by mdnex")
+    _refused(["train", str(ds), "--max-steps", "1", "--out", str(ds / "ckpt"), "-q"], ds, "input")
+    _refused(["train", str(ds), "--max-steps", "1", "--out", str(ds / "x.safetensors"), "-q"], ds, "inside the dataset")
+
+
+def test_reproduce_into_a_foreign_folder_is_refused(user_folder):
+    _refused(["reproduce", "--out", str(user_folder), "--scenes", "1", "-q"], user_folder, "not made by mdnex")
 
 
 def test_export_mcap_over_a_dataset_file_is_refused(tmp_path):

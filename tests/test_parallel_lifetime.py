@@ -16,6 +16,8 @@ import pytest
 
 from mdnex.parallel import ITEM_DESC_MAX, WorkerDied, describe_item, run_items
 
+pytestmark = pytest.mark.chaos
+
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
 ITEM_S = 0.2

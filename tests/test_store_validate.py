@@ -124,6 +124,7 @@ def _set_manifest(ds, **counts):
     (ds / paths.MANIFEST).write_text(json.dumps(m))
 
 
+@pytest.mark.chaos
 def test_failed_ledger_items_are_a_problem(ds):
     _set_manifest(ds, failed_items=2)
     problems = validate_dataset(ds)
@@ -132,6 +133,7 @@ def test_failed_ledger_items_are_a_problem(ds):
     assert r.exit_code == 1
 
 
+@pytest.mark.chaos
 def test_an_empty_dataset_is_a_problem(ds):
     table = pq.read_table(ds / paths.EPISODES_TABLE)
     pq.write_table(table.slice(0, 0), ds / paths.EPISODES_TABLE)
@@ -139,6 +141,7 @@ def test_an_empty_dataset_is_a_problem(ds):
     assert any("no episodes" in p for p in problems)
 
 
+@pytest.mark.chaos
 @pytest.mark.parametrize("command", ["validate", "subset", "export-mcap", "evaluate"])
 def test_a_tampered_episode_id_is_one_line(ds, tmp_path, command):
     table = pq.read_table(ds / paths.EPISODES_TABLE)
@@ -157,6 +160,7 @@ def test_a_tampered_episode_id_is_one_line(ds, tmp_path, command):
     assert "unsafe id" in r.output and "../../x" in r.output
 
 
+@pytest.mark.chaos
 def test_evaluate_refuses_a_bit_flipped_episode_and_scores_the_rest(ds, tmp_path):
     import numpy as np
 

@@ -16,6 +16,8 @@ from mdnex.cli import main
 from mdnex.io import tfrecord as tr
 from mdnex.io import waymo_protos as wp
 
+pytestmark = pytest.mark.chaos
+
 SIZES = (10, 300, 5000, 70_001, 1, 2500)
 HEADER_BYTES = 12
 FOOTER_BYTES = 4

@@ -182,3 +182,21 @@ def test_recovery_samples_shift_pose_and_correct_steering(tmp_path):
     assert goal_l[1] == pytest.approx(goal[1] - 1.0, abs=1e-3) and steer_l < expert - 0.02
     _, _, steer_r = perturb(g, f, 0.0, -0.1, v, expert, 0.6)         # heading 0.1 rad to the right
     assert steer_r > expert + 0.02
+
+
+def test_evaluate_refuses_a_checkpoint_on_its_training_episodes(tiny_dataset, tmp_path):
+    from click.testing import CliRunner
+
+    from mdnex.cli import main
+
+    train(tiny_dataset, tiny(), tmp_path / "c", TrainOptions(**dict(FAST, max_steps=1)), log=lambda m: None)
+    side = __import__("json").loads((tmp_path / "c" / "model.json").read_text())
+    assert side["train_episode_ids"] == ["ep-0000", "ep-0001"] and side["train_log_ids"] == ["log-0", "log-1"]
+    argv = ["evaluate", str(tiny_dataset), "--model", "xyz-drive", "--checkpoint", str(tmp_path / "c"),
+            "--split", "all", "--limit", "1", "--mode", "open-loop", "-q"]
+    r = CliRunner().invoke(main, argv + ["--out", str(tmp_path / "refused")])
+    assert r.exit_code != 0 and "was trained on 1 of the 1 episodes" in r.output, r.output
+    assert "--allow-train-overlap" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(main, argv + ["--allow-train-overlap", "--json", "--out", str(tmp_path / "allowed")])
+    assert r.exit_code == 0, r.output
+    assert __import__("json").loads(r.output)["train_overlap_episodes"] == 1

@@ -47,13 +47,30 @@ def parse_model_args(pairs: tuple[str, ...]) -> dict:
               help="Per-query latency budget [s] instead of the rules' (0 = none); recorded in the results.")
 @click.option("--agents", type=click.Choice(list(AGENT_MODES)), default=AGENTS_LOG, show_default=True,
               help="Closed loop: agents replay their logs, or vehicles react (IDM along their logged paths).")
+@click.option("--no-sandbox", "no_sandbox", is_flag=True,
+              help="Run the plugin in-process instead of a child process (to debug it with pdb); "
+                   "a hang or crash of the plugin then ends the run.")
+@click.option("--query-timeout", "query_timeout", type=click.FloatRange(min=0.0, min_open=True), default=None,
+              metavar="S", help="Hard limit [s] of every reset/act call of the sandboxed plugin; the child is "
+                                "killed past it. Default: the latency budget x the call's episodes (at least "
+                                "1 s; 120 s for resets and each child's first query). Not part of the run's "
+                                "identity.")
+@click.option("--allow-train-overlap", is_flag=True,
+              help="Score a checkpoint on episodes it was trained on (same episode or log); refused by default.")
 @click.option("--out", "out", required=True, type=click.Path(), help="Results folder (resumable).")
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the headline.")
 @click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
 @quiet_option
 def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, executor, address, rules,
-                 batch_size, limit, latency_budget, agents, out, as_json, force, quiet):
-    """Evaluate MODEL on DATASET and write OUT/summary.json plus per-episode results."""
+                 batch_size, limit, latency_budget, agents, no_sandbox, query_timeout, allow_train_overlap, out,
+                 as_json, force, quiet):
+    """Evaluate MODEL on DATASET and write OUT/summary.json plus per-episode results.
+
+    The plugin runs in a sandbox child process: a plugin that hangs, crashes or exits fails its
+    episodes, not the run. Exit status 1 when an episode could not be evaluated (OUT/errors.json)
+    or when no episode produced a result, i.e. every episode failed by a plugin fault or could not
+    be evaluated (summary.json and errors.json are written first).
+    """
     from mdnex.eval.runner import evaluate
     from mdnex.io.outputs import check_output_folder
 
@@ -62,7 +79,8 @@ def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, e
     summary = evaluate(dataset, model, out, checkpoint=checkpoint, model_kwargs=parse_model_args(model_args),
                        split=split, mode=mode, workers=workers, executor=executor, address=address, rules=rules,
                        batch_size=batch_size, quiet=quiet, limit=limit, latency_budget_s=latency_budget,
-                       agents=agents)
+                       agents=agents, sandbox=not no_sandbox, query_timeout_s=query_timeout,
+                       allow_train_overlap=allow_train_overlap)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
     else:
@@ -71,6 +89,12 @@ def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, e
     if errors:
         first = next(iter(errors.values()))
         click.echo(f"error: {len(errors)} episode(s) could not be evaluated; first: {first}", err=True)
+    if not summary.get("episodes_ok"):
+        failed = summary.get("plugin_faults", {}).get("episodes", 0)
+        where = f"{out}/summary.json" + (f" and {out}/errors.json" if errors else "")
+        click.echo(f"mdnex evaluate: no episode produced a result ({failed} failed, {len(errors)} not "
+                   f"evaluated; see {where})", err=True)
+    if errors or not summary.get("episodes_ok"):
         sys.exit(1)
 
 

@@ -34,7 +34,10 @@ from mdnex.sim.reactive import AGENT_MODES
 def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, checkpoints, workers, jobs,
                   quiet) -> None:
     """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""
+    from mdnex.io.outputs import check_output_folder
     from mdnex.leaderboard.reproduce import DEFAULT_MIN_TEST_EPISODES, DEFAULT_MODELS, ReproduceConfig, reproduce
+
+    check_output_folder(out, "reproduce", list(data))
 
     names = DEFAULT_MODELS if models is None else tuple(m.strip() for m in models.split(",") if m.strip())
     modes = tuple(a.strip() for a in agents.split(",") if a.strip())

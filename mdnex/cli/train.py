@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shlex
 import sys
+from pathlib import Path
 
 import click
 
@@ -40,6 +41,12 @@ def train_cmd(dataset, model_name, config_name, ablation, epochs, max_steps, bat
     from mdnex.models.xyz_drive.config import apply_ablation, get_config
     from mdnex.train import TrainOptions, train
 
+    from mdnex.io.outputs import check_output_folder
+
+    if not str(out).endswith(".safetensors"):  # a checkpoint folder: never someone else's, never the dataset
+        check_output_folder(out, "checkpoint", [dataset])
+    elif Path(dataset).resolve() in Path(out).resolve().parents:
+        raise MdnexError(out, f"lies inside the dataset {dataset}; write the checkpoint elsewhere")
     config = apply_ablation(get_config(config_name), ablation).replace(seed=seed)
     try:
         options = TrainOptions(epochs=epochs, max_steps=max_steps, batch_size=batch_size, lr=lr,

@@ -5,9 +5,18 @@ outside [0, 1], a steering angle beyond the sanity bound, or a query slower than
 rules' latency budget) fails only the episodes it concerns, with a one-line reason;
 the others continue. The budget applies to the time per episode of a batched query
 (call time / batch size), one measurement for the whole call: an overrun fails every
-episode of that call. The run's very first query is exempt (lazy initialisation).
+episode of that call. The run's very first query is exempt (lazy initialisation), and with
+a sandbox the first query of every fresh plugin process.
 When a batched call raises, it is retried one episode at a time
 so a fault in one episode does not take its batch mates down.
+
+The plugin runs in-process or in a sandbox child (:class:`mdnex.eval.sandbox.SandboxedPlugin`):
+the checks are the same and stay here, in the parent. A sandbox adds its own faults, the
+plugin process's death and a call past the hard limit; the latter is a latency fault of the
+whole call (every episode of it fails, no retry: a hang would cost the limit once per episode),
+the former is retried like an exception.
+With a sandbox, a query's time is the exchange with the child (the IPC included), without a
+restart before it.
 """
 
 from __future__ import annotations
@@ -19,12 +28,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from mdnex.eval.sandbox import SandboxedPlugin, SandboxFault, SandboxTimeout
 from mdnex.plugin import EpisodeInfo
 from mdnex.sim.observation import Actions, Observations
 
 PLUGIN_FAULTS = (Exception, SystemExit)
 """What a plugin call may raise without ending the run: any exception, and ``sys.exit()`` (a
-plugin's exit is its own fault, never the harness's exit code)."""
+plugin's exit is its own fault, never the harness's exit code). In-process a ``KeyboardInterrupt``
+ends the run (the user's Ctrl-C); in a sandbox the child reports it as a fault."""
 
 DEFAULT_LATENCY_BUDGET_S = 1.0
 """Per-query budget when the rules give none (nuPlan's 1 s per iteration)."""
@@ -60,11 +71,14 @@ def range_tolerance(rules: Any) -> float:
     return float(value) if value is not None else 1e-6
 
 
-def _one_line(e: BaseException) -> str:
+def fault_reason(e: BaseException) -> str:
+    """The one-line reason of a plugin fault: a sandbox's as it is, else the exception and where it was raised."""
+    if isinstance(e, SandboxFault):
+        return str(e)
     msg = " ".join(str(e).split())
     frame = traceback.extract_tb(e.__traceback__)[-1] if e.__traceback__ else None
     where = f" at {frame.filename.rsplit('/', 1)[-1]}:{frame.lineno}" if frame else ""
-    return f"plugin raised {type(e).__name__}: {msg}{where}"[:300]
+    return (f"plugin raised {type(e).__name__}" + (f": {msg}" if msg else "") + where)[:300]
 
 
 @dataclass(frozen=True)
@@ -101,12 +115,20 @@ class ModelGuard:
         self.steer_bound_rad = float(steer_bound_rad)
         self.tol = float(tolerance)
         self._warmed_up = False  # the first query (lazy init, JIT) is not held to the budget
+        self._sandbox = plugin if isinstance(plugin, SandboxedPlugin) else None
+
+    def running(self, episode_ids: Sequence[str]) -> None:
+        """The episodes still running: a restarted sandbox re-sends their reset infos (in-process: nothing)."""
+        if self._sandbox is not None:
+            self._sandbox.running(episode_ids)
 
     def reset(self, infos: Sequence[EpisodeInfo]) -> dict[int, str]:
         """Batched reset; returns {row: reason} for episodes whose reset failed."""
         try:
             self.plugin.reset(list(infos))
             return {}
+        except SandboxTimeout as e:  # a hang is not retried per episode (the hard limit each)
+            return {i: "reset: " + fault_reason(e) for i in range(len(infos))}
         except PLUGIN_FAULTS:
             pass
         failures = {}
@@ -114,37 +136,44 @@ class ModelGuard:
             try:
                 self.plugin.reset([info])
             except PLUGIN_FAULTS as e:
-                failures[i] = "reset: " + _one_line(e)
+                failures[i] = "reset: " + fault_reason(e)
         return failures
 
     def act(self, obs: Observations) -> StepResult:
         n = len(obs)
-        t0 = time.perf_counter()
-        try:
-            out = self.plugin.act(obs)
-            err = None
-        except PLUGIN_FAULTS as e:
-            out, err = None, e
-        elapsed = time.perf_counter() - t0
+        out, err, elapsed, fresh = self._call(obs)
         wrong_length = isinstance(out, Actions) and len(out.steer_rad) != n
-        if (err is not None or wrong_length) and n > 1:  # find the faulty queries; the others stand
+        # find the faulty queries; the others stand. A hard timeout is the latency of the whole call
+        retry = (err is not None and not isinstance(err, SandboxTimeout)) or wrong_length
+        if retry and n > 1:
             return self._act_singly(obs)
         if err is not None:
-            return self._failed_all(n, _one_line(err), elapsed)
-        return self._check(out, n, elapsed)
+            return self._failed_all(n, fault_reason(err), elapsed)
+        return self._check(out, n, elapsed, fresh)
+
+    def _call(self, obs: Observations) -> tuple[Any, BaseException | None, float, bool]:
+        """(answer, fault, call time [s], first query of a fresh plugin process) of one act call."""
+        fresh = self._sandbox is not None and self._sandbox.cold
+        t0 = time.perf_counter()
+        try:
+            out, err = self.plugin.act(obs), None
+        except PLUGIN_FAULTS as e:
+            out, err = None, e
+        elapsed = self._sandbox.last_call_s if self._sandbox is not None else time.perf_counter() - t0
+        return out, err, elapsed, fresh
 
     def _failed_all(self, n: int, reason: str, elapsed: float) -> StepResult:
         return StepResult(np.zeros(n), np.zeros(n), (None,) * n, np.full(n, np.nan),
                           {i: reason for i in range(n)}, elapsed, elapsed / max(n, 1))
 
-    def _check(self, out: Any, n: int, elapsed: float) -> StepResult:
+    def _check(self, out: Any, n: int, elapsed: float, fresh: bool = False) -> StepResult:
         if not isinstance(out, Actions):
             return self._failed_all(n, f"act() returned {type(out).__name__}, not Actions", elapsed)
         if len(out.steer_rad) != n:
             return self._failed_all(n, f"act() returned {len(out.steer_rad)} actions for {n} episodes", elapsed)
         per_ep = elapsed / max(n, 1)
         failures: dict[int, str] = {}
-        warm, self._warmed_up = self._warmed_up, True
+        warm, self._warmed_up = self._warmed_up and not fresh, True
         if warm and self.budget_s > 0 and per_ep > self.budget_s:
             reason = f"query latency {per_ep:.3f} s per episode over the budget of {self.budget_s:g} s"
             failures = {i: reason for i in range(n)}
@@ -178,17 +207,12 @@ class ModelGuard:
         failures: dict[int, str] = {}
         total = 0.0
         for i in range(n):
-            t0 = time.perf_counter()
-            try:
-                out, err = self.plugin.act(subset(obs, [i])), None
-            except PLUGIN_FAULTS as e:
-                out, err = None, e
-            dt = time.perf_counter() - t0
+            out, err, dt, fresh = self._call(subset(obs, [i]))
             total += dt
             if err is not None:
-                failures[i] = _one_line(err)
+                failures[i] = fault_reason(err)
                 continue
-            r = self._check(out, 1, dt)
+            r = self._check(out, 1, dt, fresh)
             if r.failures:
                 failures[i] = r.failures[0]
                 continue

@@ -1,13 +1,15 @@
 """The batched query loops: closed loop through the simulator, open loop over the logged frames.
 
 Both step all episodes of a work item together: one ``act`` call per step for every
-episode still running, so a batched model amortises its cost over the batch.
+episode still running, so a batched model amortises its cost over the batch. The model is a
+``LoadedModel`` (plugin in-process) or a ``SandboxedModel`` (plugin in a child process,
+:mod:`mdnex.eval.sandbox`); the loops tell its guard which episodes still run, for restarts.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import pandas as pd
@@ -20,6 +22,9 @@ from mdnex.plugin import LoadedModel
 from mdnex.sim.contract import episode_info, expert_labels, restrict
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
 from mdnex.sim.reactive import AGENTS_LOG
+
+if TYPE_CHECKING:
+    from mdnex.eval.sandbox import SandboxedModel
 
 _SPEED = EGO_FIELDS.index("speed_mps")
 
@@ -62,7 +67,7 @@ def _empty_steps() -> pd.DataFrame:
     return STEPS_SCHEMA.empty_table().to_pandas()
 
 
-def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
+def run_closed_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rules,
                     latency_budget_s: float | None = None, agents: str = AGENTS_LOG) -> list[EpisodeResult]:
     """Roll out ``model`` on the episodes together; returns one result per episode, in order.
 
@@ -87,6 +92,7 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
             sim.step(None, rows)
             continue
         obs = restrict(sim.observations(rows), model.inputs)
+        guard.running([ids[i] for i in np.nonzero(sim.active)[0]])
         res = guard.act(obs)
         log.add(obs, res, sim.v[rows] if hasattr(sim, "v") else None)  # simulated speed
         for r, reason in res.failures.items():
@@ -110,7 +116,7 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel, rules,
     return out
 
 
-def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
+def run_open_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rules,
                   latency_budget_s: float | None = None) -> list[EpisodeResult]:
     """Query ``model`` at every logged frame (logged pose and inputs); returns one result per episode.
 
@@ -130,6 +136,7 @@ def run_open_loop(episodes: Sequence, model: LoadedModel, rules,
             break
         obs = restrict(logged_observations([logs[k] for k in live], [row] * len(live), model.inputs, n_layers),
                        model.inputs)
+        guard.running([ids[k] for k in live])
         res = guard.act(obs)
         log.add(obs, res, np.array([logs[k].speed[row] for k in live]))
         for r, reason in res.failures.items():

@@ -4,11 +4,15 @@ Episodes are grouped into work items of ``batch_size`` (sorted ids, so the group
 therefore every result, is the same for any worker count or executor). Each item builds
 a fresh model, steps its episodes together and returns the results; the driver writes
 them atomically as items complete, so an interrupted run loses at most the items in
-flight and a rerun skips every episode already written.
+flight and a rerun skips every episode already written. By default the model runs in a
+sandbox child process per item (:mod:`mdnex.eval.sandbox`), so a plugin that hangs,
+crashes or exits fails its episodes, not the run.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +24,7 @@ from mdnex.errors import MdnexError
 from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_result, write_episodes_table,
                                 write_result)
 from mdnex.io.atomic import write_json_atomic
+from mdnex.io.training_lineage import train_overlap
 from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.plugin import ModelSpec
 from mdnex.sim.contract import track_of
@@ -32,7 +37,11 @@ PREDICTIONS_FILE = "predictions.parquet"
 
 @dataclass(frozen=True)
 class EvalItem:
-    """One work item: a group of episodes of one dataset, for one model and mode."""
+    """One work item: a group of episodes of one dataset, for one model and mode.
+
+    ``sandbox``: run the plugin in a child process; ``query_timeout_s``: its hard limit per
+    reset/act call [s] instead of the one derived from the latency budget (sandbox only).
+    """
 
     dataset: str
     episode_ids: tuple[str, ...]
@@ -41,6 +50,8 @@ class EvalItem:
     mode: str
     latency_budget_s: float | None = None
     agents: str = AGENTS_LOG
+    sandbox: bool = True
+    query_timeout_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -67,6 +78,44 @@ def _run_group(episodes, model, rules, item: "EvalItem") -> list[EpisodeResult]:
     return run_open_loop(episodes, model, rules, item.latency_budget_s)
 
 
+_HANDOVER: dict[int, tuple[tuple, Any]] = {}
+"""pid -> (spec, budget, query timeout) and the driver's identity child (a SandboxedModel), waiting
+for the first work item run in the same process (``--workers 1``): that item uses it instead of
+building the model in a second child. Matched by equality (model kwargs may be lists)."""
+
+
+def _budget(budget_s: float | None, rules) -> float:
+    """The latency budget in force [s]: ``budget_s`` when given, else the rules'."""
+    from mdnex.eval.guard import latency_budget_s
+
+    return latency_budget_s(rules) if budget_s is None else float(budget_s)
+
+
+def _hand_over(model: Any, spec: ModelSpec, budget_s: float, query_timeout_s: float | None) -> None:
+    _HANDOVER[os.getpid()] = ((spec, budget_s, query_timeout_s), model)
+
+
+def _take_over(spec: ModelSpec, budget_s: float, query_timeout_s: float | None) -> Any:
+    """The handed-over SandboxedModel of this process when it is for the same model and limits, else None."""
+    key, model = _HANDOVER.pop(os.getpid(), ((), None))
+    return model if key == (spec, budget_s, query_timeout_s) else None
+
+
+def _sandboxed(spec: ModelSpec, budget_s: float, query_timeout_s: float | None):
+    """A SandboxedModel (its child starts at once): the driver's handed-over one when it matches."""
+    from mdnex.eval.sandbox import SandboxedModel
+
+    spare = _take_over(spec, budget_s, query_timeout_s)
+    return spare if spare is not None else SandboxedModel(spec, budget_s, query_timeout_s)
+
+
+def _model(item: EvalItem, rules):
+    """A fresh model for the item as a context manager: in a sandbox child (started at once) or in-process."""
+    if item.sandbox:
+        return _sandboxed(item.model, _budget(item.latency_budget_s, rules), item.query_timeout_s)
+    return contextlib.nullcontext(item.model.build())
+
+
 def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
     """Evaluate one work item (runs in a worker process). Bad episodes come back as ItemError."""
     import mdnex
@@ -74,26 +123,34 @@ def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
     from mdnex.metrics.rules import load_rules
 
     rules = load_rules(item.rules)
-    ds = mdnex.open_dataset(item.dataset)
-    episodes, errors = [], []
-    for eid in item.episode_ids:
-        try:
-            ep = ds.episode(eid)
-            verify_episode(ds, ep.meta)  # integrity at use: a tampered or bit-flipped episode is not scored
-            episodes.append(ep)
-        except MdnexError as e:
-            errors.append(ItemError(eid, str(e)))
-    if not episodes:
-        return errors
+    # the sandbox child starts first: its interpreter start and model build overlap the loading below
+    first = _model(item, rules) if item.sandbox else None
     try:
-        return errors + _run_group(episodes, item.model.build(), rules, item)
-    except Exception as e:  # plugin faults are contained inside; this is bad input or a harness fault
-        if len(episodes) == 1:
-            return errors + [ItemError(episodes[0].episode_id, _message(e))]
+        ds = mdnex.open_dataset(item.dataset)
+        episodes, errors = [], []
+        for eid in item.episode_ids:
+            try:
+                ep = ds.episode(eid)
+                verify_episode(ds, ep.meta)  # integrity at use: a tampered or bit-flipped episode is not scored
+                episodes.append(ep)
+            except MdnexError as e:
+                errors.append(ItemError(eid, str(e)))
+        if not episodes:
+            return errors
+        try:
+            with (first if first is not None else _model(item, rules)) as model:
+                return errors + _run_group(episodes, model, rules, item)
+        except Exception as e:  # plugin faults are contained inside; this is bad input or a harness fault
+            if len(episodes) == 1:
+                return errors + [ItemError(episodes[0].episode_id, _message(e))]
+    finally:
+        if first is not None:
+            first.close()
     out: list = list(errors)
     for ep in episodes:  # isolate the episode that broke the group
         try:
-            out += _run_group([ep], item.model.build(), rules, item)
+            with _model(item, rules) as model:
+                out += _run_group([ep], model, rules, item)
         except Exception as e:
             out.append(ItemError(ep.episode_id, _message(e)))
     return out
@@ -103,9 +160,10 @@ def _message(e: BaseException) -> str:
     return " ".join((str(e) if isinstance(e, MdnexError) else f"{type(e).__name__}: {e}").split())
 
 
-def _items(dataset: str, ids: list[str], model: ModelSpec, rules: str, mode: str,
-           batch_size: int, budget_s: float | None, agents: str) -> list[EvalItem]:
-    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode, budget_s, agents)
+def _items(dataset: str, ids: list[str], model: ModelSpec, rules: str, mode: str, batch_size: int,
+           budget_s: float | None, agents: str, sandbox: bool, query_timeout_s: float | None) -> list[EvalItem]:
+    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode, budget_s, agents, sandbox,
+                     query_timeout_s)
             for k in range(0, len(ids), batch_size)]
 
 
@@ -119,7 +177,8 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
              model_kwargs: dict | None = None, split: str | None = "test", mode: str = "closed-loop",
              workers: int = 1, executor: str = "local", address: str | None = None, rules: str = DEFAULT_RULES,
              batch_size: int = 16, quiet: bool = False, limit: int | None = None,
-             latency_budget_s: float | None = None, agents: str = AGENTS_LOG) -> dict:
+             latency_budget_s: float | None = None, agents: str = AGENTS_LOG, sandbox: bool = True,
+             query_timeout_s: float | None = None, allow_train_overlap: bool = False) -> dict:
     """Evaluate a model on a dataset split and write ``out/summary.json``; returns the summary.
 
     ``latency_budget_s`` overrides the rules' per-query budget (0 = none); the value in force
@@ -127,7 +186,12 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     never mixed. ``agents``: ``log`` (agents replay their logs) or ``reactive`` (vehicles follow
     their logged paths with IDM speeds, :mod:`mdnex.sim.reactive`); part of the run's identity. The
     summary records the model's benchmark track (``track``: ``sensor``, ``perception-given`` or
-    ``privileged``, :func:`mdnex.sim.contract.track_of`)."""
+    ``privileged``, :func:`mdnex.sim.contract.track_of`). ``sandbox`` runs the plugin in a child
+    process per work item (and for the identity read here), ``query_timeout_s`` [s] is its hard
+    limit per call (:mod:`mdnex.eval.sandbox`); neither is part of the run's identity, since
+    results with and without the sandbox are the same results. A checkpoint trained on episodes
+    to evaluate (same episode or log, :func:`mdnex.io.training_lineage.train_overlap`) is refused
+    unless ``allow_train_overlap``; the summary counts them (``train_overlap_episodes``)."""
     import mdnex
     from mdnex.eval.summary import build_summary
     from mdnex.metrics.rules import load_rules
@@ -141,61 +205,84 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
         raise MdnexError("--batch-size", f"must be >= 1, got {batch_size}")
     if latency_budget_s is not None and not (np.isfinite(latency_budget_s) and latency_budget_s >= 0):
         raise MdnexError("--latency-budget", f"must be a number >= 0, got {latency_budget_s}")
+    if query_timeout_s is not None and not (np.isfinite(query_timeout_s) and query_timeout_s > 0):
+        raise MdnexError("--query-timeout", f"must be a number > 0, got {query_timeout_s}")
     t_start = time.time()
     try:
         rules_obj = load_rules(rules)
     except (OSError, KeyError, ValueError, TypeError) as e:
         raise MdnexError(f"rules {rules}", f"cannot load the rules ({type(e).__name__}: {e})") from None
-    ds = mdnex.open_dataset(dataset)
     from mdnex.eval.episodes import select_episode_ids
-    from mdnex.eval.guard import latency_budget_s as rules_budget
 
-    budget = rules_budget(rules_obj) if latency_budget_s is None else float(latency_budget_s)
-
-    ids = select_episode_ids(ds, split)
-    if limit is not None:
-        ids = ids[: int(limit)]
+    budget = _budget(latency_budget_s, rules_obj)
     spec = ModelSpec(model, checkpoint, tuple(sorted((model_kwargs or {}).items())))
-    loaded = spec.build()  # fail fast, and the model's identity for the records
-    identity = loaded.identity()
-    run_id = _json_normal({"mode": mode, "model": identity["spec"], "model_name": identity["name"],
-                           "config_hash": identity["config_hash"], "rules_version": rules_obj.version,
-                           "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
-                           "latency_budget_s": budget, "agents": agents})
-    out = Path(out)
-    check_run(out, run_id)
-
-    done: dict[str, EpisodeResult] = {}
-    for eid in ids:
-        r = read_result(out, eid, run_id)
-        if r is not None:
-            done[eid] = r
-    todo = [e for e in ids if e not in done]
-    errors: dict[str, str] = {}
-    bar = _progress(len(ids), len(done), quiet)
+    # the sandbox child builds the model while the dataset opens; it gives the identity, then serves
+    # the first work item when that runs in this process
+    loaded: Any = _sandboxed(spec, budget, query_timeout_s) if sandbox else None
     try:
-        items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size, latency_budget_s, agents)
-        for item, result in run_items(evaluate_item, items, workers=workers, executor=executor, address=address):
-            if isinstance(result, BaseException):
-                msg = str(result) if isinstance(result, MdnexError) else f"{type(result).__name__}: {result}"
-                for eid in item.episode_ids:
-                    errors[eid] = " ".join(msg.split())
+        ds = mdnex.open_dataset(dataset)
+        ids = select_episode_ids(ds, split)
+        if limit is not None:
+            ids = ids[: int(limit)]
+        if loaded is None:
+            loaded = spec.build()
+        identity = loaded.identity()  # fail fast, and the model's identity for the records
+        overlap = train_overlap(loaded.training_lineage(), ds, ids)
+        if overlap and not allow_train_overlap:
+            raise MdnexError(f"model {identity['name']}", f"was trained on {len(overlap)} of the {len(ids)} episodes "
+                             f"to evaluate (e.g. {overlap[0]}: same episode or log); evaluate another split or "
+                             "pass --allow-train-overlap")
+        run_id = _json_normal({"mode": mode, "model": identity["spec"], "model_name": identity["name"],
+                               "config_hash": identity["config_hash"], "rules_version": rules_obj.version,
+                               "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
+                               "latency_budget_s": budget, "agents": agents})
+        out = Path(out)
+        check_run(out, run_id)
+
+        done: dict[str, EpisodeResult] = {}
+        for eid in ids:
+            r = read_result(out, eid, run_id)
+            if r is not None:
+                done[eid] = r
+        todo = [e for e in ids if e not in done]
+        errors: dict[str, str] = {}
+        if sandbox and workers == 1 and executor == "local":
+            _hand_over(loaded, spec, budget, query_timeout_s)
+        elif sandbox:
+            loaded.close()  # before a pool starts: its workers must not inherit the socket
+        bar = _progress(len(ids), len(done), quiet)
+        try:
+            items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size, latency_budget_s,
+                           agents, sandbox, query_timeout_s)
+            for item, result in run_items(evaluate_item, items, workers=workers, executor=executor,
+                                          address=address):
+                if isinstance(result, BaseException):
+                    msg = str(result) if isinstance(result, MdnexError) else f"{type(result).__name__}: {result}"
+                    for eid in item.episode_ids:
+                        errors[eid] = " ".join(msg.split())
+                    bar.update(len(item.episode_ids))
+                    continue
+                for r in result:
+                    if isinstance(r, ItemError):
+                        errors[r.episode_id] = r.message
+                    else:
+                        write_result(out, r, run_id)
+                        done[r.episode_id] = r
                 bar.update(len(item.episode_ids))
-                continue
-            for r in result:
-                if isinstance(r, ItemError):
-                    errors[r.episode_id] = r.message
-                else:
-                    write_result(out, r, run_id)
-                    done[r.episode_id] = r
-            bar.update(len(item.episode_ids))
+        finally:
+            bar.close()
     finally:
-        bar.close()
+        if sandbox:  # unless a work item took it over (and closed it), the child ends here
+            _HANDOVER.pop(os.getpid(), None)
+            loaded.close()
     results = [done[e] for e in ids if e in done]
     summary = build_summary(results, rules_obj, ds, identity, mode=mode, split=split,
                             errors=errors, wall_s=time.time() - t_start, workers=workers, executor=executor,
                             batch_size=batch_size)
-    summary["latency"].update({"budget_s": budget, "budget_from_rules": latency_budget_s is None})
+    summary["latency"].update({"budget_s": budget, "budget_from_rules": latency_budget_s is None,
+                               "query_timeout_s": query_timeout_s})
+    summary["sandbox"] = bool(sandbox)
+    summary["train_overlap_episodes"] = len(overlap)
     summary["agents"] = agents
     summary["camera_source"] = camera_source_counts(results)
     # vehicles of --agents reactive without a path: they replayed their logs (docs/benchmark.md)

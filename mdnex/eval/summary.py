@@ -83,6 +83,7 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
         "mode": mode, "split": split,
         "model_id": model_identity.get("name"), "config_hash": model_identity.get("config_hash"),
         "privileged": bool(model_identity.get("privileged")),
+        "episodes_ok": sum(r.status == "ok" for r in results),  # results without a fault
         "plugin_faults": {"episodes": len(failed), "reasons": dict(sorted(failed.items()))},
         "not_evaluated": {"episodes": len(errors), "errors": dict(sorted(errors.items()))},
         "latency": latency_stats(results),

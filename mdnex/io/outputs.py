@@ -18,6 +18,8 @@ MARKERS: dict[str, tuple[str, ...]] = {
     "dataset": (paths.MANIFEST, paths.LEDGER_DIR),
     "results": ("run.json", "summary.json"),
     "synth": (paths.SYNTH_MANIFEST,),
+    "reproduce": (".stages",),
+    "checkpoint": ("model.safetensors", "model.train.safetensors"),
 }
 """Files (or folders) whose presence says a folder was made by a command of that kind."""
 
