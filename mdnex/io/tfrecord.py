@@ -17,6 +17,7 @@ be decompressed).
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import os
 import struct
@@ -353,17 +354,23 @@ def _next_valid(src: _Stream, start: int) -> int | None:
         pos += len(block) - _HEADER.size + 1
 
 
-def _walk(path: str | os.PathLike, read_payload: bool, verify: bool, resync: bool,
-          skipped: list[TFRecordDamage] | None) -> Iterator[tuple[int, bytes | None]]:
-    """``(offset, payload or None)`` of each record; damage raises :class:`TFRecordDamage` after the
-    records before it, or with ``resync`` is skipped up to the next valid record (appended to ``skipped``)."""
-    path = Path(path)
+@contextlib.contextmanager
+def _stream(path: Path) -> Iterator["_Stream"]:
+    """The file as a :class:`_Stream`; a file that cannot be opened is one line naming it."""
     try:
         f, size = _open(path)
     except OSError as err:
         raise MdnexError(path, f"cannot open TFRecord file: {err.strerror or err}") from None
     with f:
-        src = _Stream(f, size)
+        yield _Stream(f, size)
+
+
+def _walk(path: str | os.PathLike, read_payload: bool, verify: bool, resync: bool,
+          skipped: list[TFRecordDamage] | None) -> Iterator[tuple[int, bytes | None]]:
+    """``(offset, payload or None)`` of each record; damage raises :class:`TFRecordDamage` after the
+    records before it, or with ``resync`` is skipped up to the next valid record (appended to ``skipped``)."""
+    path = Path(path)
+    with _stream(path) as src:
         pos = 0
         while True:
             try:
@@ -420,12 +427,7 @@ def read_records(path: str | os.PathLike, verify: bool = True) -> list[bytes]:
 def read_record_at(path: str | os.PathLike, offset: int, verify: bool = True) -> bytes:
     """The payload of the record starting at ``offset`` [bytes] (gzip: decompresses up to it)."""
     path = Path(path)
-    try:
-        f, size = _open(path)
-    except OSError as err:
-        raise MdnexError(path, f"cannot open TFRecord file: {err.strerror or err}") from None
-    with f:
-        src = _Stream(f, size)
+    with _stream(path) as src:
         try:
             src.drop(offset)
             rec = _record_at(src, offset, True, verify)
