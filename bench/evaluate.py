@@ -31,15 +31,15 @@ def _build_default() -> Path:
         return ds
     from mdnex.metrics.rules import load_rules
 
-    ep = load_rules().raw.get("episode", {})
+    ep = load_rules().episode
     raw = CACHE / "raw"
     shutil.rmtree(CACHE, ignore_errors=True)
     CACHE.mkdir(parents=True)
     exe = ["mdnex"]
     subprocess.run(exe + ["synth", "--out", str(raw), "--formats", "nuscenes"], check=True)
     subprocess.run(exe + ["convert", "nuscenes", "--dataroot", str(raw / "nuscenes"), "--version", "v1.0-synth",
-                          "--out", str(ds), "--window-s", str(ep.get("window_s", 8.0)),
-                          "--stride-s", str(ep.get("stride_s", 2.0)), "-q"], check=True)
+                          "--out", str(ds), "--window-s", str(ep.window_s),
+                          "--stride-s", str(ep.stride_s), "-q"], check=True)
     return ds
 
 

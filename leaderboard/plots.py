@@ -217,16 +217,6 @@ def _draw_geom(img, view, geom, color, filled, thick) -> None:
         cv2.circle(img, (int(p[0]), int(p[1])), 3, color, -1, cv2.LINE_AA)
 
 
-def box_corners(x: float, y: float, yaw: float, length_m: float, width_m: float,
-                center_ahead_m: float) -> np.ndarray:
-    """(4, 2) corners of the ego box whose rear axle is at (x, y) [m], heading yaw [rad]."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    cx, cy = x + center_ahead_m * c, y + center_ahead_m * s
-    hl, hw = length_m / 2, width_m / 2
-    local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
-    return np.c_[cx + local[:, 0] * c - local[:, 1] * s, cy + local[:, 0] * s + local[:, 1] * c]
-
-
 def trajectory_figure(map_df, expert_xy: np.ndarray, model_xy: np.ndarray,
                       marks: list[tuple[float, float, str]], size_px: int = 560,
                       title: str = "", ego_box: np.ndarray | None = None,

@@ -35,6 +35,7 @@ from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible, pick
 from mdnex.leaderboard.scenarios import INTERACTIVE, row_order, scenario_labels, scenario_tables
 from mdnex.leaderboard.tables import Table, ablation_table, fmt_value, full_tables, sota_tables, table_html
+from mdnex.metrics.boxes import box_corners, rear_axle_to_box
 
 MAX_FAILURES_PER_MODEL = 12
 _CSS = """body{font-family:sans-serif;margin:24px;max-width:1500px;color:#222}
@@ -227,7 +228,7 @@ def _agent_boxes(ep, frame: int, agent_id) -> list[tuple[np.ndarray, bool]]:
     except (MdnexError, OSError, KeyError):
         return []
     ag = ag[(ag["frame_index"] == frame) & ag["valid"].fillna(True).astype(bool)]
-    return [(plots.box_corners(a.x_m, a.y_m, a.yaw_rad, a.length_m, a.width_m, 0.0),
+    return [(box_corners(a.x_m, a.y_m, a.yaw_rad, a.length_m, a.width_m),
              agent_id is not None and str(a.track_id) == str(agent_id)) for a in ag.itertuples()]
 
 
@@ -269,8 +270,8 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str, scenari
     box = None
     if pose and ep is not None:
         m = ep.meta
-        box = plots.box_corners(*pose, float(m["vehicle_length_m"]), float(m["vehicle_width_m"]),
-                                float(m["rear_axle_to_center_m"]))
+        box = box_corners(*rear_axle_to_box(*pose, float(m["rear_axle_to_center_m"])), pose[2],
+                          float(m["vehicle_length_m"]), float(m["vehicle_width_m"]))
     agents = _agent_boxes(ep, frame, inf.get("agent_id")) if ep is not None else []
     traj_png = out / f"{_slug(eid)}_traj.png"
     plots.write_png(traj_png, plots.trajectory_figure(map_df, expert_xy, model_xy, marks,

@@ -120,10 +120,6 @@ def _quiet(opts: set[str], quiet: bool) -> list[str]:
     return ["-q"] if quiet and ("-q" in opts or "--quiet" in opts) else []
 
 
-BUNDLED = BUILTIN_MODELS
-"""Where each bundled model lives (the plugin registry's table, not a copy)."""
-
-
 def model_spec(name: str) -> str:
     """The ``--model`` value for ``name``: the name when ``mdnex evaluate`` resolves it (an installed
     entry point or a bundled model), else the bundled class path, else ``name`` as given."""
@@ -131,7 +127,7 @@ def model_spec(name: str) -> str:
 
     if name in installed_models():
         return name
-    return BUNDLED.get(name, name)
+    return BUILTIN_MODELS.get(name, name)
 
 
 # --- source discovery (--data) ------------------------------------------------------------------
@@ -170,8 +166,8 @@ def discover(paths: tuple[Path, ...]) -> dict[str, list]:
 def _window(rules_name: str) -> tuple[float | None, float | None]:
     from mdnex.metrics.rules import load_rules
 
-    ep = load_rules(rules_name).raw.get("episode") or {}
-    return ep.get("window_s"), ep.get("stride_s")
+    ep = load_rules(rules_name).episode
+    return ep.window_s, ep.stride_s
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:

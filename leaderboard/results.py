@@ -303,7 +303,7 @@ def _collision_names(summary: dict) -> frozenset[str] | None:
         return None
     if rules.hash != str(summary.get("rules_hash")):
         return None
-    counts = (rules.raw.get("collision_rate") or {}).get("counts")
+    counts = rules.collision_rate.counts
     return frozenset(counts) if counts else None
 
 

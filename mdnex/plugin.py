@@ -22,7 +22,7 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar, Sequence
 
 import numpy as np
 import pandas as pd
@@ -30,6 +30,9 @@ import pandas as pd
 from mdnex.errors import MdnexError
 from mdnex.format.records import VehicleSpec
 from mdnex.sim.observation import INPUTS, Actions, Observations
+
+if TYPE_CHECKING:
+    from mdnex.metrics.rules import Rules
 
 ENTRY_POINT_GROUP = "mdnex.models"
 
@@ -42,7 +45,8 @@ BUILTIN_MODELS: dict[str, str] = {
     "random": "mdnex.models.baselines.random_model:RandomModel",
     "xyz-drive": "mdnex.models.xyz_drive.plugin:XYZDrivePlugin",
 }
-"""The bundled models, so they load even where the package metadata is stale."""
+"""The bundled models, so they load even where the package metadata is stale. The one registry:
+``pyproject.toml``'s ``mdnex.models`` entry points repeat it for installers (a test keeps them equal)."""
 
 
 @dataclass(frozen=True)
@@ -92,7 +96,7 @@ class EpisodeInfo:
     episode_id: str
     vehicle: VehicleSpec
     route: pd.DataFrame
-    rules: Any
+    rules: Rules
     time_limit_s: float
     goal_pose: tuple[float, float, float]
     scene: dict = field(default_factory=dict)

@@ -12,6 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from mdnex.geometry.navroute import ROUTE_FALLBACK_TAG
+from mdnex.io.jsonsafe import json_safe
 from mdnex.metrics.config import INFRACTIONS, MAJOR, MetricConfig, metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
@@ -124,18 +125,7 @@ def summarize(outcomes: Sequence[EpisodeOutcome], rules: Rules, dataset_fingerpr
         "dataset_fingerprint": dataset_fingerprint,
         "model": model,
     })
-    return _finite_or_none(out)
-
-
-def _finite_or_none(obj):
-    """Replace NaN/inf by None so the summary is strict JSON (an empty run has no rates)."""
-    if isinstance(obj, dict):
-        return {k: _finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite_or_none(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
+    return json_safe(out)
 
 
 def paired_bootstrap(a: Sequence[EpisodeOutcome], b: Sequence[EpisodeOutcome], rules: Rules,

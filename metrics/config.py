@@ -1,4 +1,4 @@
-"""Typed view of the rules file sections the metric core uses (values in SI units)."""
+"""Flat view of the typed rules sections (``Rules.episode``, ``.actions``, ...) the metric core uses (values in SI units)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mdnex.geometry.navroute import MatchConfig
-from mdnex.metrics.rules import Rules, load_rules
-
-MAJOR, MINOR = "major", "minor"
+from mdnex.metrics.rules import MAJOR, MINOR, Rules, load_rules  # noqa: F401 - MAJOR, MINOR re-exported
 ROUTE_LOGGED, ROUTE_NAVIGATION = "logged", "navigation"
 CAN_LOGGED, CAN_SIMULATED = "logged", "simulated"
 
@@ -105,62 +103,60 @@ _CACHE: dict[str, MetricConfig] = {}
 
 
 def _config(rules: Rules) -> MetricConfig:
-    r = rules.raw
-    ep, q, a, st = r["episode"], r["query"], r["actions"], r["stale"]
-    inf = r["infractions"]
-    af, off, ww, rl = inf["at_fault_collision"], inf["off_road"], inf["wrong_way"], inf["red_light"]
-    dt = float(r["rollout"]["dt_s"])
+    ep, q, a, st = rules.episode, rules.query, rules.actions, rules.stale
+    inf = rules.infractions
+    af, off, ww, rl = inf.at_fault_collision, inf.off_road, inf.wrong_way, inf.red_light
+    dt = float(rules.rollout.dt_s)
     return MetricConfig(
-        dt_s=dt, window_s=float(ep["window_s"]), stride_s=float(ep["stride_s"]),
-        goal_lead_s=float(ep["goal_lead_s"]), goal_station_tol_m=float(ep["goal_station_tol_m"]),
-        goal_lateral_tol_m=float(ep["goal_lateral_tol_m"]),
-        goal_earliest_before_s=(float(ep["goal_earliest_before_s"]) if "goal_earliest_before_s" in ep else None),
-        camera_frames_only_below=float(q.get("camera_frames_only_below", 0.0)),
-        steer_valid_abs_rad=float(a["steer_valid_abs_rad"]), speed_norm_min=float(a["speed_norm_min"]),
-        speed_norm_max=float(a["speed_norm_max"]), range_tolerance=float(a["range_tolerance"]),
-        latency_budget_s=float(a["latency_budget_s"]),
-        stale_lateral_m=float(st["lateral_m"]), stale_longitudinal_m=float(st["longitudinal_m"]),
-        stale_speed0_mps=float(st["scale_speed0_mps"]), stale_span_mps=float(st["scale_span_mps"]),
-        stale_scale_min=float(st["scale_min"]),
-        stopped_speed_mps=float(af["stopped_speed_mps"]), rear_bearing_rad=float(np.deg2rad(af["rear_bearing_deg"])),
-        lateral_fault_offset_m=float(af["lateral_offset_m"]),
-        vehicle_classes=tuple(af["vehicle_classes"]), vru_classes=tuple(af["vru_classes"]),
-        object_classes=tuple(af["object_classes"]), objects_major_count=int(af["objects_major_count"]),
-        off_road_m=float(off["distance_m"]), raster_mpp=float(off["raster_mpp"]),
-        lane_half_width_m=float(ww["lane_half_width_m"]),
-        wrong_way_window_steps=max(1, int(round(float(ww["window_s"]) / dt))),
-        wrong_way_minor_m=float(ww["minor_m"]), wrong_way_major_m=float(ww["major_m"]),
-        heading_sectors=int(ww["heading_sectors"]), compatible_rad=float(np.deg2rad(ww["compatible_deg"])),
-        red_states=tuple(rl["red_states"]), stop_half_width_m=float(rl["stop_half_width_m"]),
-        overspeed_margin_mps=float(inf["overspeed"]["margin_mps"]),
-        progress_min_ratio=float(inf["no_progress"]["min_ratio"]),
-        progress_saturation_m=float(inf["no_progress"]["saturation_m"]),
-        progress_backward_m=float(inf["no_progress"]["backward_m"]),
-        off_route_m=float(inf["off_route"]["lateral_m"]),
-        spl_saturation_m=float(r["spl"]["saturation_m"]),
-        collision_rate_counts=tuple(r["collision_rate"]["counts"]),
-        bootstrap_resamples=int(r["aggregation"]["bootstrap_resamples"]),
-        ci_level=float(r["aggregation"]["ci_level"]), bootstrap_seed=int(r["aggregation"]["seed"]),
-        open_loop_horizons_s=tuple(float(h) for h in r["open_loop"]["horizons_s"]),
-        open_loop_period_s=float(r["open_loop"]["sample_period_s"]),
-        **_v2_fields(r),
+        dt_s=dt, window_s=ep.window_s, stride_s=ep.stride_s,
+        goal_lead_s=ep.goal_lead_s, goal_station_tol_m=ep.goal_station_tol_m,
+        goal_lateral_tol_m=ep.goal_lateral_tol_m,
+        goal_earliest_before_s=ep.goal_earliest_before_s,
+        camera_frames_only_below=q.camera_frames_only_below,
+        steer_valid_abs_rad=a.steer_valid_abs_rad, speed_norm_min=a.speed_norm_min,
+        speed_norm_max=a.speed_norm_max, range_tolerance=a.range_tolerance,
+        latency_budget_s=a.latency_budget_s,
+        stale_lateral_m=st.lateral_m, stale_longitudinal_m=st.longitudinal_m,
+        stale_speed0_mps=st.scale_speed0_mps, stale_span_mps=st.scale_span_mps,
+        stale_scale_min=st.scale_min,
+        stopped_speed_mps=af.stopped_speed_mps, rear_bearing_rad=float(np.deg2rad(af.rear_bearing_deg)),
+        lateral_fault_offset_m=af.lateral_offset_m,
+        vehicle_classes=af.vehicle_classes, vru_classes=af.vru_classes,
+        object_classes=af.object_classes, objects_major_count=af.objects_major_count,
+        off_road_m=off.distance_m, raster_mpp=off.raster_mpp,
+        lane_half_width_m=ww.lane_half_width_m,
+        wrong_way_window_steps=max(1, int(round(ww.window_s / dt))),
+        wrong_way_minor_m=ww.minor_m, wrong_way_major_m=ww.major_m,
+        heading_sectors=ww.heading_sectors, compatible_rad=float(np.deg2rad(ww.compatible_deg)),
+        red_states=rl.red_states, stop_half_width_m=rl.stop_half_width_m,
+        overspeed_margin_mps=inf.overspeed.margin_mps,
+        progress_min_ratio=inf.no_progress.min_ratio,
+        progress_saturation_m=inf.no_progress.saturation_m,
+        progress_backward_m=inf.no_progress.backward_m,
+        off_route_m=inf.off_route.lateral_m,
+        spl_saturation_m=rules.spl.saturation_m,
+        collision_rate_counts=rules.collision_rate.counts,
+        bootstrap_resamples=rules.aggregation.bootstrap_resamples,
+        ci_level=rules.aggregation.ci_level, bootstrap_seed=rules.aggregation.seed,
+        open_loop_horizons_s=rules.open_loop.horizons_s,
+        open_loop_period_s=rules.open_loop.sample_period_s,
+        **_v2_fields(rules),
     )
 
 
-def _v2_fields(r: dict) -> dict:
+def _v2_fields(rules: Rules) -> dict:
     """The rules v2 sections (``observations``, ``navigation``, the stationary goal); {} for v1."""
-    obs = r.get("observations")
+    obs, nav = rules.observations, rules.navigation
     if obs is None:
         return {}
-    nav = r["navigation"]
-    match = MatchConfig(sample_m=float(nav["sample_m"]), max_distance_m=float(nav["max_distance_m"]),
-                        max_heading_rad=float(np.deg2rad(nav["max_heading_deg"])), sigma_m=float(nav["sigma_m"]),
-                        lane_change_cost=float(nav["lane_change_cost"]), lane_change_m=float(nav["lane_change_m"]),
-                        max_route_offset_m=float(nav["max_route_offset_m"]),
-                        fallback_spacing_m=float(nav["fallback_spacing_m"]))
-    return dict(goal_stationary_below_m=float(r["episode"]["goal_stationary_below_m"]),
-                route_source=str(obs["route"]), can_source=str(obs["can"]),
-                camera_latest=str(obs["camera"]) == "latest", can_steering_ratio=float(obs["can_steering_ratio"]),
+    match = MatchConfig(sample_m=nav.sample_m, max_distance_m=nav.max_distance_m,
+                        max_heading_rad=float(np.deg2rad(nav.max_heading_deg)), sigma_m=nav.sigma_m,
+                        lane_change_cost=nav.lane_change_cost, lane_change_m=nav.lane_change_m,
+                        max_route_offset_m=nav.max_route_offset_m,
+                        fallback_spacing_m=nav.fallback_spacing_m)
+    return dict(goal_stationary_below_m=rules.episode.goal_stationary_below_m,
+                route_source=obs.route, can_source=obs.can,
+                camera_latest=obs.camera == "latest", can_steering_ratio=obs.can_steering_ratio,
                 match=match)
 
 
@@ -179,6 +175,5 @@ def metric_config(rules: Rules | None = None) -> MetricConfig:
 
 
 def severity(rules: Rules, infraction: str) -> str:
-    """Declared severity of an infraction that has a fixed one ('major' or 'minor')."""
-    sec = rules.raw["infractions"].get(infraction.lower(), {})
-    return str(sec.get("severity", MAJOR))
+    """Declared severity of an infraction that has a fixed one ('major' or 'minor'; 'major' when none is declared)."""
+    return rules.infractions.severity(infraction)

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import shapely
 
+from mdnex.geometry.se2 import wrap_angle
 from mdnex.raster.draw import draw_geometries
 
 DRIVABLE_LAYERS = ("drivable_area", "lane_polygon", "carpark_area", "driveway")
@@ -82,7 +83,7 @@ def compatible_mask(heading_rad: np.ndarray, n_sectors: int, compatible_rad: flo
     """
     w = 2.0 * np.pi / n_sectors
     centres = -np.pi + (np.arange(n_sectors) + 0.5) * w
-    d = np.abs((np.asarray(heading_rad)[:, None] - centres[None] + np.pi) % (2 * np.pi) - np.pi)
+    d = np.abs(wrap_angle(np.asarray(heading_rad)[:, None] - centres[None]))
     ok = d <= compatible_rad + 0.5 * w + 1e-9
     return (ok.astype(np.uint32) << np.arange(n_sectors, dtype=np.uint32)).sum(axis=1).astype(np.uint16)
 

@@ -98,3 +98,26 @@ def test_reset_failure_is_per_episode():
 
     fails = g.reset([Info("a"), Info("b"), Info("c")])
     assert list(fails) == [1] and fails[1].startswith("reset: plugin raised KeyError")
+
+
+def test_subset_slices_every_per_episode_field():
+    from dataclasses import fields
+
+    from mdnex.eval.guard import subset
+    from mdnex.sim.observation import AGENT_OBS_FIELDS, SENSOR_FIELDS, SIGNAL_OBS_FIELDS
+
+    n = 3
+    full = Observations(episode_ids=("a", "b", "c"), frame_index=np.arange(n, dtype=np.int32),
+                        pose=np.arange(3 * n, dtype=float).reshape(n, 3), camera_jpeg=(b"a", None, b"c"),
+                        camera_age_s=np.arange(n, dtype=float), camera_stale=np.array([True, False, True]),
+                        goal=np.zeros((n, 5), np.float32), ego=np.zeros((n, 4), np.float32),
+                        can=np.zeros((n, 4), np.float32), agents=np.zeros((n, 2, len(AGENT_OBS_FIELDS)), np.float32),
+                        signals=np.zeros((n, 1, len(SIGNAL_OBS_FIELDS)), np.float32),
+                        sensors=np.arange(n * len(SENSOR_FIELDS), dtype=float).reshape(n, -1))
+    assert all(getattr(full, f.name) is not None for f in fields(full) if f.name != "bev")
+    one = subset(full, [2])
+    assert one.episode_ids == ("c",) and one.camera_jpeg == (b"c",)
+    for f in fields(full):
+        v = getattr(one, f.name)
+        if isinstance(v, np.ndarray):
+            assert len(v) == 1 and np.array_equal(v[0], getattr(full, f.name)[2]), f.name

@@ -44,6 +44,17 @@ def test_builtin_names_resolve():
     assert set(BUILTIN_MODELS) <= set(installed_models())
 
 
+def test_entry_points_equal_the_registry():
+    """pyproject.toml's entry points (needed by installers) list exactly BUILTIN_MODELS, in its order."""
+    import tomllib
+    from pathlib import Path
+
+    from mdnex.plugin import ENTRY_POINT_GROUP
+
+    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+    assert list(project["entry-points"][ENTRY_POINT_GROUP].items()) == list(BUILTIN_MODELS.items())
+
+
 def test_module_and_file_specs(tmp_path):
     cls = resolve_model_class("mdnex.models.baselines.pure_pursuit:PurePursuitModel")
     assert cls.name == "pure-pursuit"

@@ -184,7 +184,8 @@ def test_closed_loop_records_the_camera_source(world, tmp_path):
         probe.seen.clear()
         with warnings.catch_warnings():
             warnings.simplefilter("error", RenderFallbackWarning)   # neither case falls back
-            s = evaluate(ds, spec, tmp_path / f"out-{want}", split=None, quiet=True)
+            # in-process: the probe keeps what it saw on its class, which a sandbox child would not share
+            s = evaluate(ds, spec, tmp_path / f"out-{want}", split=None, quiet=True, sandbox=False)
         assert s["camera_source"] == {"logged": int(want == "logged"), "rendered": int(want == "rendered")}
         table = pd.read_parquet(tmp_path / f"out-{want}" / "episodes.parquet")
         assert table["camera_source"].tolist() == [want]

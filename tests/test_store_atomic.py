@@ -79,3 +79,27 @@ def test_failed_item_keeps_its_message_and_is_retried(tmp_path):
     assert w.is_done("scene-0001") and w.failures() == {}
     m = w.finalize()
     assert m["counts"]["episodes"] == 1 and m["counts"]["failed_items"] == 0
+
+
+def test_atomic_file_guarantees(tmp_path):
+    """The one atomic writer: fixed or fresh temp name, shared-file mode, no temp left on error."""
+    import pytest
+
+    from mdnex.io.atomic import AtomicFile, fresh_tmp_dir, write_bytes_atomic
+
+    target = tmp_path / "sub" / "a.bin"
+    write_bytes_atomic(target, b"one")                       # creates the folder, fsyncs
+    write_bytes_atomic(target, b"two", fsync=False, tmp=target.with_name(".tmp-a.bin"))
+    assert target.read_bytes() == b"two" and sorted(p.name for p in target.parent.iterdir()) == ["a.bin"]
+    mask = os.umask(0)
+    os.umask(mask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~mask   # not mkstemp's 0600
+    with pytest.raises(RuntimeError):
+        with AtomicFile(target) as tmp:
+            tmp.write_bytes(b"partial")
+            raise RuntimeError("writer died")
+    assert target.read_bytes() == b"two" and sorted(p.name for p in target.parent.iterdir()) == ["a.bin"]
+    d = fresh_tmp_dir(tmp_path / "out")
+    (d / "x").write_text("stale")
+    assert fresh_tmp_dir(tmp_path / "out") == d and not any(d.iterdir())
+    assert d.name == f"{paths.TMP_PREFIX}out-{os.getpid()}"

@@ -7,6 +7,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
+from mdnex.metrics.boxes import box_corners
 from mdnex.sim.bicycle import RolloutModel, labels_from_path, replay
 from mdnex.synth import geom
 from mdnex.synth.explain import MANEUVERS
@@ -74,11 +75,11 @@ def test_expert_is_safe_legal_and_on_road(scenes):
     for g in scenes:
         e, town = g.sim.ego, g.sim.town
         cx, cy = e.x + np.cos(e.yaw) * 1.35, e.y + np.sin(e.yaw) * 1.35
-        ego = geom.box_corners(cx, cy, e.yaw, 4.084, 1.73)
+        ego = box_corners(cx, cy, e.yaw, 4.084, 1.73)
         for tr in g.sim.tracks:
             near = np.nonzero(tr.valid & (np.hypot(tr.x - cx, tr.y - cy) < 9.0))[0]
             for k in near:
-                other = Polygon(geom.box_corners(tr.x[k], tr.y[k], tr.yaw[k], tr.length_m, tr.width_m))
+                other = Polygon(box_corners(tr.x[k], tr.y[k], tr.yaw[k], tr.length_m, tr.width_m))
                 assert not Polygon(ego[k]).intersects(other), f"{g.spec.name}: ego hits agent {tr.id} at step {k}"
         c = ego.reshape(-1, 2)
         assert shapely.contains_xy(town.drivable.buffer(0.2), c[:, 0], c[:, 1]).all(), "ego leaves the road"

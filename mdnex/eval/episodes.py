@@ -1,4 +1,7 @@
-"""Episode selection and observations at the logged pose (open loop keeps the logged observations)."""
+"""Episode selection and observations at the logged pose (open loop keeps the logged observations).
+
+``sensors`` in open loop: the logged rear-axle position, yaw rate, acceleration and speed plus the
+episode's seeded noise (:mod:`mdnex.sim.sensors`), the same noise closed loop adds at a frame."""
 
 from __future__ import annotations
 
@@ -43,6 +46,7 @@ class LoggedEpisode:
     jpeg: dict[int, bytes] | None
     bev_blobs: dict[int, bytes] | None
     labels: np.ndarray           # (N, 2) expert steer_rad, speed_norm
+    sensors: np.ndarray | None = None  # (N, 6) float64 SENSOR_FIELDS
 
     @property
     def n_frames(self) -> int:
@@ -69,12 +73,29 @@ def load_logged(ep, inputs: frozenset[str]) -> LoggedEpisode:
     if "bev" in inputs:
         idx, blobs = ep.bev_blobs()
         bev = {int(i): b for i, b in zip(idx, blobs)}
+    sensors = None
+    if "sensors" in inputs:
+        from mdnex.sim.sensors import batch_noise, has_canyon_tag
+
+        fi = fr["frame_index"].to_numpy(np.int64)
+        n = int(fi.max()) + 1 if len(fi) else 1
+        noise = batch_noise([ep.episode_id], [n], _dt_s(), [has_canyon_tag(ep.meta.get("tags"))])
+        col = fr[["x_m", "y_m", "yaw_rate_radps", "accel_mps2", "speed_mps"]].astype("float64").to_numpy(np.float64,
+                                                                                                      na_value=np.nan)
+        sensors = noise.measure(np.zeros(len(fi), np.int64), fi, *col.T)
     return LoggedEpisode(
         episode_id=ep.episode_id, frame_index=fr["frame_index"].to_numpy(np.int32),
         pose=fr[["x_m", "y_m", "yaw_rad"]].to_numpy(np.float64), speed=fr["speed_mps"].to_numpy(np.float64),
         goal=_f32(fr, GOAL_FIELDS) if "goal" in inputs else None, ego=ego,
         can=_f32(fr, CAN_FIELDS) if "can" in inputs else None,
-        jpeg=ep.camera_jpeg() if "camera" in inputs else None, bev_blobs=bev, labels=labels)
+        jpeg=ep.camera_jpeg() if "camera" in inputs else None, bev_blobs=bev, labels=labels, sensors=sensors)
+
+
+def _dt_s() -> float:
+    """The frame step of stored episodes [s] (10 Hz)."""
+    from mdnex import constants as C
+
+    return float(C.DT_S)
 
 
 def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], inputs: frozenset[str],
@@ -92,6 +113,8 @@ def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], input
         kw["ego"] = np.stack([e.ego[r] for e, r in zip(eps, rows)])
     if "can" in inputs:
         kw["can"] = np.stack([e.can[r] for e, r in zip(eps, rows)])
+    if "sensors" in inputs:
+        kw["sensors"] = np.stack([e.sensors[r] for e, r in zip(eps, rows)]) if len(eps) else np.zeros((0, 6))
     if "camera" in inputs:
         kw["camera_jpeg"] = tuple(e.jpeg.get(int(f)) for e, f in zip(eps, fi))
         kw["camera_age_s"] = np.array([0.0 if j is not None else np.nan for j in kw["camera_jpeg"]])

@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import time
 import traceback
-from dataclasses import dataclass, replace
-from typing import Any, Sequence
+from dataclasses import dataclass, fields, replace
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -32,43 +32,32 @@ from mdnex.eval.sandbox import SandboxedPlugin, SandboxFault, SandboxTimeout
 from mdnex.plugin import EpisodeInfo
 from mdnex.sim.observation import Actions, Observations
 
+if TYPE_CHECKING:
+    from mdnex.metrics.rules import Rules
+
 PLUGIN_FAULTS = (Exception, SystemExit)
 """What a plugin call may raise without ending the run: any exception, and ``sys.exit()`` (a
 plugin's exit is its own fault, never the harness's exit code). In-process a ``KeyboardInterrupt``
 ends the run (the user's Ctrl-C); in a sandbox the child reports it as a fault."""
 
-DEFAULT_LATENCY_BUDGET_S = 1.0
-"""Per-query budget when the rules give none (nuPlan's 1 s per iteration)."""
 STEER_SANITY_RAD = np.pi / 2
-"""A front-wheel angle beyond this is a broken output, not a command to clip."""
+"""A front-wheel angle beyond this is a broken output, not a command to clip (the default bound of
+a :class:`ModelGuard`; evaluations use the rules' ``actions.steer_valid_abs_rad``, also pi/2)."""
 
 
-def _find(raw: Any, key: str) -> Any:
-    if isinstance(raw, dict):
-        if key in raw:
-            return raw[key]
-        for v in raw.values():
-            found = _find(v, key)
-            if found is not None:
-                return found
-    return None
+def latency_budget_s(rules: Rules) -> float:
+    """The per-query latency budget [s] from the rules (``actions.latency_budget_s``; 0 = none)."""
+    return rules.actions.latency_budget_s
 
 
-def latency_budget_s(rules: Any) -> float:
-    """The per-query latency budget [s] from the rules (``actions.latency_budget_s``)."""
-    value = _find(getattr(rules, "raw", {}) or {}, "latency_budget_s")
-    return float(value) if value is not None else DEFAULT_LATENCY_BUDGET_S
-
-
-def steer_valid_abs_rad(rules: Any) -> float:
+def steer_valid_abs_rad(rules: Rules) -> float:
     """|steer| beyond this is a broken output (``actions.steer_valid_abs_rad``); below it the rollout clips."""
-    value = _find(getattr(rules, "raw", {}) or {}, "steer_valid_abs_rad")
-    return float(value) if value is not None else STEER_SANITY_RAD
+    return rules.actions.steer_valid_abs_rad
 
 
-def range_tolerance(rules: Any) -> float:
-    value = _find(getattr(rules, "raw", {}) or {}, "range_tolerance")
-    return float(value) if value is not None else 1e-6
+def range_tolerance(rules: Rules) -> float:
+    """Slack on the speed range and the steering bound (``actions.range_tolerance``)."""
+    return rules.actions.range_tolerance
 
 
 def fault_reason(e: BaseException) -> str:
@@ -97,11 +86,13 @@ class StepResult:
 def subset(obs: Observations, rows: Sequence[int]) -> Observations:
     """The observations of the given rows (same fields, B' = len(rows))."""
     idx = np.asarray(rows, dtype=np.int64)
-    kw = {"episode_ids": tuple(obs.episode_ids[i] for i in idx)}
-    for name in ("frame_index", "pose", "camera_stale", "bev", "goal", "ego", "can"):
-        v = getattr(obs, name)
-        kw[name] = None if v is None else v[idx]
-    kw["camera_jpeg"] = None if obs.camera_jpeg is None else tuple(obs.camera_jpeg[i] for i in idx)
+    kw = {}
+    for f in fields(obs):  # every per-episode field, so a new input can never be left unsliced
+        v = getattr(obs, f.name)
+        if isinstance(v, np.ndarray):
+            kw[f.name] = v[idx]
+        elif isinstance(v, tuple):
+            kw[f.name] = tuple(v[i] for i in idx)
     return replace(obs, **kw)
 
 
@@ -237,7 +228,7 @@ def _explanations(expl: Any, n: int) -> tuple[str | None, ...] | str:
     return tuple(out)
 
 
-def guard_for(plugin: Any, rules: Any, budget_s: float | None = None) -> ModelGuard:
+def guard_for(plugin: Any, rules: Rules, budget_s: float | None = None) -> ModelGuard:
     """A guard with the rules' latency budget (or ``budget_s``; 0 = none), steering bound and range tolerance."""
     budget = latency_budget_s(rules) if budget_s is None else float(budget_s)
     return ModelGuard(plugin, budget, steer_valid_abs_rad(rules), range_tolerance(rules))

@@ -97,29 +97,13 @@ def write_result(out: Path, res: EpisodeResult, run_id: dict) -> None:
     pq.write_table(table, buf, compression="zstd")
     # atomic rename without fsync: the JSON (fsynced) marks the episode done, and a Parquet lost
     # to a crash makes read_result() treat the episode as not done
-    _replace_bytes(pq_path, buf.getvalue())
+    write_bytes_atomic(pq_path, buf.getvalue(), fsync=False)
     write_json_atomic(js_path, {
         "result_version": RESULT_VERSION, "episode_id": res.episode_id, "mode": res.mode,
         "status": res.status, "reason": res.reason, "run": run_id,
         "summary": outcome_summary(res.outcome), "record": codec.encode(res.record),
         "outcome": codec.encode(res.outcome),
     })
-
-
-def _replace_bytes(path: Path, data: bytes) -> None:
-    import os
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def outcome_summary(outcome: Any) -> dict:

@@ -23,9 +23,10 @@ import numpy as np
 from mdnex.errors import MdnexError
 from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_result, write_episodes_table,
                                 write_result)
-from mdnex.io.atomic import write_json_atomic
+from mdnex.io.atomic import AtomicFile, write_json_atomic
 from mdnex.io.training_lineage import train_overlap
 from mdnex.metrics.rules import DEFAULT_RULES
+from mdnex.paths import TMP_PREFIX
 from mdnex.plugin import ModelSpec
 from mdnex.sim.contract import track_of
 from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
@@ -344,6 +345,5 @@ def write_predictions(path: Path, results: Iterable[EpisodeResult], dataset_fing
     df = pd.concat(parts, ignore_index=True)
     df = df.rename(columns={"steer_rad": "steering"})[["episode_id", "frame_index", "steering", "speed_norm",
                                                         "explanation"]]
-    tmp = path.with_name(".tmp-" + path.name)
-    write_submission(tmp, df, dataset_fingerprint)
-    tmp.replace(path)
+    with AtomicFile(path, path.with_name(TMP_PREFIX + path.name)) as tmp:
+        write_submission(tmp, df, dataset_fingerprint)

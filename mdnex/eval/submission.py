@@ -135,8 +135,9 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
                      rules: str = DEFAULT_RULES) -> dict:
     """Validate and score a submission; writes ``out/summary.json`` and ``out/per_episode.parquet``."""
     import mdnex
-    from mdnex.eval.summary import _clean, hardware
+    from mdnex.eval.summary import hardware
     from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
+    from mdnex.io.jsonsafe import json_safe
     from mdnex.io.validate import verify_episode
     from mdnex.metrics.rules import load_rules
 
@@ -158,7 +159,7 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
         recs.append(rec)
         rows.append(episode_row(eid, rec, rules_obj))
     has_expl = "explanation" in df.columns
-    summary = _clean({
+    summary = json_safe({
         "mode": "open-loop", "split": split, "episodes": len(per), "open_loop": pool_open_loop(recs, rules_obj),
         "explanations": {"rows": int(len(df)), "with_explanation": int(df["explanation"].notna().sum()) if has_expl else 0},
         "rules_version": rules_obj.version, "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,

@@ -8,9 +8,8 @@ import platform
 import sys
 from typing import Any, Sequence
 
-import numpy as np
-
 from mdnex.eval.results import EpisodeResult
+from mdnex.io.jsonsafe import json_safe
 
 
 def hardware() -> dict:
@@ -94,19 +93,4 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
                 "wall_s": round(float(wall_s), 3),
                 "finished_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")},
     })
-    return _clean(summary)
-
-
-def _clean(obj: Any) -> Any:
-    """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
+    return json_safe(summary)

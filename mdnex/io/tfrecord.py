@@ -30,6 +30,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import AtomicFile
+from mdnex.paths import TMP_PREFIX
 
 _POLY = 0x82F63B78
 _MASK_DELTA = 0xA282EAD8
@@ -458,8 +460,8 @@ class TFRecordWriter:
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
-        self._tmp = self.path.with_name(f".tmp-{self.path.name}")
-        self._f = open(self._tmp, "wb")
+        self._target = AtomicFile(self.path, self.path.with_name(f"{TMP_PREFIX}{self.path.name}"))
+        self._f = open(self._target.tmp, "wb")
         self.count = 0
 
     def write(self, payload: bytes) -> int:
@@ -472,12 +474,12 @@ class TFRecordWriter:
     def close(self) -> None:
         if not self._f.closed:
             self._f.close()
-            os.replace(self._tmp, self.path)
+            self._target.commit()
 
     def abort(self) -> None:
         if not self._f.closed:
             self._f.close()
-        self._tmp.unlink(missing_ok=True)
+        self._target.abort()
 
     def __enter__(self) -> "TFRecordWriter":
         return self

@@ -26,7 +26,7 @@ from mdnex import paths
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
 from mdnex.format.records import EpisodeMeta
-from mdnex.io.atomic import replace_dir, write_json_atomic
+from mdnex.io.atomic import fresh_tmp_dir, replace_dir, write_json_atomic
 from mdnex.io.fingerprint import dataset_fingerprint, episode_fingerprint
 
 PARQUET_OPTIONS = dict(compression="zstd", row_group_size=1 << 20)
@@ -114,10 +114,7 @@ def write_episode(root: Path, data: EpisodeData) -> str:
     row = _episode_row(data.meta, tables)
     row["fingerprint"] = episode_fingerprint(row, tables, data.region)
     final = paths.episode_dir(root, eid)
-    tmp = final.parent / f"{paths.TMP_PREFIX}{eid}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    tmp = fresh_tmp_dir(final)
     for name, table in tables.items():
         pq.write_table(table, tmp / f"{name}.parquet", **_parquet_options(name, table.column_names))
     if data.region is not None:
@@ -125,7 +122,7 @@ def write_episode(root: Path, data: EpisodeData) -> str:
             np.savez_compressed(f, **data.region)
     with open(tmp / paths.EPISODE_META, "w") as f:
         json.dump({"row": row, "stats": _stats(tables)}, f, indent=1, sort_keys=True, default=str)
-    replace_dir(tmp, final, paths.TMP_PREFIX)
+    replace_dir(tmp, final)
     return row["fingerprint"]
 
 

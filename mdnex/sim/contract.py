@@ -16,10 +16,11 @@ a non-privileged plugin reads nothing derived from the logged ego motion:
   from the navigation route); the next navigation waypoint; the tracked road users around
   the simulated pose (``agents``: the log, or the reactive simulation under ``--agents
   reactive``) and the signal states of the stop points on the route ahead
-  (``signals``), both at the simulated time.
+  (``signals``), both at the simulated time; noisy GNSS, IMU and wheel speed at the simulated
+  state (``sensors``, :mod:`mdnex.sim.sensors`, seeded from the episode id).
 
-**Tracks** (:func:`track_of`). A plugin that reads only ``camera``, ``bev``, ``goal``, ``ego``
-and ``can`` is on the :data:`TRACK_SENSOR` track; one that declares ``agents`` or ``signals``
+**Tracks** (:func:`track_of`). A plugin that reads only ``camera``, ``bev``, ``goal``, ``ego``,
+``can`` and ``sensors`` is on the :data:`TRACK_SENSOR` track; one that declares ``agents`` or ``signals``
 is given a perfect perception stack and is on the :data:`TRACK_PERCEPTION` track. A
 privileged model (an oracle reading the expert labels) is on neither: its track is
 :data:`TRACK_PRIVILEGED`, and the leaderboard lists it, unranked, beside every track.
@@ -27,7 +28,8 @@ The evaluator records the track in ``summary.json["track"]``; the leaderboard ra
 track in its own table.
 
 Open-loop scoring keeps the logged observations (that is what open loop means; ``agents``
-and ``signals`` are built in closed loop only and stay None there). Rules v1
+and ``signals`` are built in closed loop only and stay None there; ``sensors`` are the logged
+state plus the same per-episode noise). Rules v1
 keeps its old, leaky contract (the whole row and the logged route) so old results rerun.
 """
 
@@ -57,12 +59,13 @@ INPUT_FIELDS: dict[str, tuple[str, ...]] = {
     "can": ("can",),
     "agents": ("agents",),
     "signals": ("signals",),
+    "sensors": ("sensors",),
 }
 """Observations fields each declared input adds."""
 assert set(INPUT_FIELDS) == set(INPUTS)
 
 TRACK_SENSOR = "sensor"
-"""Models that read only camera, BEV, goal, ego state and CAN."""
+"""Models that read only camera, BEV, goal, ego state, CAN and the noisy sensors."""
 TRACK_PERCEPTION = "perception-given"
 """Models that read the perception-given inputs :data:`PERCEPTION_INPUTS` (tracked agents, signal states)."""
 TRACK_PRIVILEGED = "privileged"

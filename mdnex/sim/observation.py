@@ -17,6 +17,12 @@ CAN_FIELDS = ("can_steering_wheel_rad", "can_speed_mps", "can_brake", "can_throt
 """Columns of ``Observations.can``. Rules v2 closed loop: computed from the simulated state
 (steering-wheel angle [rad] = applied front-wheel angle x steering ratio, speed [m/s], brake
 and throttle in [0, 1]); v1 and open loop: the logged values at the frame (NaN where absent)."""
+SENSOR_FIELDS = ("gnss_x_m", "gnss_y_m", "imu_yaw_rate_radps", "imu_accel_mps2", "wheel_speed_mps",
+                 "gnss_degraded")
+"""Columns of ``Observations.sensors`` (:mod:`mdnex.sim.sensors`): a GNSS fix of the rear axle in
+episode-local ENU [m] (NaN on dropout), IMU yaw rate [rad/s] and longitudinal acceleration
+[m/s^2], wheel speed [m/s], and ``gnss_degraded`` = 1.0 in urban-canyon stretches, else 0.0.
+The simulated (closed loop) or logged (open loop) values plus seeded noise (``SensorModel``)."""
 AGENT_OBS_FIELDS = ("x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "class_id")
 """Columns of ``Observations.agents``: box centre x, y [m] and yaw [rad] (episode-local ENU), box
 length and width [m], velocity in ENU [m/s], and ``class_id`` = index into ``constants.AGENT_CLASSES``."""
@@ -31,7 +37,7 @@ SIGNAL_ROUTE_LATERAL_M = 2.0
 SIGNAL_ROUTE_HEADING_RAD = 0.7853981633974483
 """Without matched route lanes (rules v1, fallback routes): the signalised lane's heading at its
 stop point must agree with the route's direction within this angle [rad] (45 degrees)."""
-INPUTS = frozenset({"camera", "bev", "goal", "ego", "can", "agents", "signals"})
+INPUTS = frozenset({"camera", "bev", "goal", "ego", "can", "agents", "signals", "sensors"})
 """Input names a plugin may declare; the loader reads only those. ``agents`` and ``signals``
 put a plugin on the perception-given track (:func:`mdnex.sim.contract.track_of`)."""
 
@@ -58,6 +64,8 @@ class Observations:
         rear axle, nearest first, positions in episode-local ENU [m]; under ``--agents reactive`` the
         reactive simulation's boxes and speeds, else the log. A = max(1, largest count over the
         batch); rows past an episode's count are NaN.
+      sensors: (B, 6) float64, ``SENSOR_FIELDS``: noisy GNSS, IMU and wheel speed at the simulated
+        state (:mod:`mdnex.sim.sensors`), deterministic per episode id.
       signals: (B, S, 4) float32, ``SIGNAL_OBS_FIELDS``: the signalised lanes on the route whose
         stop point lies within ``SIGNAL_WINDOW_M`` of the ego along the route, nearest (smallest
         ``distance_m``) first, with their state at the simulated time. S = max(1, largest count
@@ -76,11 +84,12 @@ class Observations:
     can: np.ndarray | None = None
     agents: np.ndarray | None = None
     signals: np.ndarray | None = None
+    sensors: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         b = len(self.episode_ids)
         for name in ("frame_index", "pose", "camera_age_s", "camera_stale", "bev", "goal", "ego", "can", "agents",
-                     "signals"):
+                     "signals", "sensors"):
             v = getattr(self, name)
             if v is not None and len(v) != b:
                 raise ValueError(f"Observations.{name} has {len(v)} rows for {b} episodes")
@@ -88,6 +97,8 @@ class Observations:
             v = getattr(self, name)
             if v is not None and (np.ndim(v) != 3 or np.shape(v)[2] != len(cols)):
                 raise ValueError(f"Observations.{name} must be (B, N, {len(cols)}), got {np.shape(v)}")
+        if self.sensors is not None and (np.ndim(self.sensors) != 2 or np.shape(self.sensors)[1] != len(SENSOR_FIELDS)):
+            raise ValueError(f"Observations.sensors must be (B, {len(SENSOR_FIELDS)}), got {np.shape(self.sensors)}")
 
     def __len__(self) -> int:
         return len(self.episode_ids)

@@ -29,6 +29,7 @@ import math
 import cv2
 import numpy as np
 
+from mdnex.constants import DT_S
 from mdnex.errors import MdnexError
 from mdnex.format.records import CameraCalibration
 from mdnex.metrics.outcome import CAMERA_SOURCES
@@ -39,7 +40,6 @@ CAMERA_LOGGED, CAMERA_RENDERED = CAMERA_SOURCES
 """``camera_source`` of a closed-loop result: the logged images, or frames rendered at the simulated state."""
 PRODUCTS = ("nuscenes", "waymo_segment", "womd")
 REQUIRED = ("product", "location", "seed", "weather", "time_of_day", "t0_us", "signal_clock_s", "map_offset_m")
-DT_S = 0.1
 VEHICLE_CAR_MAX_M = 5.8
 VEHICLE_TRUCK_MAX_M = 9.5
 """A ``vehicle`` box shorter than this is drawn as a car, then as a truck, else as a bus [m]

@@ -6,7 +6,8 @@ every other road user replays its log (``agents="log"``) or, for vehicles, react
 rendered at the simulated state (:mod:`mdnex.sim.render`); real logs get a logged image
 (rules v2: the latest at or before the simulated time, with its age), flagged *stale*
 once the ego leaves a trust region around the logged pose. The BEV crop, next waypoint,
-ego state and (v2) CAN are computed at the simulated state. Under rules v2 the route,
+ego state, (v2) CAN and the noisy ``sensors`` (:mod:`mdnex.sim.sensors`) are computed at the
+simulated state. Under rules v2 the route,
 the BEV route layer and the waypoints come from the navigation route (map lanes), never
 from the logged path. Each step runs the rule tests of :mod:`mdnex.metrics.checker`.
 
@@ -74,7 +75,7 @@ class BatchRollout:
             raise ValueError("BatchRollout needs at least one episode")
         if self.episodes and len(self.episodes) != len(self.scenes):
             raise ValueError("one scene per episode is required")
-        if not self.episodes and self.inputs - {"goal", "ego"}:
+        if not self.episodes and self.inputs - {"goal", "ego", "sensors"}:
             raise ValueError("camera, bev and can observations need stored episodes")
         self.checker = (RuleChecker(self.scenes, self.cfg) if overlap_fn is None
                         else RuleChecker(self.scenes, self.cfg, overlap_fn))
@@ -103,6 +104,7 @@ class BatchRollout:
             self._query[i, : s.n_frames] = s.query
         self._obs_cache: list[dict] = [{} for _ in range(b)]
         self._wp = self._wp_n = None
+        self._sensor_noise = None
         self.camera_source = ["logged"] * b
         """Per episode: ``rendered`` while its camera is drawn at the simulated state (synthetic episodes,
         :mod:`mdnex.sim.render`), else ``logged``."""
@@ -154,7 +156,23 @@ class BatchRollout:
             obs["agents"] = self._agents(rows)
         if "signals" in self.inputs:
             obs["signals"] = self._signals(rows)
+        if "sensors" in self.inputs:
+            obs["sensors"] = self._sensors(rows)
         return Observations(**obs)
+
+    def _sensors(self, rows: np.ndarray) -> np.ndarray:
+        """(k, 6) ``SENSOR_FIELDS``: the simulated rear-axle position, yaw rate, acceleration (both over
+        the last step, as ``ego``) and speed plus the episodes' seeded noise at this frame."""
+        if self._sensor_noise is None:
+            from mdnex.sim.sensors import batch_noise, has_canyon_tag
+
+            tags = [has_canyon_tag(ep.meta.get("tags")) for ep in self.episodes] if self.episodes else None
+            self._sensor_noise = batch_noise(self.episode_ids, self.n_frames, self.cfg.dt_s, tags)
+        dt = self.cfg.dt_s
+        accel = (self.v[rows] - self.prev_v[rows]) / dt
+        yaw_rate = np.angle(np.exp(1j * (self.yaw[rows] - self.prev_yaw[rows]))) / dt
+        return self._sensor_noise.measure(rows, np.full(len(rows), self.t), self.x[rows], self.y[rows], yaw_rate,
+                                          accel, self.v[rows])
 
     def _camera(self, rows: np.ndarray) -> dict:
         """camera_jpeg, camera_age_s and camera_stale. A synthetic episode with a render reference gets

@@ -28,7 +28,7 @@ import pandas as pd
 from mdnex import constants as C
 from mdnex import paths
 from mdnex.errors import MdnexError
-from mdnex.io.atomic import replace_dir
+from mdnex.io.atomic import fresh_tmp_dir, replace_dir
 from mdnex.subset.select import Selection, excluded_by_tag, select
 from mdnex.subset.split import SplitSpec, assign_splits
 
@@ -157,10 +157,7 @@ def write_dataset(selected: pd.DataFrame, out: Path, mode: str, command: str, ex
     if out.exists() and any(out.resolve() == s or out.resolve() in s.parents for s in srcs):
         raise MdnexError(out, "output folder is one of the input datasets")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f"{paths.TMP_PREFIX}{out.name}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
+    tmp = fresh_tmp_dir(out)
     try:
         metas, links = [], {}
         for eid, root, split in zip(selected["episode_id"], selected["_root"], selected["split"]):
@@ -184,7 +181,7 @@ def write_dataset(selected: pd.DataFrame, out: Path, mode: str, command: str, ex
         if card:
             from mdnex.subset.card import write_data_card
             write_data_card(tmp, name=out.name)
-        replace_dir(tmp, out, paths.TMP_PREFIX)
+        replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

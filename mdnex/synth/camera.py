@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from mdnex.metrics.boxes import box_corners
 from mdnex.synth import geom
 from mdnex.synth.world import CROSSWALK_DEPTH_M, LANE_WIDTH_M, WALKWAY_M, Town
 
@@ -210,7 +211,7 @@ def _clip_near(poly: np.ndarray, near: float) -> np.ndarray:
 
 def box_faces(boxes: np.ndarray) -> np.ndarray:
     """Faces (B, 5, 4, 3) of boxes (B, 7) = (cx, cy, z0, yaw, l, w, h): top, front, back, left, right."""
-    c = geom.box_corners(boxes[:, 0], boxes[:, 1], boxes[:, 3], boxes[:, 4], boxes[:, 5])  # (B, 4, 2)
+    c = box_corners(boxes[:, 0], boxes[:, 1], boxes[:, 3], boxes[:, 4], boxes[:, 5])  # (B, 4, 2)
     z0 = np.broadcast_to(boxes[:, None, 2:3], (len(boxes), 4, 1))
     lo = np.concatenate([c, z0], -1)
     hi = np.concatenate([c, z0 + boxes[:, None, 6:7]], -1)

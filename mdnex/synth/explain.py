@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mdnex.synth.traffic import DT_S, EgoTrack
+from mdnex.constants import DT_S
+from mdnex.synth.traffic import EgoTrack
 from mdnex.synth.world import Town
 
 MANEUVERS = ("stop", "slow", "accelerate", "cruise", "turn_left", "turn_right",

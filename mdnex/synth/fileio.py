@@ -12,21 +12,17 @@ import os
 from pathlib import Path
 
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import AtomicFile
+from mdnex.paths import TMP_PREFIX
 
 
 def write_atomic(path: Path, data: bytes) -> int:
     """Write ``data`` to ``path`` via ``.tmp-<name>`` + rename. Returns the byte count."""
     path = Path(path)
-    tmp = path.with_name(f".tmp-{path.name}")
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
+        with AtomicFile(path, path.with_name(f"{TMP_PREFIX}{path.name}")) as tmp:
+            tmp.write_bytes(data)
     except OSError as e:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
         raise MdnexError(path, f"cannot write: {e.strerror or e}") from None
     return len(data)
 

@@ -78,15 +78,3 @@ def interp_xy(s_query, s: np.ndarray, xy: np.ndarray) -> np.ndarray:
 def band_polygon(xy: np.ndarray, left_m: float, right_m: float) -> np.ndarray:
     """Closed ring (M, 2) of the strip between lateral offsets ``right_m`` < ``left_m``."""
     return np.concatenate([offset(xy, right_m), offset(xy, left_m)[::-1]])
-
-
-def box_corners(x, y, yaw, length, width) -> np.ndarray:
-    """Corners (..., 4, 2) of oriented boxes centred at (x, y): front-left, front-right, rear-right, rear-left."""
-    x, y, yaw = np.broadcast_arrays(*(np.asarray(v, float) for v in (x, y, yaw)))
-    hl, hw = np.asarray(length) / 2, np.asarray(width) / 2
-    c, s = np.cos(yaw), np.sin(yaw)
-    lx = np.stack([hl, hl, -hl, -hl], -1) * np.ones(x.shape + (1,))
-    ly = np.stack([hw, -hw, -hw, hw], -1) * np.ones(x.shape + (1,))
-    cx = x[..., None] + c[..., None] * lx - s[..., None] * ly
-    cy = y[..., None] + s[..., None] * lx + c[..., None] * ly
-    return np.stack([cx, cy], -1)

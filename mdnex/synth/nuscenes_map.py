@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import shapely
 
+from mdnex.geometry.se2 import wrap_angle
 from mdnex.synth import geom
 from mdnex.synth.world import LANE_WIDTH_M, Town
 
@@ -94,7 +95,7 @@ def arcline_paths(xy: np.ndarray, chunk_m: float) -> list[dict]:
         p0, p1 = pts[i], pts[i + 1]
         c = p1 - p0
         d = float(np.hypot(*c))
-        alpha = float((np.arctan2(c[1], c[0]) - h + np.pi) % (2 * np.pi) - np.pi)
+        alpha = float(wrap_angle(np.arctan2(c[1], c[0]) - h))
         if abs(alpha) < 1e-4:
             shape, radius, seg = "LSL", 999.0, [0.0, d, 0.0]
             h1 = h
@@ -104,7 +105,7 @@ def arcline_paths(xy: np.ndarray, chunk_m: float) -> list[dict]:
             shape = "LSL" if alpha > 0 else "RSR"
             seg = [arc, 0.0, 0.0]
             h1 = h + 2 * alpha
-        h1w = float((h1 + np.pi) % (2 * np.pi) - np.pi)
+        h1w = float(wrap_angle(h1))
         out.append({"start_pose": [round(float(p0[0]), 4), round(float(p0[1]), 4), round(h, 6)],
                     "end_pose": [round(float(p1[0]), 4), round(float(p1[1]), 4), round(h1w, 6)],
                     "shape": shape, "radius": round(float(radius), 4),

@@ -10,7 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mdnex.synth.traffic import DT_S, SceneSim
+from mdnex.constants import DT_S
+from mdnex.geometry.se2 import wrap_angle
+from mdnex.synth.traffic import SceneSim
 
 PALETTE = np.array([(160, 60, 40), (40, 40, 170), (200, 200, 205), (30, 30, 30), (60, 120, 60), (150, 150, 150),
                     (20, 90, 180), (110, 40, 110), (210, 210, 210), (60, 60, 90)], float)
@@ -37,7 +39,7 @@ def ego_pose(sim: SceneSim, t_s) -> tuple:
     x = np.interp(t_s, hi["t"], hi["x"])
     y = np.interp(t_s, hi["t"], hi["y"])
     yaw = np.interp(t_s, hi["t"], hi["yaw_u"])
-    yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
+    yaw = wrap_angle(yaw)
     v = np.interp(t_s, hi["t"], hi["v"])
     return x, y, yaw, v
 
@@ -80,7 +82,7 @@ def snapshot(sim: SceneSim, t_s: float) -> Snapshot:
     ok = a["valid"][:, i0] & a["valid"][:, i1]
     x0, x1 = a["x"][ok, i0], a["x"][ok, i1]
     y0, y1 = a["y"][ok, i0], a["y"][ok, i1]
-    dyaw = (a["yaw"][ok, i1] - a["yaw"][ok, i0] + np.pi) % (2 * np.pi) - np.pi
+    dyaw = wrap_angle(a["yaw"][ok, i1] - a["yaw"][ok, i0])
     boxes = np.column_stack([x0 + w * (x1 - x0), y0 + w * (y1 - y0), np.zeros(ok.sum()),
                              a["yaw"][ok, i0] + w * dyaw, a["size"][ok]])
     v = a["v"][ok, i0] + w * (a["v"][ok, i1] - a["v"][ok, i0])

@@ -16,13 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from mdnex import constants as C
-from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M, DEFAULT_VEHICLE_LENGTH_M, DEFAULT_VEHICLE_WIDTH_M
+from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M, DEFAULT_VEHICLE_LENGTH_M, DEFAULT_VEHICLE_WIDTH_M, DT_S
+from mdnex.geometry.se2 import wrap_angle
 from mdnex.synth import geom, scenarios
 from mdnex.synth.paths import (LANE_CHANGE_M, DrivePath, LaneChange, PathBank, build_path, plan_ego_route,
                                random_lane_walk)
 from mdnex.synth.world import Town
 
-DT_S = 0.1
 EGO_FRONT_M = DEFAULT_REAR_AXLE_TO_CENTER_M + DEFAULT_VEHICLE_LENGTH_M / 2
 EGO_SMOOTH_SIGMA_M = 2.0
 LOOKAHEAD_M = 60
@@ -503,7 +503,7 @@ def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v
     for i in range(1, n_all):
         tracks.append(Track(id=i, kind=kinds_all[i], length_m=float(L[i]), width_m=float(W[i]),
                             height_m=float(_height(i, movers, parked, walkers, cross_size, n_mov)),
-                            x=hist[sl, i, 0].copy(), y=hist[sl, i, 1].copy(), yaw=geom_wrap(hist[sl, i, 2]),
+                            x=hist[sl, i, 0].copy(), y=hist[sl, i, 1].copy(), yaw=wrap_angle(hist[sl, i, 2]),
                             speed=hist[sl, i, 3].copy(), valid=valid_hist[sl, i].copy(),
                             parked=(1 + n_mov) <= i < (1 + n_mov + len(parked))))
     return SceneSim(town=town, config=config, seed=seed, tracks=tuple(tracks), ego=ego,
@@ -595,10 +595,6 @@ def _interaction_steps(staging, reason, reason_ref, scripts, n_mov: int, n_stati
         else:
             out[k] = True
     return out
-
-
-def geom_wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def _posted(town: Town, path: DrivePath, s: float) -> float:
@@ -724,8 +720,8 @@ def _ego_track(path: DrivePath, s10, v10, a10, wheelbase_m, warm, reason, reason
     x, y, h, k = path.at(s_hi)
     steer = np.arctan(wheelbase_m * k)
     t_hi = np.arange(len(s_hi)) * (DT_S / sub)
-    hi = dict(t=t_hi, x=x, y=y, yaw=geom_wrap(h), yaw_u=h, v=v_hi, a=a_hi, steer=steer, yaw_rate=v_hi * k, s=s_hi)
+    hi = dict(t=t_hi, x=x, y=y, yaw=wrap_angle(h), yaw_u=h, v=v_hi, a=a_hi, steer=steer, yaw_rate=v_hi * k, s=s_hi)
     idx = np.arange(n) * sub
-    return EgoTrack(t_s=np.arange(n) * DT_S, x=x[idx], y=y[idx], yaw=geom_wrap(h[idx]), v=v_hi[idx], a=a_hi[idx],
+    return EgoTrack(t_s=np.arange(n) * DT_S, x=x[idx], y=y[idx], yaw=wrap_angle(h[idx]), v=v_hi[idx], a=a_hi[idx],
                     steer=steer[idx], hi=hi, path=path, s=s10.copy(), reason=reason, reason_kind=reason_kind,
                     wheelbase_m=wheelbase_m, reason_ref=reason_ref)

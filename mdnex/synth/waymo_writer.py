@@ -20,6 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mdnex.constants import DT_S
+from mdnex.geometry.se2 import wrap_angle
 from mdnex.io import waymo_protos as wp
 from mdnex.io.tfrecord import TFRecordWriter
 from mdnex.paths import SCENARIO_TAGS_FILE
@@ -27,7 +29,6 @@ from mdnex.synth.camera import Camera, Renderer, optical_to_body
 from mdnex.synth.fileio import ensure_dir, write_atomic
 from mdnex.synth.scene import GeneratedScene, explanation_records, scenario_records
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot
-from mdnex.synth.traffic import DT_S
 from mdnex.synth.waymo_map import lane_state, map_features, signal_lanes
 
 MAP_OFFSET_M = np.array([4000.0, 2500.0])
@@ -99,7 +100,7 @@ def scenario_proto(g: GeneratedScene, scenario_id: str, n_steps: int = 91, curre
                 st.center_y = float(y[k] + MAP_OFFSET_M[1])
                 st.center_z = float(H / 2)
                 st.length, st.width, st.height = float(L), float(W), float(H)
-                st.heading = float((yaw[k] + np.pi) % (2 * np.pi) - np.pi)
+                st.heading = float(wrap_angle(yaw[k]))
                 st.velocity_x, st.velocity_y = float(tvx[k]), float(tvy[k])
     sc.sdc_track_index = 0
     # tracks to predict: up to 8 moving agents near the SDC at the current step
@@ -195,7 +196,7 @@ def write_segment(root: Path, g: GeneratedScene, seed: int, renderer: Renderer |
                 b = lab.box
                 b.center_x, b.center_y, b.center_z = float(c * dx + sn * dy), float(-sn * dx + c * dy), float(H / 2)
                 b.width, b.length, b.height = float(W), float(L), float(H)
-                b.heading = float((ayaw - yaw + np.pi) % (2 * np.pi) - np.pi)
+                b.heading = float(wrap_angle(ayaw - yaw))
                 vxw, vyw = s.velocity[i]
                 lab.metadata.speed_x, lab.metadata.speed_y = float(c * vxw + sn * vyw), float(-sn * vxw + c * vyw)
                 lab.num_lidar_points_in_box = int(max(1, round(4000.0 * L * H / max(d, 2.0) ** 2)))

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import replace_dir
 from mdnex.io.training_lineage import training_lineage
 from mdnex.metrics.config import ROUTE_LOGGED, ROUTE_NAVIGATION, metric_config
 from mdnex.models.xyz_drive import build_model
@@ -275,8 +276,5 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     draw_loss_curve(history, curve_path(out))
     result = json.loads(side.with_suffix(".json").read_text())
     if dirs is not None:
-        work, final = dirs
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(work, final)
+        replace_dir(*dirs)
     return result

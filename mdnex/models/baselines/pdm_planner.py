@@ -49,6 +49,7 @@ from typing import Sequence
 import numpy as np
 
 from mdnex import constants as C
+from mdnex.geometry.se2 import wrap_angle
 from mdnex.metrics.boxes import obb_overlap
 from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_array, lookahead_m,
                                              pure_pursuit_steer, pure_pursuit_steer_array, timed_speed_mps)
@@ -139,13 +140,6 @@ class _Track:
     station_m: float | None = None
 
 
-def _rules_value(rules, path: str, key: str, default):
-    node = getattr(rules, "raw", None) or {}
-    for k in path.split("."):
-        node = node.get(k, {}) if isinstance(node, dict) else {}
-    return node.get(key, default) if isinstance(node, dict) else default
-
-
 class PDMPlannerModel(ModelPlugin):
     """See the module docstring. Configuration: ``lateral_offsets_m`` (centreline offsets of the
     proposals, left positive), ``speed_scales`` (IDM target-speed factors; 0 = brake to rest),
@@ -189,10 +183,9 @@ class PDMPlannerModel(ModelPlugin):
             route = DenseRoute.from_route(info.route)
             rules = info.rules
             ro = rules.rollout
-            lead = float(_rules_value(rules, "episode", "goal_lead_s", 0.0) or 0.0)
-            goal_time = max(float(info.time_limit_s) - lead, ro.dt_s)
-            fault = "infractions.at_fault_collision"
-            objects = set(_rules_value(rules, fault, "object_classes", ["barrier", "traffic_cone", "other"]))
+            goal_time = max(float(info.time_limit_s) - rules.episode.goal_lead_s, ro.dt_s)
+            fault = rules.infractions.at_fault_collision
+            objects = set(fault.object_classes)
             v = info.vehicle
             self._tracks[info.episode_id] = _Track(
                 route=route, grid=_route_grid(route), wheelbase_m=float(v.wheelbase_m),
@@ -200,8 +193,8 @@ class PDMPlannerModel(ModelPlugin):
                 rollout=ro, duration_s=float(info.time_limit_s), goal_time_s=goal_time,
                 pace_mps=route.length_m / goal_time,
                 class_factor=np.array([OBJECT_COLLISION_FACTOR if c in objects else 0.0 for c in C.AGENT_CLASSES]),
-                stopped_mps=float(_rules_value(rules, fault, "stopped_speed_mps", 0.05)),
-                rear_bearing_rad=float(np.deg2rad(_rules_value(rules, fault, "rear_bearing_deg", 150.0))))
+                stopped_mps=float(fault.stopped_speed_mps),
+                rear_bearing_rad=float(np.deg2rad(fault.rear_bearing_deg)))
 
     def _stack(self, episode_ids: tuple[str, ...]) -> None:
         """Stack the route grids of the queried episodes (again only when that set changes)."""
@@ -485,7 +478,7 @@ class PDMPlannerModel(ModelPlugin):
                 kk, bb, qq, aa = np.nonzero(fault)           # at fault unless the other box is behind
                 bearing = np.arctan2(other[1, kk, bb, aa] - ys[kk, bb, qq],
                                      other[0, kk, bb, aa] - xs[kk, bb, qq]) - yaws[kk, bb, qq]
-                behind = np.abs((bearing + np.pi) % (2.0 * np.pi) - np.pi) > rear[bb]
+                behind = np.abs(wrap_angle(bearing)) > rear[bb]
                 fault[kk[behind], bb[behind], qq[behind], aa[behind]] = False
             hit = fault.any(axis=0)                                                     # (B, Q, A)
             if hit.any():

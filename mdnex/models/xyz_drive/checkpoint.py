@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import AtomicFile, write_bytes_atomic
 from mdnex.models.xyz_drive.config import XYZDriveConfig
 
 FORMAT = "xyz-drive-checkpoint/1"
@@ -25,7 +26,7 @@ def sidecar_path(path: str | os.PathLike) -> Path:
 
 def save_checkpoint(path: str | os.PathLike, model, meta: dict | None = None,
                     extra_tensors: dict[str, torch.Tensor] | None = None) -> Path:
-    """Write weights atomically (tmp + rename) and the sidecar JSON. Returns the path."""
+    """Write the weights and the sidecar JSON, each atomically (``.tmp`` + rename). Returns the path."""
     from safetensors.torch import save_file
 
     path = Path(path)
@@ -36,12 +37,11 @@ def save_checkpoint(path: str | os.PathLike, model, meta: dict | None = None,
     vocab = getattr(model.tokenizer, "vocab", None)
     side = {"format": FORMAT, "config": model.config.to_dict(), "vocab": vocab, **(meta or {})}
     header = {"format": FORMAT, "config": model.config.to_json()}
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata=header)
-    os.replace(tmp, path)
-    stmp = sidecar_path(path).with_name(sidecar_path(path).name + ".tmp")
-    stmp.write_text(json.dumps(side, indent=1, sort_keys=True, default=str))
-    os.replace(stmp, sidecar_path(path))
+    with AtomicFile(path, path.with_name(path.name + ".tmp")) as tmp:
+        save_file(tensors, str(tmp), metadata=header)
+    side_path = sidecar_path(path)
+    write_bytes_atomic(side_path, json.dumps(side, indent=1, sort_keys=True, default=str).encode(), fsync=False,
+                       tmp=side_path.with_name(side_path.name + ".tmp"))
     return path
 
 
