@@ -24,9 +24,9 @@ from mdnex.errors import MdnexError
 @click.option("--split", default="train", show_default=True, help="Episodes of this split; 'all' for every episode.")
 @click.option("--frame-stride", type=int, default=1, show_default=True, help="Use every n-th query frame.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--route-inputs", type=click.Choice(["navigation", "logged"]), default="navigation", show_default=True,
-              help="Route inputs to train on: the rules' navigation route (what the closed loop gives) "
-                   "or the stored logged-path ones.")
+@click.option("--route-inputs", type=click.Choice(["logged", "navigation"]), default="logged", show_default=True,
+              help="Route inputs to train on: the stored logged-path ones (consistent with the expert labels) "
+                   "or the rules' navigation route (what the closed loop gives).")
 @click.option("--threads", type=int, default=1, show_default=True,
               help="torch CPU threads (the tiny model gains nothing from more; busy CPUs make them slower).")
 @click.option("--save-every", type=int, default=100, show_default=True, help="Resume-state interval [steps].")

@@ -54,9 +54,10 @@ class TrainOptions:
     recovery_yaw_rad: float = 0.2        # |dyaw| <= this
     speed_recovery_share: float = 0.3    # anchors whose ego speed input is scaled (label kept)
     speed_recovery_range: tuple[float, float] = (0.3, 1.3)
-    route_inputs: str = ROUTE_NAVIGATION
-    """``navigation``: the next waypoint and BEV route layer of the rules' navigation route, as the
-    closed loop gives them (:mod:`mdnex.train.navigation`); ``logged``: the stored (logged-path) ones."""
+    route_inputs: str = ROUTE_LOGGED
+    """``logged``: the stored (logged-path) next waypoint and BEV route layer, consistent with the expert
+    labels, which follow the logged path; ``navigation``: those of the rules' navigation route, as the
+    closed loop gives them (:mod:`mdnex.train.navigation`). Chosen on the val split (docs/training.md)."""
 
     def __post_init__(self) -> None:
         if self.route_inputs not in (ROUTE_NAVIGATION, ROUTE_LOGGED):
