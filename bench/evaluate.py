@@ -6,8 +6,9 @@ nuscenes`` with the rules' evaluation windows). The test split is used when it e
 else every episode (reported as ``split``).
 
 Figures, all in one run on the same episodes:
-* closed-loop episodes/s: local 1 worker, local 2 workers, Ray 2 workers (Ray start-up
-  included, and with a pre-started Ray) - each from an empty results folder;
+* closed-loop episodes/s: local 1 worker (plugin sandboxed, and in-process: the sandbox's cost),
+  local 2 workers, Ray 2 workers (Ray start-up included, and with a pre-started Ray) - each
+  from an empty results folder;
 * per-step harness overhead excluding the model: one work item of 16 episodes stepped
   with timers around observation building, the fault guard, and the simulator step
   (rollout + rule tests); the model's own ``act`` time is reported separately.
@@ -43,13 +44,13 @@ def _build_default() -> Path:
     return ds
 
 
-def _throughput(ds: Path, split, n: int, workers: int, executor: str, root: Path) -> dict:
+def _throughput(ds: Path, split, n: int, workers: int, executor: str, root: Path, sandbox: bool = True) -> dict:
     from mdnex.eval import evaluate
 
     out = root / f"{executor}-{workers}-{time.monotonic_ns()}"
     t0 = time.perf_counter()
     s = evaluate(ds, "pure-pursuit", out, split=split, workers=workers, executor=executor, quiet=True,
-                 batch_size=max(1, -(-n // (2 * workers))) if workers > 1 else 16)
+                 batch_size=max(1, -(-n // (2 * workers))) if workers > 1 else 16, sandbox=sandbox)
     wall = time.perf_counter() - t0
     return {"episodes": s["episodes"], "wall_s": round(wall, 3), "episodes_per_s": round(s["episodes"] / wall, 2),
             "sr": s["sr"]}
@@ -125,6 +126,7 @@ def main(argv: list[str] | None = None) -> dict:
         out = {"dataset": str(ds), "split": split, "episodes": len(ids), "cpu_count": os.cpu_count(),
                "overhead": _overhead(ds, ids)}
         runs = {"local_1": _throughput(ds, split, len(ids), 1, "local", root),
+                "local_1_in_process": _throughput(ds, split, len(ids), 1, "local", root, sandbox=False),
                 "local_2": _throughput(ds, split, len(ids), 2, "local", root)}
         try:
             import ray  # noqa: F401
