@@ -116,3 +116,25 @@ def test_models_command_lists_descriptions():
     assert r.exit_code == 0 and '"pure-pursuit"' in r.output
     r = CliRunner().invoke(main, ["models", "--info", "nope"])
     assert r.exit_code != 0 and "unknown model" in r.output
+
+
+def test_the_public_api_and_the_abstract_contract():
+    import mdnex
+    from mdnex import Actions, DrivingModel, EpisodeInfo, ModelPlugin, Observations, evaluate, load_model
+    from mdnex.api import ModelPlugin as ApiPlugin
+
+    assert ModelPlugin is ApiPlugin and callable(evaluate) and callable(mdnex.open_dataset)
+    assert EpisodeInfo.__module__ == "mdnex.api" and Observations.__name__ == "Observations" and Actions
+
+    class NoAct(ModelPlugin):
+        name, description = "no-act", "forgets act"
+
+        def reset(self, episodes):
+            pass
+
+    with pytest.raises(TypeError, match="abstract"):
+        NoAct()
+    for name in ("expert", "pure-pursuit", "pdm-planner"):
+        assert isinstance(load_model(name).plugin, DrivingModel), name
+    with pytest.raises(AttributeError):
+        mdnex.no_such_thing
