@@ -38,6 +38,9 @@ AGENTS = AGENT_MODES
 """Agent modes evaluated by default: agents replay their logs, then react (``mdnex evaluate --agents``)."""
 PRESET = "md-nex-outdoor-nw"
 COMPARE = ("physnav-dg", "xyz-drive")
+PHYSNAV_NOTE = ("measured physnav-dg is PhysNav-DG re-implemented from the paper's description "
+                "(mdnex.models.baselines.physnav_dg): noisy sensors and no given localisation, a learned camera-cue "
+                "branch standing in for its VLM")
 """The measured models of the headline comparison (paper Table 2)."""
 DEFAULT_MIN_TEST_EPISODES = 50
 RAW, DATASETS, EVAL, REPORT = "raw", "datasets", "eval", "report"
@@ -262,8 +265,9 @@ def comparison_tables(results):
     out = []
     for t in tables:
         idx = [i for i, rec in enumerate(t.records) if rec["kind"] == "measured" or rec["model"] in keep]
+        notes = tuple(t.notes) + (PHYSNAV_NOTE,)
         out.append(type(t)(t.title, t.columns, tuple(t.cells[i] for i in idx), tuple(t.records[i] for i in idx),
-                           t.notes, t.kind, t.meta))
+                           notes, t.kind, t.meta))
     return out
 
 

@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 from mdnex.eval import evaluate
-from mdnex.models.baselines.physnav_dg import AdaptiveKF, red_stop_distance_m
+from mdnex.models.baselines.nav_filter import AdaptiveKF, RawLocaliser
+from mdnex.sim.observation import SENSOR_FIELDS
 from mdnex.models.baselines.tracking import DenseRoute
 from mdnex.plugin import load_model
 from test_eval_world import world_ds  # noqa: F401  (fixture)
@@ -74,31 +75,69 @@ def test_dense_route_passes_through_waypoints():
     del t
 
 
-def test_adaptive_filter_learns_measurement_noise():
+def _sensor_row(x, y, v, w, degraded=0.0):
+    row = np.zeros(len(SENSOR_FIELDS))
+    row[[SENSOR_FIELDS.index(k) for k in ("gnss_x_m", "gnss_y_m", "wheel_speed_mps", "imu_yaw_rate_radps",
+                                          "gnss_degraded")]] = (x, y, v, w, degraded)
+    return row
+
+
+def test_adaptive_filter_learns_gnss_noise():
     rng = np.random.default_rng(0)
-    for sd in (0.02, 0.3):
+    for sd in (0.4, 2.0):
         kf = AdaptiveKF(dt_s=0.1, window=20)
+        kf.start(0.0, 0.0, 0.0, 8.0)
         est = []
         for k in range(300):
-            x_true = 8.0 * 0.1 * k
-            z = np.array([x_true + rng.normal(0, sd), rng.normal(0, sd), 0.0, 8.0, 0.0, np.nan])
-            kf.step(z)
+            kf.step(_sensor_row(8.0 * 0.1 * k + rng.normal(0, sd), rng.normal(0, sd), 8.0, 0.0))
             est.append(np.sqrt(kf.R[0]))
-        assert np.median(est[100:]) == pytest.approx(sd, rel=0.6, abs=0.02), (sd, np.median(est[100:]))
-    # the filter tracks the motion with the noisy localisation
-    assert abs(kf.s[0] - 8.0 * 0.1 * 299) < 0.5 and abs(kf.s[3] - 8.0) < 0.3
+        assert np.median(est[100:]) == pytest.approx(sd, rel=0.5), (sd, np.median(est[100:]))
+    assert abs(kf.s[0] - 8.0 * 0.1 * 299) < 1.0 and abs(kf.s[3] - 8.0) < 0.3
 
 
-def test_red_stop_line_in_corridor():
-    from mdnex import constants as C
+def test_filter_beats_the_raw_sensors_in_an_urban_canyon():
+    """5 m GNSS noise (the canyon level) with 30 % dropouts: fusion with wheel speed, gyro and the lane
+    keeps the position error far below the raw fix's."""
+    rng = np.random.default_rng(1)
+    kf, raw = AdaptiveKF(dt_s=0.1), RawLocaliser(dt_s=0.1)
+    for loc in (kf, raw):
+        loc.start(0.0, 0.0, 0.0, 8.0)
+    err_kf, err_raw = [], []
+    for k in range(1, 200):
+        x = 8.0 * 0.1 * k
+        gx, gy = (np.nan, np.nan) if rng.random() < 0.3 else (x + rng.normal(0, 5), rng.normal(0, 5))
+        row = _sensor_row(gx, gy, 8.0 + rng.normal(0, 0.05), rng.normal(0, 0.006), 1.0)
+        err_kf.append(np.hypot(*(kf.step(row, (x, 0.0, 0.0))[:2] - (x, 0.0))))
+        err_raw.append(np.hypot(*(raw.step(row)[:2] - (x, 0.0))))
+    assert np.sqrt(np.mean(np.square(err_kf[50:]))) < 0.3 * np.sqrt(np.mean(np.square(err_raw[50:])))
 
-    bev = np.zeros((len(C.BEV_LAYERS), 256, 256), np.uint8)
-    assert red_stop_distance_m(bev) == float("inf")
-    bev[C.BEV_LAYERS.index("signal_red"), 127 - 80, 110:145] = 1  # 8 m ahead, across the lane
-    assert red_stop_distance_m(bev) == pytest.approx(8.0)
-    side = np.zeros_like(bev)
-    side[C.BEV_LAYERS.index("signal_red"), 127 - 80, 0:60] = 1    # another lane, on the left
-    assert red_stop_distance_m(side) == float("inf")
+
+def test_physnav_is_given_no_localisation_and_its_flags_switch_branches():
+    from mdnex.models.baselines.physnav_dg import PhysNavDGModel
+    from mdnex.sim.contract import LOCALISATION_ESTIMATED, TRACK_SENSOR, localisation_of, track_of
+
+    assert not PhysNavDGModel.inputs & {"pose", "goal", "bev", "agents", "signals"}
+    assert localisation_of(PhysNavDGModel.inputs) == LOCALISATION_ESTIMATED
+    assert track_of(PhysNavDGModel.inputs) == TRACK_SENSOR
+    full, blind = PhysNavDGModel(), PhysNavDGModel(semantic=False, filter=False)
+    assert full.cue_model is not None and blind.cue_model is None
+    assert full.training_lineage()["train_episode_ids"] and blind.training_lineage() is None
+    assert full.config_hash() != blind.config_hash()
+
+
+def test_cue_speed_stops_for_red_and_yields_but_runs_a_late_yellow():
+    from mdnex.models.baselines.physnav_dg import PhysNavDGModel
+
+    m = PhysNavDGModel(semantic=False)
+    none = np.zeros(4)
+    far = np.array([30.0, 30.0, 30.0])
+    assert m._cue_speed(none, far, 10.0) == (np.inf, None)
+    v, cause = m._cue_speed(np.array([0.9, 0, 0, 0]), np.array([10.0, 40, 40]), 8.0)
+    assert cause == "red" and v == pytest.approx(np.sqrt(2 * 3.0 * 9.0))
+    # yellow 6 m ahead at 12 m/s: comfortable braking (3 m/s^2) cannot stop, so it goes on
+    assert m._cue_speed(np.array([0, 0.9, 0, 0]), np.array([6.0, 40, 40]), 12.0) == (np.inf, None)
+    v, cause = m._cue_speed(np.array([0, 0, 0.2, 0.8]), np.array([40.0, 40, 4.0]), 5.0)
+    assert cause == "vru" and v == 0.0
 
 
 def test_physnav_explains_and_is_idempotent(world_ds):

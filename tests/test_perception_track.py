@@ -101,7 +101,7 @@ class Tracked(ModelPlugin):
 
     name = "tracked"
     description = "Records agents and signals."
-    inputs = frozenset({"agents", "signals", "ego"})
+    inputs = frozenset({"pose", "agents", "signals", "ego"})
 
     def __init__(self, speed_mps: float = SPEED) -> None:
         super().__init__(speed_mps=speed_mps)
@@ -118,7 +118,7 @@ class Tracked(ModelPlugin):
 
 
 class EgoOnly(Tracked):
-    inputs = frozenset({"ego"})
+    inputs = frozenset({"pose", "ego"})
 
 
 def _run(ds_root: Path, cls, agents: str = "log", rules: str = "v2"):

@@ -229,7 +229,7 @@ def test_a_plugin_declaring_few_inputs_gets_only_those(twin_ds):
     m = LoadedModel(plugin=plugin, cls=Few, spec="few", checkpoint=None, kwargs={})
     run_closed_loop([ds.episode("twin-a")], m, load_rules("v2"))
     fields = set().union(*(s.keys() for s in plugin.steps["twin-a"]))
-    assert fields == {"frame_index", "pose", "ego"}
+    assert fields == {"frame_index", "ego"}  # not even the pose: it is an input too (rules v2)
 
 
 def test_navigation_route_follows_lanes_not_the_logged_path(twin_ds):
@@ -316,7 +316,7 @@ class InfoProbe(ModelPlugin):
 
     name = "probe-info"
     description = "Drives from the episode row alone."
-    inputs = frozenset({"ego"})
+    inputs = frozenset({"pose", "ego"})
 
     def reset(self, episodes):
         from mdnex.models.baselines.tracking import DenseRoute

@@ -20,11 +20,13 @@ from mdnex.cli import main
               help="Training steps per ablation [default: 300, or 8 with --quick].")
 @click.option("--limit", type=click.IntRange(min=1), default=None,
               help="Evaluate at most this many test episodes [default: all, or 12 with --quick].")
+@click.option("--frame-stride", type=click.IntRange(min=1), default=None,
+              help="Train on every n-th query frame [default: 1, or 40 with --quick].")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
               help="Trainings / evaluations run at once (each ~1 GB).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
-def ablate_cmd(dataset, out, quick, only, steps, limit, workers, jobs, quiet) -> None:
+def ablate_cmd(dataset, out, quick, only, steps, limit, frame_stride, workers, jobs, quiet) -> None:
     """Train + evaluate each ablation; writes Table 1 (measured beside reported) to OUT/table1.*."""
     from mdnex.leaderboard.ablate import (DEFAULT_STEPS, QUICK_EVAL_LIMIT, QUICK_FRAME_STRIDE, QUICK_STEPS,
                                           AblateConfig, ablate, resolve_ids)
@@ -33,5 +35,5 @@ def ablate_cmd(dataset, out, quick, only, steps, limit, workers, jobs, quiet) ->
     cfg = AblateConfig(dataset=dataset, out=out, ids=resolve_ids(only_ids),
                        steps=steps or (QUICK_STEPS if quick else DEFAULT_STEPS),
                        eval_limit=limit or (QUICK_EVAL_LIMIT if quick else None), quiet=quiet, workers=workers,
-                       jobs=jobs, frame_stride=QUICK_FRAME_STRIDE if quick else 1)
+                       jobs=jobs, frame_stride=frame_stride or (QUICK_FRAME_STRIDE if quick else 1))
     ablate(cfg, echo=click.echo)

@@ -19,7 +19,7 @@ from mdnex.eval.episodes import load_logged, logged_observations
 from mdnex.eval.guard import guard_for
 from mdnex.eval.results import EpisodeResult
 from mdnex.plugin import LoadedModel
-from mdnex.sim.contract import episode_info, expert_labels, restrict
+from mdnex.sim.contract import episode_info, expert_labels, restrict, visible_inputs
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
 from mdnex.sim.reactive import AGENTS_LOG
 
@@ -37,7 +37,8 @@ class _StepLog:
         self.labels = labels
 
     def add(self, obs: Observations, res, speed_mps: np.ndarray | None = None) -> None:
-        """Record one query step; ``speed_mps`` (B,) is the ego speed (else taken from ``obs.ego``)."""
+        """Record one query step of the unrestricted observations ``obs`` (the pose is always there);
+        ``speed_mps`` (B,) is the ego speed (else taken from ``obs.ego``)."""
         n = len(obs)
         if speed_mps is not None:
             speed = np.asarray(speed_mps, dtype=np.float64)
@@ -77,7 +78,8 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rul
 
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
-    sim = BatchRollout(list(episodes), rules, model.inputs, agents=agents)
+    shown = visible_inputs(model.inputs, rules)
+    sim = BatchRollout(list(episodes), rules, shown, agents=agents)
     infos = [episode_info(ep, rules, model.privileged, sc.nav_route, labels[ep.episode_id])
              for ep, sc in zip(episodes, sim.scenes)]
     guard = guard_for(model.plugin, rules, latency_budget_s)
@@ -91,10 +93,11 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rul
         if len(rows) == 0:  # nobody due for a new action: controls are held
             sim.step(None, rows)
             continue
-        obs = restrict(sim.observations(rows), model.inputs)
+        full = sim.observations(rows)
+        obs = restrict(full, shown)
         guard.running([ids[i] for i in np.nonzero(sim.active)[0]])
         res = guard.act(obs)
-        log.add(obs, res, sim.v[rows] if hasattr(sim, "v") else None)  # simulated speed
+        log.add(full, res, sim.v[rows] if hasattr(sim, "v") else None)  # simulated speed
         for r, reason in res.failures.items():
             eid = obs.episode_ids[r]
             faults.setdefault(eid, reason)
@@ -125,7 +128,8 @@ def run_open_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rules
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     infos = [episode_info(ep, rules, model.privileged, labels=labels[ep.episode_id]) for ep in episodes]
-    logs = [load_logged(ep, model.inputs) for ep in episodes]
+    shown = visible_inputs(model.inputs, rules)
+    logs = [load_logged(ep, shown) for ep in episodes]
     guard = guard_for(model.plugin, rules, latency_budget_s)
     faults: dict[str, str] = {ids[i]: r for i, r in guard.reset(infos).items()}
     log = _StepLog(ids, labels)
@@ -134,11 +138,11 @@ def run_open_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rules
         live = [k for k, lg in enumerate(logs) if row < lg.n_frames and ids[k] not in faults]
         if not live:
             break
-        obs = restrict(logged_observations([logs[k] for k in live], [row] * len(live), model.inputs, n_layers),
-                       model.inputs)
+        full = logged_observations([logs[k] for k in live], [row] * len(live), shown, n_layers)
+        obs = restrict(full, shown)
         guard.running([ids[k] for k in live])
         res = guard.act(obs)
-        log.add(obs, res, np.array([logs[k].speed[row] for k in live]))
+        log.add(full, res, np.array([logs[k].speed[row] for k in live]))
         for r, reason in res.failures.items():
             faults.setdefault(obs.episode_ids[r], reason)
     from mdnex.eval.openloop import episode_metrics

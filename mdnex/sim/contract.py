@@ -9,7 +9,8 @@ a non-privileged plugin reads nothing derived from the logged ego motion:
   :data:`SCENE_FIELDS`. Never the episodes row (logged speeds, durations, heading change,
   manoeuvre tags) nor the expert labels: those are :data:`PRIVILEGED_RESET_FIELDS`.
 - **per query** (:class:`~mdnex.sim.observation.Observations`): :data:`ALWAYS_FIELDS`
-  plus, per declared input, :data:`INPUT_FIELDS`: the simulated ego state; CAN computed
+  plus, per declared input, :data:`INPUT_FIELDS`: the exact simulated pose (``pose``, as a
+  localisation stack would give it); the simulated ego state; CAN computed
   from the simulated state; the front camera rendered at the simulated state (synthetic
   episodes, :mod:`mdnex.sim.render`) or the latest logged image at or before the simulated
   time with its age and stale flag (real logs); the BEV crop at the simulated pose (its route layer drawn
@@ -30,7 +31,13 @@ track in its own table.
 Open-loop scoring keeps the logged observations (that is what open loop means; ``agents``
 and ``signals`` are built in closed loop only and stay None there; ``sensors`` are the logged
 state plus the same per-episode noise). Rules v1
-keeps its old, leaky contract (the whole row and the logged route) so old results rerun.
+keeps its old, leaky contract (the whole row, the logged route and the pose for every plugin) so
+old results rerun.
+
+**Localisation** (:func:`localisation_of`). ``pose``, ``goal`` and ``bev`` are computed at the
+exact simulated pose, so a plugin declaring any of them is given its localisation; one that
+declares none of them (``physnav-dg``) estimates its pose from ``sensors`` and the route at
+reset. ``summary.json["localisation"]`` records which.
 """
 
 from __future__ import annotations
@@ -49,9 +56,10 @@ PRIVILEGED_RESET_FIELDS = ("row", "expert_labels")
 """EpisodeInfo fields only privileged models (oracles) get (rules v2)."""
 SCENE_FIELDS = ("source", "source_dataset", "location", "time_of_day", "weather")
 """Scene descriptors in ``EpisodeInfo.scene``; ``unknown`` where the source does not say."""
-ALWAYS_FIELDS = ("episode_ids", "frame_index", "pose")
-"""Observations fields of every query: ids, the simulated time (frame index) and the simulated pose."""
+ALWAYS_FIELDS = ("episode_ids", "frame_index")
+"""Observations fields of every query: ids and the simulated time (frame index)."""
 INPUT_FIELDS: dict[str, tuple[str, ...]] = {
+    "pose": ("pose",),
     "camera": ("camera_jpeg", "camera_age_s", "camera_stale"),
     "bev": ("bev",),
     "goal": ("goal",),
@@ -76,6 +84,12 @@ RANKED_TRACKS = (TRACK_SENSOR, TRACK_PERCEPTION)
 """The tracks whose models are ranked (each in its own table)."""
 PERCEPTION_INPUTS = frozenset({"agents", "signals"})
 """Declaring any of these inputs puts a plugin on the perception-given track."""
+LOCALISED_INPUTS = frozenset({"pose", "goal", "bev"})
+"""Inputs computed at the exact simulated pose: the pose itself, the next waypoint in the ego frame and
+the heading-up map crop. Declaring any of them means localisation is given (a perfect localisation
+stack); a plugin without them localises itself from ``sensors`` and the route at reset."""
+LOCALISATION_GIVEN = "given"
+LOCALISATION_ESTIMATED = "estimated"
 
 _LABEL_COLS = ["frame_index", "steer_rad", "speed_norm"]
 
@@ -86,6 +100,19 @@ def track_of(inputs, privileged: bool = False) -> str:
     if privileged:
         return TRACK_PRIVILEGED
     return TRACK_PERCEPTION if PERCEPTION_INPUTS & set(inputs or ()) else TRACK_SENSOR
+
+
+def localisation_of(inputs) -> str:
+    """:data:`LOCALISATION_GIVEN` when ``inputs`` hold any of :data:`LOCALISED_INPUTS`, else
+    :data:`LOCALISATION_ESTIMATED` (recorded in ``summary.json["localisation"]``)."""
+    return LOCALISATION_GIVEN if LOCALISED_INPUTS & set(inputs or ()) else LOCALISATION_ESTIMATED
+
+
+def visible_inputs(inputs, rules) -> frozenset[str]:
+    """What a plugin declaring ``inputs`` is shown under ``rules``: rules v1 (no ``observations``
+    section) keeps its old contract, in which every plugin gets the exact ``pose``."""
+    inputs = frozenset(inputs)
+    return inputs if rules.observations is not None else inputs | {"pose"}
 
 
 def scene_descriptors(row: dict) -> dict:

@@ -37,9 +37,10 @@ SIGNAL_ROUTE_LATERAL_M = 2.0
 SIGNAL_ROUTE_HEADING_RAD = 0.7853981633974483
 """Without matched route lanes (rules v1, fallback routes): the signalised lane's heading at its
 stop point must agree with the route's direction within this angle [rad] (45 degrees)."""
-INPUTS = frozenset({"camera", "bev", "goal", "ego", "can", "agents", "signals", "sensors"})
+INPUTS = frozenset({"pose", "camera", "bev", "goal", "ego", "can", "agents", "signals", "sensors"})
 """Input names a plugin may declare; the loader reads only those. ``agents`` and ``signals``
-put a plugin on the perception-given track (:func:`mdnex.sim.contract.track_of`)."""
+put a plugin on the perception-given track (:func:`mdnex.sim.contract.track_of`); ``pose`` is
+the exact simulated pose, as a localisation stack would give it (rules v1 gives it to every plugin)."""
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,8 @@ class Observations:
     Attributes:
       episode_ids: (B,) episode ids.
       frame_index: (B,) int32 logged frame the camera/CAN come from (the simulated time).
-      pose: (B, 3) float64 simulated rear-axle pose x_m, y_m, yaw_rad (episode-local ENU).
+      pose: (B, 3) float64 simulated rear-axle pose x_m, y_m, yaw_rad (episode-local ENU); the
+        ``pose`` input (rules v1: always).
       camera_jpeg: (B,) JPEG bytes exactly as logged: rules v2 the latest image at or before the
         simulated time (None before the first one); v1 the frame's own image or None.
       camera_age_s: (B,) float64 simulated time minus the image's frame time [s] (NaN without image).
@@ -74,7 +76,7 @@ class Observations:
 
     episode_ids: tuple[str, ...]
     frame_index: np.ndarray
-    pose: np.ndarray
+    pose: np.ndarray | None = None
     camera_jpeg: tuple[bytes | None, ...] | None = None
     camera_age_s: np.ndarray | None = None
     camera_stale: np.ndarray | None = None

@@ -147,7 +147,7 @@ class PDMPlannerModel(ModelPlugin):
 
     name = "pdm-planner"
     description = "PDM-Closed-style planner: IDM proposals along the route scored against forecast agents and signals."
-    inputs = frozenset({"goal", "ego", "agents", "signals"})
+    inputs = frozenset({"pose", "goal", "ego", "agents", "signals"})
 
     def __init__(self, lateral_offsets_m: Sequence[float] = (0.0, -0.5, 0.5),
                  speed_scales: Sequence[float] = (1.0, 0.6, 0.0), horizon_s: float = 4.0,

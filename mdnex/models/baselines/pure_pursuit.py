@@ -37,7 +37,7 @@ class _Track:
 class PurePursuitModel(ModelPlugin):
     name = "pure-pursuit"
     description = "Pure-pursuit tracking of the route waypoints with a curvature speed profile."
-    inputs = frozenset({"ego"})
+    inputs = frozenset({"pose", "ego"})
 
     def __init__(self, lat_accel_mps2: float = 2.5, lookahead_gain_s: float = 0.6) -> None:
         super().__init__(lat_accel_mps2=float(lat_accel_mps2), lookahead_gain_s=float(lookahead_gain_s))
