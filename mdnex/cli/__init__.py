@@ -11,7 +11,7 @@ from mdnex import __version__
 from mdnex.errors import MdnexError
 
 COMMAND_MODULES = (
-    "dataset", "synth", "convert", "convert_nuscenes", "convert_waymo", "convert_scenarionet",
+    "dataset", "synth", "convert", "convert_nuscenes", "convert_waymo", "convert_scenarionet", "convert_bddx",
     "subset", "evaluate", "score", "models", "train", "leaderboard", "ablate", "reproduce",
 )
 

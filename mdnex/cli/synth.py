@@ -25,7 +25,7 @@ def _formats(ctx, param, value: str) -> tuple:
               help="Scenes per product (nuScenes scenes, Waymo segments, WOMD scenarios).")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="World seed.")
 @click.option("--formats", default="nuscenes,waymo", show_default=True, callback=_formats,
-              help="Comma-separated: nuscenes, waymo.")
+              help="Comma-separated: nuscenes, waymo, bddx (BDD-X clips: video, info JSON, annotation CSV).")
 @click.option("--no-images", is_flag=True, help="Skip camera rendering (tables, CAN, maps and labels only).")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1, max=256),
               help="Processes; the files are identical for any worker count.")

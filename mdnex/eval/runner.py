@@ -28,7 +28,7 @@ from mdnex.io.training_lineage import train_overlap
 from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.paths import TMP_PREFIX
 from mdnex.plugin import ModelSpec
-from mdnex.sim.contract import track_of
+from mdnex.sim.contract import localisation_of, track_of
 from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
 
 MODES = ("closed-loop", "open-loop")
@@ -225,6 +225,8 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
         ids = select_episode_ids(ds, split)
         if limit is not None:
             ids = ids[: int(limit)]
+        if mode == "closed-loop":
+            _refuse_mapless(ds, ids)
         if loaded is None:
             loaded = spec.build()
         identity = loaded.identity()  # fail fast, and the model's identity for the records
@@ -291,6 +293,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
                                                    else getattr(r.outcome, "replayed_agents", 0)) or 0)
                                               for r in results)
     summary["track"] = track_of(loaded.inputs, loaded.privileged)
+    summary["localisation"] = localisation_of(loaded.inputs)
     write_json_atomic(out / SUMMARY_FILE, summary)
     write_episodes_table(out, results)
     if mode == "open-loop":
@@ -300,6 +303,21 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     elif (out / "errors.json").exists():
         (out / "errors.json").unlink()
     return summary
+
+
+def _refuse_mapless(ds, ids: list[str]) -> None:
+    """Closed loop needs a map (BEV crops, route, off-road): refuse episodes whose lineage says ``has_map``
+    false (BDD-X clips) with one line."""
+    import json
+
+    df = ds.episodes
+    rows = df[df["episode_id"].isin(set(ids))]
+    bad = [e for e, lj in zip(rows["episode_id"], rows["lineage_json"])
+           if lj and json.loads(lj).get("has_map", True) is False]
+    if bad:
+        raise MdnexError(ds.root, f"{len(bad)} of the {len(ids)} episodes to evaluate have no map (has_map false, "
+                                  f"e.g. {sorted(bad)[0]}): closed-loop evaluation needs one; use --mode open-loop "
+                                  "or a subset without them (e.g. --exclude-sources bddx)")
 
 
 def _json_normal(obj: Any) -> Any:

@@ -242,6 +242,25 @@ def _leakage_section(rows: list[list]) -> list[str]:
                        f"paths within {LEAK_PATH_BUFFER_M:g} m (pairs)"], rows), ""]
 
 
+def _composition_section(preset: str | None, df: pd.DataFrame, sources: list[str]) -> list[str]:
+    """For a preset with published split sizes: episodes per source and split as built, beside the
+    paper's counts (labelled reported; the paper gives them for all sources together)."""
+    from mdnex.subset.presets import REPORTED_COUNTS
+
+    reported = dict(REPORTED_COUNTS.get(preset or "", ()))
+    if not reported:
+        return []
+    splits = list(reported)
+    ct = pd.crosstab(df["source"], df["split"]).reindex(index=sources, columns=splits, fill_value=0)
+    rows = [[s, "built"] + [int(ct.loc[s, c]) for c in splits] + [int(ct.loc[s].sum())] for s in sources]
+    rows += [["**all**", "built"] + [int(ct[c].sum()) for c in splits] + [int(ct.values.sum())]]
+    rows += [["**all**", "reported"] + [f"{reported[c]:,}" for c in splits] + [f"{sum(reported.values()):,}"]]
+    return ["### Composition (preset `" + preset + "`)", "",
+            "Episodes per source and split in this build; the `reported` row is the split the paper reports "
+            "for the MD-NEX Outdoor-Driving benchmark (all sources together, no per-source breakdown published).",
+            "", _md_table(["source", "counts"] + splits + ["total"], rows), ""]
+
+
 def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_files: dict[str, str]) -> str:
     """The card text (front matter + Markdown body) of dataset ``name``."""
     sources = sorted(df["source"].unique())
@@ -344,6 +363,7 @@ def render_card(name: str, manifest: dict, df: pd.DataFrame, scan: dict, plot_fi
                     [[s] + [int(ct.loc[s, c]) for c in splits] + [int(ct.loc[s].sum()),
                      int(df.loc[df.source == s, "log_id"].nunique())] for s in sources]
                     + [["**all**"] + [int(ct[c].sum()) for c in splits] + [n, int(df["log_id"].nunique())]]), ""]
+    L += _composition_section(sub.get("preset") if sub else None, df, sources)
     loc = df.groupby(["location", "source"]).size().reset_index(name="episodes")
     L += [_md_table(["location", "source", "episodes"], loc.values.tolist()), ""]
     L += [f"![episodes per source and split]({plot_files['sources']})", ""]

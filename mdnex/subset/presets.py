@@ -1,5 +1,10 @@
 """Named subset presets: a selection plus a split recipe.
 
+``md-nex-outdoor`` is the full MD-NEX Outdoor-Driving benchmark: BDD-X clips, nuScenes and Waymo
+episodes, split by log (a BDD-X video is a log: its rows never span two splits) in the benchmark's
+proportions, stratified by source. ``md-nex-outdoor-nw`` is built from it by leaving BDD-X out, with
+the same split recipe, so its episodes (and dataset fingerprint) are those it always had.
+
 ``md-nex-outdoor-nw`` is the MD-NEX Outdoor-Driving subset the XYZ-Drive evaluation uses:
 nuScenes and Waymo episodes only (BDD-X clips are excluded because they lack the full set
 of modalities), split by log in the benchmark's proportions 10,200 / 1,546 / 600
@@ -12,7 +17,7 @@ datasets: whole logs move from train to test until the floor is met.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from mdnex.converters.plausibility import TAG as IMPLAUSIBLE_MOTION_TAG
 from mdnex.errors import MdnexError
@@ -21,6 +26,12 @@ from mdnex.subset.split import SplitSpec
 
 MDNEX_OUTDOOR_COUNTS = (("train", 10_200.0), ("val", 1_546.0), ("test", 600.0))
 """Episode counts of the MD-NEX Outdoor-Driving split (used as ratios)."""
+REPORTED_COUNTS: dict[str, tuple[tuple[str, int], ...]] = {
+    "md-nex-outdoor": tuple((k, int(v)) for k, v in MDNEX_OUTDOOR_COUNTS),
+    "md-nex-outdoor-nw": tuple((k, int(v)) for k, v in MDNEX_OUTDOOR_COUNTS),
+}
+"""Per preset, the split sizes the paper reports (episodes, all sources together): shown on the data card
+as *reported* beside what a build holds. The paper gives no per-source breakdown."""
 
 
 @dataclass(frozen=True)
@@ -46,17 +57,27 @@ class Preset:
                          min_test_episodes=min_test_episodes)
 
 
-PRESETS: dict[str, Preset] = {
-    "md-nex-outdoor-nw": Preset(
-        name="md-nex-outdoor-nw",
-        description="MD-NEX Outdoor-Driving, nuScenes + Waymo segments (no BDD-X, no implausible_motion), "
-                    "split by log 10,200 / 1,546 / 600",
-        sources=("nuscenes", "waymo"),
-        exclude_sources=("bddx",),
-        ratios=MDNEX_OUTDOOR_COUNTS,
-        exclude_tags=(IMPLAUSIBLE_MOTION_TAG,),
-    ),
-}
+MD_NEX_OUTDOOR = Preset(
+    name="md-nex-outdoor",
+    description="MD-NEX Outdoor-Driving, BDD-X clips + nuScenes + Waymo segments (no implausible_motion), "
+                "split by log 10,200 / 1,546 / 600",
+    sources=("bddx", "nuscenes", "waymo"),
+    exclude_sources=(),
+    ratios=MDNEX_OUTDOOR_COUNTS,
+    exclude_tags=(IMPLAUSIBLE_MOTION_TAG,),
+)
+
+MD_NEX_OUTDOOR_NW = replace(
+    MD_NEX_OUTDOOR,
+    name="md-nex-outdoor-nw",
+    description="MD-NEX Outdoor-Driving, nuScenes + Waymo segments (no BDD-X, no implausible_motion), "
+                "split by log 10,200 / 1,546 / 600",
+    sources=tuple(s for s in MD_NEX_OUTDOOR.sources if s != "bddx"),
+    exclude_sources=("bddx",),
+)
+"""The paper's subset: the full preset without BDD-X, same split recipe."""
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (MD_NEX_OUTDOOR, MD_NEX_OUTDOOR_NW)}
 
 
 def get_preset(name: str) -> Preset:

@@ -19,7 +19,9 @@ from mdnex.synth.scene import generate, scene_specs, town_for
 from mdnex.synth.waymo_writer import FRONT_H, FRONT_W, MAP_OFFSET_M, SDC_REAR_TO_CENTER_M, SDC_SIZE_M, SDC_WHEELBASE_M
 from mdnex.synth.waymo_writer import JPEG_QUALITY as WAYMO_JPEG_QUALITY, WaymoWriter
 
-FORMATS = ("nuscenes", "waymo")
+FORMATS = ("nuscenes", "waymo", "bddx")
+DEFAULT_FORMATS = ("nuscenes", "waymo")
+"""``bddx`` (mdnex.synth.bddx_writer) is opt-in: its video rendering would slow every default run."""
 NUSCENES_WHEELBASE_M = 2.588
 T_BASE_US = {"nuscenes": 1_533_100_000_000_000, "waymo_segment": 1_553_700_000_000_000,
              "womd": 1_560_000_000_000_000}
@@ -33,7 +35,7 @@ class SynthConfig:
 
     scenes: int = 24
     seed: int = 0
-    formats: tuple = FORMATS
+    formats: tuple = DEFAULT_FORMATS
     render: bool = True
     segment_s: float = SEGMENT_S      # nuScenes scene / Waymo perception segment length [s]
     scenario_s: float = SCENARIO_S    # WOMD scenario span [s] (91 steps)
@@ -54,6 +56,10 @@ def _work(item: tuple):
     kind, spec, number, out, seed, render, n_steps = item
     cv2.setNumThreads(1)
     town = town_for(spec.location, seed)
+    if kind == "bddx":
+        from mdnex.synth import bddx_writer
+
+        return bddx_writer.clip_part(generate(spec, town, bddx_writer.WHEELBASE_M), out / "bddx", seed, render)
     if kind == "nuscenes":
         g = generate(spec, town, NUSCENES_WHEELBASE_M)
         w = NuScenesWriter(out / "nuscenes", seed, render)
@@ -121,6 +127,11 @@ def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> 
                   scene_specs("waymo_segment", cfg.scenes, cfg.seed, cfg.segment_s, T_BASE_US["waymo_segment"])]
         items += [("womd", sp, None, out, cfg.seed, cfg.render, n_steps) for sp in
                   scene_specs("womd", cfg.scenes, cfg.seed, cfg.scenario_s, T_BASE_US["womd"])]
+    if "bddx" in cfg.formats:
+        from mdnex.synth import bddx_writer
+
+        items += [("bddx", sp, None, out, cfg.seed, cfg.render, n_steps)
+                  for sp in bddx_writer.scene_specs(cfg.scenes, cfg.seed, cfg.segment_s)]
     t0 = time.perf_counter()
     results: dict = {}
     for item, res in run_items(_work, items, workers=workers):
@@ -145,9 +156,14 @@ def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> 
         w.write_shards([results[("womd", i)] for i in range(cfg.scenes)])
         summary["waymo"] = {"bytes": w.close(), "segments": len(w.segments), "scenarios": cfg.scenes,
                             "seconds": round(time.perf_counter() - t, 2)}
+    if "bddx" in cfg.formats:
+        t = time.perf_counter()
+        summary["bddx"] = {"bytes": bddx_writer.merge(out / "bddx", [results[("bddx", i)] for i in range(cfg.scenes)],
+                                                      cfg.seed), "clips": cfg.scenes,
+                           "seconds": round(time.perf_counter() - t, 2)}
     summary["generate_seconds"] = round(gen_s, 2)
     # per scene, keyed by the converters' source id: what a closed-loop renderer needs
-    summary[RENDER_BLOCK] = dict(sorted(res["render_ref"] for res in results.values()))
+    summary[RENDER_BLOCK] = dict(sorted(res["render_ref"] for res in results.values() if "render_ref" in res))
     # timings stay out of the file so that a seed gives byte-identical output
     write_json(out / SYNTH_MANIFEST, _strip_seconds(summary), indent=2)
     return summary
@@ -159,4 +175,4 @@ def _strip_seconds(d):
     return d
 
 
-__all__ = ["synthesize", "SynthConfig", "FORMATS", "MdnexError"]
+__all__ = ["synthesize", "SynthConfig", "FORMATS", "DEFAULT_FORMATS", "MdnexError"]
