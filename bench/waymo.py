@@ -1,7 +1,8 @@
 """Waymo converter throughput on the real sample files.
 
-Figures: CRC32C MB/s (numpy lanes vs the scalar table loop, with zlib's native CRC-32 as
-the speed reference), records/s decoded (Scenario, perception Frame, tf.Example), episodes/s
+Figures: CRC32C MB/s (the compiled ``google-crc32c`` in use vs the numpy fallback lanes vs the
+scalar table loop, with zlib's native CRC-32 as the speed reference; ``numpy_framing`` repeats
+the framing check with the fallback forced), records/s decoded (Scenario, perception Frame, tf.Example), episodes/s
 converted per core (decode + assemble + BEV + write), bytes per episode on disk, and the
 peak RSS of a conversion process vs the number of input files.
 
@@ -45,9 +46,41 @@ def _crc(payload: bytes) -> dict:
     scalar = _median_s(lambda: tr._crc_scalar(small, 0xFFFFFFFF), 3) * len(payload) / len(small)
     native = _median_s(lambda: zlib.crc32(payload), 20)
     mb = len(payload) / 1e6
-    return {"backend_in_use": tr.CRC_BACKEND, "numpy_mb_s": round(mb / vec, 1),
-            "scalar_loop_mb_s": round(mb / scalar, 2), "zlib_crc32_native_mb_s": round(mb / native, 1),
-            "numpy_vs_scalar": round(scalar / vec, 1), "native_vs_numpy": round(vec / native, 1)}
+    out = {"backend_in_use": tr.CRC_BACKEND, "numpy_mb_s": round(mb / vec, 1),
+           "scalar_loop_mb_s": round(mb / scalar, 2), "zlib_crc32_native_mb_s": round(mb / native, 1),
+           "numpy_vs_scalar": round(scalar / vec, 1), "native_vs_numpy": round(vec / native, 1)}
+    if tr._NATIVE is not None:
+        comp = _median_s(lambda: tr.crc32c(payload), 20)
+        out["compiled_crc32c_mb_s"] = round(mb / comp, 1)
+        out["compiled_vs_numpy"] = round(vec / comp, 1)
+        out["compiled_equals_numpy"] = tr.crc32c(payload) == tr._crc32c_pure(payload)
+    return out
+
+
+def _framing(payload: bytes) -> dict:
+    """Write + verified read of a 64-record TFRecord file of ``payload``: compiled CRC32C vs numpy fallback."""
+    from mdnex.io import tfrecord as tr
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "x.tfrecord"
+
+        def run():
+            tr.write_records(path, [payload] * 64)
+            tr.read_records(path)
+
+        out = {"records": 64, "record_bytes": len(payload)}
+        saved = tr._NATIVE
+        for name in ("native", "numpy"):
+            if name == "native" and saved is None:
+                continue
+            tr._NATIVE = saved if name == "native" else None
+            try:
+                out[f"{name}_write_read_s"] = round(_median_s(run, 3), 4)
+            finally:
+                tr._NATIVE = saved
+        if "native_write_read_s" in out:
+            out["native_vs_numpy"] = round(out["numpy_write_read_s"] / out["native_write_read_s"], 1)
+    return out
 
 
 def _decode(scn: bytes, frame: bytes) -> dict:
@@ -139,6 +172,7 @@ def main() -> dict:
         tmp = Path(d)
         result = {
             "crc32c": _crc(frame),
+            "tfrecord_framing": _framing(frame),
             "decode": _decode(scn, frame),
             "convert_scenario": _convert(tmp, scn_path),
             "peak_rss_vs_input_files": _rss(tmp, scn_path),

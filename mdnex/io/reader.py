@@ -84,7 +84,8 @@ class Episode:
 
     @property
     def camera_calibration(self) -> CameraCalibration | None:
-        return CameraCalibration.from_json(self.meta.get("camera_json"))
+        text = self.meta.get("camera_json")
+        return CameraCalibration.from_json(text if isinstance(text, str) else None)  # NaN: no camera
 
     @property
     def lineage(self) -> dict:

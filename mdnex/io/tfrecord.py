@@ -1,9 +1,10 @@
 """TFRecord framing: read and write records with masked CRC32C checks.
 
 Each record is ``uint64 length | uint32 masked_crc(length) | payload | uint32 masked_crc(payload)``
-(little-endian, no file header). CRC32C uses the Castagnoli polynomial; the ``crc32c`` or
-``google-crc32c`` package is used when installed, otherwise a vectorised numpy implementation
-(slicing-by-8 over many independent chunks, combined with GF(2) shift operators).
+(little-endian, no file header). CRC32C uses the Castagnoli polynomial, computed by the compiled
+``google-crc32c`` package (a dependency; the ``crc32c`` package is used instead when only it is
+installed); without either, a vectorised numpy implementation (slicing-by-8 over many independent
+chunks, combined with GF(2) shift operators) gives the same values.
 
 A damaged record (truncation, implausible length, CRC mismatch) raises :class:`TFRecordDamage`
 naming the file and the record's byte offset, after the intact records before it have been
@@ -129,25 +130,31 @@ def _crc32c_pure(data: bytes) -> int:
 
 
 def _native_crc32c():
+    """A compiled CRC32C, or None: ``google-crc32c`` (a dependency of mdnex) when its C extension
+    loads, else the ``crc32c`` package; its pure-Python mode would be slower than the numpy lanes."""
     try:
-        import crc32c as _c  # type: ignore[import-not-found]
-        return lambda d: _c.crc32c(bytes(d))
+        import google_crc32c as _g  # type: ignore[import-not-found]
+        if getattr(_g, "implementation", "c") == "c":
+            return _g.value
     except ImportError:
         pass
     try:
-        import google_crc32c as _g  # type: ignore[import-not-found]
-        return lambda d: _g.value(bytes(d))
+        import crc32c as _c  # type: ignore[import-not-found]
+        return _c.crc32c
     except ImportError:
         return None
 
 
 _NATIVE = _native_crc32c()
 CRC_BACKEND = "native" if _NATIVE else "numpy"
+"""Which CRC32C is in use: ``native`` (compiled package) or ``numpy`` (the fallback)."""
 
 
 def crc32c(data: bytes) -> int:
-    """CRC32C of ``data`` as an unsigned 32-bit int."""
-    return _NATIVE(data) if _NATIVE else _crc32c_pure(data)
+    """CRC32C of ``data`` (bytes or any contiguous buffer) as an unsigned 32-bit int."""
+    if _NATIVE is not None:
+        return _NATIVE(data if type(data) is bytes else bytes(data))
+    return _crc32c_pure(data)
 
 
 def masked_crc32c(data: bytes) -> int:

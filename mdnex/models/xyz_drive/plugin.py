@@ -81,12 +81,12 @@ class XYZDrivePlugin(ModelPlugin):
         out = np.zeros((n, 3, px, px), np.float32)
         if jpegs is None:
             return out
-        from mdnex.io.torch_dataset import decode_camera
+        from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
 
         for i, j in enumerate(jpegs):
             if j is not None:
                 try:
-                    out[i] = decode_camera(j, px)
+                    out[i] = decode_camera(j, px, XYZ_MAX_REDUCTION)
                 except cv2.error:
                     pass  # an undecodable frame is seen as a black image, like a missing one
         return out
