@@ -44,8 +44,8 @@ class CueTrainOptions:
     """Sampling and optimisation settings of the cue model."""
 
     split: str = "train"
-    frame_stride: int = 3
-    steps: int = 1500
+    frame_stride: int = 1
+    steps: int = 2500
     batch_size: int = 32
     lr: float = 2e-3
     seed: int = 0
@@ -198,6 +198,19 @@ def _synthetic_lights(episode, route: DenseRoute) -> SyntheticLights | None:
         return None
 
 
+def _augment(x: torch.Tensor, rng: np.random.Generator, max_shift_px: int = 12) -> torch.Tensor:
+    """Brightness jitter and a horizontal shift (edge-padded) of a (B, 3, H, W) uint8 batch; the labels
+    (what lies in the path ahead) do not change with either."""
+    if rng.random() < 0.5:
+        x = (x.float() * float(rng.uniform(0.7, 1.3))).clamp(0, 255).to(torch.uint8)
+    shift = int(rng.integers(-max_shift_px, max_shift_px + 1))
+    if shift > 0:
+        x = torch.cat([x[..., :1].expand(*x.shape[:3], shift), x[..., :-shift]], dim=3)
+    elif shift < 0:
+        x = torch.cat([x[..., -shift:], x[..., -1:].expand(*x.shape[:3], -shift)], dim=3)
+    return x
+
+
 def cue_loss(out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Cross-entropy on the light class, BCE on the two in-path flags (positives weighted 3x), and
     smooth-L1 on each present cue's distance (as a fraction of :data:`CUE_RANGE_M`)."""
@@ -235,9 +248,7 @@ def train_cues(ds, out: Path, options: CueTrainOptions = CueTrainOptions(), cfg:
     for step in range(options.steps):
         rng = np.random.default_rng([options.seed, step])
         idx = torch.from_numpy(rng.integers(0, len(labels), options.batch_size))
-        x = x_all[idx]
-        if rng.random() < 0.5:  # brightness jitter
-            x = (x.float() * float(rng.uniform(0.7, 1.3))).clamp(0, 255).to(torch.uint8)
+        x = _augment(x_all[idx], rng)
         loss = cue_loss(model(x), y_all[idx])
         opt.zero_grad()
         loss.backward()

@@ -21,8 +21,11 @@ What is filled in here (standard techniques, chosen by mdnex):
   for red, for yellow where comfortable braking can, keeps a gap to the vehicle and yields
   to the road user;
 * **planner**: pure pursuit (Coulter 1992) to a look-ahead point on the route from the filter's
-  one-step-ahead prediction (a command takes effect one step later); speed from time keeping
-  along the route, the route's curvature ahead and a ramp to rest at the destination;
+  one-step-ahead prediction (a command takes effect one step later); a fixed cruise speed
+  (``cruise_mps``, 9 m/s, chosen on the val split among 7 / 9 / 11 m/s) capped by the route's
+  curvature ahead, a ramp to rest at the destination and the cues. It does not pace itself by the
+  time limit: with a goal taken from the log, route length over time limit is the logged mean
+  speed, a statistic of the expert's motion;
 * **rationale**: a template filled from the manoeuvre and its cause; the confidence falls with
   the filter's normalised innovation.
 
@@ -40,8 +43,7 @@ import numpy as np
 
 from mdnex.geometry.se2 import to_local
 from mdnex.models.baselines.nav_filter import CONTEXT_R_SCALE, AdaptiveKF, RawLocaliser, ctrv_predict
-from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_m, pure_pursuit_steer,
-                                             timed_speed_mps)
+from mdnex.models.baselines.tracking import DenseRoute, curvature_speed_limit, lookahead_m, pure_pursuit_steer
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import SENSOR_FIELDS, Actions, Observations
 
@@ -54,9 +56,6 @@ VEHICLE_GAP_M = 5.0
 """Standstill gap kept to a vehicle in the path [m]."""
 VRU_GAP_M = 4.0
 """Standstill gap kept to a pedestrian or cyclist in the path [m]."""
-ARRIVE_BEFORE_S = 1.0
-"""Time keeping aims to reach the destination this long before the time limit [s]: its own position is
-an estimate, so it keeps a margin."""
 STOP_MARGIN_M = 1.0
 """The front bumper stops this far before a stop line [m]."""
 
@@ -71,7 +70,6 @@ class _Episode:
     front_m: float
     route: DenseRoute
     start_yaw_rad: float                    # the episode frame puts the first ego pose at (0, 0, 0)
-    duration_s: float
     station_m: float | None = None
     last_frame_before: int = -1
     cues: np.ndarray | None = None          # smoothed (p_red, p_yellow, p_vehicle, p_vru)
@@ -86,9 +84,11 @@ class PhysNavDGModel(ModelPlugin):
 
     def __init__(self, filter: bool = True, semantic: bool = True, checkpoint: str | None = None,
                  lat_accel_mps2: float = 2.5, window: int = 10, stop_decel_mps2: float = 3.0,
-                 threads: int | None = 1, **_: Any) -> None:
+                 cruise_mps: float = 9.0, threads: int | None = 1, **_: Any) -> None:
         super().__init__(filter=bool(filter), semantic=bool(semantic), lat_accel_mps2=float(lat_accel_mps2),
-                         window=int(window), stop_decel_mps2=float(stop_decel_mps2))
+                         window=int(window), stop_decel_mps2=float(stop_decel_mps2),
+                         cruise_mps=float(cruise_mps))
+        self.cruise_mps = float(cruise_mps)
         self.use_filter, self.use_semantic = bool(filter), bool(semantic)
         self.lat_accel_mps2 = float(lat_accel_mps2)
         self.window = int(window)
@@ -126,8 +126,7 @@ class PhysNavDGModel(ModelPlugin):
                 loc=loc, loc_before=None, last_frame=-1, wheelbase_m=info.vehicle.wheelbase_m,
                 v_max_mps=float(ro.v_max_mps),
                 front_m=info.vehicle.rear_axle_to_center_m + 0.5 * info.vehicle.length_m,
-                route=DenseRoute.from_route(route), start_yaw_rad=0.0,
-                duration_s=float(info.time_limit_s))
+                route=DenseRoute.from_route(route), start_yaw_rad=0.0)
 
     def act(self, observations: Observations) -> Actions:
         n = len(observations)
@@ -147,7 +146,7 @@ class PhysNavDGModel(ModelPlugin):
             ep.last_frame = fi
             steer[i], speed[i], conf[i], text = self._one(ep, observations.sensors[i], None if cues is None else
                                                          {k: v[i] for k, v in cues.items()},
-                                                         fi * ep.loc.dt_s, max(dt, 1) * ep.loc.dt_s)
+                                                         max(dt, 1) * ep.loc.dt_s)
             texts.append(text)
         return Actions(steer_rad=steer, speed_norm=speed, explanation=tuple(texts), confidence=conf)
 
@@ -166,7 +165,8 @@ class PhysNavDGModel(ModelPlugin):
         return {"p": np.where(seen[:, None], np.stack([c.p_red, c.p_yellow, c.p_vehicle, c.p_vru], 1), 0.0),
                 "d": np.stack([c.light_distance_m, c.vehicle_gap_m, c.vru_gap_m], 1)}
 
-    def _one(self, ep: _Episode, sensors, cue: dict | None, t_s: float, dt_s: float) -> tuple[float, float, float, str]:
+    def _one(self, ep: _Episode, sensors, cue: dict | None, dt_s: float) -> tuple[float, float, float, str]:
+        """One query: localise (``dt_s`` since the last query [s]), then steer and pick the speed."""
         if ep.loc.s is None:  # the episode origin is the first ego pose: update there, no prediction
             ep.loc.start(0.0, 0.0, ep.start_yaw_rad, float(np.nan_to_num(sensors[_WHEEL])))
             dt_s = 0.0
@@ -182,8 +182,7 @@ class PhysNavDGModel(ModelPlugin):
         ep.station_m = ep.route.project(x, y, ep.station_m)
         tx, ty = ep.route.point_at(ep.station_m + lookahead_m(v))
         steer = pure_pursuit_steer(x, y, yaw, tx, ty, ep.wheelbase_m)
-        cruise = timed_speed_mps(ep.route, ep.station_m, t_s + ep.loc.dt_s, ep.duration_s, ep.v_max_mps,
-                                 arrive_before_s=ARRIVE_BEFORE_S)
+        cruise = min(self.cruise_mps, 0.9 * ep.v_max_mps)
         v_curve = curvature_speed_limit(ep.route, ep.station_m, cruise, self.lat_accel_mps2, stop_at_goal=False)
         v_cmd = curvature_speed_limit(ep.route, ep.station_m, cruise, self.lat_accel_mps2)
         reason = "curve" if v_curve < cruise - 0.5 else "goal" if v_cmd < v_curve - 0.5 else "clear"
