@@ -238,7 +238,7 @@ def test_is_a_registered_bundled_model():
 
     assert "pdm-planner" in BUILTIN_MODELS and "pdm-planner" in installed_models()
     m = load_model("pdm-planner")
-    assert m.inputs == frozenset({"goal", "ego", "agents", "signals"}) and not m.privileged
+    assert m.inputs == frozenset({"pose", "goal", "ego", "agents", "signals"}) and not m.privileged
     with pytest.raises(Exception, match="lateral_offsets_m"):
         load_model("pdm-planner", lateral_offsets_m=[3.0])
 

@@ -1,7 +1,13 @@
 """Episode selection and observations at the logged pose (open loop keeps the logged observations).
 
 ``sensors`` in open loop: the logged rear-axle position, yaw rate, acceleration and speed plus the
-episode's seeded noise (:mod:`mdnex.sim.sensors`), the same noise closed loop adds at a frame."""
+episode's seeded noise (:mod:`mdnex.sim.sensors`), the same noise closed loop adds at a frame.
+
+``bev`` of an episode without a map (lineage ``has_map`` false: BDD-X clips) is an all-zero crop,
+"no map": every layer empty, as a crop far from any road would be. Such an episode stores no crops
+at all, so open loop and explanation scoring can run a model that declares ``bev`` on it; a
+map episode missing a crop is still an error. Closed loop refuses map-less episodes
+(:func:`mdnex.eval.runner._refuse_mapless`)."""
 
 from __future__ import annotations
 
@@ -47,6 +53,7 @@ class LoggedEpisode:
     bev_blobs: dict[int, bytes] | None
     labels: np.ndarray           # (N, 2) expert steer_rad, speed_norm
     sensors: np.ndarray | None = None  # (N, 6) float64 SENSOR_FIELDS
+    has_map: bool = True         # False: no map, ``bev`` is the all-zero "no map" crop
 
     @property
     def n_frames(self) -> int:
@@ -70,7 +77,8 @@ def load_logged(ep, inputs: frozenset[str]) -> LoggedEpisode:
         prev_steer = np.concatenate([[0.0], labels[:-1, 0]]).astype(np.float32)
         ego = np.c_[ego, prev_steer]
     bev = None
-    if "bev" in inputs:
+    has_map = has_map_of(ep)
+    if "bev" in inputs and has_map:
         idx, blobs = ep.bev_blobs()
         bev = {int(i): b for i, b in zip(idx, blobs)}
     sensors = None
@@ -88,7 +96,20 @@ def load_logged(ep, inputs: frozenset[str]) -> LoggedEpisode:
         pose=fr[["x_m", "y_m", "yaw_rad"]].to_numpy(np.float64), speed=fr["speed_mps"].to_numpy(np.float64),
         goal=_f32(fr, GOAL_FIELDS) if "goal" in inputs else None, ego=ego,
         can=_f32(fr, CAN_FIELDS) if "can" in inputs else None,
-        jpeg=ep.camera_jpeg() if "camera" in inputs else None, bev_blobs=bev, labels=labels, sensors=sensors)
+        jpeg=ep.camera_jpeg() if "camera" in inputs else None, bev_blobs=bev, labels=labels, sensors=sensors,
+        has_map=has_map)
+
+
+def has_map_of(ep) -> bool:
+    """False when the episode's lineage says ``has_map`` false (no map, no BEV crops stored)."""
+    return ep.lineage.get("has_map", True) is not False
+
+
+def no_map_bev(n_layers: int) -> np.ndarray:
+    """The "no map" BEV crop: (n_layers, BEV_SIZE_PX, BEV_SIZE_PX) uint8 zeros."""
+    from mdnex import constants as C
+
+    return np.zeros((n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
 
 
 def _dt_s() -> float:
@@ -101,6 +122,7 @@ def _dt_s() -> float:
 def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], inputs: frozenset[str],
                         n_layers: int) -> Observations:
     """Observations of episode ``eps[k]`` at its frame row ``rows[k]``, at the logged pose."""
+    from mdnex import constants as C
     from mdnex.raster.codec import decode_bev
 
     ids = tuple(e.episode_id for e in eps)
@@ -122,9 +144,12 @@ def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], input
     if "bev" in inputs:
         crops = []
         for e, f in zip(eps, fi):
+            if not e.has_map:
+                crops.append(no_map_bev(n_layers))
+                continue
             blob = e.bev_blobs.get(int(f))
             if blob is None:
                 raise MdnexError(f"episode {e.episode_id} frame {int(f)}", "no stored BEV crop")
             crops.append(decode_bev(blob))
-        kw["bev"] = np.stack(crops) if crops else np.zeros((0, n_layers, 256, 256), np.uint8)
+        kw["bev"] = np.stack(crops) if crops else np.zeros((0, n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
     return Observations(**kw)

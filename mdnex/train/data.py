@@ -16,7 +16,7 @@ import torch
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
-from mdnex.io.torch_dataset import decode_camera
+from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
 from mdnex.metrics.config import MetricConfig
 from mdnex.models.xyz_drive.explain_score import AUTO_RATIONALE, executed_maneuvers
 from mdnex.raster.codec import decode_bev, pack_layers, unpack_layers
@@ -211,7 +211,8 @@ def episode_samples(ep, spec: SampleSpec) -> tuple[dict[str, np.ndarray], list[s
     for i, f in enumerate(q):
         if int(f) in jpeg:
             try:
-                cam[i] = np.round(decode_camera(jpeg[int(f)], spec.image_px) * 255).astype(np.uint8)
+                cam[i] = np.round(decode_camera(jpeg[int(f)], spec.image_px, XYZ_MAX_REDUCTION) * 255
+                                  ).astype(np.uint8)
             except cv2.error:
                 raise MdnexError(where, f"camera JPEG of frame {int(f)} does not decode") from None
     arrays["camera"] = cam

@@ -58,6 +58,9 @@ class TrainOptions:
     """``logged``: the stored (logged-path) next waypoint and BEV route layer, consistent with the expert
     labels, which follow the logged path; ``navigation``: those of the rules' navigation route, as the
     closed loop gives them (:mod:`mdnex.train.navigation`). Chosen on the val split (docs/training.md)."""
+    explanations_from: str | None = None
+    """A BDD-X dataset whose map-less train-split episodes add explanation-only samples
+    (:mod:`mdnex.train.bddx`, docs/bddx.md); None = none."""
 
     def __post_init__(self) -> None:
         if self.route_inputs not in (ROUTE_NAVIGATION, ROUTE_LOGGED):
@@ -145,6 +148,9 @@ def compute_losses(model, samples: SampleSet, idx: np.ndarray, n_anchor: int, ha
                    rules, rng: np.random.Generator, opt: TrainOptions) -> tuple[torch.Tensor, dict]:
     c: XYZDriveConfig = model.config
     shift = _shifts(rng, n_anchor, has_pair, opt) if opt.recovery_share > 0 else None
+    if shift is not None and "on_policy" in samples.a:
+        # on-policy samples (mdnex.train.dagger) are labelled at the state they were visited in: never shifted
+        shift[samples.a["on_policy"][idx]] = (0.0, 0.0, 1.0)
     batch = samples.batch(idx, shift=shift, max_steer_rad=c.max_steer_rad)
     texts = [samples.texts[i] for i in idx]
     ids, mask = encode_batch(model.tokenizer, texts, c.explanation_max_tokens, add_eos=True)
@@ -202,9 +208,16 @@ def _load_state(out: Path, model, optim) -> tuple[int, dict]:
 
 def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os.PathLike,
           options: TrainOptions = TrainOptions(), resume: bool = True, command: str = "",
-          log: Callable[[str], None] = print) -> dict:
+          log: Callable[[str], None] = print, samples: SampleSet | None = None,
+          extra_samples: SampleSet | None = None, init_checkpoint: str | os.PathLike | None = None,
+          extra_meta: dict | None = None) -> dict:
     """Train and write the checkpoint (weights-only safetensors + JSON), its resume state
-    ``*.train.safetensors`` and the loss curve ``*.loss.png`` (see :func:`layout`). Returns the sidecar dict."""
+    ``*.train.safetensors`` and the loss curve ``*.loss.png`` (see :func:`layout`). Returns the sidecar dict.
+
+    ``samples``: the logged samples of the selected episodes when the caller built them already
+    (:func:`build_samples` with this run's spec); ``extra_samples``: samples appended to them (the
+    on-policy samples of :mod:`mdnex.train.dagger`); ``init_checkpoint``: start from these weights
+    (same config) instead of a fresh initialisation; ``extra_meta``: more sidecar keys."""
     import mdnex
     from mdnex.metrics.rules import load_rules
 
@@ -220,9 +233,29 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     spec = SampleSpec(image_px=config.vision.image_px, frame_stride=options.frame_stride,
                       horizon_steps=int(round(config.coll_horizon_s / rules.dt_s)), navigation=nav_cfg)
     t0 = time.time()
-    samples = build_samples(ds, ids, spec)
-    log(f"{len(samples)} samples from {len(ids)} episodes ({time.time() - t0:.1f} s)")
+    if samples is None:
+        samples = build_samples(ds, ids, spec)
+        log(f"{len(samples)} samples from {len(ids)} episodes ({time.time() - t0:.1f} s)")
+    n_logged = len(samples)
+    xs, xlin = None, None
+    if options.explanations_from:
+        from mdnex.train import bddx
+
+        bddx.check_config(config)
+        xs, xlin = bddx.explanation_samples(options.explanations_from, spec, log=log)
+    if extra_samples is not None and len(extra_samples):
+        from mdnex.train.dagger import concat_samples
+
+        samples = concat_samples([samples, extra_samples])
+        log(f"{n_logged} logged + {len(extra_samples)} on-policy samples")
     model = build_model(config)
+    if init_checkpoint is not None:
+        from mdnex.models.xyz_drive.checkpoint import load_checkpoint
+
+        init, _, _ = load_checkpoint(init_checkpoint)
+        if init.config != config:
+            raise MdnexError(init_checkpoint, "was made with another config; pass the same --config and --seed")
+        model.load_state_dict(init.state_dict())
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
     optim = torch.optim.AdamW(params, lr=options.lr, weight_decay=options.weight_decay)
@@ -232,7 +265,13 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
         total = options.max_steps
     meta = {"dataset": str(dataset_path), **training_lineage(ds, ids), "command": command,
             "split": options.split, "episodes": len(ids), "samples": len(samples), "total_steps": total,
-            "options": asdict(options)}
+            "options": asdict(options), **(extra_meta or {})}
+    if extra_samples is not None:
+        meta["logged_samples"] = n_logged
+    if xlin is not None:
+        meta["explanations_from"] = xlin
+    if init_checkpoint is not None:
+        meta["init_checkpoint"] = str(init_checkpoint)
     step, history = 0, []
     if resume and dirs is not None and not state_path(out).exists() and state_path(final_ckpt).exists():
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -243,6 +282,10 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
         history = side.get("history", [])
         if side.get("dataset_fingerprint") != ds.fingerprint:
             raise MdnexError(state_path(out), "resume state was made on another dataset; remove it or change --out")
+        if options.explanations_from or side.get("explanations_from"):
+            from mdnex.train.bddx import check_resume
+
+            check_resume(side, xlin, state_path(out))
         log(f"resumed at step {step}")
     t_start, n_done = time.time(), 0
     while step < total:
@@ -252,6 +295,12 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
         for g in optim.param_groups:
             g["lr"] = _lr_at(step, total, options)
         loss, stats = compute_losses(model, samples, idx, n_anchor, has_pair, rules, rng, options)
+        if xs is not None:
+            from mdnex.train.bddx import explanation_step
+
+            x_loss, x_stats = explanation_step(model, xs, config.seed, step, options.batch_size)
+            loss = loss + x_loss
+            stats.update(x_stats, total=stats["total"] + float(x_loss.detach()))
         if not math.isfinite(stats["total"]):
             raise MdnexError(out, f"loss became {stats['total']} at step {step}")
         optim.zero_grad(set_to_none=True)
