@@ -24,13 +24,22 @@ def write_token(path: str, text: str, alloc_mb: int = 0) -> None:
         f.write(text + "\n")
 
 
-def timed(path: str, sleep_s: float) -> None:
-    """Record when this stage ran (start, end) in a JSON file."""
+def timed(path: str, sleep_s: float, partner: str | None = None, wait_s: float = 60.0) -> None:
+    """Record when this stage ran (start, end) and, with ``partner``, whether the partner stage was
+    running at the same time: each announces itself with ``<path>.started`` and waits (up to
+    ``wait_s``) for the other's, so the check does not depend on how fast processes start."""
     import time
 
     t0 = time.time()
+    Path(path + ".started").parent.mkdir(parents=True, exist_ok=True)
+    Path(path + ".started").write_text("")
+    met = None
+    if partner is not None:
+        while not Path(partner + ".started").exists() and time.time() - t0 < wait_s:
+            time.sleep(0.05)
+        met = Path(partner + ".started").exists()
     time.sleep(sleep_s)
-    Path(path).write_text(json.dumps([t0, time.time()]))
+    Path(path).write_text(json.dumps([t0, time.time(), met]))
 
 
 def fail_stage(path: str) -> None:
@@ -108,13 +117,15 @@ def test_discover_real_inputs(realdata, tmp_path):
 def test_independent_stages_run_together_dependent_ones_wait(tmp_path, env):
     out = tmp_path / "out"
     fn = "test_reproduce_stages:timed"
-    st = [Stage("a", func=fn, kwargs={"path": str(out / "a.json"), "sleep_s": 1.5}),
-          Stage("b", func=fn, kwargs={"path": str(out / "b.json"), "sleep_s": 1.5}),
+    a_path, b_path = str(out / "a.json"), str(out / "b.json")
+    # a and b wait for each other: run one after the other, a would give up after 20 s and say so
+    st = [Stage("a", func=fn, kwargs={"path": a_path, "sleep_s": 0.1, "partner": b_path, "wait_s": 20.0}),
+          Stage("b", func=fn, kwargs={"path": b_path, "sleep_s": 0.1, "partner": a_path, "wait_s": 20.0}),
           Stage("c", func=fn, kwargs={"path": str(out / "c.json"), "sleep_s": 0.1}, after=("a",))]
     recs = run_pipeline(st, out, quiet=True, echo=lambda s: None, jobs=2)
     assert [r.name for r in recs] == ["a", "b", "c"] and all(r.status == "done" for r in recs)
     a, b, c = (json.loads((out / f"{n}.json").read_text()) for n in "abc")
-    assert b[0] < a[1] and a[0] < b[1]          # a and b overlapped
+    assert a[2] is True and b[2] is True         # a and b ran at the same time
     assert c[0] >= a[1]                          # c started after its dependency ended
     with pytest.raises(ValueError, match="do not come before it"):
         run_pipeline([Stage("x", func=fn, kwargs={}, after=("y",))], out, quiet=True, echo=lambda s: None)
