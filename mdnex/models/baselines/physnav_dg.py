@@ -67,7 +67,6 @@ class _Episode:
     last_frame: int
     wheelbase_m: float
     v_max_mps: float
-    front_m: float
     route: DenseRoute
     start_yaw_rad: float                    # the episode frame puts the first ego pose at (0, 0, 0)
     station_m: float | None = None
@@ -119,14 +118,11 @@ class PhysNavDGModel(ModelPlugin):
             tags = {str(info.scene.get(k, "")).lower() for k in ("time_of_day", "weather")}
             scale = float(np.prod([CONTEXT_R_SCALE[t] for t in tags if t in CONTEXT_R_SCALE])) if tags else 1.0
             ro = info.rules.rollout
-            route = info.route.sort_values("waypoint_index")
             loc = (AdaptiveKF(dt_s=float(ro.dt_s), window=self.window, context_scale=scale) if self.use_filter
                    else RawLocaliser(dt_s=float(ro.dt_s)))
             self._eps[info.episode_id] = _Episode(
                 loc=loc, loc_before=None, last_frame=-1, wheelbase_m=info.vehicle.wheelbase_m,
-                v_max_mps=float(ro.v_max_mps),
-                front_m=info.vehicle.rear_axle_to_center_m + 0.5 * info.vehicle.length_m,
-                route=DenseRoute.from_route(route), start_yaw_rad=0.0)
+                v_max_mps=float(ro.v_max_mps), route=DenseRoute.from_route(info.route), start_yaw_rad=0.0)
 
     def act(self, observations: Observations) -> Actions:
         n = len(observations)
@@ -233,5 +229,5 @@ def _explain(steer_rad: float, v_cmd: float, v: float, reason: str, wp_dist_m: f
         return "The car accelerates because the road ahead is clear."
     if v_cmd < v - 0.5:
         return "The car slows down because the road curves ahead." if reason == "curve" else \
-            "The car slows down to keep its pace along the route."
+            "The car slows down to its cruise speed."
     return "The car keeps its lane because the route continues straight."
