@@ -21,6 +21,7 @@ pytestmark = pytest.mark.chaos
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
 ITEM_S = 0.2
+HOLD_S = 60.0
 """How long [s] one item of the kill-the-parent case takes."""
 GONE_S = 3.0
 """How long [s] workers may take to end after their parent was killed."""
@@ -70,6 +71,15 @@ def write_slowly(item):
     Path(out, f"pid-{os.getpid()}").touch()
     time.sleep(ITEM_S)
     Path(out, f"item-{i}").touch()
+    return i
+
+
+def write_and_hold(item):
+    """Write ``pid-<pid>``, then hold the item for ``HOLD_S``: the run cannot end on its own before a
+    test has interrupted it, however slowly a loaded machine schedules the test."""
+    out, i = item
+    Path(out, f"pid-{os.getpid()}").touch()
+    time.sleep(HOLD_S)
     return i
 
 
@@ -237,9 +247,9 @@ def test_ctrl_c_in_the_parent_stops_and_reaps_the_workers(tmp_path):
         import pathlib, sys
         sys.path.insert(0, {str(TESTS)!r})
         from mdnex.parallel import run_items
-        from test_parallel_lifetime import write_slowly
+        from test_parallel_lifetime import write_and_hold
         try:
-            for _ in run_items(write_slowly, [({str(tmp_path)!r}, i) for i in range(40)], workers=2):
+            for _ in run_items(write_and_hold, [({str(tmp_path)!r}, i) for i in range(4)], workers=2):
                 pass
         except KeyboardInterrupt:
             pids = [p.name.split("-")[1] for p in pathlib.Path({str(tmp_path)!r}).glob("pid-*")]
@@ -253,7 +263,7 @@ def test_ctrl_c_in_the_parent_stops_and_reaps_the_workers(tmp_path):
     finally:
         parent.kill()
         parent.wait()
-    assert out.strip() == "left: []"
+    assert out.strip() == "left: []", f"exit code {parent.returncode}"
 
 
 def test_workers_may_start_children_of_their_own():
