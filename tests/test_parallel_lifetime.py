@@ -244,7 +244,10 @@ def test_closing_the_generator_stops_and_reaps_the_workers():
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_in_the_parent_stops_and_reaps_the_workers(tmp_path):
     script = textwrap.dedent(f"""
-        import pathlib, sys
+        import pathlib, signal, sys
+        # as in a terminal: a process started in the background of a non-interactive shell inherits
+        # SIGINT ignored, and Python then never raises KeyboardInterrupt
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         sys.path.insert(0, {str(TESTS)!r})
         from mdnex.parallel import run_items
         from test_parallel_lifetime import write_and_hold
