@@ -27,7 +27,7 @@ DEGRADED_SHARE = 0.2
 VARIANTS = {"full": {}, "filter_off": {"filter": False}, "semantic_off": {"semantic": False}}
 
 
-def _episode_table(ds, out: Path) -> pd.DataFrame:
+def _episode_table(out: Path) -> pd.DataFrame:
     from mdnex.metrics.config import metric_config
     from mdnex.metrics.rules import load_rules
 
@@ -85,7 +85,7 @@ def main(argv: list[str]) -> dict:
         t0 = time.perf_counter()
         evaluate(args.dataset, "physnav-dg", out / name, model_kwargs=kwargs, split=args.split, quiet=True)
         walls[name] = round(time.perf_counter() - t0, 1)
-        tables[name] = _episode_table(ds, out / name)
+        tables[name] = _episode_table(out / name)
     ids = sorted(tables["full"].index)
     logs = tables["full"]["log_id"].astype(str)
     return {"dataset_fingerprint": ds.fingerprint, "split": args.split, "agents": "log",

@@ -239,6 +239,13 @@ class EpisodeRenderer:
         return (ox + c * x - s * y - self._off[0], oy + s * x + c * y - self._off[1],
                 np.asarray(yaw, float) + oyaw)
 
+    def from_town(self, x, y, yaw):
+        """Town frame (x, y, yaw) -> episode-local, the inverse of :meth:`to_town` (arrays broadcast)."""
+        ox, oy, oyaw = self._o
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        dx, dy = np.asarray(x, float) + self._off[0] - ox, np.asarray(y, float) + self._off[1] - oy
+        return c * dx + s * dy, -s * dx + c * dy, np.asarray(yaw, float) - oyaw
+
     # --- agents ------------------------------------------------------------------------------
     @staticmethod
     def _styles(agents, ids: dict[str, int]) -> dict:

@@ -116,21 +116,17 @@ class SyntheticLights:
         self.renderer = EpisodeRenderer(episode)
         ref = self.renderer.ref
         town = town_for(str(ref["location"]), int(ref["seed"]))
-        ox, oy, oyaw = self.renderer._o
-        offx, offy = self.renderer._off
-        c, s = np.cos(oyaw), np.sin(oyaw)
         stops = []
         for j in town.junctions:
             if j.control != "signal":
                 continue
             for a in j.approaches:
-                seg = np.asarray(a.stop_line, float) + (offx - ox, offy - oy)
-                sx, sy = c * seg[:, 0] + s * seg[:, 1], -s * seg[:, 0] + c * seg[:, 1]   # town -> episode-local
+                seg = np.asarray(a.stop_line, float)
+                # the driving direction into the junction, town frame -> episode-local
+                sx, sy, incoming = self.renderer.from_town(seg[:, 0], seg[:, 1],
+                                                           np.arctan2(-a.out_dir[1], -a.out_dir[0]))
                 k, gap = _crossing(route, sx, sy)
-                if gap > SIGNAL_STOP_LATERAL_M:
-                    continue
-                incoming = np.arctan2(-a.out_dir[1], -a.out_dir[0])  # town-frame direction into the junction
-                if np.cos(incoming - (route.yaw[k] + oyaw)) < 0.7:  # route yaw is episode-local
+                if gap > SIGNAL_STOP_LATERAL_M or np.cos(float(incoming) - route.yaw[k]) < 0.7:
                     continue
                 stops.append((float(route.station[k]), (j.id, a.index)))
         self.stops = sorted(stops)

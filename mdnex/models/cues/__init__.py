@@ -46,13 +46,15 @@ class CueConfig:
 
 
 def cue_image(jpeg: bytes | None, cfg: CueConfig) -> np.ndarray:
-    """(3, H, W) uint8 RGB camera input from JPEG bytes (decoded at 1/4 scale); zeros without an image."""
+    """(3, H, W) uint8 RGB camera input from JPEG bytes (DCT-reduced decode, at most 1/4); zeros without an image."""
+    from mdnex.io.torch_dataset import decode_image
+
     if jpeg is None:
         return np.zeros((3, cfg.height_px, cfg.width_px), np.uint8)
-    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_REDUCED_COLOR_4)
-    if img is None:
+    try:  # at most 1/4: the shipped cue model was trained on 1/4-scale decodes
+        img = decode_image(jpeg, cfg.height_px, cfg.width_px, max_reduction=4)
+    except cv2.error:
         return np.zeros((3, cfg.height_px, cfg.width_px), np.uint8)
-    img = cv2.resize(img, (cfg.width_px, cfg.height_px), interpolation=cv2.INTER_AREA)
     return np.ascontiguousarray(img[:, :, ::-1].transpose(2, 0, 1))
 
 
