@@ -60,12 +60,12 @@ def main(argv: list[str]) -> dict:
         t0, c0 = time.perf_counter(), time.process_time()
         s = convert_bddx(Inputs(str(b / "BDD-X-Annotations_v1.csv"), str(b / "videos"), str(b / "info"), str(b)), ds)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        frames = s["manifest"]["counts"]["frames"]
+        frames = s.manifest["counts"]["frames"]
         ep_bytes = sum(p.stat().st_size for p in (ds / "episodes").rglob("*") if p.is_file())
         cam_bytes = sum(p.stat().st_size for p in (ds / "episodes").rglob("camera.parquet"))
         video_bytes = sum(p.stat().st_size for p in (b / "videos").iterdir())
         out["convert"] = {
-            "clips": args.clips, "episodes": s["manifest"]["counts"]["episodes"], "frames": frames,
+            "clips": args.clips, "episodes": s.manifest["counts"]["episodes"], "frames": frames,
             "video": "640x360 MPEG-4 at 15 frames/s, resampled to 10 Hz", "workers": 1,
             "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
             "frames_per_s_per_core": round(frames / cpu, 1), "frames_per_s_wall": round(frames / wall, 1),

@@ -45,12 +45,13 @@ def _build_default() -> Path:
 
 
 def _throughput(ds: Path, split, n: int, workers: int, executor: str, root: Path, sandbox: bool = True) -> dict:
-    from mdnex.eval import evaluate
+    from mdnex.eval import EvalConfig, evaluate
 
     out = root / f"{executor}-{workers}-{time.monotonic_ns()}"
     t0 = time.perf_counter()
-    s = evaluate(ds, "pure-pursuit", out, split=split, workers=workers, executor=executor, quiet=True,
-                 batch_size=max(1, -(-n // (2 * workers))) if workers > 1 else 16, sandbox=sandbox)
+    s = evaluate(ds, "pure-pursuit", out, EvalConfig(split=split, workers=workers, executor=executor, quiet=True,
+                                                    batch_size=max(1, -(-n // (2 * workers))) if workers > 1 else 16,
+                                                    sandbox=sandbox))
     wall = time.perf_counter() - t0
     return {"episodes": s["episodes"], "wall_s": round(wall, 3), "episodes_per_s": round(s["episodes"] / wall, 2),
             "sr": s["sr"]}
@@ -66,14 +67,15 @@ def _overhead(ds: Path, ids: list[str]) -> dict:
     from mdnex.plugin import load_model
     from mdnex.sim.observation import Actions
     from mdnex.sim.contract import episode_info
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
+    from mdnex.synth.render import EpisodeRenderer
 
     rules = load_rules()
     d = mdnex.open_dataset(ds)
     eps = [d.episode(e) for e in ids[:16]]
     model = load_model("pure-pursuit")
     t0 = time.perf_counter()
-    sim = BatchRollout(eps, rules, model.inputs)
+    sim = BatchRollout(eps, rules, model.inputs, camera_renderer=EpisodeRenderer)
     guard = guard_for(model.plugin, rules)
     guard.reset([episode_info(e, rules, model.privileged, sc.nav_route) for e, sc in zip(eps, sim.scenes)])
     t_setup = time.perf_counter() - t0

@@ -21,13 +21,13 @@ import numpy as np
 import shapely
 
 from mdnex.metrics import golden as G
-from mdnex.metrics.boxes import box_corners, obb_overlap
+from mdnex.geometry.boxes import box_corners, obb_overlap
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.rules import load_rules
 from mdnex.geometry.navroute import navigation_route
 from mdnex.metrics.scene import goal_frame_of, scene_from_tables
 from mdnex.sim.observation import Actions
-from mdnex.sim.simulator import BatchRollout
+from mdnex.metrics.rollout import BatchRollout
 
 N_FRAMES = 200
 N_AGENTS = 100

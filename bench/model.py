@@ -63,7 +63,7 @@ def _time(fn) -> float:
 def _train_rate(steps: int = 6) -> float:
     from mdnex.metrics.rules import load_rules
     from mdnex.models.xyz_drive import build_model, tiny
-    from mdnex.raster.codec import pack_layers
+    from mdnex.format.bev import pack_layers
     from mdnex.train.data import SampleSet, SampleSpec
     from mdnex.train.loop import TrainOptions, _pick, compute_losses
 

@@ -43,7 +43,7 @@ s = convert_nuscenes(root, version, out, scenes=scene_names(root, version)[:int(
 conv_s, conv_rss = time.perf_counter() - t, peak()
 t = time.perf_counter()
 DatasetWriter(out, "bench").finalize()
-print(json.dumps({"seconds": conv_s, "converted": s["converted"], "failed": len(s["failed"]),
+print(json.dumps({"seconds": conv_s, "converted": s.converted, "failed": len(s.failed),
                   "peak_rss_mb_converting": conv_rss, "finalize_s": time.perf_counter() - t,
                   "peak_rss_mb_with_finalize": peak()}))
 """
@@ -113,7 +113,7 @@ def main(argv=()) -> dict:
     tmp.cleanup()
     return {
         "data": "synth dataroot" if dataroot else "minimal junction dataroot (20 s scenes)",
-        "scene": first, "frames": n_frames, "converted": s["converted"],
+        "scene": first, "frames": n_frames, "converted": s.converted,
         "one_scene_end_to_end_s": round(e2e, 3), "target_s": 2.0,
         "stages_s": {k: round(v, 4) for k, v in stages.items()},
         "dataroot_write_s": None if write_s is None else round(write_s, 3),

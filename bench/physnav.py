@@ -20,7 +20,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 DEGRADED_SHARE = 0.2
@@ -50,28 +49,31 @@ def _subsets(ds, ids: list[str]) -> dict[str, list[str]]:
 
 
 def _stats(tables: dict[str, pd.DataFrame], ids: list[str], logs: pd.Series) -> dict:
-    from mdnex.metrics.aggregate import cluster_bootstrap
+    from mdnex.metrics.bootstrap import cluster_bootstrap, paired_differences, rules_settings
 
+    settings = rules_settings()  # the evaluations ran under the default rules
+    clusters = logs.loc[ids].tolist()
     out = {}
     full = tables["full"].loc[ids]
+    full_vals = {"sr": full["sr"].to_numpy(), "collision_rate": full["collision"].to_numpy()}
     for name, t in tables.items():
         t = t.loc[ids]
         row = {"episodes": len(ids)}
         vals = {"sr": t["sr"].to_numpy(), "collision_rate": t["collision"].to_numpy()}
-        ci = cluster_bootstrap(vals, logs.loc[ids].tolist(), 2000, 0.95, 0)
+        ci = cluster_bootstrap(vals, clusters, settings)
         for k, v in vals.items():
             row[k], row[f"{k}_ci95"] = float(v.mean()), ci[k]
         if name != "full":
-            diff = {k: vals[k] - full[c].to_numpy() for k, c in (("sr", "sr"), ("collision_rate", "collision"))}
-            dci = cluster_bootstrap(diff, logs.loc[ids].tolist(), 2000, 0.95, 0)
-            row["minus_full"] = {k: {"delta": float(v.mean()), "ci95": dci[k]} for k, v in diff.items()}
+            diffs = paired_differences(vals, full_vals, clusters, settings)
+            row["minus_full"] = {k: {"delta": d.delta, "ci95": list(d.ci95)} for k, d in diffs.items()}
         out[name] = row
     return out
 
 
 def main(argv: list[str]) -> dict:
     import mdnex
-    from mdnex.eval import evaluate
+    from mdnex.eval import EvalConfig, evaluate
+    from mdnex.plugin import ModelSpec
 
     ap = argparse.ArgumentParser(prog="python -m bench physnav")
     ap.add_argument("dataset")
@@ -83,7 +85,8 @@ def main(argv: list[str]) -> dict:
     tables, walls = {}, {}
     for name, kwargs in VARIANTS.items():
         t0 = time.perf_counter()
-        evaluate(args.dataset, "physnav-dg", out / name, model_kwargs=kwargs, split=args.split, quiet=True)
+        evaluate(args.dataset, ModelSpec.of("physnav-dg", kwargs=kwargs), out / name,
+                 EvalConfig(split=args.split, quiet=True))
         walls[name] = round(time.perf_counter() - t0, 1)
         tables[name] = _episode_table(out / name)
     ids = sorted(tables["full"].index)

@@ -1,6 +1,6 @@
 """Closed-loop rendered camera: frames per second per core at the nuScenes camera resolution.
 
-A one-scene ``mdnex synth`` nuScenes world (6 s) is converted; :class:`mdnex.sim.render.EpisodeRenderer`
+A one-scene ``mdnex synth`` nuScenes world (6 s) is converted; :class:`mdnex.synth.render.EpisodeRenderer`
 then draws the episode's front camera (1600x900) at every logged pose with the logged agents, as
 the simulator does each step for a camera-reading model: render, and render + JPEG encode (what a
 model receives). Single-threaded OpenCV, CPU (process) time, median of ``REPEATS`` passes.
@@ -43,7 +43,7 @@ def _per_frame_ms(fn, items, repeat: int = REPEATS) -> float:
 def main(argv=()) -> dict:
     import mdnex
     from mdnex.converters.nuscenes import convert_nuscenes
-    from mdnex.sim import render as R
+    from mdnex.synth import render as R
     from mdnex.synth.run import SynthConfig, synthesize
 
     cv2.setNumThreads(1)

@@ -48,7 +48,7 @@ def _paths(root: Path) -> dict[str, Path]:
 
 def measure(root: Path = REALDATA) -> dict:
     """The measured figures (floats), see the module docstring."""
-    from converters.scenarionet.unpickle import load
+    from mdnex.converters.scenarionet.unpickle import load
 
     p = _paths(root)
     meta = json.loads(p["meta"].read_text())

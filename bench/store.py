@@ -171,7 +171,7 @@ def main() -> dict:
         t0 = time.perf_counter()
         for i, ep in enumerate(eps):
             w.write_item(f"i{i}", [ep])
-        w.finalize(write_card=False)
+        w.finalize()
         dt = time.perf_counter() - t0
         out["writer_frames_per_s"] = n_eps * n_frames / dt
         size = sum(f.stat().st_size for f in (Path(d) / "ds").rglob("*") if f.is_file())

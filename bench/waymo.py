@@ -123,7 +123,7 @@ _RSS_CHILD = """
 import resource, sys
 from mdnex.converters.waymo.convert import convert_waymo
 s = convert_waymo(sys.argv[2:], sys.argv[1])
-assert not s["failed"], s["failed"]
+assert not s.failed, s.failed
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 """
 

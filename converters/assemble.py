@@ -4,7 +4,7 @@ Every converter reads its source into a :class:`SourceLog` (10 Hz timestamps, th
 rear-axle ego track, agents, map, signals, matched camera frames, CAN columns, explanations,
 all in the *source* frame) and calls :func:`assemble_episodes`, which cuts windows, moves
 everything into each window's episode-local frame (origin = its first ego pose), derives the
-ego columns and labels (``build_ego_frames``), crops the map to the window footprint plus
+ego columns and labels (``mdnex.sim.labels.build_ego_frames``), crops the map to the window footprint plus
 ``REGION_MARGIN_M``, rasterises the region once and stores a BEV crop per frame.
 """
 
@@ -20,11 +20,13 @@ import shapely
 from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
+from mdnex.format.bev import encode_bev
 from mdnex.format.records import CameraCalibration, EpisodeMeta, GlobalOrigin, VehicleSpec
 from mdnex.geometry.se2 import to_local, wrap_angle
-from mdnex.raster.codec import encode_bev
+from mdnex.io.writer import EpisodeData
+from mdnex.metrics.rules import load_rules
 from mdnex.raster.region import build_region, unpack_words
-from mdnex.converters.common import build_ego_frames, origin_of
+from mdnex.sim.labels import build_ego_frames, origin_of
 
 ASSEMBLER_VERSION = "1.0.0"
 GRID_TOLERANCE_US = 5_000
@@ -256,7 +258,6 @@ def assemble_episodes(log: SourceLog, window_s: float | None = None, stride_s: f
     Window episode ids are ``<source_id>-w<k:02d>``; each window's origin is its first ego
     pose. A log shorter than one window yields no episode. Returns ``EpisodeData`` list.
     """
-    from mdnex.io.writer import EpisodeData
 
     where = f"{log.source}:{log.source_id}"
     n_log = len(log.timestamps_us)
@@ -304,7 +305,8 @@ def _assemble_window(log: SourceLog, maps: _MapIndex, eid: str, start: int, stop
     ts = log.timestamps_us[start:stop]
     g = log.ego_global[start:stop]
     origin = origin_of(g[:, 0], g[:, 1], g[:, 2], g[:, 3])
-    frames, route = build_ego_frames(ts, g[:, 0], g[:, 1], g[:, 2], g[:, 3], origin, log.vehicle.wheelbase_m)
+    frames, route = build_ego_frames(ts, g[:, 0], g[:, 1], g[:, 2], g[:, 3], origin, log.vehicle.wheelbase_m,
+                                     load_rules().rollout)
     if log.pose_interpolated is not None:
         frames["pose_interpolated"] = log.pose_interpolated[start:stop]
     has_can = _fill_can(frames, _select_frames(log.can, start, stop))

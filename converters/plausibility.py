@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from mdnex import constants as C
 from mdnex.geometry.se2 import wrap_angle
 
-TAG = "implausible_motion"
+TAG = C.IMPLAUSIBLE_MOTION_TAG
 """Episode tag of a log with at least one implausible step."""
 MAX_SPEED_MPS = 60.0
 """Speed limit [m/s] (216 km/h)."""

@@ -1,21 +1,24 @@
 """``mdnex ablate``: train and evaluate the XYZ-Drive Table 1 ablations on the tiny config.
 
-For each ablation id (``Full`` plus the ids of ``mdnex.models.xyz_drive.ABLATIONS``):
-``mdnex train DS --model xyz-drive --config tiny [--ablation ID]`` then a closed-loop
-``mdnex evaluate`` of that checkpoint on the test split. Every run is a resumable stage
+For each ablation id (``Full`` plus the ids of ``mdnex.models.xyz_drive.ABLATIONS``): the
+training ``mdnex train DS --model xyz-drive --config tiny [--ablation ID]`` runs (:func:`run_train`),
+then a closed-loop evaluation of that checkpoint on the test split
+(:func:`mdnex.leaderboard.reproduce.run_evaluate`). Every run is a resumable stage
 (see :mod:`mdnex.leaderboard.stages`); the result folders get an ``ablation.json``
 sidecar, and Table 1 is written with measured SR / SPL / delta SR beside the reported values.
 """
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
 from mdnex.leaderboard.reported import load_reported
-from mdnex.leaderboard.reproduce import _opt, _quiet, _require, eval_dir, model_spec
+from mdnex.eval.config import EvalConfig
+from mdnex.leaderboard.reproduce import config_fields, config_from, eval_dir
 from mdnex.leaderboard.stages import Stage, StageRecord, run_pipeline
 from mdnex.metrics.rules import DEFAULT_RULES
 
@@ -90,28 +93,37 @@ def _label(aid: str) -> str:
     return aid
 
 
+def run_train(dataset: str, out: str, ablation: str | None, options: dict, quiet: bool) -> None:
+    """Train the tiny XYZ-Drive config (with ``ablation``) into the checkpoint file ``out``, as
+    ``mdnex train`` does."""
+    from mdnex.models.xyz_drive.config import apply_ablation, get_config
+    from mdnex.train import TrainOptions, train
+
+    if Path(dataset).resolve() in Path(out).resolve().parents:
+        raise MdnexError(out, f"lies inside the dataset {dataset}; write the checkpoint elsewhere")
+    train(dataset, apply_ablation(get_config(CONFIG), ablation), out, config_from(TrainOptions, options),
+          command="mdnex ablate", log=(lambda m: None) if quiet else (lambda m: print(m, file=sys.stderr)))
+
+
 def plan(cfg: AblateConfig) -> list[Stage]:
-    to = _require("train")
-    eo = _require("evaluate")
+    from mdnex.train import TrainOptions
+
+    # mdnex train's defaults: one CPU thread (the tiny model gains nothing from more)
+    options = config_fields(TrainOptions(max_steps=cfg.steps, frame_stride=cfg.frame_stride, threads=1))
+    evaluation = config_fields(EvalConfig(split="test", mode="closed-loop", workers=cfg.workers,
+                                          limit=cfg.eval_limit, quiet=cfg.quiet))
     stages = []
     for aid in cfg.ids:
         slug = aid.lower()
         ckpt = f"checkpoints/{slug}.safetensors"
-        argv = ["train", str(cfg.dataset), "--model", MODEL, *_opt(to, "--config", CONFIG)]
-        if aid != FULL:
-            argv += ["--ablation", aid]
-        argv += [*_opt(to, "--max-steps", cfg.steps), "--out", str(cfg.out / ckpt)]
-        if cfg.frame_stride > 1:
-            argv += _opt(to, "--frame-stride", cfg.frame_stride)
-        stages.append(Stage(f"train-{slug}", tuple(argv + _quiet(to, cfg.quiet)), outputs=(ckpt,)))
+        stages.append(Stage(f"train-{slug}", f"{__name__}:run_train",
+                            {"dataset": str(cfg.dataset), "out": str(cfg.out / ckpt),
+                             "ablation": None if aid == FULL else aid, "options": options, "quiet": cfg.quiet},
+                            outputs=(ckpt,)))
         res = f"{eval_dir(DEFAULT_RULES)}/{slug}"
-        argv = ["evaluate", str(cfg.dataset), "--model", model_spec(MODEL), "--checkpoint", str(cfg.out / ckpt),
-                *_opt(eo, "--split", "test"), *_opt(eo, "--mode", "closed-loop"),
-                *_opt(eo, "--workers", cfg.workers)]
-        if cfg.eval_limit is not None:
-            argv += _opt(eo, "--limit", cfg.eval_limit)
-        argv += ["--out", str(cfg.out / res)]
-        stages.append(Stage(f"evaluate-{slug}", tuple(argv + _quiet(eo, cfg.quiet)),
+        stages.append(Stage(f"evaluate-{slug}", "mdnex.leaderboard.reproduce:run_evaluate",
+                            {"dataset": str(cfg.dataset), "model": MODEL, "checkpoint": str(cfg.out / ckpt),
+                             "out": str(cfg.out / res), "config": evaluation},
                             outputs=(f"{res}/summary.json",), after=(f"train-{slug}",)))
     return stages
 

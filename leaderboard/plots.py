@@ -13,6 +13,7 @@ import numpy as np
 
 from mdnex.constants import BEV_LAYERS
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import write_bytes_atomic
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 WHITE = (255, 255, 255)
@@ -28,8 +29,7 @@ def write_png(path: Path, img: np.ndarray) -> None:
     ok, buf = cv2.imencode(".png", img)
     if not ok:
         raise MdnexError(path, "PNG encoding failed")
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_bytes(buf.tobytes())
+    write_bytes_atomic(path, buf.tobytes(), fsync=False)
 
 
 def _text(img, s, org, scale=0.45, color=INK, thick=1) -> None:

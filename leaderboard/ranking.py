@@ -1,11 +1,13 @@
 """Ranks with statistical-tie bands from a paired, log-clustered bootstrap.
 
-The benchmark's own paired bootstrap (``mdnex.metrics.aggregate.paired_bootstrap``) is used
-when the evaluator's outcome records can be decoded; otherwise the one here, over the
-per-episode success flags, with the same definition.
+The benchmark's own paired bootstrap (``mdnex.metrics.aggregate.paired_runs``, under the
+run's rules) is used when the evaluator's outcome records can be decoded; otherwise
+:func:`paired_bootstrap` here, over the per-episode success flags. Both are
+:func:`mdnex.metrics.bootstrap.paired_differences`: one random scheme, and resample count,
+level and seed from the rules file (the default rules for the flags).
 
-Model A is *significantly better* than B when the 95% percentile interval of the paired
-bootstrap difference SR_A - SR_B (same resampled episodes for both) lies above 0.
+Model A is *significantly better* than B when the percentile interval (the rules' level, 95%)
+of the paired bootstrap difference SR_A - SR_B (same resampled episodes for both) lies above 0.
 Rank of a model = 1 + the number of models significantly better than it; models that
 share a rank form a tie band (shown as ``2=``). Episodes of one log are resampled
 together, as in the benchmark's confidence intervals.
@@ -19,35 +21,16 @@ import numpy as np
 import pandas as pd
 
 from mdnex.errors import MdnexError
-
-N_RESAMPLES = 10_000
-SEED = 0
-
-
-@dataclass(frozen=True)
-class PairedDiff:
-    """Paired bootstrap of mean(a) - mean(b) over the same episodes."""
-
-    delta: float
-    ci95: tuple[float, float]
-    p_value: float
-    n_episodes: int
-
-    def __post_init__(self) -> None:
-        if self.n_episodes < 0 or not 0.0 <= self.p_value <= 1.0:
-            raise ValueError("PairedDiff: bad n_episodes or p_value")
-
-    @property
-    def significant(self) -> bool:
-        return self.ci95[0] > 0.0 or self.ci95[1] < 0.0
+from mdnex.metrics.bootstrap import BootstrapSettings, PairedDiff, paired_differences, rules_settings
 
 
 def paired_bootstrap(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None = None,
-                     n_resamples: int = N_RESAMPLES, seed: int = SEED) -> PairedDiff:
+                     settings: BootstrapSettings | None = None) -> PairedDiff:
     """Paired (cluster) bootstrap of mean(a - b).
 
     a, b: (N,) per-episode values of two models on the same episodes (e.g. success 0/1).
-    clusters: (N,) log ids; clusters are resampled with replacement, keeping their episodes.
+    clusters: (N,) log ids, resampled with replacement keeping their episodes (None: one
+    cluster per episode). settings: the default rules' when None.
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
@@ -56,31 +39,16 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None =
     n = len(a)
     if n == 0:
         return PairedDiff(0.0, (0.0, 0.0), 1.0, 0)
-    d = a - b
-    if clusters is None:
-        clusters = np.arange(n)
-    _, inv = np.unique(np.asarray(clusters).astype(str), return_inverse=True)
-    k = int(inv.max()) + 1
-    sums = np.bincount(inv, weights=d, minlength=k)
-    counts = np.bincount(inv, minlength=k).astype(np.float64)
-    rng = np.random.default_rng(seed)
-    # multinomial cluster counts == resampling k clusters with replacement
-    w = rng.multinomial(k, np.full(k, 1.0 / k), size=n_resamples).astype(np.float64)
-    tot = w @ counts
-    boot = np.divide(w @ sums, tot, out=np.zeros(n_resamples), where=tot > 0)
-    lo, hi = np.percentile(boot, [2.5, 97.5])
-    p = min(1.0, 2.0 * min(np.mean(boot <= 0.0), np.mean(boot >= 0.0)))
-    return PairedDiff(float(d.mean()), (float(lo), float(hi)), float(p), n)
+    return paired_differences({"d": a}, {"d": b}, np.arange(n) if clusters is None else clusters,
+                              settings or rules_settings())["d"]
 
 
 def metrics_paired(a, b) -> PairedDiff | None:
     """SR difference of two ModelResults by ``mdnex.metrics``' paired bootstrap (the benchmark's
     resample count, level and seed), or None when their outcomes or rules are not available."""
-    try:
-        from mdnex.metrics.aggregate import paired_bootstrap as metrics_pb
-        from mdnex.metrics.rules import load_rules
-    except ImportError:
-        return None
+    from mdnex.metrics.aggregate import paired_runs
+    from mdnex.metrics.rules import load_rules
+
     if a.rules_hash != b.rules_hash:
         return None
     rules = load_rules()
@@ -90,12 +58,9 @@ def metrics_paired(a, b) -> PairedDiff | None:
     if not oa or not ob:
         return None
     try:
-        res = metrics_pb(list(oa.values()), list(ob.values()), rules, metrics=("sr",))
-    except ValueError:
+        return paired_runs(list(oa.values()), list(ob.values()), rules, metrics=("sr",))["sr"]
+    except ValueError:  # no common episode
         return None
-    d = res["sr"]
-    return PairedDiff(float(d["delta"]), (float(d["ci95"][0]), float(d["ci95"][1])), float(d["p_value"]),
-                      int(res["episodes"]))
 
 
 @dataclass(frozen=True)

@@ -27,15 +27,16 @@ import numpy as np
 import pandas as pd
 
 from mdnex import constants as C
-from mdnex.constants import DT_S
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard import plots
 from mdnex.leaderboard.reported import load_reported
-from mdnex.leaderboard.results import ModelResult, group_compatible, pick
+from mdnex.leaderboard.results import ModelResult, group_compatible
 from mdnex.leaderboard.scenarios import INTERACTIVE, row_order, scenario_labels, scenario_tables
 from mdnex.leaderboard.tables import Table, ablation_table, fmt_value, full_tables, sota_tables, table_html
-from mdnex.metrics.boxes import box_corners, rear_axle_to_box
+from mdnex.geometry.boxes import box_corners, rear_axle_to_box
+from mdnex.metrics.config import MAJOR
+from mdnex.metrics.outcome import EpisodeOutcome
 
 MAX_FAILURES_PER_MODEL = 12
 _CSS = """body{font-family:sans-serif;margin:24px;max-width:1500px;color:#222}
@@ -130,7 +131,7 @@ def _charts(results: list[ModelResult], out: Path, sources: dict[str, str]) -> l
     charts = []
     for key, title in (("sr", "Success rate"), ("spl", "SPL"), ("collision_rate", "Collision rate")):
         reported = {m: getattr(x, key) for m, x in rep.items() if getattr(x, key) is not None}
-        vals, cis = [float(r.summary[key]) for r in results], [r.ci95(key) for r in results]
+        vals, cis = [r.metric(key) for r in results], [r.ci95(key) for r in results]
         ymax = 1.0
         if key == "collision_rate":  # rates are small: zoom so the bars stay readable
             top = max(vals + [c[1] for c in cis if c] + list(reported.values()) + [0.04])
@@ -160,46 +161,33 @@ def _charts(results: list[ModelResult], out: Path, sources: dict[str, str]) -> l
 
 # --- failure browser -------------------------------------------------------------------------
 
-def _xy_columns(df: pd.DataFrame) -> tuple[str, str] | None:
-    for cx, cy in (("x_m", "y_m"), ("x", "y"), ("pose_x_m", "pose_y_m"), ("ego_x_m", "ego_y_m")):
-        if cx in df.columns and cy in df.columns:
-            return cx, cy
-    return None
+def _step_index(traj: pd.DataFrame, frame: int | None) -> int:
+    """Row of the trajectory at the infraction's logged frame (``frame_index``), else its last row."""
+    if frame is None:
+        return len(traj) - 1
+    return int(np.argmin(np.abs(traj["frame_index"].to_numpy(float) - frame)))
 
 
-def _step_index(traj: pd.DataFrame, frame: int | None, time_s: float | None) -> int:
-    """Row of the trajectory at the infraction (by frame index, else time, else last row)."""
-    n = len(traj)
-    if frame is not None and "frame_index" in traj.columns:
-        return int(np.argmin(np.abs(traj["frame_index"].to_numpy(float) - frame)))
-    for col in ("t_s", "time_s"):
-        if time_s is not None and col in traj.columns:
-            return int(np.argmin(np.abs(traj[col].to_numpy(float) - time_s)))
-    if frame is not None:
-        return int(min(max(frame, 0), n - 1))
-    return n - 1
+@dataclass(frozen=True)
+class _Moment:
+    """What a failure card shows: the episode's first major infraction (else its first, else its
+    termination), at logged frame ``frame`` and ``time_s`` [s] (None for a termination)."""
+
+    name: str
+    frame: int | None
+    time_s: float | None
+    agent_id: str | None
 
 
-def _first_infraction(rec: dict) -> dict:
-    """The episode's first major infraction (else its first, else its termination)."""
-    infr = pick(rec, ("infractions",)) or []
-    if isinstance(infr, dict):
-        infr = [{"name": k} for k, v in infr.items() if v]
-    infr = [i if isinstance(i, dict) else {"name": str(i)} for i in infr]
-    major = [i for i in infr if str(i.get("severity", "")).lower() == "major"]
-    return (major or infr or [{"name": str(pick(rec, ("termination",)) or rec.get("reason") or "failure")}])[0]
-
-
-def _frame_of(inf: dict) -> tuple[int | None, float | None]:
-    frame = next((inf[k] for k in ("frame_index", "frame", "step") if inf.get(k) is not None), None)
-    t = next((inf[k] for k in ("time_s", "t_s", "t") if inf.get(k) is not None), None)
-    if frame is None and t is not None:
-        frame = int(round(float(t) / DT_S))
-    return (None if frame is None else int(frame)), (None if t is None else float(t))
+def _failure_moment(outcome: EpisodeOutcome) -> _Moment:
+    shown = [i for i in outcome.infractions if i.severity == MAJOR] or list(outcome.infractions)
+    if not shown:
+        return _Moment(outcome.termination, None, None, None)
+    return _Moment(shown[0].name, int(shown[0].step), float(shown[0].time_s), shown[0].agent_id)
 
 
 def _explanation_at(traj: pd.DataFrame | None, row: int) -> str:
-    if traj is None or "explanation" not in traj.columns:
+    if traj is None:
         return ""
     ex = traj["explanation"].iloc[: row + 1]
     ex = ex[ex.notna() & (ex.astype(str) != "")]
@@ -234,22 +222,19 @@ def _agent_boxes(ep, frame: int, agent_id) -> list[tuple[np.ndarray, bool]]:
 
 def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str, scenario: str | None = None,
                   name_shown: str | None = None) -> str:
-    rec = r.episode_record(eid) or {}
-    inf = _first_infraction(rec)
-    frame, t = _frame_of(inf)
+    rec = r.episode_record(eid)
+    inf = _failure_moment(rec.outcome)
+    frame, t = inf.frame, inf.time_s
     traj = r.trajectory(eid)
     model_xy, pose, row = None, None, 0
     if traj is not None and len(traj):
-        cols = _xy_columns(traj)
-        row = _step_index(traj, frame, t)
-        if cols:
-            model_xy = traj[list(cols)].to_numpy(float)
-            yaw = float(traj["yaw_rad"].iloc[row]) if "yaw_rad" in traj.columns else 0.0
-            pose = (float(model_xy[row, 0]), float(model_xy[row, 1]), yaw)
-        if frame is None and "frame_index" in traj.columns:
+        row = _step_index(traj, frame)
+        model_xy = traj[["x_m", "y_m"]].to_numpy(float)
+        pose = (float(model_xy[row, 0]), float(model_xy[row, 1]), float(traj["yaw_rad"].iloc[row]))
+        if frame is None:
             frame = int(traj["frame_index"].iloc[row])
     frame = 0 if frame is None else frame
-    name = str(inf.get("name", "failure"))
+    name = inf.name
     expl = _explanation_at(traj, row)
     imgs, notes = [], []
     ep = None
@@ -272,7 +257,7 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str, scenari
         m = ep.meta
         box = box_corners(*rear_axle_to_box(*pose, float(m["rear_axle_to_center_m"])), pose[2],
                           float(m["vehicle_length_m"]), float(m["vehicle_width_m"]))
-    agents = _agent_boxes(ep, frame, inf.get("agent_id")) if ep is not None else []
+    agents = _agent_boxes(ep, frame, inf.agent_id) if ep is not None else []
     traj_png = out / f"{_slug(eid)}_traj.png"
     plots.write_png(traj_png, plots.trajectory_figure(map_df, expert_xy, model_xy, marks,
                                                       title=f"{eid} ({name_shown or r.label})", ego_box=box,
@@ -296,7 +281,7 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str, scenari
             plots.write_png(p, plots.thumbnail(plots.colorize_bev(bev), 256))
             imgs.append((f"{rel_dir}/{p.name}", "BEV at the infraction" + (" (simulated pose)" if pose else "")))
     when = f"frame {frame}" + (f", t = {t:.1f} s" if t is not None else "")
-    agent = f", agent {inf['agent_id']}" if inf.get("agent_id") else ""
+    agent = f", agent {inf.agent_id}" if inf.agent_id else ""
     attrs = ""
     if scenario is not None:
         attrs = (f" data-scenario='{html.escape(scenario)}'"
@@ -305,8 +290,8 @@ def _failure_card(r: ModelResult, eid: str, ds, out: Path, rel_dir: str, scenari
     body = [f"<div class='fail' id='{html.escape(_key(r))}-{html.escape(_slug(eid))}'{attrs}>",
             f"<h3>{html.escape(eid)} <span class='badge'>{html.escape(name)}</span>{tag}</h3>",
             f"<p>model {html.escape(name_shown or r.label)}; {html.escape(when + agent)}; termination "
-            f"{html.escape(str(pick(rec, ('termination',)) or ''))}"
-            + (f"; {html.escape(str(rec['reason']))}" if rec.get("reason") else "") + "</p>",
+            f"{html.escape(rec.outcome.termination)}"
+            + (f"; {html.escape(rec.reason)}" if rec.reason else "") + "</p>",
             f"<p class='expl'>model explanation: {html.escape(expl) if expl else '(none given)'}</p>"]
     body += [f"<img src='{html.escape(src)}' alt='{html.escape(alt)}' title='{html.escape(alt)}'>"
              for src, alt in imgs]

@@ -2,30 +2,34 @@
 
 Stages (each a child process; markers under ``OUT/.stages``; timings in ``OUT/stages.json``)::
 
-    synth                     mdnex synth --out OUT/raw                     (only without --data)
-    convert-*                 mdnex convert nuscenes|waymo ... --window-s W --stride-s S (rules' episode window)
-    subset                    mdnex subset --preset md-nex-outdoor-nw ...   (test floor: min_test_episodes)
-    evaluate-<model>          mdnex evaluate DS --model M --split test --mode closed-loop --agents log
-                              --out OUT/eval/v<major>-<rules hash8>/log/<model>
-    evaluate-<model>-reactive the same with --agents reactive, --out OUT/eval/v<major>-<rules hash8>/reactive/<model>
+    synth                     synthesize(OUT/raw, SynthConfig)                (only without --data)
+    convert-*                 convert_nuscenes / convert_waymo with the rules' episode window
+    subset                    build_preset(md-nex-outdoor-nw)                 (test floor: min_test_episodes)
+    evaluate-<model>          evaluate(DS, M, OUT/eval/v<major>-<rules hash8>/log/<model>,
+                                       EvalConfig(split=test, mode=closed-loop, agents=log))
+    evaluate-<model>-reactive the same with agents=reactive, into OUT/eval/v<major>-<rules hash8>/reactive/<model>
     report                    leaderboard tables (OUT/leaderboard.*), per-scenario tables (OUT/scenarios.*),
                               comparison table, HTML report (OUT/report/)
 
 Every bundled model (:data:`mdnex.plugin.BUILTIN_MODELS`) is evaluated in every agent mode
 (:data:`AGENTS`: logged and reactive agents) unless the configuration names fewer.
 
-Other parts are driven through their command lines, checked up front by introspecting
-the installed ``mdnex`` click commands, so a missing part fails before any work starts.
+Each stage is a call of a library function (the ``run_*`` functions below) with its
+configuration's fields as JSON keyword arguments; each does what the matching ``mdnex``
+command does (output folder checks, and a failure for what makes the command exit non-zero).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from mdnex.errors import MdnexError
+from mdnex.eval.config import EvalConfig
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard.stages import STAGES_JSON, Stage, StageRecord, run_pipeline
 from mdnex.metrics.rules import DEFAULT_RULES
@@ -46,6 +50,8 @@ DEFAULT_MIN_TEST_EPISODES = 50
 RAW, DATASETS, EVAL, REPORT = "raw", "datasets", "eval", "report"
 SCENARIOS_MD, SCENARIOS_CSV = "scenarios.md", "scenarios.csv"
 """Per-scenario SR % / CR per model (printed at the end) and the per-scenario records with CIs."""
+PROVENANCE = "mdnex reproduce"
+"""The command recorded by the datasets the stages write (stable, so it never changes a stage's key)."""
 
 
 @dataclass(frozen=True)
@@ -67,7 +73,7 @@ class ReproduceConfig:
     rules: str = DEFAULT_RULES
     split: str = "test"
     checkpoints: tuple[tuple[str, str], ...] = ()
-    """(model, checkpoint path) pairs passed to ``mdnex evaluate --checkpoint``."""
+    """(model, checkpoint path) pairs: each such model is evaluated from that checkpoint."""
 
     def __post_init__(self) -> None:
         if not self.models:
@@ -88,49 +94,85 @@ class ReproduceConfig:
             raise ValueError(f"ReproduceConfig: checkpoint given for a model not evaluated: {sorted(unknown)}")
 
 
-# --- CLI introspection ------------------------------------------------------------------------
+# --- stage functions (run in the stage's child process) -------------------------------------------
 
-def cli_options(*path: str) -> set[str] | None:
-    """Option strings (``--out`` ...) of ``mdnex <path>``, or None when the command is missing."""
-    import click
-
-    from mdnex.cli import main
-
-    cmd: click.Command | None = main
-    ctx = click.Context(main)
-    for name in path:
-        if not isinstance(cmd, click.Group):
-            return None
-        cmd = cmd.get_command(ctx, name)
-        if cmd is None:
-            return None
-    return {o for p in cmd.params for o in (*getattr(p, "opts", ()), *getattr(p, "secondary_opts", ()))}
+def config_fields(config) -> dict:
+    """A configuration dataclass as JSON keyword arguments for a stage (see :func:`config_from`)."""
+    return dataclasses.asdict(config)
 
 
-def _require(*path: str) -> set[str]:
-    opts = cli_options(*path)
-    if opts is None:
-        raise MdnexError("reproduce", f"'mdnex {' '.join(path)}' is not available in this installation")
-    return opts
+def config_from(cls: type, fields: dict):
+    """The configuration ``cls`` from :func:`config_fields` output (JSON lists back to tuples)."""
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
 
 
-def _opt(opts: set[str], name: str, value) -> list[str]:
-    """``[name, value]`` when the command has that option, else nothing."""
-    return [name, str(value)] if name in opts else []
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
-def _quiet(opts: set[str], quiet: bool) -> list[str]:
-    return ["-q"] if quiet and ("-q" in opts or "--quiet" in opts) else []
+def run_synth(out: str, config: dict, workers: int, quiet: bool) -> None:
+    """:func:`mdnex.synth.run.synthesize` into ``out`` (``mdnex synth``)."""
+    from mdnex.io.outputs import check_output_folder
+    from mdnex.synth.run import SynthConfig, synthesize
+
+    check_output_folder(out, "synth")
+    synthesize(out, config_from(SynthConfig, config), workers=workers,
+               progress=None if quiet else lambda product, name: _stderr(f"synth {product} {name}"))
 
 
-def model_spec(name: str) -> str:
-    """The ``--model`` value for ``name``: the name when ``mdnex evaluate`` resolves it (an installed
-    entry point or a bundled model), else the bundled class path, else ``name`` as given."""
-    from mdnex.plugin import installed_models
+def _failed(what: str, failed: dict) -> None:
+    """A converter's failed items as the stage's error (a partial result when it wrote episodes)."""
+    if failed:
+        item, msg = sorted(failed.items())[0]
+        raise MdnexError(what, f"{len(failed)} item(s) failed; first: {item}: {msg}")
 
-    if name in installed_models():
-        return name
-    return BUILTIN_MODELS.get(name, name)
+
+def run_convert_nuscenes(dataroot: str, version: str, out: str, window_s: float | None, stride_s: float | None,
+                         workers: int, quiet: bool) -> None:
+    """:func:`mdnex.converters.nuscenes.convert_nuscenes` (``mdnex convert nuscenes``)."""
+    from mdnex.converters.nuscenes import convert_nuscenes
+    from mdnex.io.outputs import check_output_folder
+
+    check_output_folder(out, "dataset", [dataroot])
+    s = convert_nuscenes(dataroot, version, out, workers=workers, window_s=window_s, stride_s=stride_s,
+                         command=PROVENANCE, quiet=quiet)
+    _failed(f"nuscenes {version}", s.failed)
+
+
+def run_convert_waymo(inputs: list[str], out: str, window_s: float | None, stride_s: float | None, workers: int,
+                      quiet: bool) -> None:
+    """:func:`mdnex.converters.waymo.convert.convert_waymo` (``mdnex convert waymo``)."""
+    from mdnex.converters.waymo.convert import convert_waymo
+    from mdnex.io.outputs import check_output_folder
+
+    check_output_folder(out, "dataset", [p for p in inputs if Path(p).exists()])
+    s = convert_waymo(inputs, out, workers=workers, window_s=window_s, stride_s=stride_s, quiet=quiet,
+                      command=PROVENANCE)
+    _failed("waymo", s.failed)
+
+
+def run_subset(inputs: list[str], out: str, preset: str, min_test_episodes: int) -> None:
+    """:func:`mdnex.subset.presets.build_preset`, replacing ``out`` (the stage marker, not the folder,
+    decides whether to rebuild)."""
+    from mdnex.subset.presets import build_preset
+
+    build_preset(inputs, out, name=preset, min_test_episodes=min_test_episodes, overwrite=True, command=PROVENANCE)
+
+
+def run_evaluate(dataset: str, model: str, checkpoint: str | None, out: str, config: dict) -> None:
+    """:func:`mdnex.eval.runner.evaluate` (``mdnex evaluate``): fails, as the command exits 1, when an
+    episode could not be evaluated or none produced a result (the summary is written first)."""
+    from mdnex.eval.runner import evaluate
+    from mdnex.io.outputs import check_output_folder
+    from mdnex.plugin import ModelSpec
+
+    check_output_folder(out, "results", [dataset])
+    summary = evaluate(dataset, ModelSpec.of(model, checkpoint), out, config_from(EvalConfig, config))
+    errors = summary.get("not_evaluated", {}).get("errors", {})
+    if errors:
+        raise MdnexError(out, f"{len(errors)} episode(s) could not be evaluated; first: {next(iter(errors.values()))}")
+    if not summary.get("episodes_ok"):
+        raise MdnexError(out, "no episode produced a result (see summary.json)")
 
 
 # --- source discovery (--data) ------------------------------------------------------------------
@@ -174,76 +216,63 @@ def _window(rules_name: str) -> tuple[float | None, float | None]:
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:
-    """The stage list for ``cfg``; raises MdnexError when a needed command is missing."""
-    out = Path(cfg.out).resolve()  # stage keys and child commands must not depend on the cwd
+    """The stage list for ``cfg``."""
+    from mdnex.synth.run import SynthConfig
+
+    out = Path(cfg.out).resolve()  # stage keys and stage arguments must not depend on the cwd
+    me = __name__
     stages: list[Stage] = []
     window_s, stride_s = _window(cfg.rules)
     conv_deps: tuple[str, ...] = ()
     if not cfg.data:
-        so = _require("synth")
         raw = out / RAW
+        synth = SynthConfig(seed=cfg.seed) if cfg.scenes is None else SynthConfig(scenes=cfg.scenes, seed=cfg.seed)
         # synth is the one stage nothing runs beside: give it every job slot (output is
         # byte-identical for any worker count)
-        argv = ["synth", "--out", str(raw), *_opt(so, "--seed", cfg.seed),
-                *_opt(so, "--workers", max(cfg.workers, cfg.jobs))]
-        if cfg.scenes is not None:
-            argv += _opt(so, "--scenes", cfg.scenes)
-        stages.append(Stage("synth", tuple(argv + _quiet(so, cfg.quiet)), outputs=(f"{RAW}/nuscenes",)))
+        stages.append(Stage("synth", f"{me}:run_synth",
+                            {"out": str(raw), "config": config_fields(synth), "workers": max(cfg.workers, cfg.jobs),
+                             "quiet": cfg.quiet}, outputs=(f"{RAW}/nuscenes",)))
         sources = {"nuscenes": [(raw / "nuscenes", "v1.0-synth")], "waymo": [raw / "waymo"]}
         conv_deps = ("synth",)
     else:
         sources = discover(cfg.data)
     converted: list[str] = []
+    window = {"window_s": window_s, "stride_s": stride_s, "workers": cfg.workers, "quiet": cfg.quiet}
     for i, (root, version) in enumerate(sources["nuscenes"]):
-        co = _require("convert", "nuscenes")
         name = f"convert-nuscenes{'' if i == 0 else f'-{i}'}"
         ds = f"{DATASETS}/{name.removeprefix('convert-')}"
-        argv = ["convert", "nuscenes", "--dataroot", str(root), "--version", version, "--out", str(out / ds),
-                *_opt(co, "--window-s", window_s), *_opt(co, "--stride-s", stride_s),
-                *_opt(co, "--workers", cfg.workers)]
-        stages.append(Stage(name, tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps,
-                            partial_ok=(f"{ds}/mdnex.json",)))
+        stages.append(Stage(name, f"{me}:run_convert_nuscenes",
+                            {"dataroot": str(root), "version": version, "out": str(out / ds), **window},
+                            outputs=(ds,), after=conv_deps, partial_ok=(f"{ds}/mdnex.json",)))
         converted.append(ds)
     if sources["waymo"]:
-        co = _require("convert", "waymo")
         ds = f"{DATASETS}/waymo"
-        inputs = [a for p in sources["waymo"] for a in ("--input", str(p))]
-        argv = ["convert", "waymo", *inputs, "--out", str(out / ds),
-                *_opt(co, "--window-s", window_s), *_opt(co, "--stride-s", stride_s),
-                *_opt(co, "--workers", cfg.workers)]
-        stages.append(Stage("convert-waymo", tuple(argv + _quiet(co, cfg.quiet)), outputs=(ds,), after=conv_deps,
-                            partial_ok=(f"{ds}/mdnex.json",)))
+        stages.append(Stage("convert-waymo", f"{me}:run_convert_waymo",
+                            {"inputs": [str(p) for p in sources["waymo"]], "out": str(out / ds), **window},
+                            outputs=(ds,), after=conv_deps, partial_ok=(f"{ds}/mdnex.json",)))
         converted.append(ds)
     conv_names = tuple(s.name for s in stages if s.name.startswith("convert-"))
-    so = _require("subset")
     bench = f"{DATASETS}/{PRESET}"
-    argv = ["subset"]
-    for ds in converted:
-        argv += ["--from", str(out / ds)]
-    argv += ["--to", str(out / bench), "--preset", PRESET]
-    argv += _opt(so, "--min-test-episodes", cfg.min_test_episodes)
-    if "--overwrite" in so:  # the stage marker, not the folder, decides whether to rebuild
-        argv.append("--overwrite")
-    stages.append(Stage("subset", tuple(argv + _quiet(so, cfg.quiet)), outputs=(bench,), after=conv_names))
-    eo = _require("evaluate")
-    if "--agents" not in eo and set(cfg.agents) != {AGENTS_LOG}:
-        raise MdnexError("reproduce", "'mdnex evaluate' of this installation has no --agents (reactive agents)")
+    stages.append(Stage("subset", f"{me}:run_subset",
+                        {"inputs": [str(out / ds) for ds in converted], "out": str(out / bench), "preset": PRESET,
+                         "min_test_episodes": cfg.min_test_episodes}, outputs=(bench,), after=conv_names))
     evals = []
     ckpts = dict(cfg.checkpoints)
     for agents in cfg.agents:
+        config = config_fields(EvalConfig(split=cfg.split, mode="closed-loop", agents=agents, rules=cfg.rules,
+                                          workers=cfg.workers, quiet=cfg.quiet))
         for m in cfg.models:
             res = f"{eval_dir(cfg.rules, agents)}/{m}"
-            ck = ["--checkpoint", str(Path(ckpts[m]).resolve())] if m in ckpts else []
-            argv = ["evaluate", str(out / bench), "--model", model_spec(m), *ck, *_opt(eo, "--split", cfg.split),
-                    *_opt(eo, "--mode", "closed-loop"), *_opt(eo, "--agents", agents), *_opt(eo, "--rules", cfg.rules),
-                    *_opt(eo, "--workers", cfg.workers), "--out", str(out / res)]
             name = evaluate_stage(m, agents)
-            stages.append(Stage(name, tuple(argv + _quiet(eo, cfg.quiet)),
+            stages.append(Stage(name, f"{me}:run_evaluate",
+                                {"dataset": str(out / bench), "model": m,
+                                 "checkpoint": str(Path(ckpts[m]).resolve()) if m in ckpts else None,
+                                 "out": str(out / res), "config": config},
                                 outputs=(f"{res}/summary.json",), after=("subset",)))
             evals.append(name)
-    stages.append(Stage("report", func="mdnex.leaderboard.reproduce:finish",
-                        kwargs={"out": str(out), "data": str(out / bench), "models": list(cfg.models),
-                                "evals": eval_dir(cfg.rules), "agents": list(cfg.agents)},
+    stages.append(Stage("report", f"{me}:finish",
+                        {"out": str(out), "data": str(out / bench), "models": list(cfg.models),
+                         "evals": eval_dir(cfg.rules), "agents": list(cfg.agents)},
                         outputs=(f"{REPORT}/index.html", "leaderboard.md", SCENARIOS_MD), after=tuple(evals)))
     return stages
 

@@ -11,18 +11,17 @@ evaluated dataset's ``episodes.parquet`` (matched by dataset fingerprint). Rows,
 * ``all``: every scored episode (equals the run's headline).
 
 Per-episode values are the benchmark's own (:func:`mdnex.metrics.aggregate.episode_values` on
-the evaluator's outcome records, when they decode under a bundled rules file of the run's
-rules hash; else the success, SPL and collision flags of ``ModelResult.outcomes``), and the
-CIs come from :func:`mdnex.metrics.aggregate.cluster_bootstrap` with the rules' resample
-count, level and seed: logs are resampled whole, within each row's episodes. The ``all`` row
-thus repeats the headline value and CI of ``summary.json``.
+the evaluator's outcome records, under the bundled rules file of the run's rules hash
+(:attr:`ModelResult.rules`); without one, the success, SPL and collision flags of
+``ModelResult.outcomes``), and the CIs come from :func:`mdnex.metrics.bootstrap.cluster_bootstrap`
+with the rules' resample count, level and seed: logs are resampled whole, within each row's
+episodes. The ``all`` row thus repeats the headline value and CI of ``summary.json``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Mapping
 
@@ -34,6 +33,7 @@ from mdnex.errors import MdnexError
 from mdnex.leaderboard.results import ModelResult, group_compatible
 from mdnex.leaderboard.tables import (DASH, Table, _check_mixed, _group_meta, _group_title, _several_tracks,
                                       _sr_order, fmt_ci, fmt_value)
+from mdnex.metrics.bootstrap import BootstrapSettings, cluster_bootstrap, rules_settings
 
 SCENARIO_COLUMN = "scenario"
 INTERACTIVE = "interactive"
@@ -100,40 +100,14 @@ def row_order(labels) -> list[str]:
 
 # --- per-episode values --------------------------------------------------------------------------
 
-@lru_cache(maxsize=1)
-def _bundled_rules() -> dict:
-    """{rules hash: Rules} of the rules files that ship with mdnex."""
-    try:
-        from mdnex.metrics.rules import RULES_DIR, load_rules
-    except ImportError:
-        return {}
-    out = {}
-    for p in sorted(Path(RULES_DIR).glob("*.yaml")):
-        try:
-            rules = load_rules(str(p))
-        except (OSError, KeyError, ValueError, TypeError):
-            continue
-        out[rules.hash] = rules
-    return out
-
-
-def _rules_of(r: ModelResult):
-    """The bundled rules file with the run's rules hash, or None."""
-    return _bundled_rules().get(r.rules_hash)
-
-
-def bootstrap_settings(r: ModelResult) -> tuple[int, float, int]:
+def bootstrap_settings(r: ModelResult) -> BootstrapSettings:
     """(resamples, level, seed) of the run's rules (the default rules when its file is not bundled)."""
-    from mdnex.metrics.config import metric_config
-    from mdnex.metrics.rules import load_rules
-
-    cfg = metric_config(_rules_of(r) or load_rules())
-    return cfg.bootstrap_resamples, cfg.ci_level, cfg.bootstrap_seed
+    return rules_settings(r.rules)
 
 
 def episode_table(r: ModelResult) -> pd.DataFrame:
     """``episode_id``, ``log_id`` and one column per metric (0/1 indicators, SPL) of every scored episode."""
-    rules = _rules_of(r)
+    rules = r.rules
     decoded = r.episode_outcomes if rules is not None else None
     if decoded:
         from mdnex.metrics.aggregate import episode_values
@@ -151,24 +125,21 @@ def episode_table(r: ModelResult) -> pd.DataFrame:
                          "collision_rate": pd.to_numeric(o["collision"], errors="coerce").to_numpy(float)})
 
 
-def _row(name: str, sub: pd.DataFrame, settings: tuple[int, float, int]) -> ScenarioRow:
-    from mdnex.metrics.aggregate import cluster_bootstrap
-
+def _row(name: str, sub: pd.DataFrame, settings: BootstrapSettings) -> ScenarioRow:
     n = len(sub)
     values: dict = dict.fromkeys(METRICS)
     ci: dict = dict.fromkeys(METRICS)
     if n:
-        resamples, level, seed = settings
         arrays = {m: sub[m].to_numpy(float) for m in METRICS}
         masks = {m: np.isfinite(a) for m, a in arrays.items()}
         clusters = sub["cluster"].to_numpy()
         if all(mk.all() for mk in masks.values()):  # one bootstrap for all metrics, as the evaluator does
-            boot = cluster_bootstrap(arrays, clusters, resamples, level, seed)
+            boot = cluster_bootstrap(arrays, clusters, settings)
         else:  # unknown values (e.g. no collision flag) leave their episodes out of that metric only
             boot = {}
             for m, a in arrays.items():
                 if masks[m].any():
-                    boot.update(cluster_bootstrap({m: a[masks[m]]}, clusters[masks[m]], resamples, level, seed))
+                    boot.update(cluster_bootstrap({m: a[masks[m]]}, clusters[masks[m]], settings))
         for m, a in arrays.items():
             if masks[m].any():
                 values[m] = float(a[masks[m]].mean())

@@ -1,7 +1,7 @@
 """Resumable pipeline stages, each run in a fresh child process, with wall time and peak memory.
 
-A stage is either an ``mdnex`` command line (``argv``) or a Python function
-(``"module:function"`` with JSON keyword arguments). Each runs in its own child process so
+A stage is a library call: a Python function (``"module:function"``) with JSON keyword
+arguments, typically a configuration's fields. Each runs in its own child process so
 its peak resident memory is its own: the child reports the larger of its VmHWM and its
 largest waited descendant's maxrss. A finished stage writes ``OUT/.stages/<name>.json`` atomically; a rerun
 skips the stage when the marker's key (its arguments plus the keys of the stages it
@@ -29,11 +29,10 @@ STAGES_JSON = "stages.json"
 
 @dataclass(frozen=True)
 class Stage:
-    """One pipeline step. Exactly one of ``argv`` (mdnex CLI args) or ``func`` is set."""
+    """One pipeline step: ``func`` (``"module:function"``) called with ``kwargs`` in a child process."""
 
     name: str
-    argv: tuple[str, ...] = ()
-    func: str = ""
+    func: str
     kwargs: dict = field(default_factory=dict)
     outputs: tuple[str, ...] = ()
     after: tuple[str, ...] = ()
@@ -42,18 +41,14 @@ class Stage:
     a dataset but failed some inputs): the stage counts as done, with the error as a warning."""
 
     def __post_init__(self) -> None:
-        if bool(self.argv) == bool(self.func):
-            raise ValueError(f"stage {self.name}: give either argv or func")
-        if self.func and ":" not in self.func:
+        if ":" not in self.func:
             raise ValueError(f"stage {self.name}: func must be 'module:function'")
 
     def command(self) -> list[str]:
-        if self.argv:
-            return [sys.executable, "-m", "mdnex.leaderboard.stages", "--cli", *self.argv]
         return [sys.executable, "-m", "mdnex.leaderboard.stages", self.func, json.dumps(self.kwargs, sort_keys=True)]
 
     def key(self, upstream: dict[str, str]) -> str:
-        h = hashlib.sha256(json.dumps([self.argv, self.func, self.kwargs, self.outputs], sort_keys=True,
+        h = hashlib.sha256(json.dumps([self.func, self.kwargs, self.outputs], sort_keys=True,
                                       default=str).encode())
         for dep in self.after:
             h.update(f"{dep}={upstream.get(dep, '')}".encode())
@@ -195,7 +190,7 @@ def run_pipeline(stages: list[Stage], out: Path, quiet: bool = False, echo=print
         return [recs[n] for n in names if n in recs]
 
     def launch(st: Stage, key: str) -> None:
-        cmd_text = "mdnex " + " ".join(st.argv) if st.argv else f"{st.func}({json.dumps(st.kwargs)})"
+        cmd_text = f"{st.func}({json.dumps(st.kwargs)})"
         running[st.name] = (st, key, cmd_text)
         echo(f"[{index[st.name]}/{total}] {st.name}: running")
         threading.Thread(target=lambda: done_q.put((st.name, _run_child(st.command(), quiet, env))),
@@ -280,16 +275,10 @@ def write_stages_json(out: Path, records: list[StageRecord]) -> None:
 
 
 def _main(argv: list[str]) -> int:
-    """Child entry point: ``--cli ARGS...`` runs ``mdnex ARGS``; ``mod:fn '{json}'`` a Python stage."""
+    """Child entry point: ``mod:fn '{json}'`` calls the stage function with those keyword arguments."""
     import atexit
 
     atexit.register(_record_peak)
-    if argv and argv[0] == "--cli":
-        from mdnex.cli import main
-
-        sys.argv = ["mdnex", *argv[1:]]  # commands record their own command line as provenance
-        main(args=argv[1:], prog_name="mdnex")  # exits through click (sys.exit)
-        return 0
     mod, fn = argv[0].split(":")
     kwargs = json.loads(argv[1]) if len(argv) > 1 else {}
     try:

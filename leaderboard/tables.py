@@ -16,12 +16,12 @@ import csv
 import html
 import io
 import json
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from mdnex.errors import MdnexError
+from mdnex.io.jsonsafe import finite_or_none as _num
 from mdnex.leaderboard.ranking import metrics_paired, paired_bootstrap, rank_models
 from mdnex.leaderboard.reported import ReportedResult, load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible
@@ -83,16 +83,6 @@ class Table:
 
 def _is_privileged(rec: dict) -> bool:
     return rec.get("privileged") is True
-
-
-def _num(v) -> float | None:
-    if isinstance(v, bool) or v is None:
-        return None
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
 
 
 def fmt_value(v: float | None, pct: bool = False, digits: int = 3) -> str:
@@ -169,7 +159,7 @@ def _check_mixed(groups, refuse_mixed: bool) -> None:
 
 def _sr_order(r: ModelResult) -> tuple[bool, float, str]:
     """Sort key: closed-loop rows first, then by SR (fraction, descending), then by label."""
-    sr = _num(r.summary.get("sr"))
+    sr = r.metric("sr")
     return (sr is None, -(sr or 0.0), r.label)
 
 
@@ -189,7 +179,7 @@ def _ranked(g: list[ModelResult]) -> tuple[dict[int, tuple[int | None, str]], li
     if sub and all(len(r.outcomes) for r in sub):
         rk = rank_models([r.label for r in sub], [r.outcomes for r in sub],
                          pair=lambda i, j: metrics_paired(sub[i], sub[j]))
-        order = sorted(range(len(sub)), key=lambda i: (rk.rank[i], -float(sub[i].summary["sr"]), sub[i].label))
+        order = sorted(range(len(sub)), key=lambda i: (rk.rank[i], -(sub[i].metric("sr") or 0.0), sub[i].label))
         note = (f"ranks: paired log-clustered bootstrap on SR over {rk.n_common} common episodes; "
                 "'=' marks a statistical tie band")
     else:
@@ -212,15 +202,14 @@ _UNRANKED = (None, DASH)
 
 def _sota_row(r: ModelResult, rank: tuple[int | None, str]) -> tuple[tuple[str, ...], dict]:
     """(cells, record) of one measured result in the headline table; ``rank`` = (rank, label)."""
-    s = r.summary
     rec = {"rank": rank[0], "model": r.label, "kind": "measured", "privileged": r.privileged,
-           "sr": _num(s["sr"]), "sr_ci95": r.ci95("sr"), "spl": _num(s["spl"]),
-           "spl_ci95": r.ci95("spl"), "collision_rate": _num(s["collision_rate"]),
+           "sr": r.metric("sr"), "sr_ci95": r.ci95("sr"), "spl": r.metric("spl"),
+           "spl_ci95": r.ci95("spl"), "collision_rate": r.metric("collision_rate"),
            "collision_rate_ci95": r.ci95("collision_rate"), "episodes": r.n_episodes,
            "rules_version": r.rules_version, "rules_hash": r.rules_hash,
            "dataset_fingerprint": r.dataset_fingerprint, "track": r.track, "source": str(r.path)}
-    cells = (rank[1], r.label, "measured", fmt_ci(_num(s["sr"]), r.ci95("sr"), pct=True),
-             fmt_ci(_num(s["spl"]), r.ci95("spl")), fmt_ci(_num(s["collision_rate"]), r.ci95("collision_rate")),
+    cells = (rank[1], r.label, "measured", fmt_ci(r.metric("sr"), r.ci95("sr"), pct=True),
+             fmt_ci(r.metric("spl"), r.ci95("spl")), fmt_ci(r.metric("collision_rate"), r.ci95("collision_rate")),
              str(r.n_episodes), rules_cell(r), dataset_cell(r), "mdnex evaluate")
     return cells, rec
 
@@ -273,7 +262,7 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
     for g in groups:
         ranks, order, priv, notes = _ranked(g)
         infr = sorted({k for r in g for k in r.infraction_rates()})
-        subrates = [k for k in _SUBRATES if any(k in r.summary for r in g)]
+        subrates = [k for k in _SUBRATES if any(k in r.summary.metrics for r in g)]
         extras = [extra_metrics(r) for r in g]
         fam_keys = {fam: sorted({k for e in extras for k in e[fam]}) for fam, _ in _FAMILIES}
         cols = ["Rank", "Model", "SR % [95% CI]", "SPL [95% CI]", "Collision rate [95% CI]"]
@@ -285,18 +274,18 @@ def full_tables(results: list[ModelResult], refuse_mixed: bool = False,
         cells, recs = [], []
         for i in order + priv:
             r, e = g[i], extras[i]
-            s, rates = r.summary, r.infraction_rates()
-            row = [ranks.get(i, _UNRANKED)[1], r.label, fmt_ci(_num(s.get("sr")), r.ci95("sr"), pct=True),
-                   fmt_ci(_num(s.get("spl")), r.ci95("spl")),
-                   fmt_ci(_num(s.get("collision_rate")), r.ci95("collision_rate"))]
+            rates = r.infraction_rates()
+            row = [ranks.get(i, _UNRANKED)[1], r.label, fmt_ci(r.metric("sr"), r.ci95("sr"), pct=True),
+                   fmt_ci(r.metric("spl"), r.ci95("spl")),
+                   fmt_ci(r.metric("collision_rate"), r.ci95("collision_rate"))]
             rec = {"rank": ranks.get(i, _UNRANKED)[0], "model": r.label,
                    "kind": "measured (open-loop)" if r.open_loop_only else "measured", "privileged": r.privileged,
-                   "sr": _num(s.get("sr")), "sr_ci95": r.ci95("sr"), "spl": _num(s.get("spl")),
-                   "spl_ci95": r.ci95("spl"), "collision_rate": _num(s.get("collision_rate")),
+                   "sr": r.metric("sr"), "sr_ci95": r.ci95("sr"), "spl": r.metric("spl"),
+                   "spl_ci95": r.ci95("spl"), "collision_rate": r.metric("collision_rate"),
                    "collision_rate_ci95": r.ci95("collision_rate")}
             for k in subrates:
-                row.append(fmt_ci(_num(s.get(k)), r.ci95(k)))
-                rec[k], rec[f"{k}_ci95"] = _num(s.get(k)), r.ci95(k)
+                row.append(fmt_ci(r.metric(k), r.ci95(k)))
+                rec[k], rec[f"{k}_ci95"] = r.metric(k), r.ci95(k)
             for k in infr:
                 row.append(fmt_value(rates.get(k)))
                 rec[f"infractions.{k}"] = rates.get(k)
@@ -353,8 +342,8 @@ def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
             rec = {"id": aid, "change": change,
                    "sr_reported": rep.sr if rep else None, "spl_reported": rep.spl if rep else None,
                    "delta_sr_pp_reported": rep.delta_sr_pp if rep else None,
-                   "sr_measured": _num(m.summary["sr"]) if m else None, "sr_measured_ci95": m.ci95("sr") if m else None,
-                   "spl_measured": _num(m.summary["spl"]) if m else None,
+                   "sr_measured": m.metric("sr") if m else None, "sr_measured_ci95": m.ci95("sr") if m else None,
+                   "spl_measured": m.metric("spl") if m else None,
                    "spl_measured_ci95": m.ci95("spl") if m else None,
                    "delta_sr_pp_measured": 100 * delta.delta if delta else None,
                    "delta_sr_pp_measured_ci95": (100 * delta.ci95[0], 100 * delta.ci95[1]) if delta else None,
@@ -364,8 +353,8 @@ def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
             cells.append((aid, change, fmt_value(rep.sr, pct=True) if rep else DASH,
                           fmt_value(rep.spl, digits=2) if rep else DASH,
                           (DASH if rep.delta_sr_pp is None else f"{rep.delta_sr_pp:+.0f}") if rep else DASH,
-                          fmt_ci(_num(m.summary["sr"]), m.ci95("sr"), pct=True) if m else "not run",
-                          fmt_ci(_num(m.summary["spl"]), m.ci95("spl")) if m else DASH,
+                          fmt_ci(m.metric("sr"), m.ci95("sr"), pct=True) if m else "not run",
+                          fmt_ci(m.metric("spl"), m.ci95("spl")) if m else DASH,
                           (f"{100 * delta.delta:+.1f} [{100 * delta.ci95[0]:+.1f}, {100 * delta.ci95[1]:+.1f}]"
                            if delta else DASH),
                           str(m.n_episodes) if m else DASH, rules_cell(m) if m else DASH,

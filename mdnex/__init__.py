@@ -3,18 +3,23 @@
 The public API, imported on first use so that ``import mdnex`` stays light:
 ``open_dataset`` (:class:`mdnex.io.reader.Dataset`), the plugin contract ``ModelPlugin``,
 ``DrivingModel``, ``EpisodeInfo``, ``Observations``, ``Actions`` (:mod:`mdnex.api`),
-``load_model`` (:mod:`mdnex.plugin`) and ``evaluate`` (:func:`mdnex.eval.runner.evaluate`).
+``load_model`` and ``ModelSpec`` (:mod:`mdnex.plugin`), ``evaluate`` (:func:`mdnex.eval.runner.evaluate`)
+and its ``EvalConfig`` (:mod:`mdnex.eval.config`).
 """
 
 from __future__ import annotations
 
 import importlib
 
+from mdnex.simd import pin_numpy_simd
+
 __version__ = "0.1.0"
+
+pin_numpy_simd()  # before numpy loads: converted bytes are the same on every CPU (mdnex.simd)
 
 _LAZY = {"ModelPlugin": "mdnex.api", "DrivingModel": "mdnex.api", "EpisodeInfo": "mdnex.api",
          "Observations": "mdnex.api", "Actions": "mdnex.api", "load_model": "mdnex.plugin",
-         "evaluate": "mdnex.eval.runner"}
+         "ModelSpec": "mdnex.plugin", "evaluate": "mdnex.eval.runner", "EvalConfig": "mdnex.eval.config"}
 
 
 def open_dataset(path):

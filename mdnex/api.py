@@ -23,6 +23,7 @@ import pandas as pd
 
 from mdnex.errors import MdnexError
 from mdnex.format.records import VehicleSpec
+from mdnex.io.fingerprint import file_sha256
 from mdnex.sim.observation import Actions, Observations
 
 if TYPE_CHECKING:
@@ -162,20 +163,12 @@ class ModelPlugin(ABC):
 # --- identity -----------------------------------------------------------------------------
 
 
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def default_config_hash(cls: type, config: dict, checkpoint: str | Path | None) -> str:
     """sha256 over the class path, its canonical JSON config and the checkpoint's bytes."""
     ident = {"class": f"{cls.__module__}:{cls.__qualname__}", "config": config}
     if checkpoint is not None:
         p = Path(checkpoint)
-        ident["checkpoint_sha256"] = _file_sha256(p) if p.is_file() else str(p)
+        ident["checkpoint_sha256"] = file_sha256(p) if p.is_file() else str(p)
     text = json.dumps(ident, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 

@@ -87,6 +87,9 @@ SCENARIO_MIN_OVERLAP_S = 1.0
 """A window has a tagged scenario when the tag's span overlaps its judged part by this much [s] ..."""
 SCENARIO_TAIL_S = 2.0
 """... the judged part being the window without its last 2 s (the goal lies 2 s before the end)."""
+IMPLAUSIBLE_MOTION_TAG = "implausible_motion"
+"""Episode tag of a log with at least one physically implausible step (``converters/plausibility.py``);
+the benchmark presets leave such episodes out."""
 SPLITS = ("train", "val", "test", "unassigned")
 
 # --- route ------------------------------------------------------------------------------

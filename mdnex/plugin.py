@@ -8,9 +8,8 @@ class with class attributes ``name``, ``description`` (one line) and ``inputs`` 
 Subclassing :class:`ModelPlugin` is optional; any class with these members loads. See
 ``docs/plugins.md``.
 
-Models are found by name in the ``mdnex.models`` entry-point group (the bundled
-baselines are also known without installed metadata), by ``module:Class`` or by
-``path/to/file.py:Class``.
+Models are found by name (the bundled ones in :data:`BUILTIN_MODELS`, third-party ones in the
+``mdnex.models`` entry-point group), by ``module:Class`` or by ``path/to/file.py:Class``.
 """
 
 from __future__ import annotations
@@ -39,8 +38,10 @@ BUILTIN_MODELS: dict[str, str] = {
     "random": "mdnex.models.baselines.random_model:RandomModel",
     "xyz-drive": "mdnex.models.xyz_drive.plugin:XYZDrivePlugin",
 }
-"""The bundled models, so they load even where the package metadata is stale. The one registry:
-``pyproject.toml``'s ``mdnex.models`` entry points repeat it for installers (a test keeps them equal)."""
+"""The bundled models, in the order ``mdnex reproduce`` evaluates them: the one registry of them.
+mdnex declares no ``mdnex.models`` entry points of its own and a bundled name always resolves here,
+so installed (possibly stale) metadata never points one elsewhere; the entry-point group is how
+third-party packages add models."""
 
 
 # --- loading -------------------------------------------------------------------------------
@@ -89,9 +90,11 @@ def _import_target(target: str, where: str) -> type:
 
 
 def resolve_model_class(spec: str) -> type:
-    """The plugin class for a name (entry point or bundled), ``module:Class`` or ``file.py:Class``."""
+    """The plugin class for a name (bundled or entry point), ``module:Class`` or ``file.py:Class``."""
     spec = spec.strip()
-    if ":" in spec and spec not in _entry_points():
+    if spec in BUILTIN_MODELS:
+        cls = _import_target(BUILTIN_MODELS[spec], spec)
+    elif ":" in spec and spec not in _entry_points():
         cls = _import_target(spec, spec)
     else:
         eps = _entry_points()
@@ -101,8 +104,6 @@ def resolve_model_class(spec: str) -> type:
             except Exception as e:
                 raise MdnexError(spec, f"loading entry point {eps[spec].value} failed: "
                                        f"{type(e).__name__}: {e}") from e
-        elif spec in BUILTIN_MODELS:
-            cls = _import_target(BUILTIN_MODELS[spec], spec)
         else:
             known = ", ".join(sorted(set(eps) | set(BUILTIN_MODELS)))
             raise MdnexError(spec, f"unknown model (installed: {known}; or give module:Class or file.py:Class)")
@@ -137,6 +138,11 @@ class ModelSpec:
     def __post_init__(self) -> None:
         if not self.model:
             raise ValueError("ModelSpec.model is empty")
+
+    @classmethod
+    def of(cls, model: str, checkpoint: str | Path | None = None, kwargs: dict | None = None) -> "ModelSpec":
+        """The spec of ``model`` with constructor ``kwargs`` (stored sorted: equal kwargs, equal specs)."""
+        return cls(model, None if checkpoint is None else str(checkpoint), tuple(sorted((kwargs or {}).items())))
 
     def build(self) -> "LoadedModel":
         return load_model(self.model, self.checkpoint, **dict(self.kwargs))
@@ -232,7 +238,7 @@ def load_model(spec: str, checkpoint: str | Path | None = None, **kwargs: Any) -
 
 
 def installed_models() -> dict[str, str]:
-    """Name -> ``module:Class`` of every model known by name (entry points win over bundled)."""
-    out = dict(BUILTIN_MODELS)
-    out.update({name: ep.value for name, ep in _entry_points().items()})
+    """Name -> ``module:Class`` of every model known by name (a bundled name is never shadowed)."""
+    out = {name: ep.value for name, ep in _entry_points().items()}
+    out.update(BUILTIN_MODELS)
     return dict(sorted(out.items()))

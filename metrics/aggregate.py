@@ -1,7 +1,7 @@
 """Benchmark aggregates over episode outcomes: SR, SPL, collision rate, rates, CIs.
 
 Confidence intervals resample whole logs (all windows of one log together), since
-windows cut from one drive are not independent; percentile method.
+windows cut from one drive are not independent; percentile method (:mod:`mdnex.metrics.bootstrap`).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import numpy as np
 
 from mdnex.geometry.navroute import ROUTE_FALLBACK_TAG
 from mdnex.io.jsonsafe import json_safe
+from mdnex.metrics.bootstrap import PairedDiff, cluster_bootstrap, paired_differences, rules_settings
 from mdnex.metrics.config import INFRACTIONS, MAJOR, MetricConfig, metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
@@ -36,38 +37,6 @@ def episode_values(outcomes: Sequence[EpisodeOutcome], cfg: MetricConfig) -> dic
     return vals
 
 
-def _multiplicities(rng: np.random.Generator, resamples: int, k: int) -> np.ndarray:
-    """(R, K) how often each of K clusters is drawn in each of R resamples of size K."""
-    draws = rng.integers(0, k, size=(resamples, k))
-    flat = (np.arange(resamples)[:, None] * k + draws).ravel()
-    return np.bincount(flat, minlength=resamples * k).reshape(resamples, k).astype(np.float64)
-
-
-def cluster_bootstrap(values: dict[str, np.ndarray], clusters: Sequence[str], resamples: int, level: float,
-                      seed: int) -> dict[str, list[float]]:
-    """Percentile CIs of episode means, resampling clusters (logs) with replacement.
-
-    Each resample draws as many clusters as there are; the statistic is the pooled mean
-    of the drawn clusters' episodes. Returns {name: [low, high]}.
-    """
-    keys, inv = np.unique(np.asarray(clusters, dtype=object).astype(str), return_inverse=True)
-    k = len(keys)
-    if k == 0:
-        return {name: [float("nan"), float("nan")] for name in values}
-    counts = np.bincount(inv, minlength=k).astype(np.float64)
-    rng = np.random.default_rng(seed)
-    mult = _multiplicities(rng, resamples, k)
-    n = mult @ counts
-    alpha = (1.0 - level) / 2.0
-    out = {}
-    for name, v in values.items():
-        sums = np.bincount(inv, weights=v, minlength=k)
-        stat = (mult @ sums) / np.maximum(n, 1e-12)
-        lo, hi = np.quantile(stat, [alpha, 1.0 - alpha])
-        out[name] = [float(lo), float(hi)]
-    return out
-
-
 def _rates(outcomes: Sequence[EpisodeOutcome], cfg: MetricConfig) -> dict:
     v = episode_values(outcomes, cfg)
     return {"episodes": len(outcomes), **{k: float(a.mean()) if len(a) else float("nan") for k, a in v.items()}}
@@ -86,8 +55,7 @@ def summarize(outcomes: Sequence[EpisodeOutcome], rules: Rules, dataset_fingerpr
     outcomes = list(outcomes)
     n = len(outcomes)
     vals = episode_values(outcomes, cfg)
-    ci = cluster_bootstrap(vals, [o.log_id for o in outcomes], cfg.bootstrap_resamples, cfg.ci_level,
-                           cfg.bootstrap_seed) if n else {k: [float("nan")] * 2 for k in vals}
+    ci = cluster_bootstrap(vals, [o.log_id for o in outcomes], rules_settings(rules))
     km = sum(o.path_length_m for o in outcomes) / 1000.0
     events = Counter(i.name for o in outcomes for i in o.infractions)
     by_source: dict[str, list] = defaultdict(list)
@@ -128,13 +96,9 @@ def summarize(outcomes: Sequence[EpisodeOutcome], rules: Rules, dataset_fingerpr
     return json_safe(out)
 
 
-def paired_bootstrap(a: Sequence[EpisodeOutcome], b: Sequence[EpisodeOutcome], rules: Rules,
-                     metrics: tuple[str, ...] = ("sr", "spl", "collision_rate")) -> dict:
-    """A-minus-B differences on the episodes both ran, with log-clustered paired bootstrap CIs.
-
-    Returns {metric: {"delta", "ci95", "p_value"}, "episodes": n}; p is the two-sided share of
-    resampled deltas on the other side of zero (doubled, capped at 1).
-    """
+def paired_runs(a: Sequence[EpisodeOutcome], b: Sequence[EpisodeOutcome], rules: Rules,
+               metrics: tuple[str, ...] = ("sr", "spl", "collision_rate")) -> dict[str, PairedDiff]:
+    """A-minus-B differences of ``metrics`` on the episodes both runs ran, log-clustered paired bootstrap."""
     cfg = metric_config(rules)
     ia = {o.episode_id: o for o in a}
     ib = {o.episode_id: o for o in b}
@@ -143,23 +107,16 @@ def paired_bootstrap(a: Sequence[EpisodeOutcome], b: Sequence[EpisodeOutcome], r
         raise ValueError("the two runs share no episode")
     va = episode_values([ia[e] for e in common], cfg)
     vb = episode_values([ib[e] for e in common], cfg)
-    diffs = {m: va[m] - vb[m] for m in metrics}
-    clusters = [ia[e].log_id for e in common]
-    keys, inv = np.unique(np.asarray(clusters, dtype=str), return_inverse=True)
-    k = len(keys)
-    rng = np.random.default_rng(cfg.bootstrap_seed)
-    mult = _multiplicities(rng, cfg.bootstrap_resamples, k)
-    counts = np.bincount(inv, minlength=k).astype(np.float64)
-    n = mult @ counts
-    alpha = (1.0 - cfg.ci_level) / 2
-    out: dict = {"episodes": len(common)}
+    return paired_differences({m: va[m] for m in metrics}, vb, [ia[e].log_id for e in common],
+                              rules_settings(rules))
+
+
+def paired_bootstrap(a: Sequence[EpisodeOutcome], b: Sequence[EpisodeOutcome], rules: Rules,
+                     metrics: tuple[str, ...] = ("sr", "spl", "collision_rate")) -> dict:
+    """:func:`paired_runs` as JSON: {metric: {"delta", "ci95", "p_value"}, "episodes": n}; p is the
+    two-sided share of resampled deltas on the other side of zero (doubled, capped at 1)."""
+    diffs = paired_runs(a, b, rules, metrics)
+    out: dict = {"episodes": next(iter(diffs.values())).n_episodes if diffs else 0}
     for m, d in diffs.items():
-        stat = (mult @ np.bincount(inv, weights=d, minlength=k)) / n
-        delta = float(d.mean())
-        lo, hi = np.quantile(stat, [alpha, 1 - alpha])
-        if delta == 0 and np.all(stat == 0):
-            p = 1.0
-        else:
-            p = float(min(1.0, 2.0 * min(np.mean(stat <= 0), np.mean(stat >= 0))))
-        out[m] = {"delta": delta, "ci95": [float(lo), float(hi)], "p_value": p}
+        out[m] = {"delta": d.delta, "ci95": list(d.ci95), "p_value": d.p_value}
     return out

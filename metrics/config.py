@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import numpy as np
 
+from mdnex.errors import MdnexError
 from mdnex.geometry.navroute import MatchConfig
 from mdnex.metrics.rules import MAJOR, MINOR, Rules, load_rules  # noqa: F401 - MAJOR, MINOR re-exported
 ROUTE_LOGGED, ROUTE_NAVIGATION = "logged", "navigation"
@@ -169,7 +170,6 @@ def metric_config(rules: Rules | None = None) -> MetricConfig:
             cfg = _CACHE[rules.hash] = _config(rules)
         return cfg
     except (KeyError, TypeError, ValueError) as e:
-        from mdnex.errors import MdnexError
 
         raise MdnexError(f"rules {rules.version}", f"malformed metric section ({e})") from None
 

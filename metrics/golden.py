@@ -17,11 +17,11 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
-from mdnex.converters.common import build_ego_frames
 from mdnex.format.records import GlobalOrigin
 from mdnex.metrics.config import MetricConfig
 from mdnex.metrics.scene import Scene, scene_from_tables
 from mdnex.sim.bicycle import RolloutModel, labels_from_path
+from mdnex.sim.labels import build_ego_frames
 from mdnex.sim.observation import Actions
 
 LANE_WIDTH_M = 3.5

@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from mdnex.metrics.boxes import obb_overlap, rear_axle_to_box
+from mdnex.geometry.boxes import obb_overlap, rear_axle_to_box
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.rules import Rules
 from mdnex.metrics.scene import Scene

@@ -7,12 +7,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mdnex.metrics.config import INFRACTIONS, MAJOR, MINOR
+from mdnex.sim.observation import CAMERA_SOURCES
 
 TERMINATIONS = ("goal", "timeout", "no_progress", "at_fault_collision", "off_road", "wrong_way", "red_light",
                 "off_route", "invalid_output")
 """Why an episode ended: reaching the goal, the time limit, or its first major infraction."""
-CAMERA_SOURCES = ("logged", "rendered")
-"""Where a closed-loop episode's camera frames came from (``mdnex.sim.render``)."""
 
 
 @dataclass(frozen=True)

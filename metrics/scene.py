@@ -17,7 +17,7 @@ import shapely
 
 from mdnex.geometry.navroute import ROUTE_FALLBACK_TAG, NavRoute, navigation_route
 from mdnex.geometry.route import path_stations, project_stations
-from mdnex.metrics.boxes import box_corners, obb_overlap, rear_axle_to_box
+from mdnex.geometry.boxes import box_corners, obb_overlap, rear_axle_to_box
 from mdnex.metrics.config import ROUTE_NAVIGATION, MetricConfig
 from mdnex.metrics.maps import MapBatch, MapRasters, build_map_rasters, sector_of
 

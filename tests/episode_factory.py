@@ -9,11 +9,12 @@ import numpy as np
 import pandas as pd
 import shapely
 
-from mdnex.converters.common import build_ego_frames, origin_of
+from mdnex.metrics.rules import load_rules
+from mdnex.sim.labels import build_ego_frames, origin_of
 from mdnex import constants as C
 from mdnex.format.records import CameraCalibration, EpisodeMeta, VehicleSpec
 from mdnex.io.writer import DatasetWriter, EpisodeData
-from mdnex.raster.codec import encode_bev
+from mdnex.format.bev import encode_bev
 
 
 def ego_track(n: int = 200, speed_mps: float = 8.0, radius_m: float = 30.0, x0: float = 100.0,
@@ -35,7 +36,7 @@ def make_episode(episode_id: str = "ep-0000", n: int = 200, seed: int = 0, camer
     t, gx, gy, gz, gyaw = ego_track(n, speed_mps=6.0 + seed)
     vehicle = VehicleSpec()
     origin = origin_of(gx, gy, gz, gyaw)
-    frames, route = build_ego_frames(t, gx, gy, gz, gyaw, origin, vehicle.wheelbase_m)
+    frames, route = build_ego_frames(t, gx, gy, gz, gyaw, origin, vehicle.wheelbase_m, load_rules().rollout)
     frames["has_image"] = camera
     frames["image_offset_us"] = 0 if camera else None
     # a lead vehicle 15 m ahead along the same path

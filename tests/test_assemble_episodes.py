@@ -15,7 +15,7 @@ from mdnex.errors import MdnexError
 from mdnex.format import schema as S
 from mdnex.format.records import VehicleSpec
 from mdnex.io.writer import DatasetWriter
-from mdnex.raster.codec import decode_bev
+from mdnex.format.bev import decode_bev
 from mdnex.raster.region import RegionRaster
 
 L = {name: k for k, name in enumerate(C.BEV_LAYERS)}
@@ -131,7 +131,7 @@ def test_minimal_log_and_writer_roundtrip(tmp_path):
     w = DatasetWriter(tmp_path / "ds", "test")
     w.write_item("bare", [ep])  # no map, agents, camera or CAN: typed empty tables
     w.write_item("scene-0007", assemble_episodes(_log(source_id="scene-0007")))
-    w.finalize(write_card=False)
+    w.finalize()
     ds = mdnex.open_dataset(tmp_path / "ds")
     bare = ds.episode("bare-0007")
     assert len(bare.map()) == 0 and len(bare.agents()) == 0 and bare.bev([0]).shape[0] == 1

@@ -6,11 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mdnex.eval import evaluate
+from mdnex.eval import EvalConfig, evaluate
 from mdnex.models.baselines.nav_filter import AdaptiveKF, RawLocaliser
 from mdnex.sim.observation import SENSOR_FIELDS
 from mdnex.models.baselines.tracking import DenseRoute
-from mdnex.plugin import load_model
+from mdnex.plugin import ModelSpec, load_model
 from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 BASELINES = ("expert", "pure-pursuit", "physnav-dg", "constant-velocity", "random")
@@ -19,7 +19,7 @@ BASELINES = ("expert", "pure-pursuit", "physnav-dg", "constant-velocity", "rando
 @pytest.fixture(scope="module")
 def closed_loop(world_ds, tmp_path_factory):
     root = tmp_path_factory.mktemp("cl")
-    return {m: evaluate(world_ds, m, root / m, quiet=True) for m in BASELINES}
+    return {m: evaluate(world_ds, m, root / m, EvalConfig(quiet=True)) for m in BASELINES}
 
 
 def test_closed_loop_order(closed_loop):
@@ -39,7 +39,7 @@ def test_closed_loop_order(closed_loop):
 def test_open_loop_order(world_ds, tmp_path):
     l2 = {}
     for m in BASELINES:
-        s = evaluate(world_ds, m, tmp_path / m, mode="open-loop", quiet=True)
+        s = evaluate(world_ds, m, tmp_path / m, EvalConfig(mode="open-loop", quiet=True))
         l2[m] = s["open_loop"]["l2_stp3_3s_m"]
         assert s["open_loop"]["frames"] == 9 * 81
     assert l2["expert"] < 0.05  # labels reproduce the (smoothed) logged path to centimetres
@@ -47,9 +47,9 @@ def test_open_loop_order(world_ds, tmp_path):
 
 
 def test_random_is_seeded_and_batch_independent(world_ds, tmp_path):
-    a = evaluate(world_ds, "random", tmp_path / "a", quiet=True, batch_size=9)
-    b = evaluate(world_ds, "random", tmp_path / "b", quiet=True, batch_size=2)
-    c = evaluate(world_ds, "random", tmp_path / "c", quiet=True, model_kwargs={"seed": 7})
+    a = evaluate(world_ds, "random", tmp_path / "a", EvalConfig(quiet=True, batch_size=9))
+    b = evaluate(world_ds, "random", tmp_path / "b", EvalConfig(quiet=True, batch_size=2))
+    c = evaluate(world_ds, ModelSpec.of("random", kwargs={"seed": 7}), tmp_path / "c", EvalConfig(quiet=True))
     for k in ("sr", "spl", "collision_rate"):
         assert a[k] == b[k]
     assert a["model"]["config_hash"] != c["model"]["config_hash"]

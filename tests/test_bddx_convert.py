@@ -69,7 +69,7 @@ def test_synth_clip_files_follow_the_bddx_and_bdd100k_layouts(raw):
 
 def test_synth_clips_convert_into_full_mapless_episodes(converted, raw):
     out, s = converted
-    assert s["episode_records"] == N_CLIPS and s["annotation_only"] == 0 and not s["failed"]
+    assert s.details.episode_records == N_CLIPS and s.details.annotation_only == 0 and not s.failed
     ds = mdnex.open_dataset(out)
     df = ds.episodes
     assert set(df["source"]) == {"bddx"} and len(df) == N_CLIPS
@@ -123,8 +123,8 @@ def test_closed_loop_refuses_mapless_episodes_open_loop_and_explanations_work(co
     assert r.exit_code == 2
     lines = r.output.strip().splitlines()
     assert lines[-1].startswith("error: ") and "have no map" in lines[-1] and "Traceback" not in r.output
-    from mdnex.eval.runner import evaluate
-    summ = evaluate(out, "pdm-planner", tmp_path / "ol", split=None, mode="open-loop", quiet=True)
+    from mdnex.eval import EvalConfig, evaluate
+    summ = evaluate(out, "pdm-planner", tmp_path / "ol", EvalConfig(split=None, mode="open-loop", quiet=True))
     assert summ["episodes_ok"] == N_CLIPS
     ex = summ["explanations"]
     assert ex["n_with_reference"] > 0 and 0 <= ex["bleu4"] <= 1 and 0 <= ex["rouge_l"] <= 1
@@ -184,16 +184,16 @@ def test_bad_rows_missing_and_broken_videos_and_rerun(raw, tmp_path):
     before = {p: p.stat().st_mtime_ns for p in (ds / "episodes").rglob("*.parquet")}
     s = convert_bddx(Inputs(str(src / "BDD-X-Annotations_v1.csv"), str(src / "videos"), str(src / "info"),
                             str(src)), ds)
-    assert s["converted"] == 1 and s["skipped"] == N_CLIPS and list(s["failed"]) == ["1111aaaa-bbbbcccc-l00007"]
+    assert s.converted == 1 and s.skipped == N_CLIPS and list(s.failed) == ["1111aaaa-bbbbcccc-l00007"]
     assert {p: p.stat().st_mtime_ns for p in before} == before
-    assert s["manifest"]["counts"]["episodes"] == N_CLIPS + 1
+    assert s.manifest["counts"]["episodes"] == N_CLIPS + 1
 
 
 def test_without_videos_every_clip_is_annotation_only(raw, tmp_path):
     s = convert_bddx(Inputs(str(raw / "BDD-X-Annotations_v1.csv"), splits=str(raw)), tmp_path / "ds")
-    assert s["annotation_only"] == N_CLIPS and s["episode_records"] == 0 and not s["failed"]
+    assert s.details.annotation_only == N_CLIPS and s.details.episode_records == 0 and not s.failed
     ann = pq.read_table(tmp_path / "ds" / ANNOTATIONS_TABLE).to_pandas()
-    assert len(ann) == s["actions"] and set(ann["reason"]) == {"no --videos folder given"}
+    assert len(ann) == s.details.actions and set(ann["reason"]) == {"no --videos folder given"}
 
 
 def test_maneuver_words():

@@ -37,7 +37,7 @@ def bddx_ds(tmp_path_factory) -> Path:
     (raw / "test.txt").write_text(f"2_{vids[1]}\n")
     s = convert_bddx(Inputs(str(raw / "BDD-X-Annotations_v1.csv"), str(raw / "videos"), str(raw / "info"), str(raw)),
                      out / "ds", window_s=3.0, stride_s=30.0)
-    assert s["episode_records"] == 2 and not s["failed"]
+    assert s.details.episode_records == 2 and not s.failed
     return out / "ds"
 
 

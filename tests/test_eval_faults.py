@@ -11,7 +11,8 @@ from click.testing import CliRunner
 
 from mdnex.cli import main
 from mdnex.errors import MdnexError
-from mdnex.eval import evaluate
+from mdnex.eval import EvalConfig, evaluate
+from mdnex.plugin import ModelSpec
 from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.chaos
@@ -74,7 +75,7 @@ def _episode_json(out: Path, eid: str) -> dict:
 
 def test_broken_plugin_is_contained(world_ds, broken_plugin, tmp_path):
     out = tmp_path / "out"
-    s = evaluate(world_ds, broken_plugin, out, quiet=True)  # all 9 episodes in one batch
+    s = evaluate(world_ds, broken_plugin, out, EvalConfig(quiet=True))  # all 9 episodes in one batch
     assert s["episodes"] == 9
     assert s["plugin_faults"]["episodes"] == len(FAULTY)
     for eid, needle in FAULTY.items():
@@ -94,39 +95,39 @@ def test_broken_plugin_is_contained(world_ds, broken_plugin, tmp_path):
 
 def test_latency_over_budget_fails_the_episode(world_ds, broken_plugin, tight_rules, tmp_path):
     out = tmp_path / "out"
-    s = evaluate(world_ds, broken_plugin, out, rules=tight_rules, model_kwargs={"slow": True}, batch_size=1,
-                 quiet=True)
+    slow = ModelSpec.of(broken_plugin, kwargs={"slow": True})
+    s = evaluate(world_ds, slow, out, EvalConfig(rules=tight_rules, batch_size=1, quiet=True))
     rec = _episode_json(out, "straight-0-w01")
     assert rec["status"] == "failed" and "latency" in rec["reason"] and "budget of 0.05 s" in rec["reason"]
     assert rec["summary"]["termination"] == "invalid_output"
     assert s["latency"]["budget_s"] == 0.05 and s["latency"]["budget_from_rules"]
     assert _episode_json(out, "straight-0-w02")["summary"]["success"]
     # the same run without a budget: nothing fails for time
-    s2 = evaluate(world_ds, broken_plugin, tmp_path / "nobudget", rules=tight_rules, model_kwargs={"slow": True},
-                  batch_size=1, quiet=True, latency_budget_s=0.0, limit=5)
+    s2 = evaluate(world_ds, slow, tmp_path / "nobudget",
+                  EvalConfig(rules=tight_rules, batch_size=1, quiet=True, latency_budget_s=0.0, limit=5))
     assert "straight-0-w01" not in s2["plugin_faults"]["reasons"] and not s2["latency"]["budget_from_rules"]
 
 
 def test_resume_skips_finished_episodes(world_ds, tmp_path):
     out = tmp_path / "out"
-    first = evaluate(world_ds, "pure-pursuit", out, limit=4, quiet=True, batch_size=2)
+    first = evaluate(world_ds, "pure-pursuit", out, EvalConfig(limit=4, quiet=True, batch_size=2))
     assert first["episodes"] == 4
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "episodes").glob("*.json")}
     assert len(stamps) == 4
-    full = evaluate(world_ds, "pure-pursuit", out, quiet=True, batch_size=2)
+    full = evaluate(world_ds, "pure-pursuit", out, EvalConfig(quiet=True, batch_size=2))
     assert full["episodes"] == 9
     for name, t in stamps.items():  # untouched: read back, not recomputed
         assert (out / "episodes" / name).stat().st_mtime_ns == t
-    again = evaluate(world_ds, "pure-pursuit", tmp_path / "fresh", quiet=True, batch_size=2)
+    again = evaluate(world_ds, "pure-pursuit", tmp_path / "fresh", EvalConfig(quiet=True, batch_size=2))
     for k in ("sr", "spl", "collision_rate", "sr_ci95"):
         assert full[k] == again[k]
 
 
 def test_results_of_another_run_are_refused(world_ds, tmp_path):
     out = tmp_path / "out"
-    evaluate(world_ds, "constant-velocity", out, limit=1, quiet=True)
+    evaluate(world_ds, "constant-velocity", out, EvalConfig(limit=1, quiet=True))
     with pytest.raises(MdnexError, match="different run"):
-        evaluate(world_ds, "pure-pursuit", out, limit=1, quiet=True)
+        evaluate(world_ds, "pure-pursuit", out, EvalConfig(limit=1, quiet=True))
 
 
 def test_cli_errors_are_one_line(world_ds, tmp_path):
@@ -140,24 +141,36 @@ def test_cli_errors_are_one_line(world_ds, tmp_path):
     assert r.exit_code != 0 and "no episodes in split 'train'" in r.output
 
 
+BAD_CONFIGS = [({"mode": "closed"}, "--mode"), ({"agents": "idm"}, "--agents"), ({"batch_size": 0}, "--batch-size"),
+               ({"limit": 0}, "--limit"), ({"executor": "dask"}, "--executor"),
+               ({"latency_budget_s": -1.0}, "--latency-budget"), ({"query_timeout_s": 0.0}, "--query-timeout")]
+
+
+@pytest.mark.parametrize("bad, option", BAD_CONFIGS)
+def test_bad_eval_config_names_the_option(bad, option):
+    with pytest.raises(MdnexError, match=f"^{option}: "):
+        EvalConfig(**bad)
+    assert ModelSpec.of("random", kwargs={"seed": 7, "a": 1}) == ModelSpec("random", None, (("a", 1), ("seed", 7)))
+
+
 def test_damaged_results_are_recomputed(world_ds, tmp_path):
     out = tmp_path / "out"
-    first = evaluate(world_ds, "pure-pursuit", out, limit=3, quiet=True)
+    first = evaluate(world_ds, "pure-pursuit", out, EvalConfig(limit=3, quiet=True))
     js = sorted((out / "episodes").glob("*.json"))
     js[0].write_text("{not json")
     rec = json.loads(js[1].read_text())
     rec["outcome"] = {"__dataclass__": "os:system", "fields": {}}  # must never be imported
     js[1].write_text(json.dumps(rec))
-    again = evaluate(world_ds, "pure-pursuit", out, limit=3, quiet=True)
+    again = evaluate(world_ds, "pure-pursuit", out, EvalConfig(limit=3, quiet=True))
     assert again["sr"] == first["sr"] and again["episodes"] == 3
     for p in js[:2]:
-        assert json.loads(p.read_text())["outcome"]["__dataclass__"].startswith("mdnex.")
+        assert json.loads(p.read_text())["outcome"]["__dataclass__"] == "EpisodeOutcome"
 
 
 def test_codec_refuses_foreign_classes():
     from mdnex.eval.codec import decode
 
-    with pytest.raises(MdnexError, match="outside mdnex"):
+    with pytest.raises(MdnexError, match="not a registered record type"):
         decode({"__dataclass__": "subprocess:Popen", "fields": {"args": ["true"]}})
 
 
@@ -202,7 +215,7 @@ EXITING = textwrap.dedent('''
 def test_sys_exit_and_a_wrong_length_fail_only_their_episodes(world_ds, tmp_path):  # noqa: F811
     f = tmp_path / "exiting_model.py"
     f.write_text(EXITING)
-    s = evaluate(world_ds, f"{f}:Exiting", tmp_path / "o", split="all", quiet=True)
+    s = evaluate(world_ds, f"{f}:Exiting", tmp_path / "o", EvalConfig(split="all", quiet=True))
     per = {json.loads(p.read_text())["episode_id"]: json.loads(p.read_text())
            for p in (tmp_path / "o" / "episodes").glob("*.json")}
     bad = {e for e, r in per.items() if r.get("status") == "failed" or r.get("reason")}

@@ -6,7 +6,7 @@ import pytest
 from click.testing import CliRunner
 
 from mdnex.cli import main
-from mdnex.eval import evaluate
+from mdnex.eval import EvalConfig, evaluate
 from conftest import oracle_missing
 
 
@@ -24,11 +24,11 @@ def real_ds(realdata, tmp_path_factory):
 
 @pytest.mark.parametrize("source", ["nuscenes", "waymo"])
 def test_expert_and_trackers_on_real_logs(real_ds, tmp_path, source):
-    res = {m: evaluate(real_ds[source], m, tmp_path / m, split="all", quiet=True)
+    res = {m: evaluate(real_ds[source], m, tmp_path / m, EvalConfig(split="all", quiet=True))
            for m in ("expert", "pure-pursuit", "random")}
     assert res["expert"]["sr"] == 1.0 and res["expert"]["collision_rate"] == 0.0
     assert res["pure-pursuit"]["sr"] >= res["random"]["sr"]
     assert res["random"]["sr"] == 0.0
-    ol = evaluate(real_ds[source], "expert", tmp_path / "ol", split="all", mode="open-loop", quiet=True)
+    ol = evaluate(real_ds[source], "expert", tmp_path / "ol", EvalConfig(split="all", mode="open-loop", quiet=True))
     # real paths are reproduced by the labels up to the rollout limits (jitter, stops), not exactly
     assert ol["open_loop"]["steer_mae_rad"] == 0.0 and ol["open_loop"]["l2_uniad_3s_m"] < 0.5

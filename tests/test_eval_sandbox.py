@@ -18,7 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 from mdnex.cli import main
-from mdnex.eval import evaluate
+from mdnex.eval import EvalConfig, evaluate
 from mdnex.eval.loop import run_closed_loop
 from mdnex.eval.sandbox import (MIN_QUERY_LIMIT_S, NO_BUDGET_LIMIT_S, STARTUP_ALLOWANCE_S, SandboxedModel,
                                 SandboxedPlugin)
@@ -172,8 +172,8 @@ def test_the_identity_child_is_handed_over_by_equality():
 def test_a_plugin_sleeping_forever_times_out(small_world, chaos, tmp_path):
     out = tmp_path / "o"
     t0 = time.monotonic()
-    s = evaluate(small_world, chaos, out, model_kwargs={"fault": "sleep", "victim": "left-1-w00"}, batch_size=1,
-                 limit=2, quiet=True, query_timeout_s=0.5)
+    s = evaluate(small_world, ModelSpec.of(chaos, kwargs={"fault": "sleep", "victim": "left-1-w00"}), out,
+                 EvalConfig(batch_size=1, limit=2, quiet=True, query_timeout_s=0.5))
     assert time.monotonic() - t0 < 60
     rec = _records(out)
     assert rec["left-1-w00"]["status"] == "failed"
@@ -218,8 +218,8 @@ def test_a_crash_in_one_episode_spares_its_batch_mates(small_world, chaos, tmp_p
     """The child dies for one episode: the step is retried episode by episode in fresh children, which
     get the running episodes' reset infos again (pure pursuit keeps per-episode state from reset)."""
     out = tmp_path / "o"
-    s = evaluate(small_world, chaos, out, model_kwargs={"fault": "segfault", "victim": "left-1-w01"}, limit=3,
-                 quiet=True)
+    s = evaluate(small_world, ModelSpec.of(chaos, kwargs={"fault": "segfault", "victim": "left-1-w01"}), out,
+                 EvalConfig(limit=3, quiet=True))
     rec = _records(out)
     assert rec["left-1-w01"]["status"] == "failed"
     assert rec["left-1-w01"]["reason"] == "plugin process died (signal SIGSEGV) during act()"
@@ -265,8 +265,8 @@ def test_no_sandbox_runs_the_plugin_in_process(small_world, chaos, tmp_path):
 
 def test_results_are_the_same_with_and_without_the_sandbox(small_world, tmp_path):
     a, b = tmp_path / "sandboxed", tmp_path / "in-process"
-    sa = evaluate(small_world, "pure-pursuit", a, quiet=True, batch_size=2)
-    sb = evaluate(small_world, "pure-pursuit", b, quiet=True, batch_size=2, sandbox=False)
+    sa = evaluate(small_world, "pure-pursuit", a, EvalConfig(quiet=True, batch_size=2))
+    sb = evaluate(small_world, "pure-pursuit", b, EvalConfig(quiet=True, batch_size=2, sandbox=False))
     assert sa["sandbox"] and not sb["sandbox"] and sa["episodes_ok"] == 4
     assert (a / "run.json").read_text() == (b / "run.json").read_text()  # the same run identity
     for k in ("sr", "spl", "collision_rate", "sr_ci95", "model", "infractions"):
@@ -278,7 +278,7 @@ def test_results_are_the_same_with_and_without_the_sandbox(small_world, tmp_path
         pa, pb = (pd.read_parquet(d / "episodes" / f"{eid}.parquet").drop(columns="latency_s") for d in (a, b))
         pd.testing.assert_frame_equal(pa, pb)
     # and a folder written with the sandbox resumes without it: nothing is recomputed
-    again = evaluate(small_world, "pure-pursuit", a, quiet=True, batch_size=2, sandbox=False)
+    again = evaluate(small_world, "pure-pursuit", a, EvalConfig(quiet=True, batch_size=2, sandbox=False))
     assert again["sr"] == sa["sr"] and again["latency"]["queries"] == sa["latency"]["queries"]
 
 

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 import mdnex
 from mdnex.cli import main
 from mdnex.errors import MdnexError
-from mdnex.eval import evaluate, score_submission
+from mdnex.eval import EvalConfig, evaluate, score_submission
 from mdnex.eval.submission import write_submission
 from test_eval_world import world_ds  # noqa: F401  (fixture)
 
@@ -43,7 +43,7 @@ def test_expert_submission_scores_near_zero(world_ds, tmp_path):
 
 
 def test_score_equals_open_loop_evaluate(world_ds, tmp_path):
-    s_eval = evaluate(world_ds, "pure-pursuit", tmp_path / "ev", mode="open-loop", quiet=True)
+    s_eval = evaluate(world_ds, "pure-pursuit", tmp_path / "ev", EvalConfig(mode="open-loop", quiet=True))
     s_score = score_submission(world_ds, tmp_path / "ev" / "predictions.parquet", tmp_path / "sc")
     assert s_eval["open_loop"] == s_score["open_loop"]
     assert s_eval["open_loop"]["l2_uniad_3s_m"] > s_eval["open_loop"]["l2_uniad_1s_m"] > 0

@@ -63,7 +63,7 @@ def write_world(root: Path, kinds=("straight", "left", "right"), window_s: float
     w = DatasetWriter(root, command="test-world")
     for k, kind in enumerate(kinds):
         w.write_item(f"{kind}-{k}", assemble_episodes(make_log(kind, k), window_s=window_s, stride_s=stride_s))
-    w.finalize(write_card=False)
+    w.finalize()
     return root
 
 

@@ -4,8 +4,11 @@ Two scenes per product (nuScenes scenes, Waymo Perception segments, WOMD scenari
 images included, cut into the main job's 8 s windows. Every episode fingerprint and every
 table digest is compared with ``tests/golden/synth_fingerprints.json``; a mismatch names the
 first differing episode and table. The recorded values come from the locked environment
-(``requirements.lock``); regenerate them, after a deliberate change of the converters, the
-synth world or the locked versions, with::
+(``requirements.lock``) with numpy held below AVX-512 (:mod:`mdnex.simd`: its AVX-512 float64
+kernels round differently), as the ``mdnex`` command line holds it. pytest has loaded numpy
+before the test runs, so the world is built in a fresh interpreter that imports ``mdnex`` first.
+Regenerate them, after a deliberate change of the converters, the synth world or the
+locked versions, with::
 
     python tests/test_golden_fingerprints.py --write
 """
@@ -14,15 +17,29 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
 import mdnex
+from mdnex.simd import ENV_VAR
 from mdnex.io.fingerprint import table_digest
 from mdnex.paths import EPISODE_TABLES
 
-GOLDEN = Path(__file__).resolve().parent / "golden" / "synth_fingerprints.json"
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "golden" / "synth_fingerprints.json"
 SCENES = 2
+
+
+def build_in_fresh_interpreter(tmp: Path) -> dict:
+    """:func:`build` in a fresh interpreter, numpy's SIMD level held as :mod:`mdnex.simd` holds it."""
+    out = tmp / "fingerprints.json"
+    env = {k: v for k, v in os.environ.items() if k != ENV_VAR}
+    proc = subprocess.run([sys.executable, __file__, "--dump", str(tmp), str(out)], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(out.read_text())
 
 
 def build(tmp: Path) -> dict:
@@ -61,7 +78,7 @@ def first_difference(got: dict, want: dict) -> str | None:
 
 def test_small_synth_world_converts_to_the_recorded_fingerprints(tmp_path):
     want = json.loads(GOLDEN.read_text())
-    got = build(tmp_path)
+    got = build_in_fresh_interpreter(tmp_path)
     assert len(got) > 10
     diff = first_difference(got, want)
     assert diff is None, f"fingerprint drift at {diff} (see the docstring to regenerate after a deliberate change)"
@@ -75,10 +92,13 @@ def test_first_difference_names_episode_and_table():
 
 
 if __name__ == "__main__":
-    if sys.argv[1:] != ["--write"]:
-        sys.exit("usage: python tests/test_golden_fingerprints.py --write")
     import tempfile
 
-    with tempfile.TemporaryDirectory() as d:
-        GOLDEN.write_text(json.dumps(build(Path(d)), indent=1, sort_keys=True) + "\n")
-    print(f"wrote {GOLDEN}")
+    if sys.argv[1:2] == ["--dump"] and len(sys.argv) == 4:
+        Path(sys.argv[3]).write_text(json.dumps(build(Path(sys.argv[2]))))
+    elif sys.argv[1:] == ["--write"]:
+        with tempfile.TemporaryDirectory() as d:
+            GOLDEN.write_text(json.dumps(build_in_fresh_interpreter(Path(d)), indent=1, sort_keys=True) + "\n")
+        print(f"wrote {GOLDEN}")
+    else:
+        sys.exit("usage: python tests/test_golden_fingerprints.py --write")

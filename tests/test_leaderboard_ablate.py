@@ -25,12 +25,12 @@ def test_plan_trains_then_evaluates_each_id(tmp_path):
     cfg = AblateConfig(dataset=tmp_path / "ds", out=tmp_path / "out", ids=("Full", "E1"), steps=5, eval_limit=3)
     st = plan(cfg)
     assert [s.name for s in st] == ["train-full", "evaluate-full", "train-e1", "evaluate-e1"]
-    tr = st[2].argv
-    assert tr[:2] == ("train", str(tmp_path / "ds")) and "--ablation" in tr and tr[tr.index("--ablation") + 1] == "E1"
-    assert tr[tr.index("--max-steps") + 1] == "5" and "--ablation" not in st[0].argv
-    ev = st[3].argv
-    assert ev[ev.index("--checkpoint") + 1] == tr[tr.index("--out") + 1]
-    assert ev[ev.index("--split") + 1] == "test" and ev[ev.index("--limit") + 1] == "3"
+    tr = st[2].kwargs
+    assert tr["dataset"] == str(tmp_path / "ds") and tr["ablation"] == "E1" and st[0].kwargs["ablation"] is None
+    assert tr["options"]["max_steps"] == 5
+    ev = st[3].kwargs
+    assert ev["checkpoint"] == tr["out"] and ev["model"] == "xyz-drive"
+    assert ev["config"]["split"] == "test" and ev["config"]["limit"] == 3
     assert st[3].after == ("train-e1",)
 
 

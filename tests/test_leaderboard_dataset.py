@@ -61,7 +61,7 @@ def write_drivable_dataset(root: Path, n_logs: int = 4, n_test: int = 2) -> Path
     for i in range(n_logs):
         log = _log(i, "test" if i < n_test else "train")
         w.write_item(log.source_id, assemble_episodes(log, window_s=6.0, stride_s=3.0))
-    w.finalize(write_card=False)
+    w.finalize()
     return root
 
 

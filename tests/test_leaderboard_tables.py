@@ -15,7 +15,7 @@ from mdnex.leaderboard.ranking import paired_bootstrap, rank_models
 from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.results import load_result, load_results
 from mdnex.leaderboard.tables import build_tables, latex_escape, render
-from test_leaderboard_fixtures import make_result
+from test_leaderboard_fixtures import RULES_HASH, make_result
 
 N = 60
 
@@ -72,7 +72,7 @@ def test_sota_table_has_measured_and_reported_rows(tmp_path):
     assert all(r["dataset_fingerprint"] == "f" * 64 for r in t.records if r["kind"] == "measured")
     md = render([t], "md")
     assert "| 1= | strong | measured |" in md and "| — | PhysNav-DG | reported | 80.0 |" in md
-    assert "1.0.0 (aaaaaaaa)" in md and "ffffffffffff" in md
+    assert f"1.0.0 ({RULES_HASH[:8]})" in md and "ffffffffffff" in md
 
 
 def test_mixed_rules_and_datasets_are_separated_or_refused(tmp_path):
@@ -94,7 +94,7 @@ def test_full_table_extras(tmp_path):
     p = make_result(tmp_path, "xyz", [1, 1, 0, 1], collision=[0, 0, 1, 0], extra=extra)
     q = make_result(tmp_path, "pp", [1, 0, 0, 1])
     (t,) = build_tables(load_results([p, q]), "full")
-    for col in ("OFF_ROAD rate", "CONTACT rate", "open_loop.l2_2s_m", "explanation.consistency",
+    for col in ("OFF_ROUTE rate", "CONTACT rate", "open_loop.l2_2s_m", "explanation.consistency",
                 "latency.mean_ms", "parameter_count"):
         assert col in t.columns, col
     row = dict(zip(t.columns, t.cells[0]))
@@ -215,8 +215,9 @@ def test_ranks_use_the_benchmarks_paired_bootstrap(tmp_path):
     d = metrics_paired(ra, rb)
     assert d is not None and d.n_episodes == 40
     assert d.delta == pytest.approx(np.mean(a) - np.mean(b)) and d.ci95[0] > 0
-    # a hand-written result (no decodable outcomes) falls back to the local bootstrap
+    # runs that share no episode, or were scored under other rules, fall back to the local bootstrap
     assert metrics_paired(ra, load_result(make_result(tmp_path / "c", "c", a, rules_hash=h))) is None
+    assert metrics_paired(ra, load_result(make_result(tmp_path / "d", "d", a))) is None
     (t,) = build_tables([ra, rb], "sota")
     assert [r["rank"] for r in t.records if r["kind"] == "measured"] == [1, 2]
 
@@ -225,7 +226,7 @@ def test_open_loop_runs_merge_into_their_closed_loop_row(tmp_path):
     closed = make_result(tmp_path / "c", "xyz", [1, 1, 0, 1], extra={"model": {"name": "xyz", "config_hash": "h1"}})
     ol = tmp_path / "ol"
     (ol / "episodes").mkdir(parents=True)
-    base = {"rules_version": "1.0.0", "rules_hash": "a" * 64, "dataset_fingerprint": "f" * 64, "mode": "open-loop",
+    base = {"rules_version": "1.0.0", "rules_hash": RULES_HASH, "dataset_fingerprint": "f" * 64, "mode": "open-loop",
             "episodes": 4, "open_loop": {"steer_mae_rad": 0.031, "l2_2s_m_uniad": 0.8}}
     (ol / "summary.json").write_text(json.dumps({**base, "model": {"name": "xyz", "config_hash": "h1"}}))
     other = tmp_path / "ol2"

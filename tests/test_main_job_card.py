@@ -3,18 +3,21 @@
 ``mdnex reproduce`` writes the default synth world, converts it and builds the
 ``md-nex-outdoor-nw`` preset; its fingerprint and split assignment must equal the ones
 ``data_cards/md-nex-outdoor-nw/README.md`` states. On a quiet 2-core machine this takes
-about 2 to 3 minutes.
+about 2 to 3 minutes. It runs the ``mdnex`` command itself, in a fresh process, as a user
+would: there ``mdnex`` loads before numpy and holds its SIMD level (:mod:`mdnex.simd`).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import yaml
-from click.testing import CliRunner
 
-from mdnex.cli import main
+from mdnex.simd import ENV_VAR
 
 CARD = Path(__file__).resolve().parents[1] / "data_cards" / "md-nex-outdoor-nw" / "README.md"
 
@@ -28,8 +31,11 @@ def _front_matter(path: Path) -> dict:
 def test_main_job_builds_the_dataset_of_the_shipped_card(tmp_path):
     card = _front_matter(CARD)["mdnex"]
     out = tmp_path / "run"
-    res = CliRunner().invoke(main, ["reproduce", "--out", str(out), "--models", "random", "-q"])
-    assert res.exit_code == 0, res.output
+    env = {k: v for k, v in os.environ.items() if k != ENV_VAR}
+    mdnex = Path(sys.executable).with_name("mdnex")
+    proc = subprocess.run([str(mdnex), "reproduce", "--out", str(out), "--models", "random", "-q"], env=env,
+                          capture_output=True, text=True, timeout=3600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     manifest = json.loads((out / "datasets" / "md-nex-outdoor-nw" / "mdnex.json").read_text())
     built = _front_matter(out / "datasets" / "md-nex-outdoor-nw" / "README.md")["mdnex"]
     assert manifest["fingerprint"] == card["fingerprint"], "the main job's dataset differs from the shipped card"

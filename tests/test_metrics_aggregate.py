@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from mdnex.metrics.aggregate import cluster_bootstrap, paired_bootstrap, summarize
+from mdnex.metrics.aggregate import paired_bootstrap, summarize
+from mdnex.metrics.bootstrap import BootstrapSettings, cluster_bootstrap
 from mdnex.metrics.outcome import EpisodeOutcome, Infraction
 from mdnex.metrics.rules import load_rules
 
@@ -69,9 +70,9 @@ def test_bootstrap_resamples_logs_not_episodes():
     # log-level resampling can only produce 0, 0.5 or 1
     v = {"x": np.r_[np.ones(50), np.zeros(50)]}
     logs = ["A"] * 50 + ["B"] * 50
-    ci = cluster_bootstrap(v, logs, 4000, 0.95, 0)["x"]
+    ci = cluster_bootstrap(v, logs, BootstrapSettings(4000, 0.95, 0))["x"]
     assert ci == [0.0, 1.0]
-    single = cluster_bootstrap(v, ["A"] * 100, 1000, 0.95, 0)["x"]
+    single = cluster_bootstrap(v, ["A"] * 100, BootstrapSettings(1000, 0.95, 0))["x"]
     assert single == [0.5, 0.5]
 
 
@@ -79,8 +80,9 @@ def test_bootstrap_ci_shrinks_with_more_logs():
     rng = np.random.default_rng(0)
     small = rng.random(20) < 0.8
     big = rng.random(2000) < 0.8
-    w_small = np.diff(cluster_bootstrap({"x": small.astype(float)}, [str(i) for i in range(20)], 2000, 0.95, 0)["x"])
-    w_big = np.diff(cluster_bootstrap({"x": big.astype(float)}, [str(i) for i in range(2000)], 2000, 0.95, 0)["x"])
+    s = BootstrapSettings(2000, 0.95, 0)
+    w_small = np.diff(cluster_bootstrap({"x": small.astype(float)}, [str(i) for i in range(20)], s)["x"])
+    w_big = np.diff(cluster_bootstrap({"x": big.astype(float)}, [str(i) for i in range(2000)], s)["x"])
     assert w_big[0] < w_small[0] / 5
 
 

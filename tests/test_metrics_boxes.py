@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from mdnex.metrics.boxes import box_corners, front_edge_box, obb_overlap
+from mdnex.geometry.boxes import box_corners, front_edge_box, obb_overlap
 from mdnex.metrics.maps import compatible_mask, sector_of
 
 

@@ -12,11 +12,11 @@ import pandas as pd
 import pytest
 
 from mdnex.metrics import golden as G
-from mdnex.metrics.boxes import box_corners
+from mdnex.geometry.boxes import box_corners
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.rules import load_rules
 from mdnex.sim.observation import Actions
-from mdnex.sim.simulator import BatchRollout
+from mdnex.metrics.rollout import BatchRollout
 
 N = 81  # an 8 s window
 

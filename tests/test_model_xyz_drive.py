@@ -157,7 +157,7 @@ def test_monitor_geometry_and_override():
 
 
 def test_explanation_scores():
-    from mdnex.models.xyz_drive.explain_score import (bleu4, cider_lite, consistency, executed_maneuvers,
+    from mdnex.metrics.explain import (bleu4, cider_lite, consistency, executed_maneuvers,
                                                       overlap_scores, rouge_l, stated_maneuver)
 
     assert stated_maneuver("The car slows down because the light is red") == "slow"
@@ -182,7 +182,7 @@ def test_explanation_scores():
 
 
 def test_score_explanations_of_a_run():
-    from mdnex.models.xyz_drive.explain_score import score_explanations
+    from mdnex.metrics.explain import score_explanations
 
     v = np.r_[np.full(30, 10.0), np.linspace(10, 0, 20), np.zeros(10)]
     r = score_explanations(["the car keeps following the lane", "the car slows down", "the car turns left"],

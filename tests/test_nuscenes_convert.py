@@ -32,7 +32,7 @@ def converted(tmp_path_factory):
 
 def test_scenes_convert_with_tags_and_flags(converted):
     data, out, summary = converted
-    assert summary["converted"] == 2 and not summary["failed"]
+    assert summary.converted == 2 and not summary.failed
     ds = mdnex.open_dataset(out)
     eps = ds.episodes.set_index("episode_id")
     assert list(eps.index) == ["scene-0001", "scene-0002"]
@@ -143,7 +143,7 @@ def test_broken_scene_fails_alone_and_rerun_converts_only_it(tmp_path):
     p.write_bytes(good)
     r = CliRunner().invoke(main, ["convert", "nuscenes", "--dataroot", str(data), "--out", str(tmp_path / "ds"), "-q"])
     assert r.exit_code == 0, r.output
-    assert "1 scenes converted" in r.output and "1 already done" in r.output
+    assert "1 converted" in r.output and "1 already done" in r.output
     assert sorted(mdnex.open_dataset(tmp_path / "ds").episodes["episode_id"]) == ["scene-0001", "scene-0002"]
 
 
@@ -151,7 +151,7 @@ def test_windows_and_scene_selection(tmp_path):
     data = write_dataroot(tmp_path / "nus")
     s = convert_nuscenes(data, "v1.0-mini", tmp_path / "ds", scenes=["scene-0001"], window_s=5.0, stride_s=2.5)
     ds = mdnex.open_dataset(tmp_path / "ds")
-    assert s["episodes"] == 3 and list(ds.episodes["episode_id"]) == [f"scene-0001-w0{k}" for k in range(3)]
+    assert s.episodes_written == 3 and list(ds.episodes["episode_id"]) == [f"scene-0001-w0{k}" for k in range(3)]
     assert ds.episodes["log_id"].nunique() == 1 and ds.episodes["window_start_frame"].tolist() == [0, 25, 50]
     with pytest.raises(MdnexError, match="unknown scenes"):
         convert_nuscenes(data, "v1.0-mini", tmp_path / "ds2", scenes=["scene-9999"])
@@ -208,7 +208,7 @@ def test_arcline_discretisation_reaches_the_end_pose():
 def test_two_workers_write_the_same_episodes(converted, tmp_path):
     data, out, _ = converted
     s = convert_nuscenes(data, "v1.0-mini", tmp_path / "ds", workers=2)
-    assert s["converted"] == 2 and not s["failed"]
+    assert s.converted == 2 and not s.failed
     a = mdnex.open_dataset(out).episodes.set_index("episode_id")["fingerprint"]
     b = mdnex.open_dataset(tmp_path / "ds").episodes.set_index("episode_id")["fingerprint"]
     assert a.to_dict() == b.to_dict()
@@ -218,7 +218,7 @@ def test_no_vehicle_monitor_and_test_split(tmp_path):
     data = write_dataroot(tmp_path / "nus", version="v1.0-test", n_scenes=1, duration_s=4.0)
     (data / "can_bus" / "scene-0001_vehicle_monitor.json").unlink()
     s = convert_nuscenes(data, "v1.0-test", tmp_path / "ds")
-    assert s["converted"] == 1, s["failed"]
+    assert s.converted == 1, s.failed
     ds = mdnex.open_dataset(tmp_path / "ds")
     row = ds.episodes.iloc[0]
     assert row["split"] == "test" and row["has_can"] and "no_vehicle_monitor" in row["tags"]
@@ -237,5 +237,5 @@ def test_a_malformed_record_fails_only_its_scene(tmp_path):
     bad["translation"] = [1.0, float("nan"), 0.0]
     p.write_text(json.dumps(rows))
     s = convert_nuscenes(data, "v1.0-mini", tmp_path / "ds")
-    assert s["converted"] == 1 and list(s["failed"]) == ["scene-0002"]
-    assert "malformed box" in s["failed"]["scene-0002"] and "sample_annotation.json" in s["failed"]["scene-0002"]
+    assert s.converted == 1 and list(s.failed) == ["scene-0002"]
+    assert "malformed box" in s.failed["scene-0002"] and "sample_annotation.json" in s.failed["scene-0002"]

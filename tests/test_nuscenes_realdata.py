@@ -103,7 +103,7 @@ def test_real_can_and_image_through_the_converter(nus, tmp_path):
     first_cam = next(r for r in sd if "CAM_FRONT" in r["filename"] and r["is_key_frame"])
     (root / first_cam["filename"]).write_bytes((nus / CAM).read_bytes())
     s = convert_nuscenes(root, "v1.0-mini", tmp_path / "ds")
-    assert s["converted"] == 1, s["failed"]
+    assert s.converted == 1, s.failed
     e = mdnex.open_dataset(tmp_path / "ds").episode("scene-0061")
     f = e.frames()
     t = f["timestamp_us"].to_numpy()

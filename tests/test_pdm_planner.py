@@ -97,7 +97,7 @@ def _write(root: Path, *logs: SourceLog) -> Path:
     w = DatasetWriter(root, command="test-pdm-planner")
     for log in logs:
         w.write_item(log.source_id, assemble_episodes(log))
-    w.finalize(write_card=False)
+    w.finalize()
     return root
 
 

@@ -21,7 +21,7 @@ from mdnex.metrics.rules import load_rules
 from mdnex.plugin import LoadedModel, ModelPlugin
 from mdnex.sim import contract
 from mdnex.sim.observation import AGENT_OBS_FIELDS, SIGNAL_OBS_FIELDS, Actions, Observations
-from mdnex.sim.simulator import BatchRollout
+from mdnex.metrics.rollout import BatchRollout
 from test_leaderboard_fixtures import make_result
 
 N = 150
@@ -90,7 +90,7 @@ def perception_ds(tmp_path_factory) -> Path:
     w = DatasetWriter(root, command="test-perception")
     for sid, sig in (("lit", True), ("unlit", False)):
         w.write_item(sid, assemble_episodes(_log(sid, sig)))
-    w.finalize(write_card=False)
+    w.finalize()
     return root
 
 
@@ -257,13 +257,13 @@ def test_reactive_agents_follow_the_simulation_log_agents_the_log(perception_ds)
 
 
 def test_the_track_is_recorded_and_the_leaderboard_separates_tracks(perception_ds, tmp_path):
-    from mdnex.eval.runner import evaluate
+    from mdnex.eval import EvalConfig, evaluate
     from mdnex.leaderboard.results import load_results
     from mdnex.leaderboard.tables import build_tables, render
 
     runs = {}
     for name, spec in (("tracked", f"{Path(__file__)}:Tracked"), ("cv", "constant-velocity"), ("expert", "expert")):
-        s = evaluate(perception_ds, spec, tmp_path / name, quiet=True)
+        s = evaluate(perception_ds, spec, tmp_path / name, EvalConfig(quiet=True))
         runs[name] = json.loads((tmp_path / name / "summary.json").read_text())
         assert runs[name]["track"] == s["track"]
     assert runs["tracked"]["track"] == "perception-given"

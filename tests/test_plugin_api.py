@@ -44,15 +44,22 @@ def test_builtin_names_resolve():
     assert set(BUILTIN_MODELS) <= set(installed_models())
 
 
-def test_entry_points_equal_the_registry():
-    """pyproject.toml's entry points (needed by installers) list exactly BUILTIN_MODELS, in its order."""
+def test_bundled_models_have_one_registry():
+    """BUILTIN_MODELS is the only list of bundled models: pyproject.toml declares no mdnex.models entry
+    points of its own, and a bundled name resolves to its BUILTIN_MODELS class whatever is installed."""
     import tomllib
+    from importlib.metadata import EntryPoint
     from pathlib import Path
+    from unittest import mock
 
     from mdnex.plugin import ENTRY_POINT_GROUP
 
     project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
-    assert list(project["entry-points"][ENTRY_POINT_GROUP].items()) == list(BUILTIN_MODELS.items())
+    assert ENTRY_POINT_GROUP not in project.get("entry-points", {})
+    stale = {"expert": EntryPoint("expert", "mdnex.models.baselines.random_model:RandomModel", ENTRY_POINT_GROUP)}
+    with mock.patch("mdnex.plugin._entry_points", return_value=stale):
+        assert resolve_model_class("expert").name == "expert"
+        assert installed_models()["expert"] == BUILTIN_MODELS["expert"]
 
 
 def test_module_and_file_specs(tmp_path):

@@ -12,7 +12,7 @@ import shapely
 from shapely.geometry import LineString, Point, Polygon, box
 
 from mdnex import constants as C
-from mdnex.raster.codec import decode_bev, encode_words
+from mdnex.format.bev import decode_bev, encode_words
 from mdnex.raster.draw import lane_chevrons
 from mdnex.raster.region import RegionRaster, build_region, unpack_words
 

@@ -22,7 +22,7 @@ def report(tmp_path):
     ds = write_dataset(tmp_path / "ds", n_episodes=3, n_frames=60)
     ids = ["ep-0000", "ep-0001", "ep-0002"]
     r1 = make_result(tmp_path / "res", "xyz-drive", [1, 0, 1], collision=[0, 1, 0], episode_ids=ids,
-                     logs=["log-0", "log-1", "log-2"])
+                     infraction_name="OFF_ROAD", logs=["log-0", "log-1", "log-2"])
     r2 = make_result(tmp_path / "res", "pure-pursuit", [0, 0, 1], episode_ids=ids, infraction_name="OFF_ROUTE",
                      logs=["log-0", "log-1", "log-2"])
     paths = write_report(load_results([r1, r2]), tmp_path / "report", data=ds)

@@ -143,9 +143,12 @@ def test_plan_evaluates_every_bundled_model_in_both_agent_modes(tmp_path):
     by = {s.name: s for s in st}
     for m in DEFAULT_MODELS:
         for agents in ("log", "reactive"):
-            argv = by[evaluate_stage(m, agents)].argv
-            assert argv[argv.index("--agents") + 1] == agents
-            assert argv[argv.index("--out") + 1] == str(tmp_path.resolve() / eval_dir("v2", agents) / m)
+            kw = by[evaluate_stage(m, agents)].kwargs
+            assert kw["model"] == m and kw["config"]["agents"] == agents and kw["config"]["split"] == "test"
+            assert kw["out"] == str(tmp_path.resolve() / eval_dir("v2", agents) / m)
+    # every stage is a library call: the leaderboard layer drives no command line
+    assert all(s.func.startswith("mdnex.leaderboard.reproduce:") for s in st)
+    json.dumps([s.kwargs for s in st])
     assert by["report"].after == tuple(evals) and by["report"].kwargs["agents"] == ["log", "reactive"]
     only = plan(ReproduceConfig(out=tmp_path, models=("random",), agents=("reactive",)))
     assert [s.name for s in only][-2:] == ["evaluate-random-reactive", "report"]

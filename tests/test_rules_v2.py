@@ -111,7 +111,7 @@ def twin_ds(tmp_path_factory) -> Path:
     w = DatasetWriter(root, command="test-twin")
     for sid, div in (("twin-a", False), ("twin-b", True)):
         w.write_item(sid, assemble_episodes(_log(sid, div)))
-    w.finalize(write_card=False)
+    w.finalize()
     return root
 
 
@@ -234,7 +234,7 @@ def test_a_plugin_declaring_few_inputs_gets_only_those(twin_ds):
 
 def test_navigation_route_follows_lanes_not_the_logged_path(twin_ds):
     ds = mdnex.open_dataset(twin_ds)
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
 
     sim = BatchRollout([ds.episode("twin-a"), ds.episode("twin-b")], load_rules("v2"))
     ra, rb = (s.nav_route for s in sim.scenes)
@@ -268,7 +268,7 @@ def test_lane_change_is_a_transition_between_adjacent_lanes():
 
 def test_arriving_early_is_success_and_spl_sees_the_longer_path(twin_ds):
     ds = mdnex.open_dataset(twin_ds)
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
 
     for rules, ok in (("v2", True), ("v1", False)):
         sim = BatchRollout([ds.episode("twin-a")], load_rules(rules))
@@ -381,7 +381,7 @@ def can_world(tmp_path_factory) -> Path:
         log.can = pd.DataFrame({"frame_index": np.arange(len(x), dtype=np.int32),
                                 "can_steering_wheel_rad": steer * 15.0, "can_speed_mps": ds / C.DT_S})
         w.write_item(f"{kind}-{k}", assemble_episodes(log, window_s=8.0, stride_s=4.0))
-    w.finalize(write_card=False)
+    w.finalize()
     return root
 
 
@@ -448,7 +448,7 @@ def test_expert_is_the_ceiling_on_real_logs(realdata, tmp_path):
     from mdnex.converters.scenarionet.importer import convert_scenarionet
     from mdnex.converters.waymo.convert import convert_waymo
     from mdnex.metrics.aggregate import summarize
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
 
     convert_waymo([str(realdata / "waymo" / "womd_scenario_input.tfrecord")], tmp_path / "womd")
     convert_scenarionet(str(realdata / "scenarionet"), tmp_path / "sn")
@@ -467,9 +467,9 @@ def test_a_stop_goal_is_reached_by_stopping_there_not_by_driving_through(tmp_pat
     log.ego_global[:, 0] = 100.0 + np.minimum(i, GOAL) * 0.04    # creeps 4.3 m to the goal, then waits
     w = DatasetWriter(tmp_path / "ds", command="test-creep")
     w.write_item("creep", assemble_episodes(log))
-    w.finalize(write_card=False)
+    w.finalize()
     ep = mdnex.open_dataset(tmp_path / "ds").episode("creep")
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
 
     def drive(speed_mps):
         sim = BatchRollout([ep], load_rules("v2"))

@@ -17,7 +17,7 @@ from mdnex.cli import main
 from mdnex.leaderboard.results import load_results
 from mdnex.leaderboard.scenarios import ALL, INTERACTIVE, scenario_metrics, scenario_summary_tables, scenario_tables
 from mdnex.leaderboard.tables import render
-from mdnex.metrics.aggregate import cluster_bootstrap
+from mdnex.metrics.bootstrap import BootstrapSettings, cluster_bootstrap
 from test_leaderboard_fixtures import FINGERPRINT, make_result
 
 IDS = [f"ep{i:03d}" for i in range(10)]
@@ -54,7 +54,8 @@ def test_per_scenario_rows_on_a_hand_made_run(tmp_path):
     assert by[ALL].episodes == 10 and by[ALL].values["sr"] == pytest.approx(np.mean(SUCCESS))
     # CIs: the benchmark's log-clustered bootstrap over the row's episodes (default rules: 10k, 95%, seed 0)
     sel = [i for i, s in enumerate(SCEN) if s in C.SCENARIO_TYPES]
-    want = cluster_bootstrap({"sr": np.asarray(SUCCESS, float)[sel]}, [LOGS[i] for i in sel], 10_000, 0.95, 0)
+    want = cluster_bootstrap({"sr": np.asarray(SUCCESS, float)[sel]}, [LOGS[i] for i in sel],
+                             BootstrapSettings(10_000, 0.95, 0))
     assert it.ci95["sr"] == pytest.approx(tuple(want["sr"]))
     lo, hi = by[ALL].ci95["collision_rate"]
     assert lo <= by[ALL].values["collision_rate"] <= hi and hi > lo

@@ -125,7 +125,7 @@ def test_both_converters_give_one_class(tmp_path):
                 r["category_token"] = f"tok-{name}"
     (table / "category.json").write_text(json.dumps(cats))
     (table / "instance.json").write_text(json.dumps(inst))
-    assert convert_nuscenes(data, "v1.0-mini", tmp_path / "ds")["converted"] == 1
+    assert convert_nuscenes(data, "v1.0-mini", tmp_path / "ds").converted == 1
     ds = mdnex.open_dataset(tmp_path / "ds")
     native = ds.episode(ds.episode_ids()[0]).table("agents").to_pandas()
     native = native.groupby("source_class")["agent_class"].first().to_dict()
@@ -146,7 +146,7 @@ def _drivable(log) -> shapely.Geometry:
 
 def test_solid_white_boundaries_become_road_edges_and_drivable_area():
     from mdnex.converters.assemble import assemble_episodes
-    from mdnex.raster.codec import decode_bev
+    from mdnex.format.bev import decode_bev
 
     xy, yaw = straight_ego()      # drives to x = 95 m; the lane polygon stops at x = 40 m
     log = scenario_to_source_log(sd_scene(xy, yaw), "generated")
@@ -180,7 +180,7 @@ def test_source_id_is_the_scenario_id(tmp_path, window_s):
     xy, yaw = straight_ego()
     root = write_folder(tmp_path / "sn", [sd_scene(xy, yaw, name="scene-9001")])
     s = convert_scenarionet(root, tmp_path / "ds", window_s=window_s)
-    assert s["failed"] == {}
+    assert s.failed == {}
     eps = mdnex.open_dataset(tmp_path / "ds").episodes
     want = ["sn-nuscenes-scene-9001"] if window_s is None else [f"sn-nuscenes-scene-9001-w0{k}" for k in (0, 1)]
     assert sorted(eps["episode_id"]) == want

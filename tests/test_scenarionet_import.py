@@ -102,7 +102,7 @@ def test_folder_with_summary_and_mapping_converts_and_validates(realdata, tmp_pa
     (root / "dataset_summary.pkl").write_bytes(pickle.dumps({n: {"id": n} for n in names}))
     (root / "dataset_mapping.pkl").write_bytes(pickle.dumps(names))
     s = convert_scenarionet(root, tmp_path / "ds")
-    assert s["failed"] == {} and s["episodes_written"] == 2
+    assert s.failed == {} and s.episodes_written == 2
     assert validate_dataset(tmp_path / "ds") == []
     ds = mdnex.open_dataset(tmp_path / "ds")
     eps = ds.episodes.set_index("episode_id")

@@ -9,7 +9,7 @@ from mdnex.metrics import golden as G
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.rules import load_rules
 from mdnex.sim.reactive import IDMParams, idm_accel
-from mdnex.sim.simulator import BatchRollout
+from mdnex.metrics.rollout import BatchRollout
 from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 N = 120
@@ -84,9 +84,9 @@ def test_unknown_agent_mode_is_refused(rules):
 
 def test_the_agent_mode_is_recorded_and_never_mixed(world_ds, tmp_path):  # noqa: F811
     from mdnex.errors import MdnexError
-    from mdnex.eval.runner import evaluate
+    from mdnex.eval import EvalConfig, evaluate
 
-    s = evaluate(world_ds, "pure-pursuit", tmp_path / "pp", agents="reactive", quiet=True, limit=3)
+    s = evaluate(world_ds, "pure-pursuit", tmp_path / "pp", EvalConfig(agents="reactive", quiet=True, limit=3))
     assert s["agents"] == "reactive" and s["episodes"] == 3
     with pytest.raises(MdnexError, match="agents"):
-        evaluate(world_ds, "pure-pursuit", tmp_path / "pp", agents="log", quiet=True, limit=3)
+        evaluate(world_ds, "pure-pursuit", tmp_path / "pp", EvalConfig(agents="log", quiet=True, limit=3))

@@ -26,8 +26,9 @@ import pytest
 import mdnex
 from mdnex.io.reader import Episode
 from mdnex.metrics.rules import load_rules
-from mdnex.sim.render import EpisodeRenderer, RenderFallbackWarning, has_render_camera, render_reference
-from mdnex.sim.simulator import BatchRollout
+from mdnex.metrics.rollout import BatchRollout
+from mdnex.sim.render import RenderFallbackWarning, has_render_camera, render_reference
+from mdnex.synth.render import EpisodeRenderer
 
 PROBE = textwrap.dedent('''
     import numpy as np
@@ -172,7 +173,7 @@ def test_displaced_pose_renders_a_different_view(world):
 def test_closed_loop_records_the_camera_source(world, tmp_path):
     from episode_factory import write_dataset
 
-    from mdnex.eval.runner import evaluate
+    from mdnex.eval import EvalConfig, evaluate
     from mdnex.plugin import resolve_model_class
 
     plugin = tmp_path / "probe.py"
@@ -185,7 +186,7 @@ def test_closed_loop_records_the_camera_source(world, tmp_path):
         with warnings.catch_warnings():
             warnings.simplefilter("error", RenderFallbackWarning)   # neither case falls back
             # in-process: the probe keeps what it saw on its class, which a sandbox child would not share
-            s = evaluate(ds, spec, tmp_path / f"out-{want}", split=None, quiet=True, sandbox=False)
+            s = evaluate(ds, spec, tmp_path / f"out-{want}", EvalConfig(split=None, quiet=True, sandbox=False))
         assert s["camera_source"] == {"logged": int(want == "logged"), "rendered": int(want == "rendered")}
         table = pd.read_parquet(tmp_path / f"out-{want}" / "episodes.parquet")
         assert table["camera_source"].tolist() == [want]
@@ -206,7 +207,8 @@ def test_closed_loop_records_the_camera_source(world, tmp_path):
 
 def test_reactive_agents_are_drawn_where_the_simulation_has_them(world, monkeypatch):
     ep = _episode(world / "nus", "v1.0-synth")
-    sim = BatchRollout([ep], load_rules(), frozenset({"camera"}), agents="reactive")
+    sim = BatchRollout([ep], load_rules(), frozenset({"camera"}), agents="reactive",
+                       camera_renderer=EpisodeRenderer)
     got = []
     orig = EpisodeRenderer.jpeg
 
@@ -241,7 +243,7 @@ def test_broken_render_reference_falls_back_once(world, tmp_path, broken):
     else:
         lineage["render"] = {"product": "nuscenes"}
     ep = Episode(root, dict(src.meta, lineage_json=json.dumps(lineage)))
-    sim = BatchRollout([ep], load_rules(), frozenset({"camera"}))
+    sim = BatchRollout([ep], load_rules(), frozenset({"camera"}), camera_renderer=EpisodeRenderer)
     logged = ep.camera_jpeg()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

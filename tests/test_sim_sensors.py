@@ -12,7 +12,7 @@ from mdnex.sim import contract
 from mdnex.sim.observation import INPUTS, SENSOR_FIELDS, Actions, Observations
 from mdnex.sim.sensors import (MEASURED_SCENE_0061, SENSOR_MODEL, URBAN_CANYON_TAG, SensorModel, episode_noise,
                                episode_seed, has_canyon_tag)
-from mdnex.sim.simulator import BatchRollout
+from mdnex.metrics.rollout import BatchRollout
 
 
 @pytest.fixture(scope="module")

@@ -164,14 +164,14 @@ def test_a_tampered_episode_id_is_one_line(ds, tmp_path, command):
 def test_evaluate_refuses_a_bit_flipped_episode_and_scores_the_rest(ds, tmp_path):
     import numpy as np
 
-    from mdnex.eval.runner import evaluate
+    from mdnex.eval import EvalConfig, evaluate
 
     p = _frames(ds)
     t = pq.read_table(p)
     x = t.column("x_m").to_numpy().copy()
     x[10] = np.nextafter(x[10], np.inf)      # one bit of one value
     pq.write_table(t.set_column(t.schema.get_field_index("x_m"), "x_m", pa.array(x)), p)
-    s = evaluate(ds, "expert", tmp_path / "ev", split="all", quiet=True)
+    s = evaluate(ds, "expert", tmp_path / "ev", EvalConfig(split="all", quiet=True))
     errors = s["not_evaluated"]["errors"]
     assert list(errors) == ["ep-0001"] and "fingerprint mismatch" in errors["ep-0001"]
     assert s["episodes"] == 1

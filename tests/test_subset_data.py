@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mdnex.converters.common import build_ego_frames, origin_of
+from mdnex.converters.common import finalize_dataset
+from mdnex.metrics.rules import load_rules
+from mdnex.sim.labels import build_ego_frames, origin_of
 from mdnex.format.records import EpisodeMeta
 from mdnex.io.writer import DatasetWriter, EpisodeData
 
@@ -31,7 +33,7 @@ def tiny_episode(eid: str, source: str, log_id: str, location: str, x0_m: float,
     gz = np.zeros(n)
     origin = origin_of(gx, gy, gz, yaw)
     ts = (1_600_000_000_000_000 + np.arange(n) * 100_000).astype(np.int64)
-    frames, route = build_ego_frames(ts, gx, gy, gz, yaw, origin, 2.588)
+    frames, route = build_ego_frames(ts, gx, gy, gz, yaw, origin, 2.588, load_rules().rollout)
     meta = EpisodeMeta(episode_id=eid, source=source, source_dataset=f"{source}-test", source_id=log_id,
                        log_id=log_id, location=location, start_timestamp_us=int(ts[0]), origin=origin,
                        tags=tuple(tags), has_can=has_can, window_start_frame=window_start_frame,
@@ -67,7 +69,7 @@ def make_dataset(root: Path, n_logs: dict[str, int], windows_per_log: int = 2, s
                                         yaw_rate_radps=float(rng.uniform(-0.2, 0.2)), tags=tags,
                                         has_can=source == "nuscenes" and li % 2 == 0, window_start_frame=10 * k))
             w.write_item(log, eps)
-    w.finalize()
+    finalize_dataset(w)
     return Path(root)
 
 

@@ -7,7 +7,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
-from mdnex.metrics.boxes import box_corners
+from mdnex.geometry.boxes import box_corners
 from mdnex.sim.bicycle import RolloutModel, labels_from_path, replay
 from mdnex.synth import geom
 from mdnex.synth.explain import MANEUVERS

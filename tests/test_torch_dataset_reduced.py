@@ -144,7 +144,7 @@ def test_frame_dataset_rectangular_image_size(tmp_path, nus_jpeg):
     ep.tables["camera"] = ep.tables["camera"].assign(jpeg=[nus_jpeg] * len(ep.tables["camera"]))
     w = DatasetWriter(tmp_path / "ds", command="test")
     w.write_item("i0", [ep])
-    w.finalize(write_card=False)
+    w.finalize()
     ds = mdnex.open_dataset(tmp_path / "ds")
     fd = td.FrameDataset(ds, inputs=("camera",), image_size=(144, 256), episode_ids=["ep-cam"])
     s = fd[0]

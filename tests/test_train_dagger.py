@@ -47,10 +47,11 @@ def student_run(dagger_ds):
 
 def _teacher_replay(ep, student_actions: dict[int, tuple[float, float]], rules):
     """A fresh teacher queried along a trajectory driven by ``student_actions`` (frame -> action)."""
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
+    from mdnex.synth.render import EpisodeRenderer
 
     teacher = load_model("pdm-planner")
-    sim = BatchRollout([ep], rules, teacher.inputs)
+    sim = BatchRollout([ep], rules, teacher.inputs, camera_renderer=EpisodeRenderer)
     teacher.plugin.reset([episode_info(ep, rules, False, sim.scenes[0].nav_route)])
     out = {}
     while not sim.done:
@@ -113,7 +114,7 @@ def test_same_seed_same_samples_and_no_goal_ramp(student_run):
         assert np.array_equal(v, again.a[k]), k
     # the default leaves out the states within the teacher's braking distance of the goal (+ 5 m)
     rules = load_rules()
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
 
     ck = BatchRollout([ds.episode("parked")], rules).checker
     goal_x = float(ck.goal_station[0])                                  # straight route from x = 0

@@ -13,9 +13,9 @@ from mdnex import constants as C
 from mdnex.io.writer import DatasetWriter
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.rules import load_rules
-from mdnex.raster.codec import unpack_layers
+from mdnex.format.bev import unpack_layers
 from mdnex.raster.region import build_region
-from mdnex.sim.simulator import BatchRollout
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.train.data import SampleSpec, build_samples
 
 ROUTE = C.BEV_LAYERS.index("route")

@@ -74,7 +74,7 @@ def test_single_frame_file_is_one_line_failure(realdata, tmp_path):
     from mdnex.converters.waymo.convert import convert_waymo
 
     s = convert_waymo([str(realdata / FRAME)], tmp_path / "ds")
-    (item, msg), = s["failed"].items()
+    (item, msg), = s.failed.items()
     assert "ego track has 1 valid states" in msg and "\n" not in msg and FRAME.split("/")[-1] in msg
 
 
@@ -86,7 +86,7 @@ def test_segment_conversion_with_camera(raw, realdata, tmp_path):
     seg = tmp_path / "segment.tfrecord"
     _segment(raw, seg)
     s = convert_waymo([str(seg)], tmp_path / "ds")
-    assert s["failed"] == {} and s["episodes_written"] == 1
+    assert s.failed == {} and s.episodes_written == 1
     assert validate_dataset(tmp_path / "ds") == []
     ds = mdnex.open_dataset(tmp_path / "ds")
     row = ds.episodes.iloc[0]

@@ -113,7 +113,7 @@ def test_convert_validate_and_bev(converted):
     from mdnex.io.validate import validate_dataset
 
     out, summary = converted
-    assert summary["failed"] == {} and summary["episodes_written"] == 1
+    assert summary.failed == {} and summary.episodes_written == 1
     assert validate_dataset(out) == []
     ds = mdnex.open_dataset(out)
     row = ds.episodes.iloc[0]
@@ -138,7 +138,7 @@ def test_resume_skips_done(converted, realdata):
 
     out, _ = converted
     again = convert_waymo([str(realdata / SCENARIO)], out)
-    assert again["skipped"] == 1 and again["converted"] == 0 and again["failed"] == {}
+    assert again.skipped == 1 and again.converted == 0 and again.failed == {}
 
 
 def test_fast_track_path_matches_message_path(scenario, payload):

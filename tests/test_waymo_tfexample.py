@@ -91,7 +91,7 @@ def test_tfexample_file_converts(example, tmp_path):
     items = plan_items([str(p)])
     assert [i.kind for i in items] == ["tf_example", "tf_example"] and items[1].offset > 0
     s = convert_waymo([str(p)], tmp_path / "ds")
-    assert s["failed"] == {} and s["converted"] == 2
+    assert s.failed == {} and s.converted == 2
     assert validate_dataset(tmp_path / "ds") == []
 
 

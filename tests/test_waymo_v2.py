@@ -44,7 +44,7 @@ def test_v2_convert_and_broken_optional_component(realdata, tmp_path):
     (root / "lidar_box").mkdir()
     (root / "lidar_box" / f"{SEG}.parquet").write_bytes(b"PAR1 not really parquet")
     s = convert_waymo([str(root)], tmp_path / "ds")
-    assert s["failed"] == {} and s["episodes_written"] == 1
+    assert s.failed == {} and s.episodes_written == 1
     assert validate_dataset(tmp_path / "ds") == []
     ds = mdnex.open_dataset(tmp_path / "ds")
     row = ds.episodes.iloc[0]

@@ -23,17 +23,25 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
 from mdnex.format.records import EpisodeMeta, VehicleSpec
+from mdnex.io.atomic import AtomicFile
 from mdnex.io.writer import DatasetWriter, EpisodeData
+from mdnex.metrics.rules import load_rules
+from mdnex.sim.labels import build_ego_frames, origin_of
 from mdnex.converters.assemble import (ASSEMBLER_VERSION, SourceLog, _explanation_frames, _fill_camera,
                                        _select_frames, _windows, window_scenario)
-from mdnex.converters.common import (build_ego_frames, explanations_for, is_synthetic, origin_of,
-                                     portable_source_paths, read_scenario_tags, run_and_record)
-from mdnex.converters.bddx.annotations import AnnotationFile, ClipAnnotation, read_annotations, read_splits
+from mdnex.converters.common import (explanations_for, finalize_dataset, is_synthetic, portable_source_paths,
+                                     read_scenario_tags, run_and_record)
+from mdnex.converters.bddx.annotations import (DEFECT_KINDS, AnnotationFile, ClipAnnotation, read_annotations,
+                                               read_splits)
+from mdnex.converters.summary import ConversionSummary
+from mdnex.converters.bddx.info import ego_track, read_info
+from mdnex.converters.bddx.video import find_video, read_video
 
 CONVERTER_VERSION = "1.0.0"
 SOURCE = "bddx"
@@ -96,9 +104,6 @@ def _explanations(clip: ClipAnnotation, t0_us: int) -> pd.DataFrame:
 def clip_log(clip: ClipAnnotation, video_path: Path, info_path: Path, split: str, source_dataset: str,
              scenario_tags: pd.DataFrame | None, vehicle: VehicleSpec | None = None) -> SourceLog:
     """The clip as a :class:`SourceLog` (tangent-plane ego track, 10 Hz JPEG frames, explanations)."""
-    from mdnex.converters.bddx.info import ego_track, read_info
-    from mdnex.converters.bddx.video import read_video
-
     info = read_info(info_path)
     frames = read_video(video_path, max_s=(info.end_us - info.start_us) / 1e6 if info.end_us > info.start_us
                         else None)
@@ -148,7 +153,8 @@ def assemble_mapless(log: SourceLog, window_s: float | None = None, stride_s: fl
         ts = log.timestamps_us[start:stop]
         g = log.ego_global[start:stop]
         origin = origin_of(g[:, 0], g[:, 1], g[:, 2], g[:, 3])
-        frames, route = build_ego_frames(ts, g[:, 0], g[:, 1], g[:, 2], g[:, 3], origin, log.vehicle.wheelbase_m)
+        frames, route = build_ego_frames(ts, g[:, 0], g[:, 1], g[:, 2], g[:, 3], origin, log.vehicle.wheelbase_m,
+                                         load_rules().rollout)
         camera = _fill_camera(frames, _select_frames(log.camera, start, stop))
         lineage = dict(log.lineage)
         lineage["assembler"] = {"version": ASSEMBLER_VERSION, "mapless": True, "window_s": window_s,
@@ -193,19 +199,42 @@ def _annotation_rows(ann: AnnotationFile, splits: dict[str, str], status: dict[s
 
 
 def _write_annotations(root: Path, table: pa.Table) -> None:
-    import pyarrow.parquet as pq
 
-    from mdnex.io.atomic import AtomicFile
 
     with AtomicFile(root / ANNOTATIONS_TABLE) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 
 
+@dataclass(frozen=True)
+class BddxCounts:
+    """The BDD-X part of a conversion summary: CSV ``rows`` (``empty_rows`` of them blank), the
+    ``actions`` they hold, actions skipped for a defect ({defect kind: count}), and the clips that
+    became episodes (``episode_records``) or annotation-only records."""
+
+    rows: int
+    empty_rows: int
+    actions: int
+    skipped_actions: dict[str, int]
+    episode_records: int
+    annotation_only: int
+
+    def __post_init__(self) -> None:
+        if set(self.skipped_actions) != set(DEFECT_KINDS):
+            raise ValueError(f"BddxCounts.skipped_actions must count {', '.join(DEFECT_KINDS)}")
+
+    def describe(self) -> str:
+        d = self.skipped_actions
+        return (f"{self.rows} CSV rows ({self.empty_rows} empty), {self.actions} actions; skipped actions: "
+                f"{d['cells_empty']} with empty cells, {d['time_not_numeric']} with a non-numeric time, "
+                f"{d['end_before_start']} ending before they start; {self.episode_records} clips as episodes, "
+                f"{self.annotation_only} annotation-only")
+
+
 def convert_bddx(inputs: Inputs, out: str | Path, workers: int = 1, window_s: float | None = None,
                  stride_s: float | None = None, executor: str = "local", address: str | None = None,
-                 command: str = "convert bddx", quiet: bool = True, warn=None) -> dict:
-    """Convert the CSV's clips; returns a summary (items, converted, skipped, failed, episodes, annotation-only
-    records, defects by kind, manifest). ``warn(line)`` gets one line per skipped action."""
+                 command: str = "convert bddx", quiet: bool = True, warn=None) -> ConversionSummary:
+    """Convert the CSV's clips (the summary's items; its details: :class:`BddxCounts`). ``warn(line)`` gets
+    one line per skipped action."""
     csv_path = Path(inputs.annotations).resolve()
     ann = read_annotations(csv_path)
     for d in ann.defects:
@@ -219,7 +248,6 @@ def convert_bddx(inputs: Inputs, out: str | Path, workers: int = 1, window_s: fl
         if p is not None and not p.is_dir():
             raise MdnexError(p, f"no such folder ({opt})")
     writer = DatasetWriter(out, command, params={"converter": SOURCE, "window_s": window_s, "stride_s": stride_s})
-    from mdnex.converters.bddx.video import find_video
 
     status: dict[str, tuple[str, str | None, list]] = {}
     todo, plan = [], {}
@@ -261,15 +289,16 @@ def convert_bddx(inputs: Inputs, out: str | Path, workers: int = 1, window_s: fl
             else:
                 status[c.record_id] = ("episode", None, list(writer._ledger(c.record_id)["episodes"]))
         _write_annotations(writer.root, _annotation_rows(ann, splits, status))
-        manifest = writer.finalize(extra={"bddx": {
+        manifest = finalize_dataset(writer, extra={"bddx": {
             "annotation_rows": ann.rows, "empty_rows": ann.empty_rows, "clips": len(ann.clips),
             "annotation_only_records": sum(1 for s in status.values() if s[0] == "annotation_only"),
             "skipped_actions": ann.defect_counts()}})
-    only = sum(1 for s in status.values() if s[0] == "annotation_only")
-    return {"items": len(ann.clips), "converted": converted, "skipped": skipped, "failed": failed,
-            "episodes_written": episodes, "episode_records": sum(1 for s in status.values() if s[0] == "episode"),
-            "annotation_only": only, "actions": ann.n_actions, "empty_rows": ann.empty_rows, "rows": ann.rows,
-            "defects": ann.defect_counts(), "manifest": manifest}
+    counts = BddxCounts(rows=ann.rows, empty_rows=ann.empty_rows, actions=ann.n_actions,
+                        skipped_actions=ann.defect_counts(),
+                        episode_records=sum(1 for s in status.values() if s[0] == "episode"),
+                        annotation_only=sum(1 for s in status.values() if s[0] == "annotation_only"))
+    return ConversionSummary("bddx", items=len(ann.clips), converted=converted, skipped=skipped, failed=failed,
+                             episodes_written=episodes, manifest=manifest, details=counts)
 
 
 def _run_planned(c: ClipAnnotation, *, plan, splits, source_dataset, tags_dir, out, command, window_s,

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from mdnex import constants as C
@@ -47,8 +48,6 @@ def find_video(folder: Path, name: str, video_id: str) -> Path | None:
 
 def read_video(path: Path, max_s: float | None = None, quality: int = JPEG_QUALITY) -> VideoFrames:
     """Decode ``path`` and keep the frame nearest each 10 Hz tick (up to ``max_s`` seconds)."""
-    import cv2
-
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():

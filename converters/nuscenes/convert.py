@@ -15,10 +15,11 @@ from mdnex.errors import MdnexError
 from mdnex.io.writer import DatasetWriter
 from mdnex.converters.assemble import assemble_episodes
 from mdnex.converters.nuscenes.jsonstream import iter_records
-from mdnex.converters.common import (add_render_reference, explanations_for, read_explanations, read_render_references,
-                                     read_scenario_tags, run_and_record)
+from mdnex.converters.common import (add_render_reference, explanations_for, finalize_dataset, read_explanations,
+                                     read_render_references, read_scenario_tags, run_and_record)
 from mdnex.converters.nuscenes.scene import scene_log
 from mdnex.converters.nuscenes.tables import VERSIONS, NuScenesIndex
+from mdnex.converters.summary import ConversionSummary
 
 _WORKER: dict = {}
 
@@ -56,11 +57,11 @@ def scene_names(dataroot: str | Path, version: str) -> list[str]:
 def convert_nuscenes(dataroot: str | Path, version: str, out: str | Path, scenes: list[str] | None = None,
                      workers: int = 1, window_s: float | None = None, stride_s: float | None = None,
                      executor: str = "local", address: str | None = None, command: str = "convert nuscenes",
-                     quiet: bool = True, finalize: bool = True) -> dict:
-    """Convert scenes; returns a summary ``{converted, skipped, failed: {scene: error}, episodes, manifest}``.
+                     quiet: bool = True, finalize: bool = True) -> ConversionSummary:
+    """Convert scenes (the summary's items; failures by scene name).
 
     ``finalize=False`` leaves ``episodes.parquet`` / ``mdnex.json`` for a later
-    ``DatasetWriter.finalize()`` (manifest None).
+    ``finalize_dataset`` (manifest None).
     """
     if version not in VERSIONS:
         raise MdnexError("--version", f"unknown nuScenes version {version!r}; choose one of {', '.join(VERSIONS)}")
@@ -81,6 +82,7 @@ def convert_nuscenes(dataroot: str | Path, version: str, out: str | Path, scenes
                                command=command, window_s=window_s, stride_s=stride_s)
         _, episodes, failed = run_and_record(writer, fn, todo, workers=workers, executor=executor, address=address,
                                              desc=None if quiet else "nuscenes", quiet=quiet)
-        manifest = writer.finalize() if finalize else None
-    return {"converted": len(todo) - len(failed), "skipped": len(names) - len(todo), "failed": failed,
-            "episodes": episodes, "manifest": manifest}
+        manifest = finalize_dataset(writer) if finalize else None
+    return ConversionSummary(f"nuscenes {version}", items=len(names), converted=len(todo) - len(failed),
+                             skipped=len(names) - len(todo), failed=failed, episodes_written=episodes,
+                             manifest=manifest)

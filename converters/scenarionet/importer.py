@@ -20,26 +20,24 @@ import functools
 import json
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 import shapely
 
 from mdnex import constants as C
-from mdnex.converters.common import portable_source_paths, run_and_record
+from mdnex.converters.assemble import SourceLog, assemble_episodes
+from mdnex.converters.common import finalize_dataset, portable_source_paths, run_and_record
 from mdnex.converters import plausibility
 from mdnex.converters.nuscenes.classes import agent_class
 from mdnex.converters.scenarionet import clock
 from mdnex.converters.scenarionet.unpickle import load
+from mdnex.converters.summary import ConversionSummary
 from mdnex.converters.waymo import mapping as WM
 from mdnex.converters.waymo.log import agents_frame, ego_track, waymo_vehicle
 from mdnex.errors import MdnexError
 from mdnex.format.records import VehicleSpec
-
-if TYPE_CHECKING:  # imported lazily at run time, as below
-    from mdnex.converters.assemble import SourceLog
-    from mdnex.io.writer import EpisodeData
+from mdnex.io.writer import DatasetWriter, EpisodeData
 
 SUMMARY_FILE = "dataset_summary.pkl"
 MAPPING_FILE = "dataset_mapping.pkl"
@@ -253,8 +251,6 @@ def _need(d: dict, key: str, where: str):
 
 def scenario_to_source_log(sd: dict, where: str, source_file: str = ""):
     """A ``SourceLog`` from one SD scenario dict."""
-    from mdnex.converters.assemble import SourceLog
-
     meta = _need(sd, "metadata", where)
     tracks = _need(sd, "tracks", where)
     sid = str(meta.get("scenario_id") or sd.get("id") or Path(source_file).stem)
@@ -359,9 +355,6 @@ def scenario_to_source_log(sd: dict, where: str, source_file: str = ""):
 
 def convert_file(path: str, out_dir: str, command: str, window_s: float | None, stride_s: float | None) -> list[str]:
     """Load, assemble and write one scenario file; returns the written episode ids."""
-    from mdnex.converters.assemble import assemble_episodes
-    from mdnex.io.writer import DatasetWriter
-
     sd = load(path)
     if not isinstance(sd, dict):
         raise MdnexError(path, f"scenario pickle holds a {type(sd).__name__}, expected a dict")
@@ -389,10 +382,8 @@ def _finish_episode(ep: EpisodeData, log: SourceLog) -> EpisodeData:
 
 def convert_scenarionet(input_dir: str | os.PathLike, out_dir: str | os.PathLike, workers: int = 1,
                         window_s: float | None = None, stride_s: float | None = None, quiet: bool = True,
-                        command: str = "mdnex convert scenarionet") -> dict:
+                        command: str = "mdnex convert scenarionet") -> ConversionSummary:
     """Import a ScenarioNet folder into the dataset at ``out_dir`` (create or resume)."""
-    from mdnex.io.writer import DatasetWriter
-
     writer = DatasetWriter(out_dir, command, params={"converter": "scenarionet", "window_s": window_s,
                                                      "stride_s": stride_s})
     files = [str(p.resolve()) for p in scenario_files(input_dir)]
@@ -402,6 +393,6 @@ def convert_scenarionet(input_dir: str | os.PathLike, out_dir: str | os.PathLike
                                stride_s=stride_s)
         converted, n_eps, failed = run_and_record(writer, fn, todo, workers=workers,
                                                   desc=None if quiet else "scenarionet", quiet=quiet)
-        manifest = writer.finalize()
-    return {"items": len(files), "converted": converted, "skipped": len(files) - len(todo),
-            "episodes_written": n_eps, "failed": failed, "manifest": manifest}
+        manifest = finalize_dataset(writer)
+    return ConversionSummary("scenarionet", items=len(files), converted=converted, skipped=len(files) - len(todo),
+                             failed=failed, episodes_written=n_eps, manifest=manifest)

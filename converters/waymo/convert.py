@@ -16,9 +16,20 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from mdnex.converters.assemble import assemble_episodes
+from mdnex.converters.common import (add_render_reference, explanations_for, finalize_dataset, is_synthetic,
+                                     portable_source_paths, read_explanations, read_render_references,
+                                     read_scenario_tags, run_and_record)
+from mdnex.converters.summary import ConversionSummary
+from mdnex.converters.waymo.log import to_source_log
+from mdnex.converters.waymo.perception import TRUNCATED_TAG, segment_to_log
+from mdnex.converters.waymo.scenario import parse_scenario, scenario_to_log
+from mdnex.converters.waymo.tfexample import example_to_log, parse_example
+from mdnex.converters.waymo.v2 import is_v2_root, v2_segment_to_log, v2_segments
+from mdnex.converters.waymo.wire import detect_record_type
 from mdnex.errors import MdnexError
 from mdnex.io import tfrecord
-from mdnex.converters.waymo.wire import detect_record_type
+from mdnex.io.writer import DatasetWriter
 
 TFRECORD_PATTERNS = ("*.tfrecord", "*.tfrecord-*", "*.tfrecord.gz", "*.tfrecords")
 RECORD_KINDS = ("scenario", "tf_example")
@@ -41,8 +52,6 @@ class WorkItem:
 
 def _expand(inputs: list[str]) -> list[Path]:
     """Files and v2 roots named by paths or globs (directories are searched for TFRecords)."""
-    from mdnex.converters.waymo.v2 import is_v2_root
-
     out: list[Path] = []
     for pattern in inputs:
         matches = sorted(glob.glob(os.path.expanduser(pattern))) if glob.has_magic(pattern) else [pattern]
@@ -105,8 +114,6 @@ def _plan_file(p: Path, resync: bool) -> list[WorkItem]:
 
 def plan_items(inputs: list[str], resync: bool = False) -> list[WorkItem]:
     """Work items of all inputs; an unreadable file becomes one ``bad`` item carrying its error."""
-    from mdnex.converters.waymo.v2 import is_v2_root, v2_segments
-
     items: list[WorkItem] = []
     for p in _expand(inputs):
         if p.is_dir() and is_v2_root(p):
@@ -125,22 +132,18 @@ def decode_item(item: WorkItem, resync: bool = False):
     if item.kind == "bad":
         raise MdnexError(item.path, item.error or "unreadable")
     if item.kind == "scenario":
-        from mdnex.converters.waymo.scenario import parse_scenario, scenario_to_log
 
         where = f"{item.path}@{item.offset}"
         payload = tfrecord.read_record_at(item.path, item.offset)
         return scenario_to_log(parse_scenario(payload, where), where, item.path, payload)
     if item.kind == "tf_example":
-        from mdnex.converters.waymo.tfexample import example_to_log, parse_example
 
         where = f"{item.path}@{item.offset}"
         return example_to_log(parse_example(tfrecord.read_record_at(item.path, item.offset), where), where, item.path)
     if item.kind == "frame":
-        from mdnex.converters.waymo.perception import segment_to_log
 
         return segment_to_log(item.path, resync)
     if item.kind == "v2":
-        from mdnex.converters.waymo.v2 import v2_segment_to_log
 
         return v2_segment_to_log(Path(item.path), item.segment)
     raise MdnexError(item.item_id, f"unknown work item kind {item.kind!r}")
@@ -148,8 +151,6 @@ def decode_item(item: WorkItem, resync: bool = False):
 
 def _record_segment_damage(writer, item: WorkItem, log) -> set[str]:
     """Ledger failures ``FILE@OFFSET`` for the damaged stretches of a converted segment; returns their keys."""
-    from mdnex.converters.waymo.perception import TRUNCATED_TAG
-
     ts = log.timestamps_us
     kept = f"converted the {len(ts)} frames ({(ts[-1] - ts[0]) * 1e-6:.1f} s) kept, tagged {TRUNCATED_TAG}"
     keys = set()
@@ -167,12 +168,7 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
     A damaged perception segment that still gives episodes writes them and records each damaged
     stretch as its own failed ledger entry ``FILE@OFFSET``; one that gives none fails as a whole.
     """
-    from mdnex.converters.assemble import assemble_episodes
-    from mdnex.converters.waymo.log import to_source_log
-    from mdnex.io.writer import DatasetWriter
 
-    from mdnex.converters.common import (explanations_for, is_synthetic, portable_source_paths, read_explanations,
-                                         read_scenario_tags)
 
     log = decode_item(item, resync)
     try:
@@ -192,7 +188,6 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
                                             for f in source_log.camera["source_file"].astype(str)]
     if is_synthetic(item.path):
         source_log.tags = tuple(sorted(set(source_log.tags) | {"synthetic"}))
-    from mdnex.converters.common import add_render_reference, read_render_references  # synth.json render block
     add_render_reference(source_log.lineage, read_render_references(Path(item.path).parent), source_log.source_id)
     episodes = assemble_episodes(source_log, window_s=window_s, stride_s=stride_s)
     writer = DatasetWriter(out_dir, command)
@@ -211,16 +206,12 @@ def convert_item(item: WorkItem, out_dir: str, command: str, window_s: float | N
 
 def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 1, window_s: float | None = None,
                   stride_s: float | None = None, executor: str = "local", address: str | None = None,
-                  quiet: bool = True, command: str = "mdnex convert waymo", resync: bool = False) -> dict:
+                  quiet: bool = True, command: str = "mdnex convert waymo", resync: bool = False) -> ConversionSummary:
     """Convert Waymo inputs into the dataset at ``out_dir`` (create or resume).
 
     ``resync``: after a damaged stretch of a TFRecord file, go on at the next valid record (each
     skipped stretch is a failed ledger entry) instead of ending the file there.
-    Returns a summary: items, converted, skipped (already done), episodes, failed {item: message},
-    and the manifest.
     """
-    from mdnex.converters.common import run_and_record
-    from mdnex.io.writer import DatasetWriter
 
     writer = DatasetWriter(out_dir, command, params={"converter": "waymo", "window_s": window_s, "stride_s": stride_s})
     items = plan_items(inputs, resync)
@@ -256,6 +247,7 @@ def convert_waymo(inputs: list[str], out_dir: str | os.PathLike, workers: int = 
         found = {key: msg for key, msg in writer.failures().items()
                  if record_file(key) != key and record_file(key) in segments}
         failed.update(found)
-        manifest = writer.finalize()
-    return {"items": len(items) + len(found), "converted": converted, "skipped": len(items) - len(todo),
-            "episodes_written": n_eps, "failed": failed, "manifest": manifest}
+        manifest = finalize_dataset(writer)
+    return ConversionSummary("waymo", items=len(items) + len(found), converted=converted,
+                             skipped=len(items) - len(todo), failed=failed, episodes_written=n_eps,
+                             manifest=manifest)

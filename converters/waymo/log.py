@@ -14,6 +14,8 @@ import numpy as np
 import pandas as pd
 
 from mdnex import constants as C
+from mdnex.converters.assemble import SourceLog
+from mdnex.errors import MdnexError
 from mdnex.format.records import CameraCalibration, VehicleSpec
 from mdnex.geometry.se2 import wrap_angle
 from mdnex.io.tfrecord import TFRecordDamage
@@ -191,7 +193,6 @@ def ego_track(t_src_us: np.ndarray, cx: np.ndarray, cy: np.ndarray, cz: np.ndarr
     Invalid source steps are bridged by interpolation and flagged ``interpolated``; the grid is
     trimmed to the span of valid ego states. Returns (t_grid_us, x, y, z, yaw, interpolated).
     """
-    from mdnex.errors import MdnexError
 
     # Non-finite states count as missing (bridged below), never as poses.
     valid = np.asarray(valid, bool) & np.isfinite(cx) & np.isfinite(cy) & np.isfinite(yaw)
@@ -226,7 +227,6 @@ def sdc_ego_track(t_src_us: np.ndarray, values: dict[str, np.ndarray], valid: np
     ``values`` holds (A, T) arrays x_m, y_m, z_m, yaw_rad (box centres), length_m, width_m,
     height_m; ``valid`` is (A, T) bool. Returns (vehicle, (grid, x, y, z, yaw, interpolated)).
     """
-    from mdnex.errors import MdnexError
 
     length = values["length_m"][sdc]
     ok = valid[sdc] & np.isfinite(length) & (length > 0)
@@ -263,8 +263,6 @@ def match_cameras(grid_us: np.ndarray, cameras: list[CameraFrame]) -> pd.DataFra
 
 def to_source_log(log: WaymoLog, source: str = "waymo"):
     """The assembler's ``SourceLog`` for a decoded Waymo log."""
-    from mdnex.converters.assemble import SourceLog
-
     signals = log.signals
     if signals is not None and len(signals):
         signals = signals[["frame_index", "lane_id", "state", "stop_x_m", "stop_y_m"]]

@@ -11,6 +11,7 @@ import numpy as np
 
 from mdnex.converters.waymo import mapping as M
 from mdnex.converters.waymo.log import AGENT_VALUES, WaymoLog, agents_frame, sdc_ego_track
+from mdnex.converters.waymo.wire import _varint, top_level_fields
 from mdnex.errors import MdnexError
 from mdnex.io import waymo_protos as wp
 
@@ -38,7 +39,6 @@ def _split_track(buf: bytes, base: int):
 
     None unless the track is id/type varints followed only by short (< 128 byte) states.
     """
-    from mdnex.converters.waymo.wire import _varint
 
     pos, n, tid, ttype = 0, len(buf), 0, 0
     starts, lens = [], []
@@ -69,8 +69,6 @@ def _split_track(buf: bytes, base: int):
 
 def _decode_states(data: np.ndarray, starts: np.ndarray, length: int) -> dict[str, np.ndarray] | None:
     """Vectorised decode of equally long ObjectStates sharing one field layout, or None."""
-    from mdnex.converters.waymo.wire import top_level_fields
-
     first = data[starts[0]:starts[0] + length].tobytes()
     try:
         layout = top_level_fields(first)
@@ -106,7 +104,6 @@ def track_arrays_fast(payload: bytes, T: int):
 
     Returns None (use the message path) when any track or state is not in the simple layout.
     """
-    from mdnex.converters.waymo.wire import top_level_fields
 
     try:
         fields = top_level_fields(payload, limit=1 << 22)

@@ -1,4 +1,5 @@
-"""The ``mdnex`` command line. Each command lives in its own module below and attaches to :data:`main`."""
+"""The ``mdnex`` command line. Each command lives in its own module below and attaches to :data:`main`;
+the options several commands share are built in :mod:`mdnex.cli.options`."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import sys
 import click
 
 from mdnex import __version__
+from mdnex.cli.options import ARGV_KEY
 from mdnex.errors import MdnexError
 
 COMMAND_MODULES = (
@@ -17,7 +19,15 @@ COMMAND_MODULES = (
 
 
 class MdnexGroup(click.Group):
-    """Turns :class:`MdnexError` into one line on stderr and exit code 2, never a traceback."""
+    """Turns :class:`MdnexError` into one line on stderr and exit code 2, never a traceback, and keeps
+    the arguments it was started with for :func:`mdnex.cli.options.command_line`."""
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        argv = tuple(args)  # before parsing consumes them
+        ctx = super().make_context(info_name, args, parent=parent, **extra)
+        if parent is None:  # the whole command line, not a subgroup's part of it
+            ctx.meta[ARGV_KEY] = argv
+        return ctx
 
     def invoke(self, ctx):
         try:
@@ -31,10 +41,6 @@ class MdnexGroup(click.Group):
 @click.version_option(__version__, prog_name="mdnex")
 def main() -> None:
     """mdnex: dataset toolkit and benchmark harness for the MD-NEX Outdoor-Driving benchmark."""
-
-
-def quiet_option(f):
-    return click.option("-q", "--quiet", is_flag=True, help="No progress bars.")(f)
 
 
 for _name in COMMAND_MODULES:

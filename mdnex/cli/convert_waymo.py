@@ -2,40 +2,26 @@
 
 from __future__ import annotations
 
-import sys
-
 import click
 
-from mdnex.cli import quiet_option
-from mdnex.cli.convert import convert
-
-
-def print_summary(name: str, summary: dict) -> None:
-    """One line per failed item, then one summary line; exit 1 when any item failed."""
-    for item, msg in sorted(summary["failed"].items()):
-        click.echo(f"failed: {msg}", err=True)
-    click.echo(f"{name}: {summary['items']} items, {summary['converted']} converted, {summary['skipped']} already done, "
-               f"{len(summary['failed'])} failed; {summary['episodes_written']} episodes written; "
-               f"dataset has {summary['manifest']['counts']['episodes']} episodes")
-    if summary["failed"]:
-        sys.exit(1)
+from mdnex.cli.convert import convert, print_summary
+from mdnex.cli.options import (command_line, executor_options, force_option, out_option, quiet_option,
+                               window_options, workers_option)
 
 
 @convert.command("waymo")
 @click.option("--input", "inputs", multiple=True, required=True,
               help="TFRecord file, folder, glob or v2 Parquet root (repeatable).")
-@click.option("--out", required=True, type=click.Path(file_okay=False), help="Dataset folder (created or resumed).")
-@click.option("--workers", default=1, show_default=True, type=int, help="Parallel work items.")
-@click.option("--window-s", type=float, default=None, help="Cut logs into windows of this length [s].")
-@click.option("--stride-s", type=float, default=None, help="Window start spacing [s] (default: window length).")
-@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
-@click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
-@click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
+@out_option(help="Dataset folder (created or resumed).", file_okay=False)
+@workers_option(help="Parallel work items.")
+@window_options("Cut logs into windows of this length [s].")
+@executor_options
+@force_option()
 @click.option("--resync", is_flag=True,
               help="Go on after damage in a TFRecord file: scan to the next valid record and convert what "
                    "follows, reporting each skipped byte range. Without it, reading stops at damage that breaks "
                    "the record chain, and a perception segment at any damage (docs/waymo.md).")
-@quiet_option
+@quiet_option()
 def convert_waymo_cmd(inputs, out, workers, window_s, stride_s, executor, address, force, resync, quiet) -> None:
     """Convert Waymo Open Dataset files (motion and perception) into an MD-NEX dataset.
 
@@ -52,5 +38,5 @@ def convert_waymo_cmd(inputs, out, workers, window_s, stride_s, executor, addres
 
     summary = convert_waymo(list(inputs), out, workers=workers, window_s=window_s, stride_s=stride_s,
                             executor=executor, address=address, quiet=quiet, resync=resync,
-                            command="mdnex convert waymo " + " ".join(sys.argv[3:]))
-    print_summary("waymo", summary)
+                            command=command_line())
+    print_summary(summary)

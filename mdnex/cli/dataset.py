@@ -7,7 +7,8 @@ import sys
 
 import click
 
-from mdnex.cli import main, quiet_option
+from mdnex.cli import main
+from mdnex.cli.options import json_option, out_option, quiet_option
 
 
 def dataset_info(path: str) -> dict:
@@ -37,7 +38,7 @@ def dataset_info(path: str) -> dict:
 
 @main.command("info")
 @click.argument("dataset", type=click.Path())
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@json_option(help="Print one JSON object.")
 def info(dataset: str, as_json: bool) -> None:
     """Summarise an MD-NEX dataset."""
     d = dataset_info(dataset)
@@ -50,7 +51,7 @@ def info(dataset: str, as_json: bool) -> None:
 
 @main.command("validate")
 @click.argument("dataset", type=click.Path())
-@quiet_option
+@quiet_option()
 def validate(dataset: str, quiet: bool) -> None:
     """Check every reference resolves and decodes, fingerprints and schemas match (exit 1 on problems)."""
     from mdnex.io.validate import validate_dataset
@@ -67,7 +68,7 @@ def validate(dataset: str, quiet: bool) -> None:
 @main.command("export-mcap")
 @click.argument("dataset", type=click.Path())
 @click.option("--episode", "episode_id", required=True, help="Episode id.")
-@click.option("--out", "out", required=True, type=click.Path(), help="Output .mcap file.")
+@out_option(help="Output .mcap file.")
 @click.option("--force", is_flag=True, help="Overwrite an existing file that is not an MCAP file.")
 def export_mcap(dataset: str, episode_id: str, out: str, force: bool) -> None:
     """Export one episode to an MCAP file with Foxglove schemas."""

@@ -8,10 +8,12 @@ import sys
 import click
 import yaml
 
-from mdnex.cli import main, quiet_option
+from mdnex.cli import main
+from mdnex.cli.options import (agents_option, batch_size_option, executor_options, force_option, json_option,
+                               limit_option, mode_option, out_option, quiet_option, rules_option, split_option,
+                               workers_option)
 from mdnex.errors import MdnexError
-from mdnex.metrics.rules import DEFAULT_RULES
-from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
+from mdnex.eval.config import EvalConfig
 
 
 def parse_model_args(pairs: tuple[str, ...]) -> dict:
@@ -34,19 +36,16 @@ def parse_model_args(pairs: tuple[str, ...]) -> dict:
               help="Installed model name (mdnex models), module:Class or path/to/file.py:Class.")
 @click.option("--checkpoint", type=click.Path(), default=None, help="Checkpoint passed to the model's from_checkpoint.")
 @click.option("--model-arg", "model_args", multiple=True, metavar="KEY=VALUE", help="Model constructor argument (repeatable).")
-@click.option("--split", default="test", show_default=True, help="Split to evaluate ('all' for every episode).")
-@click.option("--mode", type=click.Choice(["closed-loop", "open-loop"]), default="closed-loop", show_default=True)
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
-@click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
-@click.option("--rules", default=DEFAULT_RULES, show_default=True, help="Rules version or path to a rules YAML.")
-@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True,
-              help="Episodes stepped together per work item.")
-@click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate only the first N episodes (sorted ids).")
+@split_option()
+@mode_option()
+@workers_option()
+@executor_options
+@rules_option()
+@batch_size_option(EvalConfig().batch_size, help="Episodes stepped together per work item.")
+@limit_option(help="Evaluate only the first N episodes (sorted ids).")
 @click.option("--latency-budget", "latency_budget", type=click.FloatRange(min=0.0), default=None,
               help="Per-query latency budget [s] instead of the rules' (0 = none); recorded in the results.")
-@click.option("--agents", type=click.Choice(list(AGENT_MODES)), default=AGENTS_LOG, show_default=True,
-              help="Closed loop: agents replay their logs, or vehicles react (IDM along their logged paths).")
+@agents_option()
 @click.option("--no-sandbox", "no_sandbox", is_flag=True,
               help="Run the plugin in-process instead of a child process (to debug it with pdb); "
                    "a hang or crash of the plugin then ends the run.")
@@ -57,10 +56,10 @@ def parse_model_args(pairs: tuple[str, ...]) -> dict:
                                 "identity.")
 @click.option("--allow-train-overlap", is_flag=True,
               help="Score a checkpoint on episodes it was trained on (same episode or log); refused by default.")
-@click.option("--out", "out", required=True, type=click.Path(), help="Results folder (resumable).")
-@click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the headline.")
-@click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
-@quiet_option
+@out_option(help="Results folder (resumable).")
+@json_option(help="Print summary.json instead of the headline.")
+@force_option()
+@quiet_option()
 def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, executor, address, rules,
                  batch_size, limit, latency_budget, agents, no_sandbox, query_timeout, allow_train_overlap, out,
                  as_json, force, quiet):
@@ -73,14 +72,15 @@ def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, e
     """
     from mdnex.eval.runner import evaluate
     from mdnex.io.outputs import check_output_folder
+    from mdnex.plugin import ModelSpec
 
     check_output_folder(out, "results", [dataset], force=force)
 
-    summary = evaluate(dataset, model, out, checkpoint=checkpoint, model_kwargs=parse_model_args(model_args),
-                       split=split, mode=mode, workers=workers, executor=executor, address=address, rules=rules,
-                       batch_size=batch_size, quiet=quiet, limit=limit, latency_budget_s=latency_budget,
-                       agents=agents, sandbox=not no_sandbox, query_timeout_s=query_timeout,
-                       allow_train_overlap=allow_train_overlap)
+    config = EvalConfig(split=split, mode=mode, agents=agents, rules=rules, batch_size=batch_size, limit=limit,
+                        workers=workers, executor=executor, address=address, latency_budget_s=latency_budget,
+                        sandbox=not no_sandbox, query_timeout_s=query_timeout,
+                        allow_train_overlap=allow_train_overlap, quiet=quiet)
+    summary = evaluate(dataset, ModelSpec.of(model, checkpoint, parse_model_args(model_args)), out, config)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
     else:

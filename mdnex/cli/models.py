@@ -7,13 +7,14 @@ import json
 import click
 
 from mdnex.cli import main
+from mdnex.cli.options import json_option
 from mdnex.errors import MdnexError
 
 
 @main.command("models")
 @click.option("--info", "info_name", default=None, metavar="NAME", help="Details of one model (its info()).")
 @click.option("--config", default=None, help="Configuration passed to the model's info() (e.g. paper, tiny).")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@json_option(help="Print JSON.")
 def models_cmd(info_name, config, as_json):
     """List installed models with their one-line description."""
     from mdnex.plugin import installed_models, resolve_model_class

@@ -7,30 +7,30 @@ from pathlib import Path
 import click
 
 from mdnex.cli import main
+from mdnex.cli.options import (jobs_option, min_test_episodes_option, out_option, quiet_option, seed_option,
+                               workers_option)
 from mdnex.sim.reactive import AGENT_MODES
 
 
 @main.command("reproduce")
 @click.option("--data", "data", multiple=True, type=click.Path(exists=True, path_type=Path),
               help="Real nuScenes dataroot(s) and/or Waymo file folders; default: the embedded synth world.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("mdnex-reproduce"),
-              show_default=True, help="Work and output folder (a rerun resumes it).")
+@out_option(help="Work and output folder (a rerun resumes it).", default=Path("mdnex-reproduce"), file_okay=False,
+            path_type=Path)
 @click.option("--models", default=None,
               help="Comma-separated model names to evaluate [default: every bundled model "
                    "(mdnex.plugin.BUILTIN_MODELS)].")
 @click.option("--agents", default=",".join(AGENT_MODES), show_default=True,
               help="Comma-separated agent modes; each model is evaluated once per mode (mdnex evaluate --agents).")
 @click.option("--scenes", type=click.IntRange(min=1), default=None, help="Scenes per format for mdnex synth.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Synth seed.")
-@click.option("--min-test-episodes", type=click.IntRange(min=0), default=None,
-              help="Test-split floor for the preset subset [default: 50 for synth, 1 with --data].")
+@seed_option(help="Synth seed.")
+@min_test_episodes_option(help="Test-split floor for the preset subset [default: 50 for synth, 1 with --data].",
+                          default=None)
 @click.option("--checkpoint", "checkpoints", multiple=True, metavar="MODEL=PATH",
               help="Evaluate MODEL from this checkpoint (repeatable), e.g. xyz-drive=ckpt.safetensors.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Workers inside each convert / evaluate stage.")
-@click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
-              help="Independent stages run at once (converters; evaluations of different models).")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bars (stage lines still print).")
+@workers_option(help="Workers inside each convert / evaluate stage.")
+@jobs_option(help="Independent stages run at once (converters; evaluations of different models).")
+@quiet_option(help="No progress bars (stage lines still print).")
 def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, checkpoints, workers, jobs,
                   quiet) -> None:
     """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""

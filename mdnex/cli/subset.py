@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import json
-import shlex
 import sys
 
 import click
 
 from mdnex.cli import main
+from mdnex.cli.options import command_line, json_option, limit_option, min_test_episodes_option, seed_option
 from mdnex.errors import MdnexError
 
-
-def _command_line() -> str:
-    return "mdnex " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-
+MIN_TEST_HELP = "Test floor: move whole logs from train to test until met (recorded in manifest and card)."
 
 def _csv(text: str | None) -> tuple[str, ...] | None:
     if text is None:
@@ -48,15 +45,14 @@ def _summary(out: str, manifest: dict) -> str:
 @click.option("--sources", default=None, help="Keep only these sources (comma separated).")
 @click.option("--exclude-sources", default=None, help="Drop these sources (comma separated).")
 @click.option("--split", "splits", default=None, help="Keep only these splits (comma separated).")
-@click.option("--limit", type=int, default=None, help="At most this many episodes (seeded choice).")
+@limit_option(help="At most this many episodes (seeded choice).")
 @click.option("--fraction", type=float, default=None, help="Keep this fraction of the matches (seeded choice).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random choice.")
+@seed_option(help="Seed of every random choice.")
 @_mode_option
 @click.option("--preset", default=None, help="Named recipe (selection + split), e.g. md-nex-outdoor-nw.")
 @click.option("--ratios", default=None, help="Also re-split the selection, e.g. train=0.8,val=0.1,test=0.1.")
 @click.option("--by", default="log", show_default=True, help="Split grouping: log, episode, location, source_id.")
-@click.option("--min-test-episodes", type=int, default=0, show_default=True,
-              help="Test floor: move whole logs from train to test until met (recorded in manifest and card).")
+@min_test_episodes_option(help=MIN_TEST_HELP)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output dataset.")
 @click.option("--reuse", is_flag=True, help="Keep an existing output built by the same recipe from the same inputs.")
 @click.option("--dry-run", is_flag=True, help="Print what would be selected (per source and split); write nothing.")
@@ -73,8 +69,8 @@ def subset_cmd(inputs, out, where, sources, exclude_sources, splits, limit, frac
         p = get_preset(preset)
         src = _csv(sources) if sources is not None else p.sources
         excl = tuple(_csv(exclude_sources) or ()) + p.exclude_sources
-        sel = Selection(where=where, sources=src, exclude_sources=excl, splits=_csv(splits), limit=limit,
-                        fraction=fraction, seed=seed)
+        sel = Selection(where=where, sources=src, exclude_sources=excl, exclude_tags=p.exclude_tags,
+                        splits=_csv(splits), limit=limit, fraction=fraction, seed=seed)
         split_spec = SplitSpec(parse_ratios(ratios) if ratios else p.ratios, seed=seed, by=by,
                                stratify=p.stratify, min_test_episodes=min_test_episodes)
     else:
@@ -93,7 +89,7 @@ def subset_cmd(inputs, out, where, sources, exclude_sources, splits, limit, frac
         return
     if out is None:
         raise MdnexError("--to", "an output folder is required (or use --dry-run)")
-    manifest = make_subset(list(inputs), out, sel, split_spec, mode=mode, command=_command_line(),
+    manifest = make_subset(list(inputs), out, sel, split_spec, mode=mode, command=command_line(),
                            preset=preset, overwrite=overwrite, reuse=reuse)
     click.echo(_summary(out, manifest))
 
@@ -103,11 +99,10 @@ def subset_cmd(inputs, out, where, sources, exclude_sources, splits, limit, frac
 @click.option("--to", "out", required=True, type=click.Path(), help="Output dataset folder.")
 @click.option("--ratios", default="train=0.825,val=0.125,test=0.05", show_default=True,
               help="Split ratios (or counts) by name.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@seed_option()
 @click.option("--by", default="log", show_default=True, help="Grouping kept whole: log, episode, location, source_id.")
 @click.option("--stratify", default="source", show_default=True, help="Stratify by this column ('none' to disable).")
-@click.option("--min-test-episodes", type=int, default=0, show_default=True,
-              help="Test floor: move whole logs from train to test until met (recorded in manifest and card).")
+@min_test_episodes_option(help=MIN_TEST_HELP)
 @_mode_option
 @click.option("--overwrite", is_flag=True, help="Replace an existing output dataset.")
 def split_cmd(dataset, out, ratios, seed, by, stratify, min_test_episodes, mode, overwrite) -> None:
@@ -118,7 +113,7 @@ def split_cmd(dataset, out, ratios, seed, by, stratify, min_test_episodes, mode,
 
     spec = SplitSpec(parse_ratios(ratios), seed=seed, by=by,
                      stratify=None if stratify in ("none", "") else stratify, min_test_episodes=min_test_episodes)
-    manifest = make_subset([dataset], out, Selection(seed=seed), spec, mode=mode, command=_command_line(),
+    manifest = make_subset([dataset], out, Selection(seed=seed), spec, mode=mode, command=command_line(),
                            overwrite=overwrite)
     click.echo(_summary(out, manifest))
 
@@ -136,7 +131,7 @@ def split_cmd(dataset, out, ratios, seed, by, stratify, min_test_episodes, mode,
 @click.option("--path-buffer-m", type=float, default=None,
               help="Refine box overlaps: ego paths must come this close [m] (reads the frames of candidates).")
 @click.option("--max-listed", type=int, default=50, show_default=True)
-@click.option("--json", "as_json", is_flag=True, help="Print the full report as one JSON object.")
+@json_option(help="Print the full report as one JSON object.")
 def check_overlap_cmd(dataset_a, dataset_b, split_a, split_b, checks, geo_sources, min_overlap_m2, path_buffer_m,
                       max_listed, as_json) -> None:
     """Leakage between two datasets by log id, episode fingerprint and geography (exit 1 on overlap)."""

@@ -7,6 +7,7 @@ import time
 import click
 
 from mdnex.cli import main
+from mdnex.cli.options import force_option, out_option, quiet_option, seed_option, workers_option
 
 
 def _formats(ctx, param, value: str) -> tuple:
@@ -20,24 +21,23 @@ def _formats(ctx, param, value: str) -> tuple:
 
 
 @main.command("synth")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@out_option(help="Output folder.", file_okay=False)
 @click.option("--scenes", default=24, show_default=True, type=click.IntRange(min=1, max=2000),
               help="Scenes per product (nuScenes scenes, Waymo segments, WOMD scenarios).")
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="World seed.")
+@seed_option(help="World seed.")
 @click.option("--formats", default="nuscenes,waymo", show_default=True, callback=_formats,
               help="Comma-separated: nuscenes, waymo, bddx (BDD-X clips: video, info JSON, annotation CSV).")
 @click.option("--no-images", is_flag=True, help="Skip camera rendering (tables, CAN, maps and labels only).")
-@click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1, max=256),
-              help="Processes; the files are identical for any worker count.")
-@click.option("--force", is_flag=True, help="Write into a non-empty folder mdnex did not make (never deletes).")
-@click.option("-q", "--quiet", is_flag=True, help="No progress output.")
-def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool, workers: int, force: bool,
+@workers_option(help="Processes; the files are identical for any worker count.", max_workers=256)
+@force_option()
+@quiet_option(help="No progress output.")
+def synth(out: str, scenes: int, seed: int, formats: tuple, no_images: bool, workers: int, force: bool,
           quiet: bool) -> None:
     """Generate the procedural town as DIR/nuscenes (v1.0-synth) and DIR/waymo (Scenario + Frame TFRecords)."""
     from mdnex.io.outputs import check_output_folder
     from mdnex.synth.run import SynthConfig, synthesize
 
-    check_output_folder(out_dir, "synth", force=force)
+    check_output_folder(out, "synth", force=force)
 
     cfg = SynthConfig(scenes=scenes, seed=seed, formats=formats, render=not no_images)
     done = [0]
@@ -48,6 +48,6 @@ def synth(out_dir: str, scenes: int, seed: int, formats: tuple, no_images: bool,
             click.echo(f"[{done[0]}] {product} {name}", err=True)
 
     t = time.perf_counter()
-    summary = synthesize(out_dir, cfg, progress=tick, workers=workers)
+    summary = synthesize(out, cfg, progress=tick, workers=workers)
     sizes = ", ".join(f"{fmt} {sum(summary[fmt]['bytes'].values()) / 1e6:.1f} MB" for fmt in formats)
-    click.echo(f"synth: {scenes} scenes per product ({sizes}) in {time.perf_counter() - t:.1f} s -> {out_dir}")
+    click.echo(f"synth: {scenes} scenes per product ({sizes}) in {time.perf_counter() - t:.1f} s -> {out}")

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
 from pathlib import Path
 
 import click
 
 from mdnex.cli import main
+from mdnex.cli.options import (batch_size_option, command_line, frame_stride_option, out_option, quiet_option,
+                               seed_option, split_option)
 from mdnex.errors import MdnexError
 
 
@@ -20,11 +20,11 @@ from mdnex.errors import MdnexError
 @click.option("--ablation", default=None, help="Table 1 ablation id (A1 ... G2).")
 @click.option("--epochs", type=float, default=1.0, show_default=True, help="Passes over the training samples.")
 @click.option("--max-steps", type=int, default=None, help="Stop after this many optimiser steps (wins over --epochs).")
-@click.option("--batch-size", type=int, default=16, show_default=True)
+@batch_size_option(default=16)
 @click.option("--lr", type=float, default=1e-3, show_default=True)
-@click.option("--split", default="train", show_default=True, help="Episodes of this split; 'all' for every episode.")
-@click.option("--frame-stride", type=int, default=1, show_default=True, help="Use every n-th query frame.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@split_option(default="train", help="Episodes of this split; 'all' for every episode.")
+@frame_stride_option(help="Use every n-th query frame.")
+@seed_option()
 @click.option("--route-inputs", type=click.Choice(["logged", "navigation"]), default="logged", show_default=True,
               help="Route inputs to train on: the stored logged-path ones (consistent with the expert labels) "
                    "or the rules' navigation route (what the closed loop gives).")
@@ -54,8 +54,8 @@ from mdnex.errors import MdnexError
               help="Do not record DAgger states within the teacher's braking distance of the goal plus this "
                    "many metres (the teacher brakes to rest there; the rules end an episode in the goal band).")
 @click.option("--dagger-keep-goal-ramp", is_flag=True, help="Record those states too.")
-@click.option("--out", required=True, type=click.Path(), help="Checkpoint file (*.safetensors) or folder.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
+@out_option(help="Checkpoint file (*.safetensors) or folder.")
+@quiet_option(help="No progress lines.")
 def train_cmd(dataset, model_name, config_name, ablation, epochs, max_steps, batch_size, lr, split, frame_stride,
               seed, route_inputs, explanations_from, threads, save_every, no_resume, init_checkpoint, dagger_rounds,
               dagger_episodes, dagger_query_stride, dagger_beta, dagger_teacher, dagger_goal_margin,
@@ -85,7 +85,7 @@ def train_cmd(dataset, model_name, config_name, ablation, epochs, max_steps, bat
                                explanations_from=explanations_from)
     except ValueError as e:
         raise MdnexError("mdnex train", str(e)) from None
-    command = "mdnex " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = command_line()
     log = (lambda m: None) if quiet else (lambda m: click.echo(m, err=True))
     if dagger_rounds:
         from mdnex.train.dagger import DaggerOptions, train_dagger
@@ -121,7 +121,7 @@ def _train_physnav_cues(dataset, out, split, frame_stride, max_steps, batch_size
                                lr=lr if lr != 1e-3 else 2e-3, seed=seed, threads=threads)
     except ValueError as e:
         raise MdnexError("mdnex train", str(e)) from None
-    command = "mdnex " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = command_line()
     log = (lambda m: None) if quiet else (lambda m: click.echo(m, err=True))
     meta = train_cues(mdnex.open_dataset(dataset), Path(out), opts, command=command, log=log)
     click.echo(f"wrote {out}: {opts.steps} steps on {meta['label_counts']['samples']} samples, "

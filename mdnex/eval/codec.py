@@ -1,33 +1,37 @@
-"""Lossless JSON form of result records (dataclasses, numpy arrays, enums), without pickle.
+"""Lossless JSON form of result records (dataclasses, numpy arrays), without pickle.
 
-Decoding rebuilds dataclasses only from modules under ``mdnex.`` so a results folder
-can never make the reader import arbitrary code.
+A dataclass is written under its name in :data:`RECORD_TYPES` and decoding rebuilds only those
+classes, so a results folder can never make the reader import code, and moving a class keeps
+old result files readable.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import enum
-import importlib
 import math
 from typing import Any
 
 import numpy as np
 
 from mdnex.errors import MdnexError
+from mdnex.metrics.outcome import EpisodeOutcome, Infraction
 
-_ALLOWED_PREFIXES = ("mdnex.",)
+RECORD_TYPES: dict[str, type] = {"EpisodeOutcome": EpisodeOutcome, "Infraction": Infraction}
+"""Every class a result record may hold, by the name result files give it."""
+_NAMES = {cls: name for name, cls in RECORD_TYPES.items()}
+_LEGACY_PATHS = {"mdnex.metrics.outcome:EpisodeOutcome": "EpisodeOutcome",
+                 "mdnex.metrics.outcome:Infraction": "Infraction"}
+"""Result files of schema version 1 name the same classes by module path."""
 
 
 def encode(obj: Any) -> Any:
     """A JSON-serialisable form of ``obj`` that :func:`decode` turns back into an equal object."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        cls = type(obj)
-        return {"__dataclass__": f"{cls.__module__}:{cls.__qualname__}",
+        name = _NAMES.get(type(obj))
+        if name is None:
+            raise TypeError(f"{type(obj).__name__} is not a registered result record type")
+        return {"__dataclass__": name,
                 "fields": {f.name: encode(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
-    if isinstance(obj, enum.Enum):
-        cls = type(obj)
-        return {"__enum__": f"{cls.__module__}:{cls.__qualname__}", "value": encode(obj.value)}
     if isinstance(obj, np.ndarray):
         if obj.dtype == object:
             return {"__ndarray__": [encode(v) for v in obj.ravel().tolist()], "dtype": "object",
@@ -61,14 +65,11 @@ def _float(v: Any) -> Any:
     return v
 
 
-def _resolve(path: str) -> Any:
-    module, _, qual = path.partition(":")
-    if not module.startswith(_ALLOWED_PREFIXES) and module != "mdnex":
-        raise MdnexError(path, "result record names a class outside mdnex")
-    obj = importlib.import_module(module)
-    for part in qual.split("."):
-        obj = getattr(obj, part)
-    return obj
+def _resolve(name: str) -> type:
+    cls = RECORD_TYPES.get(_LEGACY_PATHS.get(name, name))
+    if cls is None:
+        raise MdnexError(name, "result record names a class that is not a registered record type")
+    return cls
 
 
 def decode(data: Any) -> Any:
@@ -86,8 +87,6 @@ def decode(data: Any) -> Any:
             if k not in init:
                 object.__setattr__(obj, k, v)
         return obj
-    if "__enum__" in data:
-        return _resolve(data["__enum__"])(decode(data["value"]))
     if "__ndarray__" in data:
         if data["dtype"] == "object":
             arr = np.empty(len(data["__ndarray__"]), dtype=object)

@@ -123,7 +123,7 @@ def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], input
                         n_layers: int) -> Observations:
     """Observations of episode ``eps[k]`` at its frame row ``rows[k]``, at the logged pose."""
     from mdnex import constants as C
-    from mdnex.raster.codec import decode_bev
+    from mdnex.format.bev import decode_bev
 
     ids = tuple(e.episode_id for e in eps)
     fi = np.array([e.frame_index[r] for e, r in zip(eps, rows)], dtype=np.int32)

@@ -5,7 +5,7 @@ left/right, accelerate, follow) is compared with what the vehicle then did over 
 2 s: the simulated trajectory in closed loop, the logged one in open loop. Where the
 dataset has reference explanations (``explanations`` table: frame ranges with action and
 justification), BLEU-4, ROUGE-L and CIDEr-lite against the references covering the step's
-frame. The scoring functions are those of ``mdnex.models.xyz_drive.explain_score``.
+frame. The scoring functions are those of :mod:`mdnex.metrics.explain`.
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+
+from mdnex.metrics.explain import consistency, executed_maneuvers, overlap_scores, stated_maneuver
 
 
 def _references(ep) -> list[tuple[int, int, str]]:
@@ -27,9 +29,6 @@ def _references(ep) -> list[tuple[int, int, str]]:
 
 def explanation_scores(results: Sequence, ds, rules, mode: str) -> dict:
     """Consistency and overlap over all explained query steps of the run (``{}`` when none)."""
-    from mdnex.models.xyz_drive.explain_score import (consistency, executed_maneuvers, overlap_scores,
-                                                       stated_maneuver)
-
     stated, executed, hyps, refs = [], [], [], []
     dt = rules.rollout.dt_s
     for r in results:

@@ -74,12 +74,13 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rul
 
     ``latency_budget_s`` overrides the rules' per-query budget (0 = no budget); ``agents`` is the
     agent mode (``log`` or ``reactive``)."""
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
+    from mdnex.synth.render import EpisodeRenderer
 
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     shown = visible_inputs(model.inputs, rules)
-    sim = BatchRollout(list(episodes), rules, shown, agents=agents)
+    sim = BatchRollout(list(episodes), rules, shown, agents=agents, camera_renderer=EpisodeRenderer)
     infos = [episode_info(ep, rules, model.privileged, sc.nav_route, labels[ep.episode_id])
              for ep, sc in zip(episodes, sim.scenes)]
     guard = guard_for(model.plugin, rules, latency_budget_s)

@@ -5,16 +5,22 @@ Layout of an evaluation output folder::
     DIR/
       run.json                   identity of the run: model id + config hash, rules hash,
                                  dataset fingerprint, mode (a rerun must match it)
-      summary.json               aggregate metrics + provenance (rewritten at the end)
+      summary.json               aggregate metrics + provenance (rewritten at the end):
+                                 mdnex.eval.summary.RunSummary.to_dict()
       episodes.parquet           one row per episode: outcome headline (success, spl, termination,
                                  infractions), status and fault reason (for tables and paired tests)
-      episodes/<id>.parquet      one row per query step: trajectory, action, explanation, latency;
-                                 schema metadata ``mdnex.result``: the outcome and its infractions
-      episodes/<id>.json         outcome (lossless), infractions, status, failure reason
+      episodes/<id>.parquet      one row per query step (STEPS_SCHEMA): trajectory, action,
+                                 explanation, latency; schema metadata ``mdnex.result``: the
+                                 outcome headline, so the file stands alone
+      episodes/<id>.json         EpisodeResult.to_dict(): outcome (lossless), status, failure reason
+
+Both JSON files carry ``schema_version`` (:data:`SCHEMA_VERSION`); readers go through
+:func:`load_episode` and :func:`mdnex.eval.summary.read_summary`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 from dataclasses import dataclass, field
@@ -29,12 +35,19 @@ import pyarrow.parquet as pq
 from mdnex.errors import MdnexError
 from mdnex.eval import codec
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
-from mdnex.paths import check_id
+from mdnex.metrics.outcome import EpisodeOutcome
+from mdnex.paths import EPISODES_TABLE, check_id
 
 RUN_FILE = "run.json"
 SUMMARY_FILE = "summary.json"
 EPISODES_DIR = "episodes"
-RESULT_VERSION = 1
+PARQUET_META_KEY = b"mdnex.result"
+SCHEMA_VERSION = 2
+"""Version of the results format that ``summary.json`` and ``episodes/<id>.json`` carry as
+``schema_version``. Version 1 (files without the field) names record classes by module path;
+version 2 by their :data:`mdnex.eval.codec.RECORD_TYPES` name."""
+SCHEMA_VERSIONS = (1, 2)
+"""The versions this mdnex reads."""
 
 STEPS_SCHEMA = pa.schema([
     ("step", pa.int32()),                 # query number within the episode
@@ -49,6 +62,18 @@ STEPS_SCHEMA = pa.schema([
     ("batch_size", pa.int32()),
     ("fault", pa.string()),               # plugin fault at this step, else null
 ])
+STATUSES = ("ok", "failed", "error")
+"""ok | failed (plugin fault) | error (the harness could not run the episode)."""
+
+
+def schema_version(data: dict, where: str | Path) -> int:
+    """The results-format version of a file's contents (no ``schema_version``: version 1, the
+    files written before the field existed); an unknown version is an MdnexError naming ``where``."""
+    v = data.get("schema_version", 1)
+    if isinstance(v, bool) or v not in SCHEMA_VERSIONS:
+        raise MdnexError(where, f"results schema_version {v!r} is not supported (this mdnex reads "
+                                f"{', '.join(map(str, SCHEMA_VERSIONS))}); use a newer mdnex")
+    return int(v)
 
 
 @dataclass
@@ -56,21 +81,55 @@ class EpisodeResult:
     """Everything recorded for one evaluated episode.
 
     ``outcome`` is the simulator's EpisodeOutcome (closed loop) or an open-loop record
-    (dict); ``steps`` is a STEPS_SCHEMA table; ``record`` holds JSON-able extras.
+    (dict); ``steps`` is a STEPS_SCHEMA table (None when a reader left the Parquet unread);
+    ``record`` holds JSON-able extras; ``run`` is the identity of the run that wrote it (run.json).
+    :meth:`to_dict` always writes the current :data:`SCHEMA_VERSION`.
     """
 
     episode_id: str
     mode: str
     outcome: Any
-    steps: pd.DataFrame
-    status: str = "ok"                    # ok | failed (plugin fault) | error (harness could not run it)
+    steps: pd.DataFrame | None
+    status: str = "ok"
     reason: str | None = None
     record: dict = field(default_factory=dict)
+    run: dict | None = None
+    schema_version: int = SCHEMA_VERSION  # of the file it was read from
 
     def __post_init__(self) -> None:
         check_id(self.episode_id)
-        if self.status not in ("ok", "failed", "error"):
+        if self.status not in STATUSES:
             raise ValueError(f"EpisodeResult.status {self.status!r}")
+
+    def headline(self) -> dict:
+        """Human-readable headline fields of the outcome (its ``to_dict()``; open loop: the record
+        without its metric sums)."""
+        if isinstance(self.outcome, EpisodeOutcome):
+            return codec.encode(self.outcome.to_dict())
+        if isinstance(self.outcome, dict):
+            return {k: codec.encode(v) for k, v in self.outcome.items() if not isinstance(v, np.ndarray)
+                    and k not in ("metrics", "means")}
+        return {}
+
+    def to_dict(self) -> dict:
+        """The ``episodes/<id>.json`` form: everything but the steps (they are in the Parquet)."""
+        return {"schema_version": SCHEMA_VERSION, "episode_id": self.episode_id, "mode": self.mode,
+                "status": self.status, "reason": self.reason, "run": self.run, "summary": self.headline(),
+                "record": codec.encode(self.record), "outcome": codec.encode(self.outcome)}
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str | Path, steps: pd.DataFrame | None = None) -> EpisodeResult:
+        """Inverse of :meth:`to_dict` for every version in :data:`SCHEMA_VERSIONS` (``summary`` is
+        derived from the outcome and not read back); a bad record is an MdnexError naming ``where``."""
+        version = schema_version(data, where)
+        try:
+            return cls(episode_id=data["episode_id"], mode=data["mode"], outcome=codec.decode(data["outcome"]),
+                       steps=steps, status=data["status"], reason=data.get("reason"),
+                       record=codec.decode(data.get("record") or {}), run=data.get("run"), schema_version=version)
+        except KeyError as e:
+            raise MdnexError(where, f"episode record without {e.args[0]!r}") from None
+        except (ValueError, TypeError, AttributeError) as e:
+            raise MdnexError(where, f"bad episode record: {e}") from None
 
 
 def steps_table(df: pd.DataFrame) -> pa.Table:
@@ -79,7 +138,8 @@ def steps_table(df: pd.DataFrame) -> pa.Table:
     return conform(df, STEPS_SCHEMA, "evaluation steps")
 
 
-def _paths(out: Path, episode_id: str) -> tuple[Path, Path]:
+def episode_paths(out: Path, episode_id: str) -> tuple[Path, Path]:
+    """``(episodes/<id>.parquet, episodes/<id>.json)`` of a results folder."""
     d = Path(out) / EPISODES_DIR
     check_id(episode_id)
     return d / f"{episode_id}.parquet", d / f"{episode_id}.json"
@@ -87,54 +147,62 @@ def _paths(out: Path, episode_id: str) -> tuple[Path, Path]:
 
 def write_result(out: Path, res: EpisodeResult, run_id: dict) -> None:
     """Write one episode's Parquet then its JSON (the JSON's presence marks the episode done)."""
-    pq_path, js_path = _paths(out, res.episode_id)
+    pq_path, js_path = episode_paths(out, res.episode_id)
     buf = io.BytesIO()
     table = steps_table(res.steps)
-    head = {"episode_id": res.episode_id, "mode": res.mode, "status": res.status, "reason": res.reason,
-            "outcome": outcome_summary(res.outcome)}
+    head = {"schema_version": SCHEMA_VERSION, "episode_id": res.episode_id, "mode": res.mode,
+            "status": res.status, "reason": res.reason, "outcome": res.headline()}
     # the outcome and its infractions travel inside the Parquet too, so the file stands alone
-    table = table.replace_schema_metadata({b"mdnex.result": json.dumps(head, default=str).encode()})
+    table = table.replace_schema_metadata({PARQUET_META_KEY: json.dumps(head, default=str).encode()})
     pq.write_table(table, buf, compression="zstd")
     # atomic rename without fsync: the JSON (fsynced) marks the episode done, and a Parquet lost
     # to a crash makes read_result() treat the episode as not done
     write_bytes_atomic(pq_path, buf.getvalue(), fsync=False)
-    write_json_atomic(js_path, {
-        "result_version": RESULT_VERSION, "episode_id": res.episode_id, "mode": res.mode,
-        "status": res.status, "reason": res.reason, "run": run_id,
-        "summary": outcome_summary(res.outcome), "record": codec.encode(res.record),
-        "outcome": codec.encode(res.outcome),
-    })
+    write_json_atomic(js_path, dataclasses.replace(res, run=run_id).to_dict())
 
 
-def outcome_summary(outcome: Any) -> dict:
-    """Human-readable headline fields of an outcome (its ``to_dict()`` when it has one)."""
-    if outcome is None:
-        return {}
-    if callable(getattr(outcome, "to_dict", None)):
-        return codec.encode(outcome.to_dict())
-    if isinstance(outcome, dict):
-        return {k: codec.encode(v) for k, v in outcome.items() if not isinstance(v, np.ndarray)
-                and k not in ("metrics", "means")}
-    return {}
+def read_json(p: Path) -> dict:
+    """A results file's JSON object; unreadable or not an object: MdnexError naming ``p``."""
+    try:
+        obj = json.loads(Path(p).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise MdnexError(p, f"invalid JSON: {e}") from e
+    if not isinstance(obj, dict):
+        raise MdnexError(p, "expected a JSON object")
+    return obj
+
+
+def read_steps(pq_path: Path) -> pd.DataFrame:
+    """The per-step table of one episode (STEPS_SCHEMA columns); unreadable: MdnexError."""
+    try:
+        return pq.read_table(pq_path).to_pandas()
+    except (OSError, pa.ArrowException) as e:
+        raise MdnexError(pq_path, f"unreadable Parquet: {e}") from e
+
+
+def load_episode(out: Path, episode_id: str, *, steps: bool = True) -> EpisodeResult:
+    """The stored result of an episode (its steps too unless ``steps=False``); a missing, bad or
+    unsupported file is an MdnexError naming it."""
+    pq_path, js_path = episode_paths(out, episode_id)
+    res = EpisodeResult.from_dict(read_json(js_path), js_path)
+    if steps:
+        res.steps = read_steps(pq_path)
+    return res
 
 
 def read_result(out: Path, episode_id: str, run_id: dict | None = None) -> EpisodeResult | None:
     """The stored result of an episode, or None when absent, unreadable or from another run
     (the episode is then evaluated again and its files replaced)."""
-    pq_path, js_path = _paths(out, episode_id)
+    pq_path, js_path = episode_paths(out, episode_id)
     if not js_path.exists() or not pq_path.exists():
         return None
     try:
-        data = json.loads(js_path.read_text())
-        if data.get("result_version") != RESULT_VERSION:
+        res = load_episode(out, episode_id, steps=False)
+        if run_id is not None and res.run != run_id:
             return None
-        if run_id is not None and data.get("run") != run_id:
-            return None
-        steps = pq.read_table(pq_path).to_pandas()
-        return EpisodeResult(episode_id=data["episode_id"], mode=data["mode"], outcome=codec.decode(data["outcome"]),
-                             steps=steps, status=data["status"], reason=data.get("reason"),
-                             record=codec.decode(data.get("record") or {}))
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, MdnexError, pa.ArrowException):
+        res.steps = read_steps(pq_path)
+        return res
+    except MdnexError:
         return None
 
 
@@ -158,21 +226,22 @@ def check_run(out: Path, run_id: dict) -> None:
     write_json_atomic(p, run_id)
 
 
+_TABLE_FIELDS = ("log_id", "source", "success", "spl", "termination", "termination_step", "path_length_m",
+                 "optimal_length_m", "progress_ratio", "stale_share")
+"""The ``EpisodeOutcome.to_dict()`` fields that ``episodes.parquet`` repeats (null for open loop)."""
+
+
 def episodes_table(results) -> pd.DataFrame:
     """One row per episode: the outcome headline, status and fault reason."""
     rows = []
     for r in results:
-        d = outcome_summary(r.outcome)
-        infr = d.get("infractions") or []
+        d = r.outcome.to_dict() if isinstance(r.outcome, EpisodeOutcome) else {}
+        infr = d.get("infractions", [])
         rows.append({
             "episode_id": r.episode_id, "mode": r.mode, "status": r.status, "reason": r.reason,
-            "log_id": d.get("log_id"), "source": d.get("source"),
-            "success": d.get("success"), "spl": d.get("spl"), "termination": d.get("termination"),
-            "termination_step": d.get("termination_step"), "path_length_m": d.get("path_length_m"),
-            "optimal_length_m": d.get("optimal_length_m"), "progress_ratio": d.get("progress_ratio"),
-            "stale_share": d.get("stale_share"), "queries": int(len(r.steps)),
-            "camera_source": d.get("camera_source") or "logged",
-            "infractions": [i["name"] if isinstance(i, dict) else str(i) for i in infr],
+            **{k: d.get(k) for k in _TABLE_FIELDS}, "queries": int(len(r.steps)),
+            "camera_source": d.get("camera_source", "logged"),
+            "infractions": [i["name"] for i in infr],
             "infractions_json": json.dumps(infr, default=str),
         })
         means = r.outcome.get("means") if isinstance(r.outcome, dict) else None
@@ -184,4 +253,4 @@ def episodes_table(results) -> pd.DataFrame:
 def write_episodes_table(out: Path, results) -> None:
     buf = io.BytesIO()
     pq.write_table(pa.Table.from_pandas(episodes_table(results), preserve_index=False), buf, compression="zstd")
-    write_bytes_atomic(Path(out) / "episodes.parquet", buf.getvalue())
+    write_bytes_atomic(Path(out) / EPISODES_TABLE, buf.getvalue())

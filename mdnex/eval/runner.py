@@ -12,26 +12,23 @@ crashes or exits fails its episodes, not the run.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-import numpy as np
-
 from mdnex.errors import MdnexError
-from mdnex.eval.results import (SUMMARY_FILE, EpisodeResult, check_run, read_result, write_episodes_table,
-                                write_result)
+from mdnex.eval.config import MODES, EvalConfig
+from mdnex.eval.results import EpisodeResult, check_run, read_result, write_episodes_table, write_result
 from mdnex.io.atomic import AtomicFile, write_json_atomic
 from mdnex.io.training_lineage import train_overlap
-from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.paths import TMP_PREFIX
 from mdnex.plugin import ModelSpec
 from mdnex.sim.contract import localisation_of, track_of
 from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
 
-MODES = ("closed-loop", "open-loop")
 PREDICTIONS_FILE = "predictions.parquet"
 """Open-loop runs also write their answers as a submission (docs/submission.md)."""
 
@@ -161,11 +158,11 @@ def _message(e: BaseException) -> str:
     return " ".join((str(e) if isinstance(e, MdnexError) else f"{type(e).__name__}: {e}").split())
 
 
-def _items(dataset: str, ids: list[str], model: ModelSpec, rules: str, mode: str, batch_size: int,
-           budget_s: float | None, agents: str, sandbox: bool, query_timeout_s: float | None) -> list[EvalItem]:
-    return [EvalItem(dataset, tuple(ids[k:k + batch_size]), model, rules, mode, budget_s, agents, sandbox,
-                     query_timeout_s)
-            for k in range(0, len(ids), batch_size)]
+def _items(dataset: str, ids: list[str], model: ModelSpec, config: EvalConfig) -> list[EvalItem]:
+    c, n = config, config.batch_size
+    return [EvalItem(dataset, tuple(ids[k:k + n]), model, c.rules, c.mode, c.latency_budget_s, c.agents, c.sandbox,
+                     c.query_timeout_s)
+            for k in range(0, len(ids), n)]
 
 
 def _progress(total: int, initial: int, quiet: bool):
@@ -174,15 +171,13 @@ def _progress(total: int, initial: int, quiet: bool):
     return tqdm(total=total, initial=initial, desc="evaluate", unit="ep", disable=quiet, leave=False)
 
 
-def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: str | None = None,
-             model_kwargs: dict | None = None, split: str | None = "test", mode: str = "closed-loop",
-             workers: int = 1, executor: str = "local", address: str | None = None, rules: str = DEFAULT_RULES,
-             batch_size: int = 16, quiet: bool = False, limit: int | None = None,
-             latency_budget_s: float | None = None, agents: str = AGENTS_LOG, sandbox: bool = True,
-             query_timeout_s: float | None = None, allow_train_overlap: bool = False) -> dict:
-    """Evaluate a model on a dataset split and write ``out/summary.json``; returns the summary.
+def evaluate(dataset: str | Path, model: str | ModelSpec, out: str | Path,
+             config: EvalConfig = EvalConfig()) -> dict:
+    """Evaluate ``model`` (a name, ``module:Class``, ``file.py:Class``, or a :class:`~mdnex.plugin.ModelSpec`
+    with a checkpoint and constructor kwargs) on a dataset split as ``config`` says and write
+    ``out/summary.json``; returns the summary.
 
-    ``latency_budget_s`` overrides the rules' per-query budget (0 = none); the value in force
+    ``config.latency_budget_s`` overrides the rules' per-query budget (0 = none); the value in force
     is part of the run's identity and of the summary, so results under another budget are
     never mixed. ``agents``: ``log`` (agents replay their logs) or ``reactive`` (vehicles follow
     their logged paths with IDM speeds, :mod:`mdnex.sim.reactive`); part of the run's identity. The
@@ -194,20 +189,13 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     to evaluate (same episode or log, :func:`mdnex.io.training_lineage.train_overlap`) is refused
     unless ``allow_train_overlap``; the summary counts them (``train_overlap_episodes``)."""
     import mdnex
-    from mdnex.eval.summary import build_summary
+    from mdnex.eval.summary import build_summary, write_summary
     from mdnex.metrics.rules import load_rules
     from mdnex.parallel import run_items
 
-    if mode not in MODES:
-        raise MdnexError("--mode", f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
-    if agents not in AGENT_MODES:
-        raise MdnexError("--agents", f"unknown agent mode {agents!r}; choose one of {', '.join(AGENT_MODES)}")
-    if batch_size < 1:
-        raise MdnexError("--batch-size", f"must be >= 1, got {batch_size}")
-    if latency_budget_s is not None and not (np.isfinite(latency_budget_s) and latency_budget_s >= 0):
-        raise MdnexError("--latency-budget", f"must be a number >= 0, got {latency_budget_s}")
-    if query_timeout_s is not None and not (np.isfinite(query_timeout_s) and query_timeout_s > 0):
-        raise MdnexError("--query-timeout", f"must be a number > 0, got {query_timeout_s}")
+    c = config
+    split, mode, agents, rules, sandbox = c.split, c.mode, c.agents, c.rules, c.sandbox
+    workers, executor, query_timeout_s, latency_budget_s = c.workers, c.executor, c.query_timeout_s, c.latency_budget_s
     t_start = time.time()
     try:
         rules_obj = load_rules(rules)
@@ -216,22 +204,22 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     from mdnex.eval.episodes import select_episode_ids
 
     budget = _budget(latency_budget_s, rules_obj)
-    spec = ModelSpec(model, checkpoint, tuple(sorted((model_kwargs or {}).items())))
+    spec = model if isinstance(model, ModelSpec) else ModelSpec(model)
     # the sandbox child builds the model while the dataset opens; it gives the identity, then serves
     # the first work item when that runs in this process
     loaded: Any = _sandboxed(spec, budget, query_timeout_s) if sandbox else None
     try:
         ds = mdnex.open_dataset(dataset)
         ids = select_episode_ids(ds, split)
-        if limit is not None:
-            ids = ids[: int(limit)]
+        if c.limit is not None:
+            ids = ids[: c.limit]
         if mode == "closed-loop":
             _refuse_mapless(ds, ids)
         if loaded is None:
             loaded = spec.build()
         identity = loaded.identity()  # fail fast, and the model's identity for the records
         overlap = train_overlap(loaded.training_lineage(), ds, ids)
-        if overlap and not allow_train_overlap:
+        if overlap and not c.allow_train_overlap:
             raise MdnexError(f"model {identity['name']}", f"was trained on {len(overlap)} of the {len(ids)} episodes "
                              f"to evaluate (e.g. {overlap[0]}: same episode or log); evaluate another split or "
                              "pass --allow-train-overlap")
@@ -253,12 +241,11 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
             _hand_over(loaded, spec, budget, query_timeout_s)
         elif sandbox:
             loaded.close()  # before a pool starts: its workers must not inherit the socket
-        bar = _progress(len(ids), len(done), quiet)
+        bar = _progress(len(ids), len(done), c.quiet)
         try:
-            items = _items(str(Path(dataset).resolve()), todo, spec, rules, mode, batch_size, latency_budget_s,
-                           agents, sandbox, query_timeout_s)
+            items = _items(str(Path(dataset).resolve()), todo, spec, c)
             for item, result in run_items(evaluate_item, items, workers=workers, executor=executor,
-                                          address=address):
+                                          address=c.address):
                 if isinstance(result, BaseException):
                     msg = str(result) if isinstance(result, MdnexError) else f"{type(result).__name__}: {result}"
                     for eid in item.episode_ids:
@@ -281,20 +268,17 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
     results = [done[e] for e in ids if e in done]
     summary = build_summary(results, rules_obj, ds, identity, mode=mode, split=split,
                             errors=errors, wall_s=time.time() - t_start, workers=workers, executor=executor,
-                            batch_size=batch_size)
-    summary["latency"].update({"budget_s": budget, "budget_from_rules": latency_budget_s is None,
-                               "query_timeout_s": query_timeout_s})
-    summary["sandbox"] = bool(sandbox)
-    summary["train_overlap_episodes"] = len(overlap)
-    summary["agents"] = agents
-    summary["camera_source"] = camera_source_counts(results)
-    # vehicles of --agents reactive without a path: they replayed their logs (docs/benchmark.md)
-    summary["reactive_replayed_agents"] = sum(int((r.outcome.get("replayed_agents") if isinstance(r.outcome, dict)
-                                                   else getattr(r.outcome, "replayed_agents", 0)) or 0)
-                                              for r in results)
-    summary["track"] = track_of(loaded.inputs, loaded.privileged)
-    summary["localisation"] = localisation_of(loaded.inputs)
-    write_json_atomic(out / SUMMARY_FILE, summary)
+                            batch_size=c.batch_size)
+    summary = dataclasses.replace(
+        summary, latency={**summary.latency, "budget_s": budget, "budget_from_rules": latency_budget_s is None,
+                          "query_timeout_s": query_timeout_s},
+        sandbox=bool(sandbox), train_overlap_episodes=len(overlap), agents=agents,
+        camera_source=camera_source_counts(results),
+        # vehicles of --agents reactive without a path: they replayed their logs (docs/benchmark.md)
+        reactive_replayed_agents=sum(int((r.outcome.get("replayed_agents") if isinstance(r.outcome, dict)
+                                          else getattr(r.outcome, "replayed_agents", 0)) or 0) for r in results),
+        track=track_of(loaded.inputs, loaded.privileged), localisation=localisation_of(loaded.inputs))
+    write_summary(out, summary)
     write_episodes_table(out, results)
     if mode == "open-loop":
         write_predictions(out / PREDICTIONS_FILE, results, ds.fingerprint)
@@ -302,7 +286,7 @@ def evaluate(dataset: str | Path, model: str, out: str | Path, *, checkpoint: st
         write_json_atomic(out / "errors.json", dict(sorted(errors.items())))
     elif (out / "errors.json").exists():
         (out / "errors.json").unlink()
-    return summary
+    return summary.to_dict()
 
 
 def _refuse_mapless(ds, ids: list[str]) -> None:
@@ -336,19 +320,6 @@ def camera_source_counts(results: Iterable[EpisodeResult]) -> dict:
         src = getattr(r.outcome, "camera_source", None) or "logged"
         counts[src if src in counts else "logged"] += 1
     return counts
-
-
-def latency_stats(results: Iterable[EpisodeResult]) -> dict:
-    """Per-query latency [s] over all steps (call time / batch size): mean, p50, p95, max, queries."""
-    lat = [r.steps["latency_s"].to_numpy(float) for r in results if len(r.steps)]
-    if not lat:
-        return {"queries": 0}
-    a = np.concatenate(lat)
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        return {"queries": 0}
-    return {"queries": int(a.size), "mean_s": float(a.mean()), "p50_s": float(np.percentile(a, 50)),
-            "p95_s": float(np.percentile(a, 95)), "max_s": float(a.max())}
 
 
 def write_predictions(path: Path, results: Iterable[EpisodeResult], dataset_fingerprint: str) -> None:

@@ -13,6 +13,9 @@ import pandas as pd
 from mdnex import constants as C
 from mdnex.geometry.se2 import to_local, wrap_angle
 
+WAYPOINT_FIELDS = ("wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m", "wp_rel_yaw_rad")
+"""The next-waypoint columns of :func:`waypoint_observation` (frames table, ``Observations.goal``)."""
+
 
 def path_stations(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Cumulative arc length [m] of a polyline, shape (N,), starting at 0."""
@@ -85,7 +88,7 @@ def next_waypoints(stations_m: np.ndarray, waypoint_stations_m: np.ndarray,
 
 
 def waypoint_observation(ex, ey, eyaw, wx, wy, wyaw) -> dict[str, np.ndarray]:
-    """Next-waypoint columns for ego poses and their waypoints (all arrays (N,), episode-local)."""
+    """``WAYPOINT_FIELDS`` for ego poses and their waypoints (all arrays (N,), episode-local)."""
     xe, ye = to_local(wx, wy, ex, ey, eyaw)
     return {
         "wp_x_ego_m": xe, "wp_y_ego_m": ye,

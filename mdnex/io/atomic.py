@@ -13,6 +13,8 @@ import tempfile
 from pathlib import Path
 from types import TracebackType
 
+import numpy as np
+
 from mdnex.paths import TMP_PREFIX
 
 
@@ -89,8 +91,6 @@ def write_json_atomic(path: Path, obj) -> None:
 
 
 def _default(o):
-    import numpy as np
-
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):

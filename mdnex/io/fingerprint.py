@@ -70,3 +70,12 @@ def dataset_fingerprint(episode_fingerprints: dict[str, str]) -> str:
     for eid in sorted(episode_fingerprints):
         h.update(f"{eid}:{episode_fingerprints[eid]}\n".encode())
     return h.hexdigest()
+
+
+def file_sha256(path) -> str:
+    """sha256 hex of a file's bytes, read in 1 MiB blocks (checkpoints are hundreds of MiB)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

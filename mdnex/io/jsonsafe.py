@@ -1,4 +1,5 @@
-"""The one NaN-to-None cleaner for JSON summaries (strict JSON has no NaN or inf)."""
+"""The one NaN-to-None cleaner for JSON summaries (strict JSON has no NaN or inf), and its
+reading side: a value of a summary as a finite float or None."""
 
 from __future__ import annotations
 
@@ -22,3 +23,14 @@ def json_safe(obj: Any) -> Any:
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+def finite_or_none(v: Any) -> float | None:
+    """``v`` as a finite float, or None when it is missing, not a number, a bool, NaN or inf."""
+    if isinstance(v, bool) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None

@@ -10,6 +10,7 @@ command), ``counts`` {episodes, frames, agents, failed_items}, ``splits`` and ``
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from mdnex import constants as C
 from mdnex import paths
 from mdnex.errors import FormatVersionError, MdnexError
 from mdnex.format import schema as S
+from mdnex.io.atomic import write_bytes_atomic
 from mdnex.io.fingerprint import dataset_fingerprint
 
 MODALITIES = ("has_camera", "has_can", "has_traffic_lights", "has_explanations")
@@ -43,8 +45,6 @@ def check_format_version(found: str, where: object) -> None:
 
 
 def write_episodes_table(root: Path, rows: list[dict]) -> None:
-    from mdnex.io.atomic import write_bytes_atomic
-
     table = pa.Table.from_pylist(rows, schema=S.EPISODES) if rows else S.EPISODES.empty_table()
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, compression="zstd")
@@ -82,8 +82,6 @@ def build_manifest(metas: list[dict], command: str, links: dict | None = None, f
 
 
 def read_manifest(root: Path) -> dict:
-    import json
-
     p = Path(root) / paths.MANIFEST
     if not p.exists():
         raise MdnexError(p, "missing manifest; not an mdnex dataset (or its conversion never finished)")

@@ -21,8 +21,12 @@ import pyarrow.parquet as pq
 from mdnex import paths
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
+from mdnex.format.bev import decode_bev
 from mdnex.format.records import CameraCalibration, GlobalOrigin, VehicleSpec
 from mdnex.io.manifest import read_manifest
+
+# shapely (map geometry) and cv2 (camera decoding) load inside the readers that need them, so
+# ``open_dataset`` stays light for callers that only read tables.
 
 
 def read_table(path: Path, schema: pa.Schema, columns: list[str] | None = None,
@@ -153,8 +157,6 @@ class Episode:
 
     def bev(self, frame_indices=None) -> np.ndarray:
         """Stored BEV crops at the logged pose, (N, C, 256, 256) uint8 in {0, 1}."""
-        from mdnex.raster.codec import decode_bev
-
         idx, blobs = self.bev_blobs(frame_indices)
         try:
             return np.stack([decode_bev(b) for b in blobs]) if blobs else np.zeros((0, 0, 0, 0), np.uint8)

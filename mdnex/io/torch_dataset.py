@@ -5,7 +5,7 @@ Sample keys (float32 tensors unless noted):
           False without an image). JPEGs decode at a DCT-reduced size when less than full
           resolution is asked for (:func:`decode_camera`).
   bev     (C, 256, 256) uint8 stored BEV crop at the logged pose, {0, 1} (cast on the batch)
-  goal    (5,)  ``observation.GOAL_FIELDS``
+  goal    (5,)  ``geometry.route.WAYPOINT_FIELDS`` (``Observations.goal``)
   ego     (4,)  ``observation.EGO_FIELDS`` (steer = previous frame's label)
   action  (2,)  expert steer_rad, speed_norm
   has_image (bool tensor), episode_id (str), frame_index (int)
@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 import torch
 
-from mdnex.raster.codec import decode_bev
-from mdnex.sim.observation import GOAL_FIELDS
+from mdnex.format.bev import decode_bev
+from mdnex.geometry.route import WAYPOINT_FIELDS
 
 _LABELS = ["steer_rad", "speed_norm"]
 _EGO_COLUMNS = ["speed_mps", "accel_mps2", "yaw_rate_radps"]
@@ -150,11 +150,11 @@ class FrameDataset(torch.utils.data.Dataset):
             self._cache.move_to_end(k)
             return self._cache[k]
         ep = self.ds.episode(self.episode_ids[k])
-        cols = ["frame_index"] + _LABELS + list(GOAL_FIELDS) + _EGO_COLUMNS
+        cols = ["frame_index"] + _LABELS + list(WAYPOINT_FIELDS) + _EGO_COLUMNS
         fr = ep.frames(cols)
         prev_steer = np.concatenate([[0.0], fr["steer_rad"].to_numpy()[:-1]])
         arrays = {
-            "goal": fr[list(GOAL_FIELDS)].to_numpy(np.float32),
+            "goal": fr[list(WAYPOINT_FIELDS)].to_numpy(np.float32),
             "ego": np.c_[fr[_EGO_COLUMNS].to_numpy(np.float32), prev_steer.astype(np.float32)],
             "action": fr[_LABELS].to_numpy(np.float32),
         }

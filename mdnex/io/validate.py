@@ -8,13 +8,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
 from mdnex import paths
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
+from mdnex.format.bev import decode_bev
 from mdnex.io.fingerprint import dataset_fingerprint, episode_fingerprint
 from mdnex.io.reader import Dataset, read_table
-from mdnex.raster.codec import decode_bev
 
 
 def _check_episode(ds: Dataset, row: dict) -> list[str]:
@@ -89,8 +90,6 @@ def verify_episode(ds: Dataset, row: dict) -> None:
 
 def validate_dataset(path: str | Path, progress: bool = False) -> list[str]:
     """All problems found, one line each (empty when the dataset is clean)."""
-    from tqdm import tqdm
-
     try:
         ds = Dataset(path)
         episodes = ds.episodes

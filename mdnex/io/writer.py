@@ -10,8 +10,11 @@ from the per-episode ``meta.json`` files, so it is cheap and idempotent.
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import hashlib
 import json
 import os
+import re
 import shutil
 from collections import Counter
 from dataclasses import dataclass
@@ -28,6 +31,7 @@ from mdnex.format import schema as S
 from mdnex.format.records import EpisodeMeta
 from mdnex.io.atomic import fresh_tmp_dir, replace_dir, write_json_atomic
 from mdnex.io.fingerprint import dataset_fingerprint, episode_fingerprint
+from mdnex.io.manifest import build_manifest, check_format_version, write_episodes_table
 
 PARQUET_OPTIONS = dict(compression="zstd", row_group_size=1 << 20)
 UNCOMPRESSED_COLUMNS = {"camera": ("jpeg",)}
@@ -175,8 +179,6 @@ class DatasetWriter:
     @contextlib.contextmanager
     def exclusive(self):
         """Hold the folder's advisory lock while converting: a second writer says who holds it and stops."""
-        import fcntl
-
         lock = self.root / paths.LEDGER_DIR / LOCK_FILE
         f = open(lock, "a+")
         try:
@@ -197,8 +199,6 @@ class DatasetWriter:
             f.close()
 
     def _check_existing_version(self) -> None:
-        from mdnex.io.manifest import check_format_version
-
         mf = self.root / paths.MANIFEST
         if mf.exists():
             check_format_version(json.loads(mf.read_text()).get("format_version", "0"), mf)
@@ -251,21 +251,15 @@ class DatasetWriter:
                 out[entry["item"]] = entry.get("error", "")
         return out
 
-    def finalize(self, links: dict[str, str] | None = None, extra: dict | None = None,
-                 write_card: bool = True) -> dict:
-        """Rebuild ``episodes.parquet`` and ``mdnex.json`` from the episodes on disk."""
-        from mdnex.io.manifest import build_manifest, write_episodes_table
+    def finalize(self, links: dict[str, str] | None = None, extra: dict | None = None) -> dict:
+        """Rebuild ``episodes.parquet`` and ``mdnex.json`` from the episodes on disk.
 
+        The data card is not the writer's job: the converters and the subset builder write it
+        afterwards (:func:`mdnex.subset.card.write_data_card`)."""
         metas = load_episode_metas(self.root, links)
         write_episodes_table(self.root, [m["row"] for m in metas])
         manifest = build_manifest(metas, self.command, links=links, failed=len(self.failures()), extra=extra)
         write_json_atomic(self.root / paths.MANIFEST, manifest)
-        if write_card:
-            import importlib.util
-
-            if importlib.util.find_spec("mdnex.subset.card") is not None:
-                from mdnex.subset.card import write_data_card
-                write_data_card(self.root)
         return manifest
 
 
@@ -278,9 +272,6 @@ LOCK_FILE = ".lock"
 
 def _ledger_key(item_id: str) -> str:
     """A file-name-safe ledger key for any item id (paths, globs)."""
-    import hashlib
-    import re
-
     safe = re.sub(r"[^A-Za-z0-9_.\-]", "_", item_id)[-80:].lstrip("._-") or "item"
     return f"{safe}-{hashlib.sha1(item_id.encode()).hexdigest()[:10]}"
 

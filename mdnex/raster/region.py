@@ -22,7 +22,7 @@ import shapely
 
 from mdnex import constants as C
 from mdnex.geometry.se2 import to_local
-from mdnex.raster.codec import unpack_layers as unpack_words
+from mdnex.format.bev import unpack_layers as unpack_words
 from mdnex.raster.draw import draw_geometries, lane_chevrons
 from mdnex.raster.polygon_set import CROP_CENTER_PX, PolygonSet
 

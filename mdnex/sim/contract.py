@@ -3,7 +3,7 @@
 A benchmark is only as good as what a model cannot get from it for free, so under rules v2
 a non-privileged plugin reads nothing derived from the logged ego motion:
 
-- **at reset** (:class:`~mdnex.plugin.EpisodeInfo`, :data:`RESET_FIELDS`): the episode id,
+- **at reset** (:class:`~mdnex.api.EpisodeInfo`, :data:`RESET_FIELDS`): the episode id,
   the vehicle geometry, the rules, the time limit, the goal pose, the navigation route to
   the goal (map lanes, :mod:`mdnex.geometry.navroute`) and the scene descriptors
   :data:`SCENE_FIELDS`. Never the episodes row (logged speeds, durations, heading change,
@@ -12,7 +12,7 @@ a non-privileged plugin reads nothing derived from the logged ego motion:
   plus, per declared input, :data:`INPUT_FIELDS`: the exact simulated pose (``pose``, as a
   localisation stack would give it); the simulated ego state; CAN computed
   from the simulated state; the front camera rendered at the simulated state (synthetic
-  episodes, :mod:`mdnex.sim.render`) or the latest logged image at or before the simulated
+  episodes, :mod:`mdnex.synth.render`) or the latest logged image at or before the simulated
   time with its age and stale flag (real logs); the BEV crop at the simulated pose (its route layer drawn
   from the navigation route); the next navigation waypoint; the tracked road users around
   the simulated pose (``agents``: the log, or the reactive simulation under ``--agents
@@ -47,7 +47,7 @@ import dataclasses
 import numpy as np
 
 from mdnex.errors import MdnexError
-from mdnex.plugin import EpisodeInfo, ExpertLabels
+from mdnex.api import EpisodeInfo, ExpertLabels
 from mdnex.sim.observation import INPUTS, Observations
 
 RESET_FIELDS = ("episode_id", "vehicle", "route", "rules", "time_limit_s", "goal_pose", "scene")

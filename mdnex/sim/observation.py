@@ -9,7 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-GOAL_FIELDS = ("wp_x_ego_m", "wp_y_ego_m", "wp_east_m", "wp_north_m", "wp_rel_yaw_rad")
+from mdnex.geometry.route import WAYPOINT_FIELDS
+
+GOAL_FIELDS = WAYPOINT_FIELDS
 """Columns of ``Observations.goal``: the next waypoint in the ego frame and as ENU offset + relative yaw."""
 EGO_FIELDS = ("speed_mps", "accel_mps2", "yaw_rate_radps", "steer_rad")
 """Columns of ``Observations.ego``; ``steer_rad`` is the front-wheel angle last applied."""
@@ -37,6 +39,9 @@ SIGNAL_ROUTE_LATERAL_M = 2.0
 SIGNAL_ROUTE_HEADING_RAD = 0.7853981633974483
 """Without matched route lanes (rules v1, fallback routes): the signalised lane's heading at its
 stop point must agree with the route's direction within this angle [rad] (45 degrees)."""
+CAMERA_SOURCES = ("logged", "rendered")
+"""Where a closed-loop episode's camera frames came from: the logged images, or frames drawn at the
+simulated state (synthetic episodes, :mod:`mdnex.synth.render`); ``EpisodeOutcome.camera_source``."""
 INPUTS = frozenset({"pose", "camera", "bev", "goal", "ego", "can", "agents", "signals", "sensors"})
 """Input names a plugin may declare; the loader reads only those. ``agents`` and ``signals``
 put a plugin on the perception-given track (:func:`mdnex.sim.contract.track_of`); ``pose`` is

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from mdnex.converters.plausibility import TAG as IMPLAUSIBLE_MOTION_TAG
+from mdnex.constants import IMPLAUSIBLE_MOTION_TAG
 from mdnex.errors import MdnexError
 from mdnex.subset.select import Selection
 from mdnex.subset.split import SplitSpec

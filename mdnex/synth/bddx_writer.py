@@ -30,13 +30,16 @@ import cv2
 import numpy as np
 
 from mdnex.constants import DEFAULT_WHEELBASE_M
+from mdnex.converters.bddx.info import geodetic_from_enu
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import AtomicFile
 from mdnex.paths import SCENARIO_TAGS_FILE, TMP_PREFIX
 from mdnex.synth import scenarios
 from mdnex.synth.camera import Camera, optical_to_body
 from mdnex.synth.fileio import ensure_dir, write_atomic
 from mdnex.synth.scene import WEATHERS, TIMES_OF_DAY, GeneratedScene, SceneSpec, scenario_records
 from mdnex.synth.snapshot import ego_pose, render_frame
+from mdnex.synth.nuscenes_writer import cached_renderer
 from mdnex.synth.world import LOCATIONS
 
 VIDEO_W, VIDEO_H = 640, 360
@@ -95,8 +98,6 @@ def _course_deg(yaw_rad) -> np.ndarray:
 
 def info_record(g: GeneratedScene, vid: str, start_ms: int) -> dict:
     """The clip's BDD100K info object (see the module notes)."""
-    from mdnex.converters.bddx.info import geodetic_from_enu
-
     sim, dur = g.sim, g.spec.duration_s
     lat0, lon0 = GEO_ORIGIN_DEG[g.spec.location]
     tf = np.arange(0, int(np.floor(dur * FIX_HZ + 1e-9)) + 1) / FIX_HZ
@@ -139,8 +140,6 @@ def annotation_actions(g: GeneratedScene) -> list[tuple[int, int, str, str]]:
 
 def write_video(path: Path, g: GeneratedScene, seed: int) -> int:
     """Render the clip at ``VIDEO_FPS`` into ``path`` (temp file + rename). Returns its size [bytes]."""
-    from mdnex.synth.nuscenes_writer import cached_renderer
-
     town = g.sim.town
     r = cached_renderer(town, seed, camera(), g.spec.time_of_day, g.spec.weather)
     tmp = path.with_name(f"{TMP_PREFIX}{path.stem}-{os.getpid()}{VIDEO_SUFFIX}")
@@ -154,9 +153,8 @@ def write_video(path: Path, g: GeneratedScene, seed: int) -> int:
     finally:
         w.release()
     try:
-        os.replace(tmp, path)
+        AtomicFile(path, tmp).commit()
     except OSError as e:
-        tmp.unlink(missing_ok=True)
         raise MdnexError(path, f"cannot write: {e.strerror or e}") from None
     return path.stat().st_size
 

@@ -14,8 +14,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from shapely.geometry import Point
 
-from mdnex.metrics.boxes import box_corners
+from mdnex.geometry.boxes import box_corners
 from mdnex.synth import geom
 from mdnex.synth.world import CROSSWALK_DEPTH_M, LANE_WIDTH_M, WALKWAY_M, Town
 
@@ -190,7 +191,6 @@ def static_scene(town: Town, seed: int) -> StaticScene:
 
 
 def _pt(p):
-    from shapely.geometry import Point
     return Point(float(p[0]), float(p[1]))
 
 

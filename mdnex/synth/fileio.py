@@ -12,16 +12,15 @@ import os
 from pathlib import Path
 
 from mdnex.errors import MdnexError
-from mdnex.io.atomic import AtomicFile
+from mdnex.io.atomic import write_bytes_atomic
 from mdnex.paths import TMP_PREFIX
 
 
 def write_atomic(path: Path, data: bytes) -> int:
-    """Write ``data`` to ``path`` via ``.tmp-<name>`` + rename. Returns the byte count."""
+    """Write ``data`` to ``path`` via ``.tmp-<name>`` + rename, without fsync. Returns the byte count."""
     path = Path(path)
     try:
-        with AtomicFile(path, path.with_name(f"{TMP_PREFIX}{path.name}")) as tmp:
-            tmp.write_bytes(data)
+        write_bytes_atomic(path, data, fsync=False, tmp=path.with_name(f"{TMP_PREFIX}{path.name}"))
     except OSError as e:
         raise MdnexError(path, f"cannot write: {e.strerror or e}") from None
     return len(data)

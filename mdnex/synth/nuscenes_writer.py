@@ -23,7 +23,7 @@ from mdnex.synth.camera import Camera, Renderer, optical_to_body, static_scene
 from mdnex.synth.fileio import ensure_dir, write_atomic, write_json
 from mdnex.synth.nuscenes_map import (SEMANTIC_PRIOR_HASH, basemap_png, map_expansion_bytes, semantic_prior_png,
                                       token)
-from mdnex.synth.scene import GeneratedScene, description, explanation_records, scenario_records
+from mdnex.synth.scene import GeneratedScene, description, explanation_records, scenario_records, town_for
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot
 
 VERSION = "v1.0-synth"
@@ -247,7 +247,6 @@ class NuScenesWriter:
         self.scenario_tags += part["scenario_tags"]
         for k, v in part["bytes"].items():
             self.bytes[k] += v
-        from mdnex.synth.scene import town_for
         for loc in part["towns"]:
             # towns are deterministic in (location, seed): rebuilt here rather than shipped between processes
             self.towns.setdefault(loc, town_for(loc, self.seed))

@@ -12,6 +12,7 @@ from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M as REAR_AXLE_TO_CENTER
 from mdnex.errors import MdnexError
 from mdnex.paths import SYNTH_MANIFEST
 from mdnex.parallel import run_items
+from mdnex.synth import bddx_writer
 from mdnex.synth.fileio import ensure_dir, write_json
 from mdnex.synth.nuscenes_writer import HEIGHT as NUS_HEIGHT, JPEG_QUALITY as NUS_JPEG_QUALITY, WIDTH as NUS_WIDTH
 from mdnex.synth.nuscenes_writer import NuScenesWriter, scene_numbers
@@ -57,7 +58,6 @@ def _work(item: tuple):
     cv2.setNumThreads(1)
     town = town_for(spec.location, seed)
     if kind == "bddx":
-        from mdnex.synth import bddx_writer
 
         return bddx_writer.clip_part(generate(spec, town, bddx_writer.WHEELBASE_M), out / "bddx", seed, render)
     if kind == "nuscenes":
@@ -128,7 +128,6 @@ def synthesize(out: Path, cfg: SynthConfig, progress=None, workers: int = 1) -> 
         items += [("womd", sp, None, out, cfg.seed, cfg.render, n_steps) for sp in
                   scene_specs("womd", cfg.scenes, cfg.seed, cfg.scenario_s, T_BASE_US["womd"])]
     if "bddx" in cfg.formats:
-        from mdnex.synth import bddx_writer
 
         items += [("bddx", sp, None, out, cfg.seed, cfg.render, n_steps)
                   for sp in bddx_writer.scene_specs(cfg.scenes, cfg.seed, cfg.segment_s)]

@@ -303,11 +303,10 @@ def _lanes_until(path: DrivePath, s: float) -> frozenset:
 
 
 def _mover(kind, lanes, changes, s, v, fac, script, rng, kinds) -> dict:
-    (l0, l1), (w0, w1), (h0, h1), vcap = kinds[kind]
-    return dict(kind=kind, lanes=list(lanes), changes=dict(changes or {}), s=float(s), v=float(v), vcap=vcap,
-                L=float(rng.uniform(l0, l1)), W=float(rng.uniform(w0, w1)), H=float(rng.uniform(h0, h1)),
-                a_max=float(rng.uniform(1.4, 2.0)), b=2.5, T=float(rng.uniform(1.0, 1.4)), s0=2.0, fac=float(fac),
-                script=script)
+    spec = kinds[kind]     # a mdnex.synth.movers.KindSpec
+    return dict(kind=kind, lanes=list(lanes), changes=dict(changes or {}), s=float(s), v=float(v), vcap=spec.vcap_mps,
+                size=spec.draw_size(rng), a_max=float(rng.uniform(1.4, 2.0)), b=2.5, T=float(rng.uniform(1.0, 1.4)),
+                s0=2.0, fac=float(fac), script=script)
 
 
 __all__ = ["SCENARIO_MIX", "CAUSES", "Script", "Staging", "MidblockCrossing", "assign", "stage", "free_drive"]

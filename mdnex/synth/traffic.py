@@ -6,6 +6,10 @@ protected per-approach phases plus an exclusive pedestrian phase, so no two stre
 green. Pedestrians step onto a crosswalk only when every approaching vehicle can still stop
 comfortably. The ego follows a smoothed path (continuous curvature), so its rear axle moves
 exactly as a kinematic bicycle with front-wheel angle ``atan(wheelbase * kappa)``.
+
+:func:`simulate` draws the scene's road users (:mod:`mdnex.synth.movers`) and runs them in a
+:class:`_Simulation`; agent index 0 is the ego, then the vehicles, parked cars, sidewalk walkers
+and crossing pedestrians.
 """
 
 from __future__ import annotations
@@ -19,24 +23,21 @@ from mdnex import constants as C
 from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M, DEFAULT_VEHICLE_LENGTH_M, DEFAULT_VEHICLE_WIDTH_M, DT_S
 from mdnex.geometry.se2 import wrap_angle
 from mdnex.synth import geom, scenarios
+from mdnex.synth.movers import (EGO_IDM, KIND_BICYCLE, KIND_BUS, KIND_CAR, KIND_EGO, KIND_PEDESTRIAN, KIND_TRUCK,
+                                KINDS, Crosser, EgoStart, IdmParams, ParkedCar, Vehicle, Walker)
 from mdnex.synth.paths import (LANE_CHANGE_M, DrivePath, LaneChange, PathBank, build_path, plan_ego_route,
                                random_lane_walk)
-from mdnex.synth.world import Town
+from mdnex.synth.scenarios import Staging
+from mdnex.synth.world import Lane, Town
 
-EGO_FRONT_M = DEFAULT_REAR_AXLE_TO_CENTER_M + DEFAULT_VEHICLE_LENGTH_M / 2
 EGO_SMOOTH_SIGMA_M = 2.0
 LOOKAHEAD_M = 60
 YELLOW_STOP_DECEL = 3.0
 PED_SAFE_DECEL = 2.5
-
-# kind -> (length, width, height) ranges [m], speed cap [m/s]
-KINDS = {
-    "car": ((4.2, 4.9), (1.75, 1.95), (1.45, 1.7), None),
-    "truck": ((6.5, 8.0), (2.2, 2.5), (2.8, 3.3), 11.0),
-    "bus": ((10.5, 12.0), (2.5, 2.6), (3.1, 3.3), 11.0),
-    "bicycle": ((1.7, 1.9), (0.55, 0.7), (1.6, 1.8), 5.5),
-    "pedestrian": ((0.5, 0.7), (0.5, 0.7), (1.55, 1.9), None),
-}
+TRAFFIC_MIX = ((KIND_CAR, 0.8), (KIND_TRUCK, 0.12), (KIND_BUS, 0.08))
+"""Kinds of the random (non-bicycle) vehicles and their shares."""
+ACCEL_LIMITS_MPS2 = ((-7.5, 3.5), (-8.0, 4.0))
+"""(lowest, highest) acceleration [m/s^2] of the ego, then of every other vehicle."""
 
 
 @dataclass(frozen=True)
@@ -122,30 +123,59 @@ class SceneSim:
     interaction: np.ndarray | None = None  # (T,) bool: the ego's speed is limited by the staged interaction
 
 
-def _idm(v, v0, gap, v_lead, a_max, b, t_head, s0):
-    v0 = np.maximum(v0, 0.3)
-    s_star = s0 + np.maximum(0.0, v * t_head + v * (v - v_lead) / (2 * np.sqrt(a_max * b)))
-    return a_max * (1 - (v / v0) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
+@dataclass(frozen=True)
+class SceneSetup:
+    """What one simulation run starts from (drawn by :func:`simulate`); the crossers carry state."""
+
+    town: Town
+    config: SimConfig
+    seed: int
+    wheelbase_m: float
+    ego: EgoStart
+    vehicles: tuple[Vehicle, ...]
+    parked: tuple[ParkedCar, ...]
+    walkers: tuple[Walker, ...]
+    crossers: tuple[Crosser, ...]
+    staging: Staging | None = None
+
+    def __post_init__(self) -> None:
+        if not self.wheelbase_m > 0:
+            raise ValueError("SceneSetup: wheelbase must be positive")
+        if self.staging is None and any(c.trigger_m is not None for c in self.crossers):
+            raise ValueError("SceneSetup: a staged (triggered) crosser needs the staging")
 
 
-def _free_accel(v, v0, a_max):
-    return a_max * (1 - (v / np.maximum(v0, 0.3)) ** 4)
+@dataclass(frozen=True)
+class _IdmTable:
+    """IDM parameters of the ego (index 0) and the vehicles, arrays (1 + M,)."""
+
+    a_max_mps2: np.ndarray
+    decel_comf_mps2: np.ndarray
+    headway_s: np.ndarray
+    gap_min_m: np.ndarray
+    speed_factor: np.ndarray
+
+    @classmethod
+    def of(cls, params: list[IdmParams]) -> _IdmTable:
+        return cls(np.array([p.a_max_mps2 for p in params]), np.array([p.decel_comf_mps2 for p in params]),
+                   np.array([p.headway_s for p in params]), np.array([p.gap_min_m for p in params]),
+                   np.array([p.speed_factor for p in params]))
+
+    def accel(self, k, v, v0, gap, v_lead):
+        """IDM acceleration [m/s^2] of vehicles ``k`` (an index, or ``(slice(None), None)`` for all
+        as a column) at speed v, desired speed v0, gap [m] to a leader at v_lead."""
+        a_max, t_head, s0 = self.a_max_mps2[k], self.headway_s[k], self.gap_min_m[k]
+        v0 = np.maximum(v0, 0.3)
+        s_star = s0 + np.maximum(0.0, v * t_head + v * (v - v_lead) / (2 * np.sqrt(a_max * self.decel_comf_mps2[k])))
+        return a_max * (1 - (v / v0) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
+
+    def free(self, k, v, v0):
+        """IDM acceleration [m/s^2] on a free road."""
+        return self.a_max_mps2[k] * (1 - (v / np.maximum(v0, 0.3)) ** 4)
 
 
-class _Ped:
-    """A crossing pedestrian shuttling over one crosswalk.
-
-    A staged one (``trigger_m`` set) waits until the ego is within its comfortable stopping
-    distance plus ``trigger_m`` of the crossing, crosses once and stays; a ``careless`` one
-    (mid-block) does not check whether approaching vehicles can stop.
-    """
-
-    def __init__(self, cw, speed, t_ready, at_a, trigger_m=None, careless=False):
-        self.cw, self.speed, self.t_ready, self.at_a = cw, speed, t_ready, at_a
-        self.trigger_m, self.careless = trigger_m, careless
-        self.u = 0.0            # progress 0..1 across
-        self.crossing = False
-        self.events = None      # cached crossing intervals of the other vehicles' paths
+_ALL = slice(None)
+_COL = (slice(None), None)
 
 
 def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_size=None,
@@ -161,9 +191,29 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_s
     rng = np.random.default_rng([seed, 11])
     road_lanes = [l for l in town.lanes if l.junction < 0 and town.roads[l.road].kind != "bend"
                   and l.length_m > 70]
-    # --- ego plan (re-drawn until it fits the scenario's staging)
     if scenario != C.SCENARIO_NOMINAL:
         config = dataclasses.replace(config, warmup_s=min(config.warmup_s, scenarios.STAGED_WARMUP_S))
+    total_s = config.warmup_s + config.duration_s
+    ego, staging = _plan_ego(town, config, scenario, road_lanes, ego_size, rng)
+    ego_xy0 = np.array(ego.path.at(ego.s_m)[:2])
+    # the staged movers first, then random traffic off the staged lanes
+    vehicles = _staged_vehicles(town, staging, total_s, rng)
+    placed = [ego_xy0] + [np.array(m.path.at(m.s_m)[:2]) for m in vehicles]
+    keep = staging.keep_lanes if staging else frozenset()
+    near = [l for l in road_lanes if np.linalg.norm(l.xy.mean(0) - ego_xy0) < config.radius_m and l.id not in keep]
+    vehicles += _random_vehicles(town, config, near, placed, total_s, rng)
+    parked = _parked_cars(town, config, ego_xy0, rng)
+    walkers = _walkers(town, config, ego_xy0, rng)
+    crossers = _crossers(town, config, ego_xy0, staging, rng)
+    setup = SceneSetup(town=town, config=config, seed=seed, wheelbase_m=wheelbase_m, ego=ego,
+                       vehicles=tuple(vehicles), parked=tuple(parked), walkers=tuple(walkers),
+                       crossers=tuple(crossers), staging=staging)
+    return _Simulation(setup).run()
+
+
+def _plan_ego(town: Town, config: SimConfig, scenario: str, road_lanes: list[Lane], ego_size,
+              rng: np.random.Generator) -> tuple[EgoStart, Staging | None]:
+    """The ego's route, start and (for a staged scenario) the staging, re-drawn until they fit."""
     total_s = config.warmup_s + config.duration_s
     staging = None
     for _ in range(scenarios.STAGE_TRIES if scenario != C.SCENARIO_NOMINAL else 1):
@@ -179,338 +229,524 @@ def simulate(town: Town, config: SimConfig, seed: int, wheelbase_m: float, ego_s
                                   config.duration_s, rng, KINDS)
         if staging is not None:
             break
-    ego_xy0 = np.array(ego_path.at(s_ego)[:2])
-    # --- movers: the staged ones first, then random traffic off the staged lanes
-    movers = []   # dicts: kind, path, s, v, L, W, H, params, script
-    placed = [ego_xy0]
+    length_m, width_m, rear_to_centre_m = ego_size
+    return EgoStart(lanes=tuple(ego_lanes), changes=changes, path=ego_path, s_m=s_ego, speed_mps=v_ego,
+                    length_m=length_m, width_m=width_m, rear_to_centre_m=rear_to_centre_m), staging
+
+
+def _staged_vehicles(town: Town, staging: Staging | None, total_s: float, rng: np.random.Generator) -> list[Vehicle]:
+    """The staging's movers on their paths; one given a single lane drives on at random from it."""
+    out = []
     for m in (staging.movers if staging else ()):
         lanes = m["lanes"] if m["changes"] or len(m["lanes"]) > 1 else random_lane_walk(
             town, m["lanes"][0], 14.0 * total_s + 100, rng, first_turn=m.get("first_turn"))
-        m = dict(m, path=build_path(town, lanes, m["changes"], vmax_mps=m["vcap"]))
-        movers.append(m)
-        placed.append(np.array(m["path"].at(m["s"])[:2]))
-    keep = staging.keep_lanes if staging else frozenset()
-    near = [l for l in road_lanes if np.linalg.norm(l.xy.mean(0) - ego_xy0) < config.radius_m and l.id not in keep]
-    want = [("car", 0.8), ("truck", 0.12), ("bus", 0.08)]
-    kinds = [k for k, _ in want]
-    probs = np.array([p for _, p in want])
+        out.append(Vehicle(kind=m["kind"], path=build_path(town, lanes, m["changes"], vmax_mps=m["vcap"]),
+                           s_m=m["s"], speed_mps=m["v"], size=m["size"],
+                           idm=IdmParams(m["a_max"], m["b"], m["T"], m["s0"], m["fac"]), script=m["script"],
+                           cut_in_lanes=tuple(m.get("cut_in_lanes", ())), vcap_mps=m["vcap"]))
+    return out
+
+
+def _random_vehicles(town: Town, config: SimConfig, near: list[Lane], placed: list, total_s: float,
+                     rng: np.random.Generator) -> list[Vehicle]:
+    """Bicycles on kerb lanes, then cars, trucks and buses, at least 18 / 16 m from anyone ``placed``."""
+    kinds = [k for k, _ in TRAFFIC_MIX]
+    probs = np.array([p for _, p in TRAFFIC_MIX])
+    out = []
     for n, bike in ((config.n_cyclists, True), (config.n_vehicles, False)):  # bikes first: kerb lanes fill up
         tries = 0
         count = 0
         while count < n and tries < n * 30:
             tries += 1
             lane = near[int(rng.integers(len(near)))]
-            if bike:
-                lane_ok = lane.index == 0
-                if not lane_ok:
-                    continue
+            if bike and lane.index != 0:
+                continue
             s0 = float(rng.uniform(8.0, lane.length_m - 12.0))
             p = geom.interp_xy(s0, lane.s, lane.xy)
             pa = np.asarray(placed)
             if np.hypot(pa[:, 0] - p[0], pa[:, 1] - p[1]).min() < (18.0 if bike else 16.0):
                 continue
-            kind = "bicycle" if bike else kinds[int(rng.choice(len(kinds), p=probs))]
-            (l0, l1), (w0, w1), (h0, h1), vcap = KINDS[kind]
-            seq = random_lane_walk(town, lane.id, 14.0 * total_s + 100, rng)
-            path = build_path(town, seq, vmax_mps=vcap)
-            movers.append(dict(kind=kind, path=path, s=s0, v=float(min(path.vlim[int(s0 / 0.5)], 8.0)),
-                               L=float(rng.uniform(l0, l1)), W=float(rng.uniform(w0, w1)),
-                               H=float(rng.uniform(h0, h1)), a_max=float(rng.uniform(1.2, 2.0)),
-                               b=2.5, T=float(rng.uniform(1.0, 1.6)), s0=2.0, fac=float(rng.uniform(0.9, 1.05)),
-                               script=None))
+            kind = KIND_BICYCLE if bike else kinds[int(rng.choice(len(kinds), p=probs))]
+            out.append(_random_vehicle(town, kind, lane.id, s0, total_s, rng))
             placed.append(p)
             count += 1
-    # --- static parked cars
+    return out
+
+
+def _random_vehicle(town: Town, kind: str, lane_id: int, s0: float, total_s: float,
+                    rng: np.random.Generator) -> Vehicle:
+    """A vehicle of ``kind`` at station s0 [m] of a random walk from ``lane_id``, at the path's speed (<= 8 m/s)."""
+    spec = KINDS[kind]
+    path = build_path(town, random_lane_walk(town, lane_id, 14.0 * total_s + 100, rng), vmax_mps=spec.vcap_mps)
+    size = spec.draw_size(rng)
+    idm = IdmParams(a_max_mps2=float(rng.uniform(1.2, 2.0)), decel_comf_mps2=2.5,
+                    headway_s=float(rng.uniform(1.0, 1.6)), gap_min_m=2.0, speed_factor=float(rng.uniform(0.9, 1.05)))
+    return Vehicle(kind=kind, path=path, s_m=s0, speed_mps=float(min(path.vlim[int(s0 / 0.5)], 8.0)), size=size,
+                   idm=idm)
+
+
+def _parked_cars(town: Town, config: SimConfig, ego_xy0: np.ndarray, rng: np.random.Generator) -> list[ParkedCar]:
+    """Cars on a random ``parked_fraction`` of the parking spots within ``radius_m`` of the ego."""
     spots = town.parking_spots
     d_sp = np.linalg.norm(spots[:, :2] - ego_xy0, axis=1) if len(spots) else np.zeros(0)
     sel = np.nonzero((d_sp < config.radius_m) & (rng.random(len(spots)) < config.parked_fraction))[0]
-    parked = []
-    for i in sel:
-        (l0, l1), (w0, w1), (h0, h1), _ = KINDS["car"]
-        parked.append(dict(x=spots[i, 0], y=spots[i, 1], yaw=spots[i, 2], L=float(rng.uniform(l0, l1)),
-                           W=float(rng.uniform(w0, w1)), H=float(rng.uniform(h0, h1))))
-    # --- pedestrians
+    return [ParkedCar(x_m=spots[i, 0], y_m=spots[i, 1], yaw_rad=spots[i, 2], size=KINDS[KIND_CAR].draw_size(rng))
+            for i in sel]
+
+
+def _walkers(town: Town, config: SimConfig, ego_xy0: np.ndarray, rng: np.random.Generator) -> list[Walker]:
+    """``n_walkers`` pedestrians on sidewalk paths whose centre is within ``radius_m`` of the ego."""
     walk_paths = [p for p in town.sidewalk_paths if np.linalg.norm(p.mean(0) - ego_xy0) < config.radius_m]
-    walkers = []
+    out = []
     for _ in range(config.n_walkers if walk_paths else 0):
         p = walk_paths[int(rng.integers(len(walk_paths)))]
-        walkers.append(dict(path=p, s=geom.arc_length(p), u0=float(rng.random()), speed=float(rng.uniform(1.1, 1.6)),
-                            size=[float(rng.uniform(*KINDS["pedestrian"][k])) for k in range(3)]))
-    staged_cw = {c.id for c, *_ in (staging.crossers if staging else ())}
+        out.append(Walker(xy_m=p, s_m=geom.arc_length(p), u0=float(rng.random()),
+                          speed_mps=float(rng.uniform(1.1, 1.6)), size=KINDS[KIND_PEDESTRIAN].draw_size(rng)))
+    return out
+
+
+def _crossers(town: Town, config: SimConfig, ego_xy0: np.ndarray, staging: Staging | None,
+              rng: np.random.Generator) -> list[Crosser]:
+    """The staged crossing pedestrians first, then ``n_crossers`` on random crosswalks near the ego."""
+    staged = staging.crossers if staging else ()
+    staged_cw = {c.id for c, *_ in staged}
     near_cw = [c for c in town.crosswalks if np.linalg.norm(c.polygon.mean(0) - ego_xy0) < config.radius_m * 0.8
                and c.id not in staged_cw]
     rng.shuffle(near_cw)
-    crossers = [_Ped(c, speed, np.inf, at_a, trigger_m=trig, careless=careless)
-                for c, speed, at_a, trig, careless in (staging.crossers if staging else ())]
-    crossers += [_Ped(c, float(rng.uniform(1.2, 1.5)), float(rng.uniform(0, 12)), bool(rng.random() < 0.5))
-                 for c in near_cw[:config.n_crossers]]
-    cross_size = [[float(rng.uniform(*KINDS["pedestrian"][k])) for k in range(3)] for _ in crossers]
-    return _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
-                movers, parked, walkers, crossers, cross_size, ego_size, staging)
+    # (crosswalk, speed, ready time, start side a, trigger, careless); the sizes are drawn after all of them
+    plans = [(c, speed, np.inf, at_a, trig, careless) for c, speed, at_a, trig, careless in staged]
+    plans += [(c, float(rng.uniform(1.2, 1.5)), float(rng.uniform(0, 12)), bool(rng.random() < 0.5), None, False)
+              for c in near_cw[:config.n_crossers]]
+    return [Crosser(crosswalk=c, speed_mps=speed, t_ready_s=t_ready, at_a=at_a,
+                    size=KINDS[KIND_PEDESTRIAN].draw_size(rng), trigger_m=trig, careless=careless)
+            for c, speed, t_ready, at_a, trig, careless in plans]
 
 
-def _run(town, config, seed, wheelbase_m, ego_lanes, changes, ego_path, s_ego, v_ego,
-         movers, parked, walkers, crossers, cross_size, ego_size, staging=None) -> SceneSim:
-    ego_len, ego_wid, ego_rc = ego_size
-    clock = staging.signal_clock_s if staging else 0.0
-    scripts = [(1 + k, m["script"], m) for k, m in enumerate(movers) if m.get("script") is not None]
-    n_scene = int(round(config.duration_s / DT_S)) + 1
-    warm = int(round(config.warmup_s / DT_S))
-    n_steps = warm + n_scene + int(round(config.slack_s / DT_S))
-    n_mov = len(movers)
-    n_ped = len(walkers) + len(crossers)
-    n_all = 1 + n_mov + len(parked) + n_ped
-    L = np.array([ego_len] + [m["L"] for m in movers] + [p["L"] for p in parked]
-                 + [w["size"][0] for w in walkers] + [c[0] for c in cross_size])
-    W = np.array([ego_wid] + [m["W"] for m in movers] + [p["W"] for p in parked]
-                 + [w["size"][1] for w in walkers] + [c[1] for c in cross_size])
-    s = np.array([s_ego] + [m["s"] for m in movers])
-    v = np.array([v_ego] + [m["v"] for m in movers])
-    a_max = np.array([1.6] + [m["a_max"] for m in movers])
-    bb = np.array([2.2] + [m["b"] for m in movers])
-    th = np.array([1.5] + [m["T"] for m in movers])
-    s0 = np.array([3.0] + [m["s0"] for m in movers])
-    fac = np.array([1.0] + [m["fac"] for m in movers])
-    front = np.array([ego_rc + ego_len / 2] + [m["L"] / 2 for m in movers])
-    paths = [ego_path] + [m["path"] for m in movers]
-    active = np.ones(1 + n_mov, bool)
-    px, py, pyaw = np.zeros(n_all), np.zeros(n_all), np.zeros(n_all)
-    pv = np.zeros(n_all)
-    for k, p in enumerate(parked):
-        i = 1 + n_mov + k
-        px[i], py[i], pyaw[i] = p["x"], p["y"], p["yaw"]
-    hist = np.zeros((n_steps, n_all, 4))
-    valid_hist = np.ones((n_steps, n_all), bool)
-    s_hist = np.zeros(n_steps)
-    a_hist = np.zeros(n_steps)
-    reason, reason_kind, reason_ref = [], [], []
-    n_j = len(town.junctions)
-    max_app = max((len(j.approaches) for j in town.junctions), default=1)
-    sig_hist = -np.ones((n_steps, n_j, max_app), np.int8)
-    cw_hist = np.zeros((n_steps, len(town.crosswalks)), bool)
-    committed: set = set()
-    arrive: dict = {}      # (vehicle, stop station) -> (arrival time, junction) at an all-way stop
-    granted: dict = {}     # (vehicle, stop station) -> (junction, station where it has cleared the box)
-    passed: set = set()
-    kinds_all = ["ego"] + [m["kind"] for m in movers] + ["car"] * len(parked) + ["pedestrian"] * n_ped
-    look = np.arange(0, LOOKAHEAD_M + 1, 2.0)
-    t_all = (np.arange(n_steps) - warm) * DT_S
-    for j in town.junctions:
-        if j.control == "signal":
-            na = len(j.approaches)
-            sig_hist[:, j.id, :na] = j.signal.state(np.arange(na)[None, :], t_all[:, None] + clock)
-    # sidewalk walkers shuttle along their path independently of everyone: precompute them
-    walk_pos = []
-    for w in walkers:
-        total = w["s"][-1]
-        d = (w["u0"] * 2 * total + w["speed"] * (np.arange(n_steps) * DT_S)) % (2 * total)
-        fwd = d < total
-        dd = np.where(fwd, d, 2 * total - d)
-        hh = np.interp(dd, w["s"], np.unwrap(geom.headings(w["path"])))
-        walk_pos.append((np.interp(dd, w["s"], w["path"][:, 0]), np.interp(dd, w["s"], w["path"][:, 1]),
-                         np.where(fwd, hh, hh + np.pi)))
-    bank = PathBank(paths)
-    # agents a vehicle can meet on its path: movers and crossing pedestrians (parked cars and
-    # sidewalk walkers stay off the lanes)
-    det = np.concatenate([np.arange(1 + n_mov), np.arange(n_all - len(crossers), n_all)]).astype(int)
-    ext = np.clip(L[det] / 2 - W[det] / 2, 0.0, None)
-    for step in range(n_steps):
-        t = (step - warm) * DT_S
-        # --- poses
-        x, y, h = bank.gather(s[:, None])
-        h = h[:, 0]
-        px[:1 + n_mov] = x[:, 0]
-        py[:1 + n_mov] = y[:, 0]
-        # ego (x, y) is the rear axle; its box centre is ahead of it
-        px[0] += np.cos(h[0]) * ego_rc
-        py[0] += np.sin(h[0]) * ego_rc
-        pyaw[:1 + n_mov], pv[:1 + n_mov] = h, v
-        for k, w in enumerate(walkers):
-            i = 1 + n_mov + len(parked) + k
-            wx, wy, wh = walk_pos[k]
-            px[i], py[i], pyaw[i], pv[i] = wx[step], wy[step], wh[step], w["speed"]
-        _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov, staging)
-        for k, c in enumerate(crossers):
-            i = 1 + n_mov + len(parked) + len(walkers) + k
-            # progress u runs from the side the pedestrian started on
-            a_end, b_end = (c.cw.a, c.cw.b) if c.at_a else (c.cw.b, c.cw.a)
-            xy = a_end + (b_end - a_end) * c.u
-            px[i], py[i] = xy
-            pyaw[i] = np.arctan2(*(b_end - a_end)[::-1])
-            pv[i] = c.speed if c.crossing else 0.0
-        occupied = {c.cw.id for c in crossers if c.crossing}
-        for c in occupied:
-            if c < len(town.crosswalks):
-                cw_hist[step, c] = True
-        for i, sc, m in scripts:
-            if sc.kind == "cut_in" and active[i]:
-                _cut_in(town, sc, m, i, t, s, v, L, front, paths, bank)
-        # all-way stops: a junction is busy while a vehicle it let go has not cleared its connector
-        busy = set()
-        for key, (jid_, release) in list(granted.items()):
-            if active[key[0]] and s[key[0]] - L[key[0]] < release:
-                busy.add(jid_)
-            else:
-                del granted[key]
-        hist[step, :, 0], hist[step, :, 1], hist[step, :, 2], hist[step, :, 3] = px, py, pyaw, pv
-        valid_hist[step, :1 + n_mov] = active
-        s_hist[step] = s[0]
-        # --- controls: agents on the path ahead (vectorised over vehicles x points x agents)
-        ax_, ay_, ah_ = bank.gather(s[:, None] + look[None, :])
-        cxy = np.cos(pyaw[det]) * ext, np.sin(pyaw[det]) * ext
-        qx = np.concatenate([px[det], px[det] - cxy[0], px[det] + cxy[0]]).astype(np.float32)
-        qy = np.concatenate([py[det], py[det] - cxy[1], py[det] + cxy[1]]).astype(np.float32)
-        ax32, ay32 = ax_.astype(np.float32), ay_.astype(np.float32)
-        d2 = (ax32[:, :, None] - qx[None, None, :]) ** 2 + (ay32[:, :, None] - qy[None, None, :]) ** 2
-        thr = W[:1 + n_mov, None] / 2 + W[det][None, :] / 2 + 0.45
-        thr2 = np.tile(thr * thr, (1, 3)).astype(np.float32)
-        hit = (d2 < thr2[:, None, :]).reshape(len(s), len(look), 3, len(det)).any(2)
-        hit[np.arange(1 + n_mov), :, np.arange(1 + n_mov)] = False
-        alive = np.concatenate([active, np.ones(len(crossers), bool)])
-        hit &= alive[None, None, :]
-        hit[~active] = False
-        any_hit = hit.any(1)
-        kfirst = np.argmax(hit, axis=1)
-        gap = look[kfirst] - front[:, None]
-        hdg = np.take_along_axis(ah_, kfirst, axis=1)
-        lead_v = np.maximum(0.0, pv[det][None, :] * np.cos(pyaw[det][None, :] - hdg))
-        use = any_hit & (gap >= -1.0)
-        vlim_now = bank.vlim_at(s)
-        v0 = fac * vlim_now
-        a_lead = _idm(v[:, None], v0[:, None], gap, lead_v, a_max[:, None], bb[:, None], th[:, None], s0[:, None])
-        a_lead = np.where(use, a_lead, np.inf)
-        j_lead = np.argmin(a_lead, axis=1)
-        acc = np.minimum(_free_accel(v, v0, a_max), a_lead[np.arange(1 + n_mov), j_lead])
-        why = ["lead" if a_lead[0, j_lead[0]] <= _free_accel(v[0], v0[0], a_max[0]) else "free"]
-        why_kind = kinds_all[det[j_lead[0]]] if why[0] == "lead" else ""
-        why_ref = int(det[j_lead[0]]) if why[0] == "lead" else -1
-        nxt = _next_stops(town, paths, s, front, active)
-        if why[0] == "free" and vlim_now[0] < _posted(town, paths[0], s[0]) - 0.5:
-            why[0] = "curve"
-        for i in range(1 + n_mov):
-            if not active[i]:
+class _Simulation:
+    """One run of a :class:`SceneSetup`: state arrays over agents (ego, vehicles, parked cars,
+    walkers, crossers), stepped at 10 Hz by :meth:`run`; (x, y) box centres [m], yaw [rad], speed [m/s]."""
+
+    def __init__(self, setup: SceneSetup) -> None:
+        self.setup, self.town, self.config, self.staging = setup, setup.town, setup.config, setup.staging
+        self.crossers = setup.crossers
+        self.clock_s = setup.staging.signal_clock_s if setup.staging else 0.0
+        self.scripts = [(1 + k, m.script, m) for k, m in enumerate(setup.vehicles) if m.script is not None]
+        self.n_scene = int(round(self.config.duration_s / DT_S)) + 1
+        self.warm = int(round(self.config.warmup_s / DT_S))
+        self.n_steps = self.warm + self.n_scene + int(round(self.config.slack_s / DT_S))
+        self.n_mov = len(setup.vehicles)
+        # first agent index of the parked cars, the walkers and the crossers
+        self.i_parked = 1 + self.n_mov
+        self.i_walk = self.i_parked + len(setup.parked)
+        self.i_cross = self.i_walk + len(setup.walkers)
+        self.n_all = self.i_cross + len(setup.crossers)
+        self._init_agents()
+        self._init_history()
+
+    def _init_agents(self) -> None:
+        """Sizes, kinds, IDM parameters, path states and poses of all agents."""
+        su, ego = self.setup, self.setup.ego
+        self.sizes = ([m.size for m in su.vehicles] + [p.size for p in su.parked] + [w.size for w in su.walkers]
+                      + [c.size for c in su.crossers])     # agents 1..
+        self.L = np.array([ego.length_m] + [b.length_m for b in self.sizes])
+        self.W = np.array([ego.width_m] + [b.width_m for b in self.sizes])
+        self.kinds = ([KIND_EGO] + [m.kind for m in su.vehicles] + [KIND_CAR] * len(su.parked)
+                      + [KIND_PEDESTRIAN] * (self.n_all - self.i_walk))
+        self.s = np.array([ego.s_m] + [m.s_m for m in su.vehicles])
+        self.v = np.array([ego.speed_mps] + [m.speed_mps for m in su.vehicles])
+        self.idm = _IdmTable.of([EGO_IDM] + [m.idm for m in su.vehicles])
+        self.v0 = np.zeros(1 + self.n_mov)     # desired speeds of the current step [m/s]
+        self.front = np.array([ego.rear_to_centre_m + ego.length_m / 2] + [m.size.length_m / 2 for m in su.vehicles])
+        self.paths = [ego.path] + [m.path for m in su.vehicles]
+        self.changes = dict(ego.changes)       # the ego's lane changes, postponed while the target lane is taken
+        self.active = np.ones(1 + self.n_mov, bool)
+        self.px, self.py, self.pyaw = np.zeros(self.n_all), np.zeros(self.n_all), np.zeros(self.n_all)
+        self.pv = np.zeros(self.n_all)
+        for k, p in enumerate(su.parked):
+            i = self.i_parked + k
+            self.px[i], self.py[i], self.pyaw[i] = p.x_m, p.y_m, p.yaw_rad
+        self.bank = PathBank(self.paths)
+        # agents a vehicle can meet on its path: movers and crossing pedestrians (parked cars and
+        # sidewalk walkers stay off the lanes)
+        self.det = np.concatenate([np.arange(1 + self.n_mov), np.arange(self.i_cross, self.n_all)]).astype(int)
+        self.ext = np.clip(self.L[self.det] / 2 - self.W[self.det] / 2, 0.0, None)
+        thr = self.W[:1 + self.n_mov, None] / 2 + self.W[self.det][None, :] / 2 + 0.45
+        self.thr2 = np.tile(thr * thr, (1, 3)).astype(np.float32)
+        self.look = np.arange(0, LOOKAHEAD_M + 1, 2.0)
+        (lo_ego, hi_ego), (lo, hi) = ACCEL_LIMITS_MPS2
+        self.acc_lo = np.full(1 + self.n_mov, lo)
+        self.acc_lo[0] = lo_ego
+        self.acc_hi = np.full(1 + self.n_mov, hi)
+        self.acc_hi[0] = hi_ego
+
+    def _init_history(self) -> None:
+        """Per-step records, the signal states and the sidewalk walkers' poses (independent of everyone)."""
+        n_steps, town = self.n_steps, self.town
+        self.hist = np.zeros((n_steps, self.n_all, 4))
+        self.valid_hist = np.ones((n_steps, self.n_all), bool)
+        self.s_hist = np.zeros(n_steps)
+        self.a_hist = np.zeros(n_steps)
+        self.reasons: list[tuple] = []          # the ego's (reason, lead kind, reference) per step
+        self.t_all = (np.arange(n_steps) - self.warm) * DT_S
+        max_app = max((len(j.approaches) for j in town.junctions), default=1)
+        self.sig_hist = -np.ones((n_steps, len(town.junctions), max_app), np.int8)
+        for j in town.junctions:
+            if j.control == "signal":
+                na = len(j.approaches)
+                self.sig_hist[:, j.id, :na] = j.signal.state(np.arange(na)[None, :], self.t_all[:, None] + self.clock_s)
+        self.cw_hist = np.zeros((n_steps, len(town.crosswalks)), bool)
+        self.walk_pose = np.array([w.poses(n_steps) for w in self.setup.walkers]).reshape(-1, 3, n_steps)
+        self.walk_speed = np.array([w.speed_mps for w in self.setup.walkers], float)
+        self.committed: set = set()
+        self.arrive: dict = {}      # (vehicle, stop station) -> (arrival time, junction) at an all-way stop
+        self.granted: dict = {}     # (vehicle, stop station) -> (junction, station where it has cleared the box)
+        self.passed: set = set()
+
+    def run(self) -> SceneSim:
+        """Simulate warm-up, scene and slack, and cut the scene window out."""
+        for step in range(self.n_steps):
+            self._step(step)
+        return self._scene()
+
+    def _step(self, step: int) -> None:
+        """Place everyone, record the step, then choose each vehicle's acceleration and integrate."""
+        t = (step - self.warm) * DT_S
+        self._place_agents(step)
+        occupied = self._move_crossers(step, t)
+        for i, sc, m in self.scripts:
+            if sc.kind == "cut_in" and self.active[i]:
+                self._cut_in(i, sc, m, t)
+        busy = self._busy_junctions()
+        self.hist[step, :, 0], self.hist[step, :, 1], self.hist[step, :, 2], self.hist[step, :, 3] = \
+            self.px, self.py, self.pyaw, self.pv
+        self.valid_hist[step, :1 + self.n_mov] = self.active
+        self.s_hist[step] = self.s[0]
+        acc, reason = self._follow_accel()
+        nxt = _next_stops(self.town, self.paths, self.s, self.front, self.active)
+        for i in range(1 + self.n_mov):
+            if not self.active[i]:
                 continue
-            path = paths[i]
-            cand = []
-            for s_stop, jid, app in path.stops:
-                g = s_stop - (s[i] + front[i])
-                if g < -0.5:
-                    continue
-                if g > LOOKAHEAD_M:
-                    break
-                if town.junctions[jid].control == "stop":
-                    key = (i, round(s_stop, 2))
-                    if key in passed:
-                        break
-                    if g < 2.0 and v[i] < 0.3:
-                        arrive.setdefault(key, (t, jid))
-                    mine = arrive.get(key)
-                    if mine is not None and t - mine[0] >= 1.0 and jid not in busy:
-                        first = min((a_t, k_) for k_, (a_t, j_) in arrive.items() if j_ == jid and active[k_[0]])
-                        if first[1] == key:
-                            release = next((b_ for _, a_, b_ in path.lanes if a_ >= s_stop - 0.5),
-                                           s_stop + 30.0)
-                            granted[key] = (jid, release)
-                            passed.add(key)
-                            busy.add(jid)
-                            del arrive[key]
-                            break
-                    cand.append((_idm(v[i], v0[i], g + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
-                                 "stop_sign", jid))
-                    break
-                col = int(sig_hist[step, jid, app])
-                if col == 0 or (col == 1 and g > v[i] ** 2 / (2 * YELLOW_STOP_DECEL)):
-                    cand.append((_idm(v[i], v0[i], g + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
-                                 "red" if col == 0 else "yellow", jid))
-                elif _must_yield(town, i, jid, app, nxt, v):
-                    cand.append((_idm(v[i], v0[i], g + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
-                                 "yield", jid))
-                break
-            cws = path.crosswalks
-            if i == 0 and staging is not None and staging.midblock is not None:
-                cws = cws + (staging.midblock,)
-            for c0, c1, cw in cws:
-                g = c0 - 1.0 - (s[i] + front[i])
-                if g > LOOKAHEAD_M:
-                    continue
-                if cw in occupied and g > -0.8:
-                    cand.append((_idm(v[i], v0[i], g + s0[i] - 0.5, 0.0, a_max[i], bb[i], th[i], s0[i]),
-                                 "crosswalk", cw))
-            if i == 0:
-                for idx, lc in list(changes.items()):
-                    if idx in committed:
-                        continue
-                    if s[0] < lc.s_start - 12.0:
-                        break
-                    if _lane_gap_free(town, lc, s[0], ego_path, px, py, n_mov, active):
-                        committed.add(idx)
-                        break
-                    if lc.s_start + 5.0 + LANE_CHANGE_M <= _lane_end_station(ego_path, lc.src) - 30.0:
-                        changes[idx] = LaneChange(lc.src, lc.dst, lc.s_start + 5.0)
-                        ego_path = build_path(town, ego_lanes, changes, smooth_sigma_m=EGO_SMOOTH_SIGMA_M,
-                                              step_m=0.25)
-                        paths[0] = ego_path
-                        bank.replace(0, ego_path)
-                    else:
-                        g = lc.s_start - 9.0 - s[0]
-                        cand.append((_idm(v[0], v0[0], g + s0[0], 0.0, a_max[0], bb[0], th[0], s0[0]),
-                                     "lane_change_wait", -1))
-                    break
-            for a_c, w_c, ref in cand:
+            for a_c, w_c, ref in self._rule_stops(i, step, t, nxt, busy, occupied):
                 if a_c < acc[i]:
                     acc[i] = a_c
                     if i == 0:
-                        why[0], why_kind, why_ref = w_c, "", ref
-        for i, sc, _ in scripts:
-            if active[i]:
-                acc[i] = sc.accel(t, float(v[i]), float(acc[i]), DT_S)
-        reason.append(why[0])
-        reason_kind.append(why_kind)
-        reason_ref.append(why_ref)
-        lo = np.full(1 + n_mov, -8.0)
-        lo[0] = -7.5
-        hi = np.full(1 + n_mov, 4.0)
-        hi[0] = 3.5
-        acc = np.where(active, np.clip(acc, lo, hi), 0.0)
+                        reason = (w_c, "", ref)
+        for i, sc, _ in self.scripts:
+            if self.active[i]:
+                acc[i] = sc.accel(t, float(self.v[i]), float(acc[i]), DT_S)
+        self.reasons.append(reason)
+        self._integrate(step, acc)
+
+    def _place_agents(self, step: int) -> None:
+        """Poses of the vehicles from their stations and of the sidewalk walkers at this step."""
+        n = 1 + self.n_mov
+        x, y, h = self.bank.gather(self.s[:, None])
+        h = h[:, 0]
+        self.px[:n] = x[:, 0]
+        self.py[:n] = y[:, 0]
+        # ego (x, y) is the rear axle; its box centre is ahead of it
+        self.px[0] += np.cos(h[0]) * self.setup.ego.rear_to_centre_m
+        self.py[0] += np.sin(h[0]) * self.setup.ego.rear_to_centre_m
+        self.pyaw[:n], self.pv[:n] = h, self.v
+        walk = slice(self.i_walk, self.i_cross)
+        self.px[walk], self.py[walk], self.pyaw[walk] = self.walk_pose[:, :, step].T
+        self.pv[walk] = self.walk_speed
+
+    def _move_crossers(self, step: int, t: float) -> set:
+        """Advance the crossing pedestrians; returns the ids of the occupied crosswalks."""
+        for c in self.crossers:
+            if c.crossing:
+                c.advance(t)
+            elif self._may_cross(c, t):
+                c.crossing = True
+        for k, c in enumerate(self.crossers):
+            i = self.i_cross + k
+            xy, self.pyaw[i] = c.pose()
+            self.px[i], self.py[i] = xy
+            self.pv[i] = c.speed_mps if c.crossing else 0.0
+        occupied = {c.crosswalk.id for c in self.crossers if c.crossing}
+        for cid in occupied:
+            if cid < len(self.town.crosswalks):
+                self.cw_hist[step, cid] = True
+        return occupied
+
+    def _may_cross(self, c: Crosser, t: float) -> bool:
+        """A waiting pedestrian steps out: it is ready, the walk phase is not ending and no vehicle
+        is on the crossing or too close to stop comfortably (a waiting car also holds it back)."""
+        if c.trigger_m is not None:
+            # by distance only: the crossing was chosen where the ego arrives after the gate
+            if not self._ego_within_trigger(c):
+                return False
+            if c.careless:
+                return True
+        elif t < c.t_ready_s:
+            return False
+        jid = c.crosswalk.junction
+        jn = self.town.junctions[jid] if jid >= 0 else None
+        if jn is not None and jn.control == "signal" and jn.signal.ped_s > 0 \
+                and jn.signal.ped_time_left(t + self.clock_s) < 3.0:
+            return False
+        # every (vehicle, crossing interval) on this crosswalk; a staged pedestrian watches the ego only
+        idx, c0, c1 = c.events_on(self.paths)
+        keep = self.active[idx] & ((idx == 0) if c.trigger_m is not None else True)
+        idx, c0, c1 = idx[keep], c0[keep], c1[keep]
+        gap = c0 - (self.s[idx] + self.front[idx])
+        threat = (-(c1 - c0) - 2 * self.front[idx] - 1.0 < gap) & (gap < self.v[idx] ** 2 / (2 * PED_SAFE_DECEL) + 6.0)
+        return not threat.any()
+
+    def _ego_within_trigger(self, c: Crosser) -> bool:
+        """The ego is ahead of the staged crossing by less than its comfortable stopping distance + trigger_m."""
+        mid = self.staging.midblock
+        if mid is not None and c.crosswalk.id == mid[2]:
+            starts = [mid[0]]
+        else:
+            starts = [a for a, _, cw in self.paths[0].crosswalks if cw == c.crosswalk.id]
+        head = self.s[0] + self.front[0]
+        return any(0.0 < c0 - head <= self.v[0] ** 2 / (2 * PED_SAFE_DECEL) + 6.0 + c.trigger_m for c0 in starts)
+
+    def _cut_in(self, i: int, sc: scenarios.Script, m: Vehicle, t: float) -> None:
+        """A staged cut-in: pace the ego, then change into its lane once the rear gap is 2..14 m."""
+        s, v = self.s, self.v
+        gap = s[i] - self.L[i] / 2 - (s[0] + self.front[0])
+        if sc.state == "wait":
+            v_target = max(0.0, v[0] + 1.0 * (sc.lead_m - gap))
+            sc.pace_mps2 = float(np.clip(2.0 * (v_target - v[i]), -3.0, 3.0))
+            lane_end = self.paths[i].lanes[0][2]
+            late = s[i] + sc.change_m + 12.0 >= lane_end
+            if (t >= sc.t0_s or late) and 2.0 <= gap <= 14.0 and s[i] + sc.change_m + 5.0 < lane_end:
+                lanes = list(m.cut_in_lanes)
+                lc = LaneChange(lanes[0], sc.dst_lane, float(s[i]) + 0.5, sc.change_m)
+                self._set_path(i, build_path(self.town, lanes, {0: lc}, vmax_mps=m.vcap_mps))
+                sc.state, sc.until_s = "changing", float(s[i]) + 0.5 + sc.change_m
+        elif sc.state == "changing" and s[i] >= sc.until_s:
+            sc.state, sc.until_s = "braking", t + sc.hold_s
+
+    def _set_path(self, i: int, path: DrivePath) -> None:
+        """Vehicle i drives a rebuilt path from now on."""
+        self.paths[i] = path
+        self.bank.replace(i, path)
+
+    def _busy_junctions(self) -> set:
+        """All-way stops busy with a vehicle they let go that has not cleared its connector yet."""
+        busy = set()
+        for key, (jid, release) in list(self.granted.items()):
+            if self.active[key[0]] and self.s[key[0]] - self.L[key[0]] < release:
+                busy.add(jid)
+            else:
+                del self.granted[key]
+        return busy
+
+    def _follow_accel(self) -> tuple[np.ndarray, tuple]:
+        """Accelerations (1 + M,) [m/s^2] on the free road or behind the first agent found on each
+        vehicle's path ahead, and the ego's (reason, lead kind, reference) for it."""
+        any_hit, gap, hdg = self._path_hits()
+        det, v, idm = self.det, self.v, self.idm
+        lead_v = np.maximum(0.0, self.pv[det][None, :] * np.cos(self.pyaw[det][None, :] - hdg))
+        use = any_hit & (gap >= -1.0)
+        vlim_now = self.bank.vlim_at(self.s)
+        self.v0 = v0 = idm.speed_factor * vlim_now
+        a_lead = idm.accel(_COL, v[:, None], v0[:, None], gap, lead_v)
+        a_lead = np.where(use, a_lead, np.inf)
+        j_lead = np.argmin(a_lead, axis=1)
+        acc = np.minimum(idm.free(_ALL, v, v0), a_lead[np.arange(1 + self.n_mov), j_lead])
+        if a_lead[0, j_lead[0]] <= idm.free(0, v[0], v0[0]):
+            return acc, ("lead", self.kinds[det[j_lead[0]]], int(det[j_lead[0]]))
+        if vlim_now[0] < _posted(self.town, self.paths[0], self.s[0]) - 0.5:
+            return acc, ("curve", "", -1)
+        return acc, ("free", "", -1)
+
+    def _path_hits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Agents on each vehicle's path ahead (vectorised over vehicles x points x agents): per
+        (vehicle, agent) whether it is hit, the gap to it [m] and the path heading there [rad]."""
+        det, n_veh = self.det, 1 + self.n_mov
+        ax_, ay_, ah_ = self.bank.gather(self.s[:, None] + self.look[None, :])
+        # an agent is its centre and the two ends of its length axis (float32: this is the hot path)
+        cxy = np.cos(self.pyaw[det]) * self.ext, np.sin(self.pyaw[det]) * self.ext
+        qx = np.concatenate([self.px[det], self.px[det] - cxy[0], self.px[det] + cxy[0]]).astype(np.float32)
+        qy = np.concatenate([self.py[det], self.py[det] - cxy[1], self.py[det] + cxy[1]]).astype(np.float32)
+        ax32, ay32 = ax_.astype(np.float32), ay_.astype(np.float32)
+        d2 = (ax32[:, :, None] - qx[None, None, :]) ** 2 + (ay32[:, :, None] - qy[None, None, :]) ** 2
+        hit = (d2 < self.thr2[:, None, :]).reshape(len(self.s), len(self.look), 3, len(det)).any(2)
+        hit[np.arange(n_veh), :, np.arange(n_veh)] = False
+        alive = np.concatenate([self.active, np.ones(len(self.crossers), bool)])
+        hit &= alive[None, None, :]
+        hit[~self.active] = False
+        kfirst = np.argmax(hit, axis=1)
+        gap = self.look[kfirst] - self.front[:, None]
+        return hit.any(1), gap, np.take_along_axis(ah_, kfirst, axis=1)
+
+    def _halt(self, i: int, gap_m: float, margin_m: float = 0.5) -> float:
+        """IDM acceleration of vehicle i to stop ``margin_m`` short of its standstill gap behind a
+        line ``gap_m`` ahead of its front."""
+        return self.idm.accel(i, self.v[i], self.v0[i], gap_m + self.idm.gap_min_m[i] - margin_m, 0.0)
+
+    def _rule_stops(self, i: int, step: int, t: float, nxt: dict, busy: set, occupied: set) -> list:
+        """(acceleration, reason, reference) of each rule that holds vehicle i this step: a stop
+        line, occupied crosswalks and, for the ego, a lane change it waits for."""
+        out = []
+        stop = self._stop_line(i, step, t, nxt, busy)
+        if stop is not None:
+            out.append(stop)
+        cws = self.paths[i].crosswalks
+        if i == 0 and self.staging is not None and self.staging.midblock is not None:
+            cws = cws + (self.staging.midblock,)
+        for c0, _, cw in cws:
+            g = c0 - 1.0 - (self.s[i] + self.front[i])
+            if g <= LOOKAHEAD_M and cw in occupied and g > -0.8:
+                out.append((self._halt(i, g), "crosswalk", cw))
+        if i == 0:
+            wait = self._lane_change_wait()
+            if wait is not None:
+                out.append(wait)
+        return out
+
+    def _stop_line(self, i: int, step: int, t: float, nxt: dict, busy: set) -> tuple | None:
+        """The first stop line ahead within the look-ahead: red / yellow (unless too close to stop
+        comfortably), a left turn yielding on a shared green, or an all-way stop."""
+        for s_stop, jid, app in self.paths[i].stops:
+            g = s_stop - (self.s[i] + self.front[i])
+            if g < -0.5:
+                continue
+            if g > LOOKAHEAD_M:
+                return None
+            if self.town.junctions[jid].control == "stop":
+                return self._all_way_stop(i, s_stop, jid, g, t, busy)
+            col = int(self.sig_hist[step, jid, app])
+            if col == 0 or (col == 1 and g > self.v[i] ** 2 / (2 * YELLOW_STOP_DECEL)):
+                return self._halt(i, g), "red" if col == 0 else "yellow", jid
+            if _must_yield(self.town, i, jid, app, nxt, self.v):
+                return self._halt(i, g), "yield", jid
+            return None
+        return None
+
+    def _all_way_stop(self, i: int, s_stop: float, jid: int, g: float, t: float, busy: set) -> tuple | None:
+        """Hold at an all-way stop until 1 s after stopping, first come first served, one at a time."""
+        key = (i, round(s_stop, 2))
+        if key in self.passed:
+            return None
+        if g < 2.0 and self.v[i] < 0.3:
+            self.arrive.setdefault(key, (t, jid))
+        mine = self.arrive.get(key)
+        if mine is not None and t - mine[0] >= 1.0 and jid not in busy:
+            first = min((a_t, k_) for k_, (a_t, j_) in self.arrive.items() if j_ == jid and self.active[k_[0]])
+            if first[1] == key:
+                release = next((b_ for _, a_, b_ in self.paths[i].lanes if a_ >= s_stop - 0.5), s_stop + 30.0)
+                self.granted[key] = (jid, release)
+                self.passed.add(key)
+                busy.add(jid)
+                del self.arrive[key]
+                return None
+        return self._halt(i, g), "stop_sign", jid
+
+    def _lane_change_wait(self) -> tuple | None:
+        """The ego's next lane change: committed once the target lane is free, else postponed by
+        5 m while the lane allows, else the ego waits 9 m before its start."""
+        for idx, lc in list(self.changes.items()):
+            if idx in self.committed:
+                continue
+            if self.s[0] < lc.s_start - 12.0:
+                return None
+            if self._lane_gap_free(lc):
+                self.committed.add(idx)
+                return None
+            if lc.s_start + 5.0 + LANE_CHANGE_M <= _lane_end_station(self.paths[0], lc.src) - 30.0:
+                self.changes[idx] = LaneChange(lc.src, lc.dst, lc.s_start + 5.0)
+                self._set_path(0, build_path(self.town, list(self.setup.ego.lanes), self.changes,
+                                             smooth_sigma_m=EGO_SMOOTH_SIGMA_M, step_m=0.25))
+                return None
+            return self._halt(0, lc.s_start - 9.0 - self.s[0], margin_m=0.0), "lane_change_wait", -1
+        return None
+
+    def _lane_gap_free(self, lc: LaneChange) -> bool:
+        """No other vehicle within 2.6 m of the target lane from 22 m behind the ego to 15 m past the change."""
+        dst = self.town.lanes[lc.dst]
+        path = self.paths[0]
+        seg0 = next((a for lid, a, b in path.lanes if lid == lc.src), 0.0)
+        i0 = max(0, int((self.s[0] - seg0 - 22.0) / 0.5))
+        i1 = min(len(dst.xy), int((lc.s_start - seg0 + lc.length_m + 15.0) / 0.5))
+        if i1 <= i0:
+            return True
+        pts = dst.xy[i0:i1]
+        idx = np.nonzero(self.active[1:])[0] + 1
+        if not len(idx):
+            return True
+        d = np.hypot(pts[:, None, 0] - self.px[None, idx], pts[:, None, 1] - self.py[None, idx])
+        return bool(d.min() > 2.6)
+
+    def _integrate(self, step: int, acc: np.ndarray) -> None:
+        """Clip the accelerations and advance stations and speeds one step (a stop within it ends at v = 0)."""
+        s, v = self.s, self.v
+        acc = np.where(self.active, np.clip(acc, self.acc_lo, self.acc_hi), 0.0)
         v_new = v + acc * DT_S
         stop = v_new < 0
         ds = np.where(stop, v ** 2 / np.maximum(-2 * acc, 1e-9), (v + np.maximum(v_new, 0)) / 2 * DT_S)
         acc = np.where(stop, -v / DT_S, acc)
-        a_hist[step] = acc[0]
-        s = s + ds
-        v = np.maximum(v_new, 0.0)
-        for i in range(1, 1 + n_mov):
-            if s[i] > paths[i].length_m - 1.0:
-                active[i] = False
-    starts = np.arange(warm, n_steps - n_scene + 1, int(round(1.0 / DT_S)))
-    cause = _interaction_steps(staging, reason, reason_ref, scripts, n_mov, len(parked) + len(walkers))
-    if staging is not None and staging.scenario == "lead_brake":  # following only counts once it brakes
-        cause &= t_all >= min(sc.t0_s for _, sc, _ in scripts)
-    if cause.any():
-        # the interaction two fifths into the window, so most evaluation windows of the scene hold it
-        centre = float(np.mean(np.nonzero(cause)[0]))
-        k0 = int(starts[int(np.argmin(np.abs(starts + 0.4 * n_scene - centre)))])
-    else:
-        travel = s_hist[starts + n_scene - 1] - s_hist[starts]
-        ok = np.nonzero(travel >= config.min_travel_m)[0]
-        k0 = int(starts[ok[0]] if len(ok) else starts[int(np.argmax(travel))])
-    sl = slice(k0, k0 + n_scene)
-    ego = _ego_track(ego_path, s_hist[sl], hist[sl, 0, 3], a_hist[sl], wheelbase_m, k0,
-                     tuple(reason[sl]), tuple(reason_kind[sl]), tuple(reason_ref[sl]))
-    window_cause = cause[sl]
-    scenario = staging.scenario if staging is not None and window_cause.any() else C.SCENARIO_NOMINAL
-    tracks = []
-    for i in range(1, n_all):
-        tracks.append(Track(id=i, kind=kinds_all[i], length_m=float(L[i]), width_m=float(W[i]),
-                            height_m=float(_height(i, movers, parked, walkers, cross_size, n_mov)),
-                            x=hist[sl, i, 0].copy(), y=hist[sl, i, 1].copy(), yaw=wrap_angle(hist[sl, i, 2]),
-                            speed=hist[sl, i, 3].copy(), valid=valid_hist[sl, i].copy(),
-                            parked=(1 + n_mov) <= i < (1 + n_mov + len(parked))))
-    return SceneSim(town=town, config=config, seed=seed, tracks=tuple(tracks), ego=ego,
-                    signal_state=sig_hist[sl].copy(), ped_crossing=cw_hist[sl].copy(),
-                    signal_clock_s=clock + (k0 - warm) * DT_S,
-                    scenario=scenario, interaction=window_cause if scenario != C.SCENARIO_NOMINAL
-                    else np.zeros(n_scene, bool))
+        self.a_hist[step] = acc[0]
+        self.s = s + ds
+        self.v = np.maximum(v_new, 0.0)
+        for i in range(1, 1 + self.n_mov):
+            if self.s[i] > self.paths[i].length_m - 1.0:
+                self.active[i] = False
+
+    def _interaction_steps(self) -> np.ndarray:
+        """(n_steps,) bool: the ego's speed was limited by the staged interaction."""
+        staging = self.staging
+        if staging is None:
+            return np.zeros(len(self.reasons), bool)
+        kinds = scenarios.CAUSES[staging.scenario]
+        staged = ({i for i, _, _ in self.scripts} if staging.scenario in ("lead_brake", "cut_in", "stopped_vehicle")
+                  else set())
+        if staging.scenario.startswith("ped_"):
+            # staged crossers come first among the crossing pedestrians
+            staged = set(range(self.i_cross, self.i_cross + len(staging.crossers)))
+        out = np.zeros(len(self.reasons), bool)
+        for k, (r, _, ref) in enumerate(self.reasons):
+            if r not in kinds:
+                continue
+            if r == "lead":
+                out[k] = ref in staged
+            elif staging.ref is not None:
+                out[k] = ref == staging.ref
+            else:
+                out[k] = True
+        if staging.scenario == "lead_brake":  # following only counts once it brakes
+            out &= self.t_all >= min(sc.t0_s for _, sc, _ in self.scripts)
+        return out
+
+    def _window_start(self, cause: np.ndarray) -> int:
+        """First step of the scene window: the interaction two fifths into it, so most evaluation
+        windows of the scene hold it; else the first whole second from which the ego travels
+        ``min_travel_m``, else the one from which it travels farthest."""
+        starts = np.arange(self.warm, self.n_steps - self.n_scene + 1, int(round(1.0 / DT_S)))
+        if cause.any():
+            centre = float(np.mean(np.nonzero(cause)[0]))
+            return int(starts[int(np.argmin(np.abs(starts + 0.4 * self.n_scene - centre)))])
+        travel = self.s_hist[starts + self.n_scene - 1] - self.s_hist[starts]
+        ok = np.nonzero(travel >= self.config.min_travel_m)[0]
+        return int(starts[ok[0]] if len(ok) else starts[int(np.argmax(travel))])
+
+    def _scene(self) -> SceneSim:
+        """The scene window's tracks, ego track, signal and crosswalk states."""
+        cause = self._interaction_steps()
+        k0 = self._window_start(cause)
+        sl = slice(k0, k0 + self.n_scene)
+        reason, reason_kind, reason_ref = zip(*self.reasons[sl])
+        ego = _ego_track(self.paths[0], self.s_hist[sl], self.hist[sl, 0, 3], self.a_hist[sl],
+                         self.setup.wheelbase_m, (reason, reason_kind, reason_ref))
+        window_cause = cause[sl]
+        staging = self.staging
+        scenario = staging.scenario if staging is not None and window_cause.any() else C.SCENARIO_NOMINAL
+        tracks = tuple(Track(id=i, kind=self.kinds[i], length_m=float(self.L[i]), width_m=float(self.W[i]),
+                             height_m=float(self.sizes[i - 1].height_m), x=self.hist[sl, i, 0].copy(),
+                             y=self.hist[sl, i, 1].copy(), yaw=wrap_angle(self.hist[sl, i, 2]),
+                             speed=self.hist[sl, i, 3].copy(), valid=self.valid_hist[sl, i].copy(),
+                             parked=self.i_parked <= i < self.i_walk)
+                       for i in range(1, self.n_all))
+        return SceneSim(town=self.town, config=self.config, seed=self.setup.seed, tracks=tracks, ego=ego,
+                        signal_state=self.sig_hist[sl].copy(), ped_crossing=self.cw_hist[sl].copy(),
+                        signal_clock_s=self.clock_s + (k0 - self.warm) * DT_S,
+                        scenario=scenario, interaction=window_cause if scenario != C.SCENARIO_NOMINAL
+                        else np.zeros(self.n_scene, bool))
 
 
 YIELD_GAP_S = 4.5           # a left turn waits while oncoming traffic is closer than this [s] (+ 8 m)
@@ -556,65 +792,12 @@ def _must_yield(town: Town, i: int, jid: int, app: int, nxt: dict, v) -> bool:
     return False
 
 
-def _cut_in(town: Town, sc, m: dict, i: int, t: float, s, v, L, front, paths, bank) -> None:
-    """A staged cut-in: pace the ego, then change into its lane once the rear gap is 3..12 m."""
-    gap = s[i] - L[i] / 2 - (s[0] + front[0])
-    if sc.state == "wait":
-        v_target = max(0.0, v[0] + 1.0 * (sc.lead_m - gap))
-        sc.pace_mps2 = float(np.clip(2.0 * (v_target - v[i]), -3.0, 3.0))
-        lane_end = paths[i].lanes[0][2]
-        late = s[i] + sc.change_m + 12.0 >= lane_end
-        if (t >= sc.t0_s or late) and 2.0 <= gap <= 14.0 and s[i] + sc.change_m + 5.0 < lane_end:
-            lc = LaneChange(m["cut_in_lanes"][0], sc.dst_lane, float(s[i]) + 0.5, sc.change_m)
-            paths[i] = build_path(town, m["cut_in_lanes"], {0: lc}, vmax_mps=m["vcap"])
-            bank.replace(i, paths[i])
-            sc.state, sc.until_s = "changing", float(s[i]) + 0.5 + sc.change_m
-    elif sc.state == "changing" and s[i] >= sc.until_s:
-        sc.state, sc.until_s = "braking", t + sc.hold_s
-
-
-def _interaction_steps(staging, reason, reason_ref, scripts, n_mov: int, n_static_peds: int) -> np.ndarray:
-    """(n_steps,) bool: the ego's speed was limited by the staged interaction."""
-    n = len(reason)
-    if staging is None:
-        return np.zeros(n, bool)
-    kinds = scenarios.CAUSES[staging.scenario]
-    staged = {i for i, _, _ in scripts} if staging.scenario in ("lead_brake", "cut_in", "stopped_vehicle") else set()
-    if staging.scenario.startswith("ped_"):
-        # staged crossers come first among the crossing pedestrians (agent index after parked + walkers)
-        staged = set(range(1 + n_mov + n_static_peds, 1 + n_mov + n_static_peds + len(staging.crossers)))
-    out = np.zeros(n, bool)
-    for k in range(n):
-        r, ref = reason[k], reason_ref[k]
-        if r not in kinds:
-            continue
-        if r == "lead":
-            out[k] = ref in staged
-        elif staging.ref is not None:
-            out[k] = ref == staging.ref
-        else:
-            out[k] = True
-    return out
-
-
 def _posted(town: Town, path: DrivePath, s: float) -> float:
     """Posted speed limit [m/s] of the lane at station s."""
     for lid, a, b in path.lanes:
         if a <= s < b:
             return town.lanes[lid].speed_limit_mps
     return float(path.vlim[-1])
-
-
-def _height(i, movers, parked, walkers, cross_size, n_mov):
-    if i <= n_mov:
-        return movers[i - 1]["H"]
-    i -= 1 + n_mov
-    if i < len(parked):
-        return parked[i]["H"]
-    i -= len(parked)
-    if i < len(walkers):
-        return walkers[i]["size"][2]
-    return cross_size[i - len(walkers)][2]
 
 
 def _lane_end_station(path: DrivePath, lane_id: int) -> float:
@@ -624,85 +807,9 @@ def _lane_end_station(path: DrivePath, lane_id: int) -> float:
     return path.length_m
 
 
-def _lane_gap_free(town, lc: LaneChange, s_ego, path, px, py, n_mov, active) -> bool:
-    """No other vehicle within 2.2 m of the target lane from 20 m behind the ego to 15 m past the change."""
-    dst = town.lanes[lc.dst]
-    seg0 = next((a for lid, a, b in path.lanes if lid == lc.src), 0.0)
-    i0 = max(0, int((s_ego - seg0 - 22.0) / 0.5))
-    i1 = min(len(dst.xy), int((lc.s_start - seg0 + lc.length_m + 15.0) / 0.5))
-    if i1 <= i0:
-        return True
-    pts = dst.xy[i0:i1]
-    idx = np.nonzero(active[1:])[0] + 1
-    if not len(idx):
-        return True
-    d = np.hypot(pts[:, None, 0] - px[None, idx], pts[:, None, 1] - py[None, idx])
-    return bool(d.min() > 2.6)
-
-
-def _update_crossers(town, crossers, t, paths, s, v, front, active, n_mov, staging=None) -> None:
-    clock = staging.signal_clock_s if staging is not None else 0.0
-    for c in crossers:
-        if c.crossing:
-            width = np.linalg.norm(c.cw.b - c.cw.a)
-            c.u += c.speed * DT_S / width
-            if c.u >= 1.0:
-                c.u, c.crossing, c.at_a = 0.0, False, not c.at_a
-                # rest on the far side before crossing back (a staged pedestrian stays there)
-                if c.trigger_m is not None:
-                    c.t_ready, c.trigger_m = np.inf, None
-                else:
-                    c.t_ready = t + 15.0 + (c.cw.id * 7919 + int(round(t * 10))) % 200 / 10.0
-            continue
-        if c.trigger_m is not None and staging is not None:
-            # by distance only: the crossing was chosen where the ego arrives after the gate
-            if not _ego_within_trigger(c, paths, s, v, front, staging):
-                continue
-            c.t_ready = t
-            if c.careless:
-                c.crossing = True
-                continue
-        if t < c.t_ready:
-            continue
-        jn = town.junctions[c.cw.junction] if c.cw.junction >= 0 else None
-        if jn is not None and jn.control == "signal" and jn.signal.ped_s > 0 \
-                and jn.signal.ped_time_left(t + clock) < 3.0:
-            continue
-        # every (vehicle, crossing interval) on this crosswalk; the ego's path may be rebuilt, so it is looked up live
-        idx, c0, c1 = _cw_events(c, paths)
-        keep = active[idx] & ((idx == 0) if c.trigger_m is not None else True)  # a staged one watches the ego
-        idx, c0, c1 = idx[keep], c0[keep], c1[keep]
-        gap = c0 - (s[idx] + front[idx])
-        # on the crossing, or too close to stop comfortably (a waiting car also holds pedestrians back)
-        threat = (-(c1 - c0) - 2 * front[idx] - 1.0 < gap) & (gap < v[idx] ** 2 / (2 * PED_SAFE_DECEL) + 6.0)
-        if not threat.any():
-            c.crossing = True
-
-
-def _ego_within_trigger(c, paths, s, v, front, staging) -> bool:
-    """The ego is ahead of the staged crossing by less than its comfortable stopping distance + trigger_m."""
-    if staging.midblock is not None and c.cw.id == staging.midblock[2]:
-        starts = [staging.midblock[0]]
-    else:
-        starts = [a for a, _, cw in paths[0].crosswalks if cw == c.cw.id]
-    head = s[0] + front[0]
-    return any(0.0 < c0 - head <= v[0] ** 2 / (2 * PED_SAFE_DECEL) + 6.0 + c.trigger_m for c0 in starts)
-
-
-def _cw_events(c, paths):
-    """(vehicle index, c0, c1) arrays of the crosswalk's intervals on all paths; cached except for the ego."""
-    if c.events is None:
-        rows = [(i, a, b) for i, p in enumerate(paths) if i > 0 for a, b, cw in p.crosswalks if cw == c.cw.id]
-        c.events = rows
-    rows = c.events + [(0, a, b) for a, b, cw in paths[0].crosswalks if cw == c.cw.id]
-    if not rows:
-        return np.zeros(0, int), np.zeros(0), np.zeros(0)
-    arr = np.array(rows, float)
-    return arr[:, 0].astype(int), arr[:, 1], arr[:, 2]
-
-
-def _ego_track(path: DrivePath, s10, v10, a10, wheelbase_m, warm, reason, reason_kind, reason_ref=()) -> EgoTrack:
-    """Ego at 10 Hz and 100 Hz from its stations; within a step the acceleration is constant."""
+def _ego_track(path: DrivePath, s10, v10, a10, wheelbase_m: float, reasons: tuple) -> EgoTrack:
+    """Ego at 10 Hz and 100 Hz from its stations (T,) [m], speeds and accelerations; within a
+    step the acceleration is constant. reasons: (reason, reason_kind, reason_ref) tuples (T,)."""
     n = len(s10)
     sub = 10
     tau = np.arange(sub) * (DT_S / sub)
@@ -723,5 +830,5 @@ def _ego_track(path: DrivePath, s10, v10, a10, wheelbase_m, warm, reason, reason
     hi = dict(t=t_hi, x=x, y=y, yaw=wrap_angle(h), yaw_u=h, v=v_hi, a=a_hi, steer=steer, yaw_rate=v_hi * k, s=s_hi)
     idx = np.arange(n) * sub
     return EgoTrack(t_s=np.arange(n) * DT_S, x=x[idx], y=y[idx], yaw=wrap_angle(h[idx]), v=v_hi[idx], a=a_hi[idx],
-                    steer=steer[idx], hi=hi, path=path, s=s10.copy(), reason=reason, reason_kind=reason_kind,
-                    wheelbase_m=wheelbase_m, reason_ref=reason_ref)
+                    steer=steer[idx], hi=hi, path=path, s=s10.copy(), reason=reasons[0], reason_kind=reasons[1],
+                    wheelbase_m=wheelbase_m, reason_ref=reasons[2])

@@ -15,6 +15,7 @@ y left, z up, so the FRONT extrinsic is a pure translation.
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import cv2
@@ -27,6 +28,7 @@ from mdnex.io.tfrecord import TFRecordWriter
 from mdnex.paths import SCENARIO_TAGS_FILE
 from mdnex.synth.camera import Camera, Renderer, optical_to_body
 from mdnex.synth.fileio import ensure_dir, write_atomic
+from mdnex.synth.nuscenes_writer import cached_renderer
 from mdnex.synth.scene import GeneratedScene, explanation_records, scenario_records
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot
 from mdnex.synth.waymo_map import lane_state, map_features, signal_lanes
@@ -224,7 +226,6 @@ class WaymoWriter:
     def renderer(self, g: GeneratedScene) -> Renderer | None:
         if not self.render:
             return None
-        from mdnex.synth.nuscenes_writer import cached_renderer
         return cached_renderer(g.sim.town, self.seed, front_camera(), g.spec.time_of_day, g.spec.weather)
 
     def segment_part(self, g: GeneratedScene) -> dict:
@@ -265,7 +266,6 @@ class WaymoWriter:
         self.write_shards([self.scenario_part(g, n_steps) for g in scenes])
 
     def close(self) -> dict:
-        import json
         text = "".join(json.dumps(r) + "\n" for r in self.explanations)
         write_atomic(self.root / "explanations.jsonl", text.encode())
         text = "".join(json.dumps(r) + "\n" for r in self.scenario_tags)

@@ -1,7 +1,7 @@
 """Training of PhysNav-DG's semantic branch (:mod:`mdnex.models.cues`) on a dataset's train split.
 
 Samples come from the closed-loop simulator driven by the logged expert's actions, so the
-camera image of a synthetic episode is the one the evaluator renders (:mod:`mdnex.sim.render`),
+camera image of a synthetic episode is the one the evaluator renders (:mod:`mdnex.synth.render`),
 and the labels come from the perception-given fields at the same state: the ``signals`` rows
 (the nearest stop point on the route ahead and its state) and the ``agents`` rows projected onto
 the navigation route (a road user whose centre lies within the corridor and ahead of the front
@@ -110,7 +110,7 @@ class SyntheticLights:
     world's junctions and signal plans: logs without logged signal states still show lamps)."""
 
     def __init__(self, episode, route: DenseRoute):
-        from mdnex.sim.render import EpisodeRenderer
+        from mdnex.synth.render import EpisodeRenderer
         from mdnex.synth.scene import town_for
 
         self.renderer = EpisodeRenderer(episode)
@@ -146,7 +146,8 @@ def build_cue_samples(ds, episode_ids: list[str], cfg: CueConfig, stride: int, r
                       log: Callable[[str], None] | None = None, chunk: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """(images (N, 3, H, W) uint8, labels (N, 6) float32) at every ``stride``-th query of the expert's
     closed-loop drive through each episode (camera episodes only)."""
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
+    from mdnex.synth.render import EpisodeRenderer
 
     rules = rules or load_rules()
     eps = [ds.episode(e) for e in episode_ids]
@@ -155,7 +156,8 @@ def build_cue_samples(ds, episode_ids: list[str], cfg: CueConfig, stride: int, r
     t0 = time.time()
     for c0 in range(0, len(eps), chunk):
         part = eps[c0:c0 + chunk]
-        sim = BatchRollout(part, rules, frozenset({"pose", "camera", "agents", "signals"}))
+        sim = BatchRollout(part, rules, frozenset({"pose", "camera", "agents", "signals"}),
+                           camera_renderer=EpisodeRenderer)
         infos = [episode_info(ep, rules, False, sc.nav_route) for ep, sc in zip(part, sim.scenes)]
         routes = [DenseRoute.from_route(i.route) for i in infos]
         fronts = [i.vehicle.rear_axle_to_center_m + 0.5 * i.vehicle.length_m for i in infos]

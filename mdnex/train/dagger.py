@@ -2,7 +2,7 @@
 
 Behaviour cloning only shows the model the logged states, never the consequences of its own
 actions. Each DAgger round rolls the current XYZ-Drive policy (the *student*) out in the
-closed-loop simulator (:class:`~mdnex.sim.simulator.BatchRollout`, rules as ``mdnex evaluate``,
+closed-loop simulator (:class:`~mdnex.metrics.rollout.BatchRollout`, rules as ``mdnex evaluate``,
 log-replay agents) on training episodes, asks the *teacher* (default ``pdm-planner``, the
 rule-based perception-given planner) for its action on the same simulated state, and keeps
 the student's observations labelled with the teacher's action as new training samples.
@@ -46,7 +46,9 @@ import pandas as pd
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
-from mdnex.raster.codec import pack_layers
+from mdnex.format.bev import pack_layers
+from mdnex.io.atomic import AtomicFile
+from mdnex.io.fingerprint import file_sha256
 from mdnex.sim.observation import Actions
 from mdnex.train.data import PAIR_MAX_GAP, SampleSet, SampleSpec, _agent_discs
 
@@ -180,7 +182,8 @@ def rollout_samples(ds, episode_ids: list[str], student_checkpoint: str | Path, 
     from mdnex.metrics.rules import load_rules
     from mdnex.plugin import load_model
     from mdnex.sim.contract import episode_info, expert_labels, restrict
-    from mdnex.sim.simulator import BatchRollout
+    from mdnex.metrics.rollout import BatchRollout
+    from mdnex.synth.render import EpisodeRenderer
 
     rules = rules or load_rules()
     ro = rules.rollout
@@ -194,7 +197,7 @@ def rollout_samples(ds, episode_ids: list[str], student_checkpoint: str | Path, 
     for start in range(0, len(episode_ids), options.batch_size):
         chunk = episode_ids[start:start + options.batch_size]
         eps = [ds.episode(e) for e in chunk]
-        sim = BatchRollout(eps, rules, inputs)
+        sim = BatchRollout(eps, rules, inputs, camera_renderer=EpisodeRenderer)
         labels = {ep.episode_id: expert_labels(ep) for ep in eps}
         for m in (student, teacher):
             m.plugin.reset([episode_info(ep, rules, m.privileged, sc.nav_route, labels[ep.episode_id])
@@ -247,7 +250,7 @@ def rollout_samples(ds, episode_ids: list[str], student_checkpoint: str | Path, 
 
 
 def _to_samples(ds, episode_ids, records, executed, spec: SampleSpec, round_index: int) -> SampleSet:
-    from mdnex.models.xyz_drive.explain_score import AUTO_RATIONALE
+    from mdnex.metrics.explain import AUTO_RATIONALE
 
     chunks, texts, eps = [], [], []
     base = 0
@@ -297,22 +300,15 @@ SAMPLE_KEYS = ("action", "goal", "ego", "frame_index", "camera", "bev_words", "o
                "episode", "on_policy", "student_action", "executed", "pose")
 
 
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def save_samples(path: Path, samples: SampleSet, meta: dict) -> None:
-    """``path`` (.npz, compressed) with every array, the texts, the episode tags and ``meta``."""
+    """``path`` (.npz, compressed, written atomically) with every array, the texts, the episode
+    tags and ``meta``."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **{k: samples.a[k] for k in SAMPLE_KEYS},
-                        texts=np.array(samples.texts, dtype=object).astype(str),
-                        episode_tags=np.array(samples.episode_ids, dtype=str), meta=np.array(json.dumps(meta)))
-    tmp.replace(path)
+    # the temp name keeps the .npz suffix, else numpy appends one
+    with AtomicFile(path, path.with_name(path.name + ".tmp.npz")) as tmp:
+        np.savez_compressed(tmp, **{k: samples.a[k] for k in SAMPLE_KEYS},
+                            texts=np.array(samples.texts, dtype=object).astype(str),
+                            episode_tags=np.array(samples.episode_ids, dtype=str), meta=np.array(json.dumps(meta)))
 
 
 def load_samples(path: Path, spec: SampleSpec, meta: dict) -> SampleSet | None:
@@ -356,10 +352,9 @@ def train_dagger(dataset_path, config, out, options, dagger: DaggerOptions, init
     sit beside ``out`` (:func:`round_output`, :func:`samples_path`); the last round writes ``out``.
     Returns the last sidecar, whose ``dagger`` key records the rounds."""
     import mdnex
-    from mdnex.metrics.config import ROUTE_NAVIGATION, metric_config
     from mdnex.metrics.rules import load_rules
     from mdnex.train.data import build_samples, select_episodes
-    from mdnex.train.loop import layout, train
+    from mdnex.train.loop import layout, sample_spec, train
 
     import torch
 
@@ -368,9 +363,7 @@ def train_dagger(dataset_path, config, out, options, dagger: DaggerOptions, init
     all_rules = load_rules()
     ds = mdnex.open_dataset(dataset_path)
     ids = select_episodes(ds, options.split, config.train_fraction, config.seed)
-    nav_cfg = metric_config(all_rules) if options.route_inputs == ROUTE_NAVIGATION else None
-    spec = SampleSpec(image_px=config.vision.image_px, frame_stride=options.frame_stride,
-                      horizon_steps=int(round(config.coll_horizon_s / all_rules.rollout.dt_s)), navigation=nav_cfg)
+    spec = sample_spec(config, options, all_rules)
     t0 = time.time()
     logged = build_samples(ds, ids, spec)
     log(f"{len(logged)} samples from {len(ids)} episodes ({time.time() - t0:.1f} s)")

@@ -206,6 +206,14 @@ def _load_state(out: Path, model, optim) -> tuple[int, dict]:
     return int(side["step"]), side
 
 
+def sample_spec(config: XYZDriveConfig, options: TrainOptions, rules) -> SampleSpec:
+    """What the training samples of ``config`` hold under ``options`` and ``rules`` (camera size,
+    frame stride, collision-horizon steps, route inputs)."""
+    nav_cfg = metric_config(rules) if options.route_inputs == ROUTE_NAVIGATION else None
+    return SampleSpec(image_px=config.vision.image_px, frame_stride=options.frame_stride,
+                      horizon_steps=int(round(config.coll_horizon_s / rules.rollout.dt_s)), navigation=nav_cfg)
+
+
 def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os.PathLike,
           options: TrainOptions = TrainOptions(), resume: bool = True, command: str = "",
           log: Callable[[str], None] = print, samples: SampleSet | None = None,
@@ -229,9 +237,7 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     rules = all_rules.rollout
     ds = mdnex.open_dataset(dataset_path)
     ids = select_episodes(ds, options.split, config.train_fraction, config.seed)
-    nav_cfg = metric_config(all_rules) if options.route_inputs == ROUTE_NAVIGATION else None
-    spec = SampleSpec(image_px=config.vision.image_px, frame_stride=options.frame_stride,
-                      horizon_steps=int(round(config.coll_horizon_s / rules.dt_s)), navigation=nav_cfg)
+    spec = sample_spec(config, options, all_rules)
     t0 = time.time()
     if samples is None:
         samples = build_samples(ds, ids, spec)

@@ -50,7 +50,7 @@ import numpy as np
 
 from mdnex import constants as C
 from mdnex.geometry.se2 import wrap_angle
-from mdnex.metrics.boxes import obb_overlap
+from mdnex.geometry.boxes import obb_overlap
 from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_array, lookahead_m,
                                              pure_pursuit_steer, pure_pursuit_steer_array, timed_speed_mps)
 from mdnex.plugin import EpisodeInfo, ModelPlugin
@@ -104,7 +104,7 @@ IDM = IDMParams(accel_max_mps2=1.5, decel_comfort_mps2=3.0, decel_max_mps2=8.0, 
 
 
 def box_overlaps(ego: np.ndarray, other: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """:func:`~mdnex.metrics.boxes.obb_overlap` of every ego box (5, K, B, Q) with every other box
+    """:func:`~mdnex.geometry.boxes.obb_overlap` of every ego box (5, K, B, Q) with every other box
     (5, K, B, A) of its time step and episode where ``mask`` (K, B, Q, A); boxes are centre x, y, yaw,
     length, width. Only the boxes that come near the disc holding all Q ego boxes of their step go
     through the exact test."""

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from mdnex.errors import MdnexError
+from mdnex.models.weights import load_state, load_weights, save_weights, sidecar_path
 
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "physnav-cues.safetensors"
 FORMAT = "mdnex-cues-checkpoint/1"
@@ -117,33 +118,14 @@ def cue_rationale(cause: str | None, stopping: bool) -> str | None:
     return f"The car {'stops' if stopping else 'slows down'} because {what}."
 
 
-def sidecar_path(path: str | Path) -> Path:
-    return Path(path).with_suffix(".json")
-
-
 def save_cue_checkpoint(path: str | Path, model: CueNet, meta: dict) -> Path:
     """Weights (safetensors) and the JSON sidecar (format, config, lineage, recipe), each atomically."""
-    from safetensors.torch import save_file
-
-    from mdnex.io.atomic import AtomicFile, write_bytes_atomic
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    with AtomicFile(path, path.with_name(path.name + ".tmp")) as tmp:
-        save_file(tensors, str(tmp), metadata={"format": FORMAT})
     side = {"format": FORMAT, "config": asdict(model.cfg), **meta}
-    sp = sidecar_path(path)
-    write_bytes_atomic(sp, json.dumps(side, indent=1, sort_keys=True, default=str).encode(), fsync=False,
-                       tmp=sp.with_name(sp.name + ".tmp"))
-    return path
+    return save_weights(path, model.state_dict(), {"format": FORMAT}, side)
 
 
 def load_cue_checkpoint(path: str | Path) -> tuple[CueNet, dict]:
     """(model in eval mode, sidecar) of a cue checkpoint; one-line errors name the file."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
     path = Path(path)
     sp = sidecar_path(path)
     if not path.is_file() or not sp.is_file():
@@ -158,14 +140,6 @@ def load_cue_checkpoint(path: str | Path) -> tuple[CueNet, dict]:
     if side.get("format") != FORMAT:
         raise MdnexError(sp, f"not a cue checkpoint (format {side.get('format')!r})")
     model = CueNet(cfg)
-    try:
-        state = load_file(str(path))
-    except (SafetensorError, OSError) as e:
-        raise MdnexError(path, f"unreadable safetensors file ({e})") from None
-    missing, unexpected = model.load_state_dict(state, strict=False)
-    if missing or unexpected:
-        raise MdnexError(path, f"weights do not match the config ({len(missing)} missing, {len(unexpected)} unexpected)")
-    if not all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point()):
-        raise MdnexError(path, "a tensor holds NaN or inf")
+    load_state(model, load_weights(path), path)
     model.eval()
     return model, side

@@ -26,6 +26,7 @@ from torch import nn
 
 from mdnex import constants as C
 from mdnex.format.records import VehicleSpec
+from mdnex.geometry.boxes import box_corners, rear_axle_to_box
 from mdnex.sim.bicycle import RolloutModel, step
 
 MONITOR_PX = 64
@@ -53,7 +54,7 @@ def rollout_ego(v0_mps, steer_rad, speed_norm, wheelbase_m, model: RolloutModel,
 
 
 def footprint_corners(poses: np.ndarray, vehicle: VehicleSpec | np.ndarray) -> np.ndarray:
-    """(B, T, 3) rear-axle poses -> (B, T, 4, 2) box corners in the same frame [m].
+    """(B, T, 3) rear-axle poses -> (B, T, 4, 2) box corners in the same frame [m], in :func:`box_corners` order.
 
     ``vehicle`` is a VehicleSpec or a (B, 3) array of (length, width, rear_axle_to_center).
     """
@@ -61,15 +62,10 @@ def footprint_corners(poses: np.ndarray, vehicle: VehicleSpec | np.ndarray) -> n
         geo = np.array([[vehicle.length_m, vehicle.width_m, vehicle.rear_axle_to_center_m]])
     else:
         geo = np.asarray(vehicle, dtype=np.float64).reshape(-1, 3)
-    hl, hw, off = (geo[:, k, None, None] * f for k, f in ((0, 0.5), (1, 0.5), (2, 1.0)))  # (B, 1, 1)
-    local = np.stack([np.stack([off + hl, hw], -1), np.stack([off + hl, -hw], -1),
-                      np.stack([off - hl, -hw], -1), np.stack([off - hl, hw], -1)], -2)
-    local = local[..., 0, :, :] if local.ndim == 5 else local  # (B, 1, 4, 2)
-    local = np.broadcast_to(local, poses.shape[:2] + (4, 2))
-    c, s = np.cos(poses[..., 2])[..., None], np.sin(poses[..., 2])[..., None]
-    x = poses[..., 0, None] + c * local[..., 0] - s * local[..., 1]
-    y = poses[..., 1, None] + s * local[..., 0] + c * local[..., 1]
-    return np.stack([x, y], -1)
+    length, width, off = (geo[:, k, None] for k in range(3))  # (B, 1): one vehicle over all T steps
+    yaw = poses[..., 2]
+    cx, cy = rear_axle_to_box(poses[..., 0], poses[..., 1], yaw, off)
+    return box_corners(cx, cy, yaw, length, width)
 
 
 def swept_masks(corners: np.ndarray, size_px: int, res_mpp: float) -> np.ndarray:

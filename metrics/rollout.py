@@ -3,7 +3,8 @@
 The ego follows the rollout model (``mdnex/sim/bicycle.py``) under the model's actions;
 every other road user replays its log (``agents="log"``) or, for vehicles, reacts with IDM
 (``"reactive"``, :mod:`mdnex.sim.reactive`). Synthetic episodes get their front camera
-rendered at the simulated state (:mod:`mdnex.sim.render`); real logs get a logged image
+rendered at the simulated state by the ``camera_renderer`` the caller hands in
+(:class:`mdnex.synth.render.EpisodeRenderer`, :mod:`mdnex.sim.render`); real logs get a logged image
 (rules v2: the latest at or before the simulated time, with its age), flagged *stale*
 once the ego leaves a trust region around the logged pose. The BEV crop, next waypoint,
 ego state, (v2) CAN and the noisy ``sensors`` (:mod:`mdnex.sim.sensors`) are computed at the
@@ -23,23 +24,29 @@ Loop::
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
+import pandas as pd
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
+from mdnex.geometry.boxes import rear_axle_to_box
 from mdnex.geometry.route import next_waypoints, waypoint_observation
-from mdnex.metrics.boxes import rear_axle_to_box
+from mdnex.geometry.se2 import wrap_angle
+from mdnex.metrics.adapter import scene_from_episode
 from mdnex.metrics.checker import CAT_VEHICLE, RuleChecker
 from mdnex.metrics.config import CAN_LOGGED, metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
 from mdnex.metrics.scene import Scene
-from mdnex.raster.region import draw_route_layer
+from mdnex.raster.region import RegionRaster, draw_route_layer
 from mdnex.sim import bicycle
-from mdnex.sim.observation import CAN_FIELDS, GOAL_FIELDS, INPUTS, Actions, Observations
+from mdnex.sim.observation import (CAN_FIELDS, GOAL_FIELDS, INPUTS, SIGNAL_ROUTE_HEADING_RAD, SIGNAL_ROUTE_LATERAL_M,
+                                   SIGNAL_WINDOW_M, Actions, Observations)
 from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG, AGENTS_REACTIVE, ReactiveAgents
+from mdnex.sim.render import CAMERA_RENDERED, has_render_camera, warn_fallback
+from mdnex.sim.sensors import batch_noise, has_canyon_tag
 
 
 class BatchRollout:
@@ -54,12 +61,14 @@ class BatchRollout:
         benchmark swaps in a shapely one to check that both give identical outcomes.
       agents: ``log`` (every road user replays its log) or ``reactive`` (vehicles keep their
         logged paths with IDM speeds, the ego among their leaders; :mod:`mdnex.sim.reactive`).
+      camera_renderer: ``episode -> renderer`` with a ``jpeg(frame, pose, boxes, track_ids)`` method
+        (:class:`mdnex.synth.render.EpisodeRenderer`) that draws the camera of synthetic episodes at
+        the simulated state; None: every episode gets its logged images.
     """
 
     def __init__(self, episodes: Sequence, rules: Rules, inputs: frozenset[str] = frozenset(),
-                 scenes: Sequence[Scene] | None = None, overlap_fn=None, agents: str = AGENTS_LOG):
-        from mdnex.sim.adapter import scene_from_episode
-
+                 scenes: Sequence[Scene] | None = None, overlap_fn=None, agents: str = AGENTS_LOG,
+                 camera_renderer: Callable | None = None):
         unknown = set(inputs) - INPUTS
         if unknown:
             raise ValueError(f"unknown inputs {sorted(unknown)}; choose from {sorted(INPUTS)}")
@@ -67,6 +76,7 @@ class BatchRollout:
         self.cfg = metric_config(rules)
         self.model = rules.rollout
         self.inputs = frozenset(inputs)
+        self.camera_renderer = camera_renderer
         self.episodes = list(episodes) if episodes is not None else []
         if scenes is None:
             scenes = [scene_from_episode(ep, self.cfg) for ep in self.episodes]
@@ -164,8 +174,6 @@ class BatchRollout:
         """(k, 6) ``SENSOR_FIELDS``: the simulated rear-axle position, yaw rate, acceleration (both over
         the last step, as ``ego``) and speed plus the episodes' seeded noise at this frame."""
         if self._sensor_noise is None:
-            from mdnex.sim.sensors import batch_noise, has_canyon_tag
-
             tags = [has_canyon_tag(ep.meta.get("tags")) for ep in self.episodes] if self.episodes else None
             self._sensor_noise = batch_noise(self.episode_ids, self.n_frames, self.cfg.dt_s, tags)
         dt = self.cfg.dt_s
@@ -196,8 +204,6 @@ class BatchRollout:
                     ages[k], stale[k] = 0.0, False
                     continue
                 except Exception as e:  # a frame that cannot be drawn: logged images from here on
-                    from mdnex.sim.render import warn_fallback
-
                     warn_fallback(self.episode_ids[i], e, (str(self.episodes[i].root), self.episode_ids[i]))
                     self._obs_cache[i]["renderer"] = None
                     self.camera_source[i] = "logged"
@@ -318,8 +324,6 @@ class BatchRollout:
         """Per batch, once: class ids (B, A) into ``AGENT_CLASSES`` and the logged (vx, vy) (B, T, A, 2), NaN
         where the log has none (in-memory scenes: everywhere)."""
         if self._agent_track is None:
-            import pandas as pd
-
             ck = self.checker
             b, tmax, amax = ck.agent_valid.shape
             index = {c: k for k, c in enumerate(C.AGENT_CLASSES)}
@@ -347,8 +351,6 @@ class BatchRollout:
         minus the ego's, ``checker.station``), in increasing distance, with the logged state at the simulated time,
         NaN-padded to S = max(1, largest count). Lanes without a logged state at that frame, and logs
         without signal states, give no rows."""
-        from mdnex.sim.observation import SIGNAL_WINDOW_M
-
         station, stop_xy, code = self._signal_arrays()
         lo, hi = SIGNAL_WINDOW_M
         tt = np.minimum(self.t, self.n_frames[rows] - 1)
@@ -373,11 +375,6 @@ class BatchRollout:
         lane) must agree with the route's within ``SIGNAL_ROUTE_HEADING_RAD``."""
         if self._signal_track is not None:
             return self._signal_track
-        import pandas as pd
-
-        from mdnex.geometry.se2 import wrap_angle
-        from mdnex.sim.observation import SIGNAL_ROUTE_HEADING_RAD, SIGNAL_ROUTE_LATERAL_M
-
         ck = self.checker
         tmax = ck.agent_valid.shape[1]
         codes = {s: k for k, s in enumerate(C.SIGNAL_STATES)}
@@ -449,12 +446,10 @@ class BatchRollout:
         elif what == "camera":
             val = ep.camera_jpeg()
         elif what == "renderer":  # synthetic episodes: the camera drawn at the simulated state
-            from mdnex.sim.render import CAMERA_RENDERED, EpisodeRenderer, has_render_camera, warn_fallback
-
             val = None
-            if "camera" in self.inputs and has_render_camera(ep.meta):
+            if "camera" in self.inputs and self.camera_renderer is not None and has_render_camera(ep.meta):
                 try:
-                    val = EpisodeRenderer(ep)
+                    val = self.camera_renderer(ep)
                     self.camera_source[i] = CAMERA_RENDERED
                 except Exception as e:  # broken or missing reference, town not rebuildable: logged images
                     warn_fallback(ep.episode_id, e, (str(ep.root), ep.episode_id))
@@ -464,8 +459,6 @@ class BatchRollout:
             f = ep.frames(list(CAN_FIELDS))
             val = f[list(CAN_FIELDS)].to_numpy(np.float64, na_value=np.nan)
         elif what == "region":
-            from mdnex.raster.region import RegionRaster
-
             arrays = ep.region()
             try:
                 val = None if arrays is None else RegionRaster.from_arrays(arrays)
