@@ -56,7 +56,7 @@ class SourceLog:
     timestamps_us: np.ndarray
     ego_global: np.ndarray
     vehicle: VehicleSpec
-    split: str = "unassigned"
+    split: str = C.Split.UNASSIGNED.value
     pose_interpolated: np.ndarray | None = None
     agents: pd.DataFrame | None = None
     map_elements: pd.DataFrame | None = None

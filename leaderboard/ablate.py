@@ -14,10 +14,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from mdnex.constants import Split
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
 from mdnex.leaderboard.reported import load_reported
-from mdnex.eval.config import EvalConfig
+from mdnex.eval.config import EvalConfig, EvalMode
 from mdnex.leaderboard.reproduce import config_fields, config_from, eval_dir
 from mdnex.leaderboard.stages import Stage, StageRecord, run_pipeline
 from mdnex.metrics.rules import DEFAULT_RULES
@@ -110,7 +111,7 @@ def plan(cfg: AblateConfig) -> list[Stage]:
 
     # mdnex train's defaults: one CPU thread (the tiny model gains nothing from more)
     options = config_fields(TrainOptions(max_steps=cfg.steps, frame_stride=cfg.frame_stride, threads=1))
-    evaluation = config_fields(EvalConfig(split="test", mode="closed-loop", workers=cfg.workers,
+    evaluation = config_fields(EvalConfig(split=Split.TEST.value, mode=EvalMode.CLOSED_LOOP, workers=cfg.workers,
                                           limit=cfg.eval_limit, quiet=cfg.quiet))
     stages = []
     for aid in cfg.ids:

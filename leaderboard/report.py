@@ -17,9 +17,12 @@ Every file is relative to the folder; no network access is needed to view it.
 
 from __future__ import annotations
 
+import functools
 import html
 import re
+import string
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import cv2
@@ -37,19 +40,9 @@ from mdnex.leaderboard.tables import Table, ablation_table, fmt_value, full_tabl
 from mdnex.geometry.boxes import box_corners, rear_axle_to_box
 from mdnex.metrics.config import MAJOR
 from mdnex.metrics.outcome import EpisodeOutcome
+from mdnex.sim.reactive import AgentMode
 
 MAX_FAILURES_PER_MODEL = 12
-_CSS = """body{font-family:sans-serif;margin:24px;max-width:1500px;color:#222}
-table{border-collapse:collapse;margin:12px 0;font-size:13px}td,th{border:1px solid #aaa;padding:3px 7px}
-th{background:#eee}caption{font-weight:bold;text-align:left;padding:4px 0}
-tr.reported{font-style:italic;background:#f4f4f4;color:#555}tr.section th{text-align:left;background:#fff3d6}
-tr.privileged{background:#fffaf0}ul.notes{font-size:12px;color:#555}
-.charts img{margin:6px;border:1px solid #ddd}.fail{border:1px solid #ccc;margin:12px 0;padding:8px}
-.fail img{margin:4px;vertical-align:top;border:1px solid #ddd}.expl{font-style:italic}
-.wrap{overflow-x:auto}
-.badge{display:inline-block;padding:1px 6px;border-radius:3px;background:#c33;color:#fff;font-size:12px}
-.scen{display:inline-block;padding:1px 6px;border-radius:3px;background:#469;color:#fff;font-size:12px}
-.filter{position:sticky;top:0;background:#fff;padding:6px 0;border-bottom:1px solid #ddd}"""
 SCENARIO_FILTER_ID = "scenario-filter"
 """``id`` of the failure browser's scenario-type ``<select>``."""
 
@@ -69,12 +62,20 @@ def _name(r: ModelResult, mixed: bool) -> str:
 
 def _key(r: ModelResult) -> str:
     """File-name key of a result: its label, plus the agent mode unless the agents replay their logs."""
-    return _slug(r.label if r.agents == "log" else f"{r.label}-{r.agents}")
+    return _slug(r.label if r.agents == AgentMode.LOG else f"{r.label}-{r.agents}")
+
+
+@functools.cache
+def _template(name: str) -> str:
+    """Text of ``templates/<name>``, shipped with the package and read once."""
+    return resources.files("mdnex.leaderboard").joinpath("templates").joinpath(name).read_text(encoding="utf-8")
 
 
 def _page(title: str, body: str) -> str:
-    return (f"<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-            f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
+    """A report page: ``templates/page.html`` with the title, the stylesheet ``templates/report.css``
+    inlined (the folder stays self-contained) and the body."""
+    return string.Template(_template("page.html")).substitute(
+        title=html.escape(title), css=_template("report.css").rstrip("\n"), body=body)
 
 
 @dataclass(frozen=True)

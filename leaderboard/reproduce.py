@@ -28,13 +28,14 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from mdnex.constants import Split
 from mdnex.errors import MdnexError
-from mdnex.eval.config import EvalConfig
+from mdnex.eval.config import EvalConfig, EvalMode
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard.stages import STAGES_JSON, Stage, StageRecord, run_pipeline
 from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.plugin import BUILTIN_MODELS
-from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
+from mdnex.sim.reactive import AGENT_MODES, AgentMode
 
 DEFAULT_MODELS = tuple(BUILTIN_MODELS)
 """Every bundled model, in :data:`mdnex.plugin.BUILTIN_MODELS` order (the one list of them)."""
@@ -71,7 +72,7 @@ class ReproduceConfig:
     jobs: int = 2
     """Independent stages run at once (the two converters; evaluations of different models)."""
     rules: str = DEFAULT_RULES
-    split: str = "test"
+    split: str = Split.TEST.value
     checkpoints: tuple[tuple[str, str], ...] = ()
     """(model, checkpoint path) pairs: each such model is evaluated from that checkpoint."""
 
@@ -259,7 +260,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     evals = []
     ckpts = dict(cfg.checkpoints)
     for agents in cfg.agents:
-        config = config_fields(EvalConfig(split=cfg.split, mode="closed-loop", agents=agents, rules=cfg.rules,
+        config = config_fields(EvalConfig(split=cfg.split, mode=EvalMode.CLOSED_LOOP, agents=agents, rules=cfg.rules,
                                           workers=cfg.workers, quiet=cfg.quiet))
         for m in cfg.models:
             res = f"{eval_dir(cfg.rules, agents)}/{m}"
@@ -277,9 +278,9 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     return stages
 
 
-def evaluate_stage(model: str, agents: str = AGENTS_LOG) -> str:
+def evaluate_stage(model: str, agents: str = AgentMode.LOG) -> str:
     """Stage name of one evaluation: ``evaluate-<model>`` (logged agents), ``evaluate-<model>-<agents>``."""
-    return f"evaluate-{model}" if agents == AGENTS_LOG else f"evaluate-{model}-{agents}"
+    return f"evaluate-{model}" if agents == AgentMode.LOG else f"evaluate-{model}-{agents}"
 
 
 # --- final stage -----------------------------------------------------------------------------------
@@ -318,12 +319,12 @@ def result_dirs(evals: Path, models: list[str], agents: list[str] | None) -> dic
     ``evals/<agents>/<model>``; for logged agents a model found only at ``evals/<model>`` (an output
     folder of that layout) is read from there."""
     if agents is None:
-        return {AGENTS_LOG: [evals / m for m in models if (evals / m / "summary.json").exists()]}
+        return {AgentMode.LOG: [evals / m for m in models if (evals / m / "summary.json").exists()]}
     out: dict[str, list[Path]] = {}
     for a in agents:
         found = []
         for m in models:
-            for d in (evals / a / m, *((evals / m,) if a == AGENTS_LOG else ())):
+            for d in (evals / a / m, *((evals / m,) if a == AgentMode.LOG else ())):
                 if (d / "summary.json").exists():
                     found.append(d)
                     break

@@ -18,11 +18,14 @@ import numpy as np
 import pandas as pd
 
 from mdnex.errors import MdnexError
-from mdnex.eval.results import EPISODES_DIR, EpisodeResult, episode_paths, load_episode, read_json, read_steps
-from mdnex.eval.summary import OPEN_LOOP, RunSummary, read_summary
+from mdnex.eval.config import EvalMode
+from mdnex.eval.results import (EPISODES_DIR, EpisodeResult, ResultStatus, episode_paths, load_episode, read_json,
+                                read_steps)
+from mdnex.eval.summary import RunSummary, read_summary
 from mdnex.io.jsonsafe import finite_or_none
 from mdnex.metrics.outcome import EpisodeOutcome
-from mdnex.sim.contract import TRACK_PRIVILEGED, track_of
+from mdnex.sim.contract import Track, track_of
+from mdnex.sim.reactive import AgentMode
 
 ABLATION_TAG = "ablation.json"
 """Optional sidecar written by ``mdnex ablate``: ``{"id": "A1", "label": ...}``."""
@@ -74,7 +77,7 @@ class ModelResult:
     @property
     def open_loop_only(self) -> bool:
         """An open-loop run: open-loop metrics, no SR / SPL / collision rate."""
-        return self.summary.mode == OPEN_LOOP
+        return self.summary.mode == EvalMode.OPEN_LOOP
 
     @property
     def model(self) -> str:
@@ -112,7 +115,7 @@ class ModelResult:
     @property
     def agents(self) -> str:
         """The agent mode of the closed loop (``log`` for results written before the mode existed)."""
-        return self.summary.agents or "log"
+        return self.summary.agents or AgentMode.LOG
 
     @property
     def track(self) -> str:
@@ -123,7 +126,7 @@ class ModelResult:
         A privileged result is always on the ``privileged`` track.
         """
         if self.privileged:
-            return TRACK_PRIVILEGED
+            return Track.PRIVILEGED
         if self.summary.track is not None:
             return self.summary.track
         m = self.summary.model
@@ -239,7 +242,7 @@ def _scored_episodes(path: Path) -> dict[str, EpisodeResult]:
         if js.name.startswith("."):
             continue
         res = load_episode(path, js.stem, steps=False)
-        if res.status == "error":
+        if res.status == ResultStatus.ERROR:
             continue
         if not isinstance(res.outcome, EpisodeOutcome):
             raise MdnexError(js, f"episode {res.episode_id}: a closed-loop record without an episode outcome")
@@ -253,7 +256,7 @@ def load_result(path: str | Path, label: str | None = None) -> ModelResult:
     """Read one ``mdnex evaluate`` output folder. Bad or missing files raise MdnexError."""
     path = Path(path)
     summary = read_summary(path)
-    if summary.mode == OPEN_LOOP:  # per-episode records hold open-loop metrics, no outcome
+    if summary.mode == EvalMode.OPEN_LOOP:  # per-episode records hold open-loop metrics, no outcome
         return ModelResult(path=path, summary=summary, outcomes=pd.DataFrame(columns=_OUTCOME_COLUMNS),
                            label=label or "")
     episodes = _scored_episodes(path)

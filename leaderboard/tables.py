@@ -25,7 +25,8 @@ from mdnex.io.jsonsafe import finite_or_none as _num
 from mdnex.leaderboard.ranking import metrics_paired, paired_bootstrap, rank_models
 from mdnex.leaderboard.reported import ReportedResult, load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible
-from mdnex.sim.contract import TRACK_PRIVILEGED, TRACK_SENSOR
+from mdnex.sim.contract import Track
+from mdnex.sim.reactive import AgentMode
 
 TABLE_KINDS = ("sota", "full", "ablations")
 FORMATS = ("md", "latex", "csv", "html", "json")
@@ -124,15 +125,15 @@ def extra_metrics(r: ModelResult) -> dict[str, dict[str, float]]:
 
 def group_track(g: list[ModelResult]) -> str:
     """The track of a table's group: its ranked rows' (``privileged`` for a group of oracles only)."""
-    return next((r.track for r in g if not r.privileged), TRACK_PRIVILEGED)
+    return next((r.track for r in g if not r.privileged), Track.PRIVILEGED)
 
 
 def _group_title(base: str, g: list[ModelResult], multi: bool, tracks: bool = False) -> str:
     """Title of a group's table; ``tracks``: the leaderboard holds more than one track (name each)."""
     r = g[0]
-    agents = f", {r.agents} agents" if r.agents != "log" or multi else ""
+    agents = f", {r.agents} agents" if r.agents != AgentMode.LOG or multi else ""
     track = group_track(g)
-    agents += f", {track} track" if track != TRACK_SENSOR or tracks else ""
+    agents += f", {track} track" if track != Track.SENSOR or tracks else ""
     t = f"{base} — rules {r.rules_version} ({r.rules_hash[:8]}), dataset {r.dataset_fingerprint[:12]}{agents}"
     return t if multi else f"{base} — rules {r.rules_version}, dataset {r.dataset_fingerprint[:12]}{agents}"
 

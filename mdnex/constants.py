@@ -6,6 +6,8 @@ rules file ``metrics/rules/v1.yaml``; this module holds what the *format* fixes.
 
 from __future__ import annotations
 
+from enum import StrEnum
+
 FORMAT_VERSION = "1.1.0"
 """Semantic version of the on-disk episode format. A newer *major* version is refused."""
 
@@ -90,7 +92,19 @@ SCENARIO_TAIL_S = 2.0
 IMPLAUSIBLE_MOTION_TAG = "implausible_motion"
 """Episode tag of a log with at least one physically implausible step (``converters/plausibility.py``);
 the benchmark presets leave such episodes out."""
-SPLITS = ("train", "val", "test", "unassigned")
+
+
+class Split(StrEnum):
+    """The ``split`` of an episode (a column of the episodes table)."""
+
+    TRAIN = "train"
+    VAL = "val"
+    TEST = "test"
+    UNASSIGNED = "unassigned"
+
+
+SPLITS = tuple(s.value for s in Split)
+"""The values of :class:`Split`, in order."""
 
 # --- route ------------------------------------------------------------------------------
 WAYPOINT_SPACING_M = 10.0

@@ -23,7 +23,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mdnex.api import EpisodeInfo, ExpertLabels, ModelPlugin, default_config_hash  # noqa: F401 - re-exported
+from mdnex.api import (  # noqa: F401 - re-exported
+    DrivingModel,
+    EpisodeInfo,
+    ExpertLabels,
+    ModelPlugin,
+    default_config_hash,
+)
 from mdnex.errors import MdnexError
 from mdnex.sim.observation import INPUTS, Actions, Observations  # noqa: F401 - the contract's types, re-exported
 
@@ -89,7 +95,7 @@ def _import_target(target: str, where: str) -> type:
     return obj
 
 
-def resolve_model_class(spec: str) -> type:
+def resolve_model_class(spec: str) -> type[DrivingModel]:
     """The plugin class for a name (bundled or entry point), ``module:Class`` or ``file.py:Class``."""
     spec = spec.strip()
     if spec in BUILTIN_MODELS:
@@ -153,7 +159,7 @@ class LoadedModel:
     """A constructed plugin plus its identity (what results record)."""
 
     plugin: Any
-    cls: type
+    cls: type[DrivingModel]
     spec: str
     checkpoint: str | None
     kwargs: dict
@@ -221,11 +227,12 @@ def load_model(spec: str, checkpoint: str | Path | None = None, **kwargs: Any) -
     ckpt = str(checkpoint) if checkpoint is not None else None
     try:
         if ckpt is not None:
-            if not callable(getattr(cls, "from_checkpoint", None)):
+            from_checkpoint = getattr(cls, "from_checkpoint", None)
+            if not callable(from_checkpoint):
                 raise MdnexError(spec, "this model takes no checkpoint (no from_checkpoint)")
             if not Path(ckpt).exists():
                 raise MdnexError(ckpt, "checkpoint not found")
-            plugin = cls.from_checkpoint(ckpt, **kwargs)
+            plugin = from_checkpoint(ckpt, **kwargs)
         else:
             plugin = cls(**kwargs)
     except MdnexError:

@@ -44,7 +44,7 @@ from mdnex.raster.region import RegionRaster, draw_route_layer
 from mdnex.sim import bicycle
 from mdnex.sim.observation import (CAN_FIELDS, GOAL_FIELDS, INPUTS, SIGNAL_ROUTE_HEADING_RAD, SIGNAL_ROUTE_LATERAL_M,
                                    SIGNAL_WINDOW_M, Actions, Observations)
-from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG, AGENTS_REACTIVE, ReactiveAgents
+from mdnex.sim.reactive import AGENT_MODES, AgentMode, ReactiveAgents
 from mdnex.sim.render import CAMERA_RENDERED, has_render_camera, warn_fallback
 from mdnex.sim.sensors import batch_noise, has_canyon_tag
 
@@ -67,7 +67,7 @@ class BatchRollout:
     """
 
     def __init__(self, episodes: Sequence, rules: Rules, inputs: frozenset[str] = frozenset(),
-                 scenes: Sequence[Scene] | None = None, overlap_fn=None, agents: str = AGENTS_LOG,
+                 scenes: Sequence[Scene] | None = None, overlap_fn=None, agents: str = AgentMode.LOG,
                  camera_renderer: Callable | None = None):
         unknown = set(inputs) - INPUTS
         if unknown:
@@ -90,10 +90,10 @@ class BatchRollout:
         self.checker = (RuleChecker(self.scenes, self.cfg) if overlap_fn is None
                         else RuleChecker(self.scenes, self.cfg, overlap_fn))
         if agents not in AGENT_MODES:
-            raise ValueError(f"unknown agent mode {agents!r}; choose from {AGENT_MODES}")
+            raise ValueError(f"unknown agent mode {agents!r}; choose from {', '.join(AGENT_MODES)}")
         ck = self.checker
         self.reactive = (ReactiveAgents(ck.boxes, ck.agent_speed, ck.agent_valid, ck.agent_cat == CAT_VEHICLE,
-                                        self.cfg.dt_s) if agents == AGENTS_REACTIVE else None)
+                                        self.cfg.dt_s) if agents == AgentMode.REACTIVE else None)
         b = self.b = len(self.scenes)
         self.episode_ids = tuple(s.episode_id for s in self.scenes)
         self.n_frames = np.array([s.n_frames for s in self.scenes], np.int64)
@@ -121,7 +121,7 @@ class BatchRollout:
 
     @classmethod
     def from_scenes(cls, scenes: Sequence[Scene], rules: Rules, inputs: frozenset[str] = frozenset({"goal", "ego"}),
-                    overlap_fn=None, agents: str = AGENTS_LOG):
+                    overlap_fn=None, agents: str = AgentMode.LOG):
         """A rollout over in-memory scenes (no stored episode: goal and ego observations only)."""
         return cls([], rules, inputs, scenes=scenes, overlap_fn=overlap_fn, agents=agents)
 

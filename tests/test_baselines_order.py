@@ -114,11 +114,11 @@ def test_filter_beats_the_raw_sensors_in_an_urban_canyon():
 
 def test_physnav_is_given_no_localisation_and_its_flags_switch_branches():
     from mdnex.models.baselines.physnav_dg import PhysNavDGModel
-    from mdnex.sim.contract import LOCALISATION_ESTIMATED, TRACK_SENSOR, localisation_of, track_of
+    from mdnex.sim.contract import LOCALISATION_ESTIMATED, Track, localisation_of, track_of
 
     assert not PhysNavDGModel.inputs & {"pose", "goal", "bev", "agents", "signals"}
     assert localisation_of(PhysNavDGModel.inputs) == LOCALISATION_ESTIMATED
-    assert track_of(PhysNavDGModel.inputs) == TRACK_SENSOR
+    assert track_of(PhysNavDGModel.inputs) == Track.SENSOR
     full, blind = PhysNavDGModel(), PhysNavDGModel(semantic=False, filter=False)
     assert full.cue_model is not None and blind.cue_model is None
     assert full.training_lineage()["train_episode_ids"] and blind.training_lineage() is None

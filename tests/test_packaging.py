@@ -74,3 +74,24 @@ def test_each_mapped_package_says_its_import_name(folder):
 
     module = importlib.import_module(f"mdnex.{folder}")
     assert f"mdnex.{folder}" in module.__doc__
+
+
+def _package_of(path: Path) -> Path:
+    """The nearest folder above ``path`` that is a package (holds ``__init__.py``)."""
+    folder = path.parent
+    while not (folder / "__init__.py").is_file():
+        folder = folder.parent
+    return folder
+
+
+def test_package_data_patterns_ship_every_data_file():
+    """Every tracked non-Python file in a package folder (templates, checkpoints, rules, reported
+    tables) reaches the wheel: setuptools matches ``package-data`` patterns from the package folder."""
+    tracked = subprocess.run(["git", "ls-files", *_setuptools()["package-dir"].values()], cwd=ROOT,
+                             capture_output=True, text=True, check=True).stdout.split()
+    data = [ROOT / f for f in tracked if not f.endswith(".py")]
+    assert any("templates" in p.parts for p in data) and any("checkpoints" in p.parts for p in data)
+    patterns = _setuptools()["package-data"]["*"]
+    for p in data:
+        package = _package_of(p)
+        assert any(p in package.glob(pat) for pat in patterns), f"{p.relative_to(ROOT)} matches no package-data pattern"

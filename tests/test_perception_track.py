@@ -201,10 +201,10 @@ def test_signals_on_the_route_ahead_with_their_state_at_the_simulated_time(perce
 def test_a_plugin_declaring_only_ego_gets_neither(perception_ds):
     _, seen = _run(perception_ds, EgoOnly)
     assert seen and all(o.agents is None and o.signals is None and o.ego is not None for o in seen)
-    assert contract.track_of(EgoOnly.inputs) == contract.TRACK_SENSOR
-    assert contract.track_of(Tracked.inputs) == contract.TRACK_PERCEPTION
-    assert contract.track_of(frozenset({"signals"})) == contract.TRACK_PERCEPTION
-    assert contract.track_of(Tracked.inputs, privileged=True) == contract.TRACK_PRIVILEGED
+    assert contract.track_of(EgoOnly.inputs) == contract.Track.SENSOR
+    assert contract.track_of(Tracked.inputs) == contract.Track.PERCEPTION
+    assert contract.track_of(frozenset({"signals"})) == contract.Track.PERCEPTION
+    assert contract.track_of(Tracked.inputs, privileged=True) == contract.Track.PRIVILEGED
 
 
 def _stopping_rollout(ds_root: Path, agents: str):

@@ -124,7 +124,7 @@ def test_per_episode_constants_spread_as_configured_and_tags_degrade():
 
 def test_sensors_are_on_the_sensor_track_and_dropped_unless_declared(rules):
     assert "sensors" in INPUTS and contract.INPUT_FIELDS["sensors"] == ("sensors",)
-    assert contract.track_of({"sensors", "ego"}) == contract.TRACK_SENSOR
+    assert contract.track_of({"sensors", "ego"}) == contract.Track.SENSOR
     sim = BatchRollout.from_scenes([_scene("ep-a", rules)], rules, frozenset({"sensors", "ego"}))
     obs = sim.observations()
     assert obs.sensors is not None

@@ -192,7 +192,7 @@ def _annotation_rows(ann: AnnotationFile, splits: dict[str, str], status: dict[s
         st, reason, eids = status[c.record_id]
         for a in c.actions:
             rows.append({"record_id": c.record_id, "video_id": c.video_id, "csv_line": c.line,
-                         "split": splits.get(c.video_id, "unassigned"), "status": st, "reason": reason,
+                         "split": splits.get(c.video_id, C.Split.UNASSIGNED.value), "status": st, "reason": reason,
                          "episode_ids": eids, "action_index": a.index, "start_s": a.start_s, "end_s": a.end_s,
                          "maneuver": maneuver_of(a.action), "action": a.action, "justification": a.justification})
     return pa.Table.from_pylist(rows, schema=ANNOTATIONS_SCHEMA)
@@ -304,6 +304,6 @@ def convert_bddx(inputs: Inputs, out: str | Path, workers: int = 1, window_s: fl
 def _run_planned(c: ClipAnnotation, *, plan, splits, source_dataset, tags_dir, out, command, window_s,
                  stride_s) -> list[str]:
     v, i = plan[c.record_id]
-    return _convert_clip(c, video=v, info=i, split=splits.get(c.video_id, "unassigned"),
+    return _convert_clip(c, video=v, info=i, split=splits.get(c.video_id, C.Split.UNASSIGNED.value),
                          source_dataset=source_dataset, tags_dir=tags_dir, out=out, command=command,
                          window_s=window_s, stride_s=stride_s)

@@ -13,7 +13,7 @@ from mdnex.cli.options import (agents_option, batch_size_option, executor_option
                                limit_option, mode_option, out_option, quiet_option, rules_option, split_option,
                                workers_option)
 from mdnex.errors import MdnexError
-from mdnex.eval.config import EvalConfig
+from mdnex.eval.config import EvalConfig, EvalMode
 
 
 def parse_model_args(pairs: tuple[str, ...]) -> dict:
@@ -101,7 +101,7 @@ def evaluate_cmd(dataset, model, checkpoint, model_args, split, mode, workers, e
 def headline(s: dict) -> str:
     """One line per run: the main numbers with their CIs."""
     name = s.get("model_id") or s.get("model", {}).get("name")
-    if s.get("mode") == "open-loop":
+    if s.get("mode") == EvalMode.OPEN_LOOP:
         ol = s.get("open_loop", {})
         parts = [f"{k}={ol[k]:.4g}" for k in ("steer_mae_rad", "speed_mae_mps", "l2_stp3_3s_m", "l2_uniad_3s_m")
                  if isinstance(ol.get(k), (int, float))]

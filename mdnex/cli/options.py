@@ -12,6 +12,7 @@ from typing import Callable
 
 import click
 
+from mdnex.constants import Split
 from mdnex.eval.config import MODES, EvalConfig
 from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.parallel import EXECUTORS
@@ -81,7 +82,8 @@ def seed_option(help: str | None = None) -> Decorator:
     return click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help=help)
 
 
-def split_option(default: str = "test", help: str = "Split to evaluate ('all' for every episode).") -> Decorator:
+def split_option(default: str = Split.TEST.value,
+                 help: str = "Split to evaluate ('all' for every episode).") -> Decorator:
     return click.option("--split", default=default, show_default=True, help=help)
 
 
@@ -91,13 +93,13 @@ def rules_option() -> Decorator:
 
 
 def mode_option() -> Decorator:
-    return click.option("--mode", type=click.Choice(MODES), default=_DEFAULTS.mode, show_default=True)
+    return click.option("--mode", type=click.Choice(MODES), default=_DEFAULTS.mode.value, show_default=True)
 
 
 def agents_option(help: str = "Closed loop: agents replay their logs, or vehicles react (IDM along their "
                               "logged paths).") -> Decorator:
-    return click.option("--agents", type=click.Choice(AGENT_MODES), default=_DEFAULTS.agents, show_default=True,
-                        help=help)
+    return click.option("--agents", type=click.Choice(AGENT_MODES), default=_DEFAULTS.agents.value,
+                        show_default=True, help=help)
 
 
 def batch_size_option(default: int, help: str | None = None) -> Decorator:

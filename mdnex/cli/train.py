@@ -9,6 +9,7 @@ import click
 from mdnex.cli import main
 from mdnex.cli.options import (batch_size_option, command_line, frame_stride_option, out_option, quiet_option,
                                seed_option, split_option)
+from mdnex.constants import Split
 from mdnex.errors import MdnexError
 
 
@@ -22,7 +23,7 @@ from mdnex.errors import MdnexError
 @click.option("--max-steps", type=int, default=None, help="Stop after this many optimiser steps (wins over --epochs).")
 @batch_size_option(default=16)
 @click.option("--lr", type=float, default=1e-3, show_default=True)
-@split_option(default="train", help="Episodes of this split; 'all' for every episode.")
+@split_option(default=Split.TRAIN.value, help="Episodes of this split; 'all' for every episode.")
 @frame_stride_option(help="Use every n-th query frame.")
 @seed_option()
 @click.option("--route-inputs", type=click.Choice(["logged", "navigation"]), default="logged", show_default=True,

@@ -4,14 +4,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
+from mdnex.constants import Split
 from mdnex.errors import MdnexError
 from mdnex.metrics.rules import DEFAULT_RULES
 from mdnex.parallel import EXECUTORS
-from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
+from mdnex.sim.reactive import AGENT_MODES, AgentMode
 
-MODES = ("closed-loop", "open-loop")
-"""Evaluation modes: the model drives the simulator, or it answers on the logged observations."""
+
+class EvalMode(StrEnum):
+    """Evaluation modes: the model drives the simulator, or it answers on the logged observations."""
+
+    CLOSED_LOOP = "closed-loop"
+    OPEN_LOOP = "open-loop"
+
+
+MODES = tuple(m.value for m in EvalMode)
+"""The values of :class:`EvalMode`, in order (``click.Choice`` matches an Enum choice by its name)."""
 
 
 @dataclass(frozen=True)
@@ -27,9 +37,9 @@ class EvalConfig:
     on episodes it was trained on; ``address``: the Ray cluster (``executor="ray"``).
     """
 
-    split: str | None = "test"
-    mode: str = "closed-loop"
-    agents: str = AGENTS_LOG
+    split: str | None = Split.TEST.value  # reaches messages as repr
+    mode: str = EvalMode.CLOSED_LOOP
+    agents: str = AgentMode.LOG
     rules: str = DEFAULT_RULES
     batch_size: int = 16
     limit: int | None = None

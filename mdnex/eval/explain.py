@@ -14,6 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
+from mdnex.eval.config import EvalMode
 from mdnex.metrics.explain import consistency, executed_maneuvers, overlap_scores, stated_maneuver
 
 
@@ -35,7 +36,7 @@ def explanation_scores(results: Sequence, ds, rules, mode: str) -> dict:
         if not len(r.steps) or not r.steps["explanation"].notna().any():
             continue
         steps = r.steps[r.steps["explanation"].notna()]
-        if mode == "closed-loop":
+        if mode == EvalMode.CLOSED_LOOP:
             traj = np.asarray(getattr(r.outcome, "trajectory", np.zeros((0, 4))), float)
             speed, yaw = traj[:, 3], traj[:, 2]
         else:

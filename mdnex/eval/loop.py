@@ -17,11 +17,12 @@ import pandas as pd
 from mdnex import constants as C
 from mdnex.eval.episodes import load_logged, logged_observations
 from mdnex.eval.guard import guard_for
-from mdnex.eval.results import EpisodeResult
+from mdnex.eval.config import EvalMode
+from mdnex.eval.results import EpisodeResult, ResultStatus
 from mdnex.plugin import LoadedModel
 from mdnex.sim.contract import episode_info, expert_labels, restrict, visible_inputs
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
-from mdnex.sim.reactive import AGENTS_LOG
+from mdnex.sim.reactive import AgentMode
 
 if TYPE_CHECKING:
     from mdnex.eval.sandbox import SandboxedModel
@@ -69,7 +70,7 @@ def _empty_steps() -> pd.DataFrame:
 
 
 def run_closed_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rules,
-                    latency_budget_s: float | None = None, agents: str = AGENTS_LOG) -> list[EpisodeResult]:
+                    latency_budget_s: float | None = None, agents: str = AgentMode.LOG) -> list[EpisodeResult]:
     """Roll out ``model`` on the episodes together; returns one result per episode, in order.
 
     ``latency_budget_s`` overrides the rules' per-query budget (0 = no budget); ``agents`` is the
@@ -115,8 +116,8 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rul
                                       if sim.reactive is not None else 0)
         steps = log.frame(eid) if log.rows[eid] else _empty_steps()
         reason = faults.get(eid)
-        out.append(EpisodeResult(episode_id=eid, mode="closed-loop", outcome=outcome, steps=steps,
-                                 status="failed" if reason else "ok", reason=reason))
+        out.append(EpisodeResult(episode_id=eid, mode=EvalMode.CLOSED_LOOP, outcome=outcome, steps=steps,
+                                 status=ResultStatus.FAILED if reason else ResultStatus.OK, reason=reason))
     return out
 
 
@@ -155,12 +156,12 @@ def run_open_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rules
         steps = log.frame(eid) if log.rows[eid] else _empty_steps()
         reason = faults.get(eid)
         record = {"episode_id": eid, "n_frames": lg.n_frames, "queried": int(len(steps)),
-                  "status": "failed" if reason else "ok"}
+                  "status": ResultStatus.FAILED if reason else ResultStatus.OK}
         if reason is None and len(steps):
             pred = steps.set_index("frame_index").reindex(np.arange(lg.n_frames))
             record["metrics"] = episode_metrics(ep, pred["steer_rad"].to_numpy(float),
                                                 pred["speed_norm"].to_numpy(float), rules)
             record["means"] = pool_open_loop([record["metrics"]], rules)
-        out.append(EpisodeResult(episode_id=eid, mode="open-loop", outcome=record, steps=steps,
-                                 status="failed" if reason else "ok", reason=reason))
+        out.append(EpisodeResult(episode_id=eid, mode=EvalMode.OPEN_LOOP, outcome=record, steps=steps,
+                                 status=ResultStatus.FAILED if reason else ResultStatus.OK, reason=reason))
     return out

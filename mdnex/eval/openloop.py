@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mdnex.eval.results import ResultStatus
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.openloop import episode_open_loop, open_loop_record, pool_open_loop
 from mdnex.metrics.adapter import scene_from_episode
@@ -29,6 +30,6 @@ def episode_row(episode_id: str, rec: dict, rules) -> dict:
 def open_loop_summary(results, rules, ds) -> dict:
     """Summary of an open-loop ``mdnex evaluate`` run (episodes with a plugin fault count as failed)."""
     recs = [r.outcome["metrics"] for r in results
-            if r.status == "ok" and isinstance(r.outcome, dict) and "metrics" in r.outcome]
+            if r.status == ResultStatus.OK and isinstance(r.outcome, dict) and "metrics" in r.outcome]
     return {"episodes": len(results), "episodes_scored": len(recs), "episodes_failed": len(results) - len(recs),
             "open_loop": pool_open_loop(recs, rules)}

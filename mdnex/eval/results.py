@@ -24,6 +24,7 @@ import dataclasses
 import io
 import json
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -62,8 +63,21 @@ STEPS_SCHEMA = pa.schema([
     ("batch_size", pa.int32()),
     ("fault", pa.string()),               # plugin fault at this step, else null
 ])
-STATUSES = ("ok", "failed", "error")
-"""ok | failed (plugin fault) | error (the harness could not run the episode)."""
+
+
+class ResultStatus(StrEnum):
+    """``status`` of an episode result."""
+
+    OK = "ok"
+    """The episode ran without a plugin fault."""
+    FAILED = "failed"
+    """A plugin fault ended the episode."""
+    ERROR = "error"
+    """The harness could not run the episode."""
+
+
+STATUSES = tuple(s.value for s in ResultStatus)
+"""The values of :class:`ResultStatus`, in order."""
 
 
 def schema_version(data: dict, where: str | Path) -> int:
@@ -90,7 +104,7 @@ class EpisodeResult:
     mode: str
     outcome: Any
     steps: pd.DataFrame | None
-    status: str = "ok"
+    status: str = ResultStatus.OK
     reason: str | None = None
     record: dict = field(default_factory=dict)
     run: dict | None = None

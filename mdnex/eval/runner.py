@@ -20,14 +20,15 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from mdnex.errors import MdnexError
-from mdnex.eval.config import MODES, EvalConfig
-from mdnex.eval.results import EpisodeResult, check_run, read_result, write_episodes_table, write_result
+from mdnex.eval.config import MODES, EvalConfig, EvalMode
+from mdnex.eval.results import (EpisodeResult, ResultStatus, check_run, read_result, write_episodes_table,
+                                write_result)
 from mdnex.io.atomic import AtomicFile, write_json_atomic
 from mdnex.io.training_lineage import train_overlap
 from mdnex.paths import TMP_PREFIX
 from mdnex.plugin import ModelSpec
 from mdnex.sim.contract import localisation_of, track_of
-from mdnex.sim.reactive import AGENT_MODES, AGENTS_LOG
+from mdnex.sim.reactive import AGENT_MODES, AgentMode
 
 PREDICTIONS_FILE = "predictions.parquet"
 """Open-loop runs also write their answers as a submission (docs/submission.md)."""
@@ -47,15 +48,15 @@ class EvalItem:
     rules: str
     mode: str
     latency_budget_s: float | None = None
-    agents: str = AGENTS_LOG
+    agents: str = AgentMode.LOG
     sandbox: bool = True
     query_timeout_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ValueError(f"EvalItem.mode must be one of {MODES}")
+            raise ValueError(f"EvalItem.mode must be one of {', '.join(MODES)}")
         if self.agents not in AGENT_MODES:
-            raise ValueError(f"EvalItem.agents must be one of {AGENT_MODES}")
+            raise ValueError(f"EvalItem.agents must be one of {', '.join(AGENT_MODES)}")
         if not self.episode_ids:
             raise ValueError("EvalItem has no episodes")
 
@@ -71,7 +72,7 @@ class ItemError:
 def _run_group(episodes, model, rules, item: "EvalItem") -> list[EpisodeResult]:
     from mdnex.eval.loop import run_closed_loop, run_open_loop
 
-    if item.mode == "closed-loop":
+    if item.mode == EvalMode.CLOSED_LOOP:
         return run_closed_loop(episodes, model, rules, item.latency_budget_s, agents=item.agents)
     return run_open_loop(episodes, model, rules, item.latency_budget_s)
 
@@ -213,7 +214,7 @@ def evaluate(dataset: str | Path, model: str | ModelSpec, out: str | Path,
         ids = select_episode_ids(ds, split)
         if c.limit is not None:
             ids = ids[: c.limit]
-        if mode == "closed-loop":
+        if mode == EvalMode.CLOSED_LOOP:
             _refuse_mapless(ds, ids)
         if loaded is None:
             loaded = spec.build()
@@ -280,7 +281,7 @@ def evaluate(dataset: str | Path, model: str | ModelSpec, out: str | Path,
         track=track_of(loaded.inputs, loaded.privileged), localisation=localisation_of(loaded.inputs))
     write_summary(out, summary)
     write_episodes_table(out, results)
-    if mode == "open-loop":
+    if mode == EvalMode.OPEN_LOOP:
         write_predictions(out / PREDICTIONS_FILE, results, ds.fingerprint)
     if errors:
         write_json_atomic(out / "errors.json", dict(sorted(errors.items())))
@@ -328,7 +329,7 @@ def write_predictions(path: Path, results: Iterable[EpisodeResult], dataset_fing
 
     from mdnex.eval.submission import write_submission
 
-    parts = [r.steps.assign(episode_id=r.episode_id) for r in results if r.status == "ok" and len(r.steps)]
+    parts = [r.steps.assign(episode_id=r.episode_id) for r in results if r.status == ResultStatus.OK and len(r.steps)]
     if not parts:
         return
     df = pd.concat(parts, ignore_index=True)

@@ -15,7 +15,9 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from mdnex.constants import Split
 from mdnex.errors import MdnexError
+from mdnex.eval.config import EvalMode
 from mdnex.eval.guard import range_tolerance, steer_valid_abs_rad
 from mdnex.eval.openloop import episode_metrics, episode_row
 from mdnex.metrics.openloop import pool_open_loop
@@ -131,8 +133,8 @@ def validate_submission(df: pd.DataFrame, ds, split: str | None, rules, where: s
     return per
 
 
-def score_submission(dataset: str | Path, submission: str | Path, out: str | Path, split: str | None = "test",
-                     rules: str = DEFAULT_RULES) -> dict:
+def score_submission(dataset: str | Path, submission: str | Path, out: str | Path,
+                     split: str | None = Split.TEST.value, rules: str = DEFAULT_RULES) -> dict:
     """Validate and score a submission; writes ``out/summary.json`` and ``out/per_episode.parquet``."""
     import mdnex
     from mdnex.eval.summary import hardware
@@ -160,7 +162,8 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
         rows.append(episode_row(eid, rec, rules_obj))
     has_expl = "explanation" in df.columns
     summary = json_safe({
-        "mode": "open-loop", "split": split, "episodes": len(per), "open_loop": pool_open_loop(recs, rules_obj),
+        "mode": EvalMode.OPEN_LOOP, "split": split, "episodes": len(per),
+        "open_loop": pool_open_loop(recs, rules_obj),
         "explanations": {"rows": int(len(df)), "with_explanation": int(df["explanation"].notna().sum()) if has_expl else 0},
         "rules_version": rules_obj.version, "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
         "model": {"name": "submission", "submission": str(Path(submission).name),

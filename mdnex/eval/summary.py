@@ -14,13 +14,11 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from mdnex.errors import MdnexError
-from mdnex.eval.config import MODES
-from mdnex.eval.results import SCHEMA_VERSION, SUMMARY_FILE, EpisodeResult, read_json, schema_version
+from mdnex.eval.config import MODES, EvalMode
+from mdnex.eval.results import SCHEMA_VERSION, SUMMARY_FILE, EpisodeResult, ResultStatus, read_json, schema_version
 from mdnex.io.atomic import write_json_atomic
 from mdnex.io.jsonsafe import json_safe
 from mdnex.sim.contract import TRACKS
-
-CLOSED_LOOP, OPEN_LOOP = MODES
 
 
 @dataclass(frozen=True)
@@ -39,16 +37,16 @@ class RunSummary:
     rules_hash: str
     dataset_fingerprint: str
     model: dict | str
-    mode: str = CLOSED_LOOP
+    mode: str = EvalMode.CLOSED_LOOP
     episodes: int | None = None
     metrics: Mapping[str, Any] = field(default_factory=dict)
     split: str | None = None
     model_id: str | None = None
     config_hash: str | None = None
     privileged: bool | None = None          # copy of model["privileged"]
-    track: str | None = None                # mdnex.sim.contract.TRACKS
+    track: str | None = None                # mdnex.sim.contract.Track
     localisation: str | None = None
-    agents: str | None = None               # mdnex.sim.reactive.AGENT_MODES
+    agents: str | None = None               # mdnex.sim.reactive.AgentMode
     episodes_ok: int | None = None          # results without a plugin fault
     plugin_faults: dict | None = None       # {"episodes": n, "reasons": {episode_id: reason}}
     not_evaluated: dict | None = None       # {"episodes": n, "errors": {episode_id: error}}
@@ -178,7 +176,7 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
     """Aggregate the per-episode results (closed loop: SR/SPL/CR through ``mdnex.metrics.summarize``)."""
     import mdnex
 
-    if mode == CLOSED_LOOP:
+    if mode == EvalMode.CLOSED_LOOP:
         try:
             from mdnex.metrics import summarize
         except ImportError:
@@ -190,7 +188,7 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
         from mdnex.eval.openloop import open_loop_summary
 
         metrics = open_loop_summary(results, rules, ds)
-    failed = {r.episode_id: r.reason for r in results if r.status == "failed"}
+    failed = {r.episode_id: r.reason for r in results if r.status == ResultStatus.FAILED}
     return RunSummary(
         rules_version=rules.version, rules_hash=rules.hash, dataset_fingerprint=ds.fingerprint,
         model=model_identity, mode=mode, episodes=int(metrics["episodes"]),
@@ -198,7 +196,7 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
         metrics={k: v for k, v in json_safe(metrics).items() if k not in _FIELDS},
         split=split, model_id=model_identity.get("name"), config_hash=model_identity.get("config_hash"),
         privileged=bool(model_identity.get("privileged")),
-        episodes_ok=sum(r.status == "ok" for r in results),
+        episodes_ok=sum(r.status == ResultStatus.OK for r in results),
         plugin_faults={"episodes": len(failed), "reasons": dict(sorted(failed.items()))},
         not_evaluated={"episodes": len(errors), "errors": dict(sorted(errors.items()))},
         latency=latency_stats(results),

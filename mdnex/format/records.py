@@ -100,7 +100,7 @@ class EpisodeMeta:
     start_timestamp_us: int
     origin: GlobalOrigin
     vehicle: VehicleSpec = field(default_factory=VehicleSpec)
-    split: str = "unassigned"
+    split: str = C.Split.UNASSIGNED.value  # the manifest counts it, and data cards dump those as YAML
     window_start_frame: int = 0
     tags: tuple[str, ...] = ()
     scenario: str = C.SCENARIO_UNLABELLED

@@ -21,10 +21,10 @@ a non-privileged plugin reads nothing derived from the logged ego motion:
   state (``sensors``, :mod:`mdnex.sim.sensors`, seeded from the episode id).
 
 **Tracks** (:func:`track_of`). A plugin that reads only ``camera``, ``bev``, ``goal``, ``ego``,
-``can`` and ``sensors`` is on the :data:`TRACK_SENSOR` track; one that declares ``agents`` or ``signals``
-is given a perfect perception stack and is on the :data:`TRACK_PERCEPTION` track. A
+``can`` and ``sensors`` is on the :attr:`Track.SENSOR` track; one that declares ``agents`` or ``signals``
+is given a perfect perception stack and is on the :attr:`Track.PERCEPTION` track. A
 privileged model (an oracle reading the expert labels) is on neither: its track is
-:data:`TRACK_PRIVILEGED`, and the leaderboard lists it, unranked, beside every track.
+:attr:`Track.PRIVILEGED`, and the leaderboard lists it, unranked, beside every track.
 The evaluator records the track in ``summary.json["track"]``; the leaderboard ranks each
 track in its own table.
 
@@ -43,6 +43,7 @@ reset. ``summary.json["localisation"]`` records which.
 from __future__ import annotations
 
 import dataclasses
+from enum import StrEnum
 
 import numpy as np
 
@@ -72,15 +73,20 @@ INPUT_FIELDS: dict[str, tuple[str, ...]] = {
 """Observations fields each declared input adds."""
 assert set(INPUT_FIELDS) == set(INPUTS)
 
-TRACK_SENSOR = "sensor"
-"""Models that read only camera, BEV, goal, ego state, CAN and the noisy sensors."""
-TRACK_PERCEPTION = "perception-given"
-"""Models that read the perception-given inputs :data:`PERCEPTION_INPUTS` (tracked agents, signal states)."""
-TRACK_PRIVILEGED = "privileged"
-"""Oracles that read the expert labels: shown beside every track, never ranked."""
-TRACKS = (TRACK_SENSOR, TRACK_PERCEPTION, TRACK_PRIVILEGED)
-"""Every value of ``summary.json["track"]``."""
-RANKED_TRACKS = (TRACK_SENSOR, TRACK_PERCEPTION)
+class Track(StrEnum):
+    """Every value of ``summary.json["track"]``."""
+
+    SENSOR = "sensor"
+    """Models that read only camera, BEV, goal, ego state, CAN and the noisy sensors."""
+    PERCEPTION = "perception-given"
+    """Models that read the perception-given inputs :data:`PERCEPTION_INPUTS` (tracked agents, signal states)."""
+    PRIVILEGED = "privileged"
+    """Oracles that read the expert labels: shown beside every track, never ranked."""
+
+
+TRACKS = tuple(t.value for t in Track)
+"""The values of :class:`Track`, in order."""
+RANKED_TRACKS = (Track.SENSOR, Track.PERCEPTION)
 """The tracks whose models are ranked (each in its own table)."""
 PERCEPTION_INPUTS = frozenset({"agents", "signals"})
 """Declaring any of these inputs puts a plugin on the perception-given track."""
@@ -94,12 +100,12 @@ LOCALISATION_ESTIMATED = "estimated"
 _LABEL_COLS = ["frame_index", "steer_rad", "speed_norm"]
 
 
-def track_of(inputs, privileged: bool = False) -> str:
-    """The benchmark track of a plugin declaring ``inputs``: :data:`TRACK_PRIVILEGED` for a privileged
-    model, else :data:`TRACK_PERCEPTION` when it declares ``agents`` or ``signals``, else :data:`TRACK_SENSOR`."""
+def track_of(inputs, privileged: bool = False) -> Track:
+    """The benchmark track of a plugin declaring ``inputs``: :attr:`Track.PRIVILEGED` for a privileged
+    model, else :attr:`Track.PERCEPTION` when it declares ``agents`` or ``signals``, else :attr:`Track.SENSOR`."""
     if privileged:
-        return TRACK_PRIVILEGED
-    return TRACK_PERCEPTION if PERCEPTION_INPUTS & set(inputs or ()) else TRACK_SENSOR
+        return Track.PRIVILEGED
+    return Track.PERCEPTION if PERCEPTION_INPUTS & set(inputs or ()) else Track.SENSOR
 
 
 def localisation_of(inputs) -> str:

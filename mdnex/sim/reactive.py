@@ -17,6 +17,7 @@ is vectorised over the batch (B, A) and the candidates (B, A, A + 1).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -39,9 +40,15 @@ class IDMParams:
         require_positive(self)
 
 
-AGENTS_LOG, AGENTS_REACTIVE = "log", "reactive"
-AGENT_MODES = (AGENTS_LOG, AGENTS_REACTIVE)
-"""``mdnex evaluate --agents``: agents replay their logs, or vehicles react (IDM)."""
+class AgentMode(StrEnum):
+    """``mdnex evaluate --agents``: agents replay their logs, or vehicles react (IDM)."""
+
+    LOG = "log"
+    REACTIVE = "reactive"
+
+
+AGENT_MODES = tuple(m.value for m in AgentMode)
+"""The values of :class:`AgentMode`, in order (``click.Choice`` matches an Enum choice by its name)."""
 
 LOOKAHEAD_M = 50.0
 LATERAL_M = 1.5

@@ -38,7 +38,7 @@ class SplitSpec:
         if len(set(names)) != len(names):
             raise MdnexError("--ratios", f"a split is named twice: {','.join(names)}")
         for n, r in self.ratios:
-            if n not in C.SPLITS or n == "unassigned":
+            if n not in C.SPLITS or n == C.Split.UNASSIGNED:
                 raise MdnexError("--ratios", f"unknown split {n!r} (use train, val, test)")
             if not (np.isfinite(r) and r >= 0):
                 raise MdnexError("--ratios", f"ratio of {n} must be a non-negative number, got {r}")
@@ -48,7 +48,7 @@ class SplitSpec:
             raise MdnexError("--by", f"unknown grouping {self.by!r} (known: {', '.join(GROUP_KEYS)})")
         if self.min_test_episodes < 0:
             raise MdnexError("--min-test-episodes", f"must be >= 0, got {self.min_test_episodes}")
-        if self.min_test_episodes and "test" not in names:
+        if self.min_test_episodes and C.Split.TEST not in names:
             raise MdnexError("--min-test-episodes", "needs a test split in --ratios")
 
     @property
@@ -163,12 +163,12 @@ def _enforce_test_floor(groups: pd.DataFrame, split: np.ndarray, spec: SplitSpec
     """
     split = split.copy()
     need = spec.min_test_episodes
-    have = int((split == "test").sum())
+    have = int((split == C.Split.TEST).sum())
     record = {"min_test_episodes": need, "test_before": have, "moved_groups": [], "moved_episodes": 0}
     if have >= need:
         record["test_after"] = have
         return split, record
-    train = groups[split == "train"]
+    train = groups[split == C.Split.TRAIN]
     queues = []
     for stratum, g in train.groupby("stratum", sort=True):
         sizes = g.groupby("key")["row"].size()
@@ -181,7 +181,7 @@ def _enforce_test_floor(groups: pd.DataFrame, split: np.ndarray, spec: SplitSpec
                 continue
             stratum, key = q.pop(0)
             rows = key_rows.loc[(stratum, key)]
-            split[rows] = "test"
+            split[rows] = C.Split.TEST.value
             have += len(rows)
             record["moved_groups"].append({"stratum": stratum, spec.by: key, "episodes": int(len(rows))})
             record["moved_episodes"] += int(len(rows))

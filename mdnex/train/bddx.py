@@ -25,10 +25,11 @@ import os
 import numpy as np
 import torch
 
+from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.train.data import SampleSet, SampleSpec, build_samples
 
-EXPLAIN_SPLIT = "train"
+EXPLAIN_SPLIT = C.Split.TRAIN.value
 """The split of the explanation dataset whose episodes are trained on."""
 EXPLAIN_STREAM = 7
 """Third seed word of the explanation batches' random stream."""

@@ -43,7 +43,7 @@ _SIG = {n: i for i, n in enumerate(SIGNAL_OBS_FIELDS)}
 class CueTrainOptions:
     """Sampling and optimisation settings of the cue model."""
 
-    split: str = "train"
+    split: str = C.Split.TRAIN.value
     frame_stride: int = 1
     steps: int = 2500
     batch_size: int = 32

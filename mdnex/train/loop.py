@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import replace_dir
 from mdnex.io.training_lineage import training_lineage
@@ -43,7 +44,7 @@ class TrainOptions:
     weight_decay: float = 0.01
     warmup_steps: int = 20
     grad_clip: float = 1.0
-    split: str | None = "train"
+    split: str | None = C.Split.TRAIN.value
     frame_stride: int = 1
     save_every: int = 100
     log_every: int = 10
