@@ -63,11 +63,11 @@ def _overhead(ds: Path, ids: list[str]) -> dict:
 
     import mdnex
     from mdnex.eval.guard import guard_for
+    from mdnex.metrics.rollout import BatchRollout
     from mdnex.metrics.rules import load_rules
     from mdnex.plugin import load_model
-    from mdnex.sim.observation import Actions
     from mdnex.sim.contract import episode_info
-    from mdnex.metrics.rollout import BatchRollout
+    from mdnex.sim.observation import Actions
     from mdnex.synth.render import EpisodeRenderer
 
     rules = load_rules()

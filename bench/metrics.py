@@ -20,14 +20,14 @@ import time
 import numpy as np
 import shapely
 
-from mdnex.metrics import golden as G
 from mdnex.geometry.boxes import box_corners, obb_overlap
-from mdnex.metrics.config import metric_config
-from mdnex.metrics.rules import load_rules
 from mdnex.geometry.navroute import navigation_route
+from mdnex.metrics import golden as G
+from mdnex.metrics.config import metric_config
+from mdnex.metrics.rollout import BatchRollout
+from mdnex.metrics.rules import load_rules
 from mdnex.metrics.scene import goal_frame_of, scene_from_tables
 from mdnex.sim.observation import Actions
-from mdnex.metrics.rollout import BatchRollout
 
 N_FRAMES = 200
 N_AGENTS = 100
@@ -100,7 +100,7 @@ def _key(o):
 def _matching_ms(built, cfg) -> float:
     """Map matching alone (the navigation route of every episode), ms per episode."""
     t0 = time.process_time()
-    for (meta, frames, agents, map_df, signals), _ in built:
+    for (_meta, frames, _agents, map_df, _signals), _ in built:
         g = goal_frame_of(len(frames), cfg)
         ego = frames[["x_m", "y_m", "yaw_rad"]].to_numpy()
         navigation_route(map_df, ego[: g + 1, :2], ego[: g + 1, 2], cfg.match)

@@ -46,7 +46,8 @@ def _infos(b: int):
     route = pd.DataFrame({"waypoint_index": np.arange(5, dtype=np.int32), "station_m": np.arange(5) * 10.0,
                           "x_m": np.arange(5) * 10.0, "y_m": np.zeros(5), "yaw_rad": np.zeros(5),
                           "is_goal": [False] * 4 + [True]})
-    return [EpisodeInfo(f"ep-{i:04d}", VehicleSpec(), route, load_rules(), time_limit_s=20.0, goal_pose=(40.0, 0.0, 0.0))
+    return [EpisodeInfo(f"ep-{i:04d}", VehicleSpec(), route, load_rules(), time_limit_s=20.0,
+                        goal_pose=(40.0, 0.0, 0.0))
             for i in range(b)]
 
 
@@ -61,9 +62,9 @@ def _time(fn) -> float:
 
 
 def _train_rate(steps: int = 6) -> float:
+    from mdnex.format.bev import pack_layers
     from mdnex.metrics.rules import load_rules
     from mdnex.models.xyz_drive import build_model, tiny
-    from mdnex.format.bev import pack_layers
     from mdnex.train.data import SampleSet, SampleSpec
     from mdnex.train.loop import TrainOptions, _pick, compute_losses
 

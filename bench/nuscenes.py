@@ -19,9 +19,9 @@ from pathlib import Path
 import cv2
 
 from mdnex.converters.assemble import assemble_episodes
+from mdnex.converters.common import read_explanations
 from mdnex.converters.nuscenes import convert_nuscenes, scene_names
 from mdnex.converters.nuscenes.minimal import write_dataroot
-from mdnex.converters.common import read_explanations
 from mdnex.converters.nuscenes.scene import scene_log
 from mdnex.converters.nuscenes.tables import NuScenesIndex
 from mdnex.io.writer import DatasetWriter

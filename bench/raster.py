@@ -31,8 +31,8 @@ import shapely
 from mdnex import constants as C
 from mdnex.converters.nuscenes.maps import ExpansionMap
 from mdnex.converters.nuscenes.minimal import LOCATION, write_dataroot
-from mdnex.raster.draw import draw_geometries
 from mdnex.converters.scenarionet.unpickle import load as scenarionet_load
+from mdnex.raster.draw import draw_geometries
 from mdnex.raster.region import MAP_TO_BEV, build_region
 from mdnex.synth.nuscenes_map import MapExpansionBuilder
 

@@ -27,7 +27,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pandas as pd
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -178,7 +177,8 @@ def main() -> dict:
         out["bytes_per_frame"] = size / (n_eps * n_frames)
         out["bytes_per_frame_without_camera"] = out["bytes_per_frame"] - out["mean_jpeg_bytes"]
         ds = mdnex.open_dataset(Path(d) / "ds")
-        for label, inputs in (("no_decode", ("bev", "goal", "ego")), ("with_jpeg_decode", ("camera", "bev", "goal", "ego"))):
+        for label, inputs in (("no_decode", ("bev", "goal", "ego")),
+                              ("with_jpeg_decode", ("camera", "bev", "goal", "ego"))):
             fd = FrameDataset(ds, inputs=inputs, episode_ids=[f"bench-{i}" for i in range(n_eps)])
             n = len(fd) if label == "no_decode" else 200
             t0 = time.perf_counter()

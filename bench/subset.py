@@ -96,9 +96,9 @@ def _best(fn, repeat: int = 5) -> float:
 def main() -> dict:
     from mdnex.subset.expr import evaluate
     from mdnex.subset.overlap import check_overlap
+    from mdnex.subset.presets import MDNEX_OUTDOOR_COUNTS
     from mdnex.subset.select import Selection, select
     from mdnex.subset.split import SplitSpec, assign_splits
-    from mdnex.subset.presets import MDNEX_OUTDOOR_COUNTS
 
     table = synth_episodes()
     with tempfile.TemporaryDirectory() as tmp:

@@ -71,9 +71,9 @@ def _crc_backend(name: str):
 
 
 def _parts() -> dict:
+    from mdnex.synth.camera import Renderer, static_scene
     from mdnex.synth.nuscenes_writer import camera
     from mdnex.synth.scene import generate, scene_specs, town_for
-    from mdnex.synth.camera import Renderer, static_scene
     from mdnex.synth.snapshot import render_frame
     from mdnex.synth.waymo_writer import front_camera
 

@@ -159,7 +159,8 @@ def _jpeg_anchor() -> dict:
     cv2.setNumThreads(1)
     cv2.imdecode(buf, cv2.IMREAD_COLOR)
     ms = _median_s(lambda: cv2.imdecode(buf, cv2.IMREAD_COLOR), 15) * 1e3
-    return {"measured_ms": round(ms, 2), "anchor_ms": JPEG_ANCHOR_MS, "measured_vs_anchor": round(ms / JPEG_ANCHOR_MS, 2)}
+    return {"measured_ms": round(ms, 2), "anchor_ms": JPEG_ANCHOR_MS,
+            "measured_vs_anchor": round(ms / JPEG_ANCHOR_MS, 2)}
 
 
 def main() -> dict:

@@ -294,7 +294,8 @@ def window_scenario(log: SourceLog, ts: np.ndarray) -> str:
         return C.SCENARIO_NOMINAL
     t0, t1 = int(ts[0]), int(ts[-1] - round(C.SCENARIO_TAIL_S * 1e6))
     inter = tags[tags["type"] != C.SCENARIO_NOMINAL]
-    overlap = (np.minimum(inter["end_us"].to_numpy(np.int64), t1) - np.maximum(inter["start_us"].to_numpy(np.int64), t0))
+    overlap = (np.minimum(inter["end_us"].to_numpy(np.int64), t1)
+               - np.maximum(inter["start_us"].to_numpy(np.int64), t0))
     if not len(overlap) or overlap.max() < C.SCENARIO_MIN_OVERLAP_S * 1e6:
         return C.SCENARIO_NOMINAL
     return str(inter["type"].iloc[int(np.argmax(overlap))])

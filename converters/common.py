@@ -14,10 +14,11 @@ import pandas as pd
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
-from mdnex.parallel import run_items
 from mdnex.geometry.se2 import wrap_angle
+from mdnex.parallel import run_items
 from mdnex.paths import SCENARIO_TAGS_FILE, SYNTH_MANIFEST
 from mdnex.subset.card import write_data_card
+
 
 def resample_track(t_src_us: np.ndarray, t_dst_us: np.ndarray, x, y, z, yaw):
     """Linear position / shortest-arc yaw interpolation of a track onto new times.

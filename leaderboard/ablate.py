@@ -16,9 +16,9 @@ from pathlib import Path
 
 from mdnex.constants import Split
 from mdnex.errors import MdnexError
+from mdnex.eval.config import EvalConfig, EvalMode
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
 from mdnex.leaderboard.reported import load_reported
-from mdnex.eval.config import EvalConfig, EvalMode
 from mdnex.leaderboard.reproduce import config_fields, config_from, eval_dir
 from mdnex.leaderboard.stages import Stage, StageRecord, run_pipeline
 from mdnex.metrics.rules import DEFAULT_RULES

@@ -127,7 +127,7 @@ def grouped_bars(categories: list[str], series: dict[str, list[float | None]], t
     bw = max(2, int(slot * 0.8 / ns))
     for ci_, cat in enumerate(categories):
         x_start = l + slot * ci_ + slot * 0.1
-        for si, (name, vals) in enumerate(series.items()):
+        for si, vals in enumerate(series.values()):
             v = vals[ci_]
             if v is None or not np.isfinite(v):
                 continue

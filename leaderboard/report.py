@@ -31,13 +31,13 @@ import pandas as pd
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
+from mdnex.geometry.boxes import box_corners, rear_axle_to_box
 from mdnex.io.atomic import write_bytes_atomic
 from mdnex.leaderboard import plots
 from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible
 from mdnex.leaderboard.scenarios import INTERACTIVE, row_order, scenario_labels, scenario_tables
 from mdnex.leaderboard.tables import Table, ablation_table, fmt_value, full_tables, sota_tables, table_html
-from mdnex.geometry.boxes import box_corners, rear_axle_to_box
 from mdnex.metrics.config import MAJOR
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.sim.reactive import AgentMode

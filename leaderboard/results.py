@@ -9,18 +9,26 @@ the per-step Parquet (``STEPS_SCHEMA``) feeds the failure browser.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from mdnex.errors import MdnexError
 from mdnex.eval.config import EvalMode
-from mdnex.eval.results import (EPISODES_DIR, EpisodeResult, ResultStatus, episode_paths, load_episode, read_json,
-                                read_steps)
+from mdnex.eval.results import (
+    EPISODES_DIR,
+    EpisodeResult,
+    ResultStatus,
+    episode_paths,
+    load_episode,
+    read_json,
+    read_steps,
+)
 from mdnex.eval.summary import RunSummary, read_summary
 from mdnex.io.jsonsafe import finite_or_none
 from mdnex.metrics.outcome import EpisodeOutcome

@@ -21,9 +21,9 @@ episodes. The ``all`` row thus repeats the headline value and CI of ``summary.js
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 import pandas as pd
@@ -31,8 +31,17 @@ import pandas as pd
 from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.leaderboard.results import ModelResult, group_compatible
-from mdnex.leaderboard.tables import (DASH, Table, _check_mixed, _group_meta, _group_title, _several_tracks,
-                                      _sr_order, fmt_ci, fmt_value)
+from mdnex.leaderboard.tables import (
+    DASH,
+    Table,
+    _check_mixed,
+    _group_meta,
+    _group_title,
+    _several_tracks,
+    _sr_order,
+    fmt_ci,
+    fmt_value,
+)
 from mdnex.metrics.bootstrap import BootstrapSettings, cluster_bootstrap, rules_settings
 
 SCENARIO_COLUMN = "scenario"

@@ -106,9 +106,8 @@ def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, floa
     stderr is always captured (for the one-line error) and, unless quiet, copied through
     live so progress bars show; stdout is passed through unless quiet.
     """
-    import threading
-
     import tempfile
+    import threading
 
     fd, rss_file = tempfile.mkstemp(prefix=".tmp-rss-")
     os.close(fd)

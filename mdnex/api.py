@@ -14,9 +14,10 @@ from __future__ import annotations
 import hashlib
 import json
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Sequence, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import pandas as pd
@@ -130,7 +131,7 @@ class ModelPlugin(ABC):
         self._checkpoint: str | None = None
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, **config: Any) -> "ModelPlugin":
+    def from_checkpoint(cls, path: str | Path, **config: Any) -> ModelPlugin:
         raise MdnexError(cls.name or cls.__name__, "this model takes no checkpoint")
 
     def config(self) -> dict:

@@ -146,11 +146,11 @@ class ModelSpec:
             raise ValueError("ModelSpec.model is empty")
 
     @classmethod
-    def of(cls, model: str, checkpoint: str | Path | None = None, kwargs: dict | None = None) -> "ModelSpec":
+    def of(cls, model: str, checkpoint: str | Path | None = None, kwargs: dict | None = None) -> ModelSpec:
         """The spec of ``model`` with constructor ``kwargs`` (stored sorted: equal kwargs, equal specs)."""
         return cls(model, None if checkpoint is None else str(checkpoint), tuple(sorted((kwargs or {}).items())))
 
-    def build(self) -> "LoadedModel":
+    def build(self) -> LoadedModel:
         return load_model(self.model, self.checkpoint, **dict(self.kwargs))
 
 
@@ -239,7 +239,7 @@ def load_model(spec: str, checkpoint: str | Path | None = None, **kwargs: Any) -
         raise
     except Exception as e:
         raise MdnexError(spec, f"building the model failed: {type(e).__name__}: {e}") from e
-    if ckpt is not None and hasattr(plugin, "_checkpoint") and getattr(plugin, "_checkpoint") is None:
+    if ckpt is not None and hasattr(plugin, "_checkpoint") and plugin._checkpoint is None:
         plugin._checkpoint = ckpt
     return LoadedModel(plugin=plugin, cls=cls, spec=spec, checkpoint=ckpt, kwargs=dict(kwargs))
 

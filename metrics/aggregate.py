@@ -7,7 +7,7 @@ windows cut from one drive are not independent; percentile method (:mod:`mdnex.m
 from __future__ import annotations
 
 from collections import Counter, defaultdict
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mdnex.geometry.se2 import to_local, wrap_angle
 from mdnex.geometry.boxes import box_corners, front_edge_box, obb_overlap, rear_axle_to_box
+from mdnex.geometry.se2 import to_local, wrap_angle
 from mdnex.metrics.config import MAJOR, MINOR, MetricConfig
 from mdnex.metrics.maps import MapBatch, sector_of
 from mdnex.metrics.outcome import EpisodeOutcome, Infraction

@@ -1,13 +1,17 @@
-"""Flat view of the typed rules sections (``Rules.episode``, ``.actions``, ...) the metric core uses (values in SI units)."""
+"""Flat view of the typed rules sections (``Rules.episode``, ``.actions``, ...) the metric core uses.
+
+Values in SI units."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 
 from mdnex.errors import MdnexError
 from mdnex.geometry.navroute import MatchConfig
 from mdnex.metrics.rules import MAJOR, MINOR, Rules, load_rules  # noqa: F401 - MAJOR, MINOR re-exported
+
 ROUTE_LOGGED, ROUTE_NAVIGATION = "logged", "navigation"
 CAN_LOGGED, CAN_SIMULATED = "logged", "simulated"
 

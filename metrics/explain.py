@@ -25,11 +25,13 @@ COMPATIBLE = {("follow", "accelerate"), ("accelerate", "follow"), ("slow", "stop
 """(stated, executed) pairs counted as consistent besides equality: speeding up while
 'following', and saying 'slow' when the car in fact came to a stop."""
 
+_TURN_WORDS = r"\b(turn|turns|turning|steer|steers|steering|curve|curves|bend|bends)\b"
+
 _PATTERNS = (
     ("stop", r"\b(stop|stops|stopped|stopping|halt|halts|wait|waits|waiting|stay stopped|yield|yields)\b"),
     ("follow", r"\bchang(e|es|ing) (to the )?(left|right) lane\b|\bchang(e|es|ing) lanes\b"),
-    ("turn_left", r"\b(turn|turns|turning|steer|steers|steering|curve|curves|bend|bends)\b[^.]*?\bleft\b|\bleft turn\b"),
-    ("turn_right", r"\b(turn|turns|turning|steer|steers|steering|curve|curves|bend|bends)\b[^.]*?\bright\b|\bright turn\b"),
+    ("turn_left", rf"{_TURN_WORDS}[^.]*?\bleft\b|\bleft turn\b"),
+    ("turn_right", rf"{_TURN_WORDS}[^.]*?\bright\b|\bright turn\b"),
     ("slow", r"\b(slow|slows|slowing|slowed|slower|brake|brakes|braking|decelerate|decelerates|decelerating)\b"),
     ("accelerate", r"\b(accelerate|accelerates|accelerating|speeds? up|speeding up|faster|starts? moving|"
                    r"moving again)\b"),
@@ -170,7 +172,7 @@ def cider_lite(hypotheses: list[str], references: list[list[str]]) -> float:
         for refs in docs:
             df.update(set(g for r in refs for g in _ngrams(r, n)))
 
-        def vec(toks):
+        def vec(toks, n=n, df=df):  # bound now: vec is called only in this iteration
             tf = _ngrams(toks, n)
             return {g: c * math.log(n_docs / max(df[g], 1.0)) for g, c in tf.items()}
 
@@ -195,7 +197,8 @@ def overlap_scores(hypotheses: list[str], references: list[list[str]]) -> dict:
     r = [references[i] for i in keep]
     if not keep:
         return {"bleu4": float("nan"), "rouge_l": float("nan"), "cider_lite": float("nan"), "n_with_reference": 0}
-    return {"bleu4": bleu4(h, r), "rouge_l": rouge_l(h, r), "cider_lite": cider_lite(h, r), "n_with_reference": len(keep)}
+    return {"bleu4": bleu4(h, r), "rouge_l": rouge_l(h, r), "cider_lite": cider_lite(h, r),
+            "n_with_reference": len(keep)}
 
 
 AUTO_RATIONALE = {

@@ -48,7 +48,8 @@ class MapRasters:
 
     def __post_init__(self) -> None:
         shape = self.flags.shape
-        if self.flags.dtype != np.uint8 or self.lane_bits.dtype != np.uint16 or self.speed_limit_cmps.dtype != np.uint16:
+        if (self.flags.dtype != np.uint8 or self.lane_bits.dtype != np.uint16
+                or self.speed_limit_cmps.dtype != np.uint16):
             raise ValueError("MapRasters: flags uint8, lane_bits and speed_limit_cmps uint16 expected")
         for name in ("lane_bits", "speed_limit_cmps"):
             if getattr(self, name).shape != shape:

@@ -16,7 +16,7 @@ samples where the logged ego box itself overlaps an agent are excluded (as UniAD
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

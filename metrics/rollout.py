@@ -24,7 +24,7 @@ Loop::
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -42,8 +42,16 @@ from mdnex.metrics.rules import Rules
 from mdnex.metrics.scene import Scene
 from mdnex.raster.region import RegionRaster, draw_route_layer
 from mdnex.sim import bicycle
-from mdnex.sim.observation import (CAN_FIELDS, GOAL_FIELDS, INPUTS, SIGNAL_ROUTE_HEADING_RAD, SIGNAL_ROUTE_LATERAL_M,
-                                   SIGNAL_WINDOW_M, Actions, Observations)
+from mdnex.sim.observation import (
+    CAN_FIELDS,
+    GOAL_FIELDS,
+    INPUTS,
+    SIGNAL_ROUTE_HEADING_RAD,
+    SIGNAL_ROUTE_LATERAL_M,
+    SIGNAL_WINDOW_M,
+    Actions,
+    Observations,
+)
 from mdnex.sim.reactive import AGENT_MODES, AgentMode, ReactiveAgents
 from mdnex.sim.render import CAMERA_RENDERED, has_render_camera, warn_fallback
 from mdnex.sim.sensors import batch_noise, has_canyon_tag
@@ -225,7 +233,8 @@ class BatchRollout:
         if not len(rows):
             return np.zeros((0, 4), np.float32)
         if self.cfg.can_source == CAN_LOGGED:
-            return np.stack([self._cached(i, "can")[min(self.t, self.n_frames[i] - 1)] for i in rows]).astype(np.float32)
+            rows_can = [self._cached(i, "can")[min(self.t, self.n_frames[i] - 1)] for i in rows]
+            return np.stack(rows_can).astype(np.float32)
         m = self.model
         accel = (self.v[rows] - self.prev_v[rows]) / self.cfg.dt_s
         throttle = np.clip(accel / m.max_accel_mps2, 0.0, 1.0)

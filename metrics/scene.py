@@ -15,12 +15,11 @@ import numpy as np
 import pandas as pd
 import shapely
 
+from mdnex.geometry.boxes import box_corners, obb_overlap, rear_axle_to_box
 from mdnex.geometry.navroute import ROUTE_FALLBACK_TAG, NavRoute, navigation_route
 from mdnex.geometry.route import path_stations, project_stations
-from mdnex.geometry.boxes import box_corners, obb_overlap, rear_axle_to_box
 from mdnex.metrics.config import ROUTE_NAVIGATION, MetricConfig
 from mdnex.metrics.maps import MapBatch, MapRasters, build_map_rasters, sector_of
-
 
 OFF_ROAD_NOT_JUDGED_TAG = "off_road_not_judged"
 """Outcome tag of an episode without any drivable geometry: OFF_ROAD cannot be judged there."""
@@ -135,7 +134,8 @@ def _agent_arrays(agents: pd.DataFrame | None, n: int, dt: float):
     valid[fi[ok], codes[ok]] = True
     speed = np.full((n, a), np.nan, np.float32)
     if "vx_mps" in df.columns:
-        v = np.hypot(df["vx_mps"].to_numpy(np.float64, na_value=np.nan), df["vy_mps"].to_numpy(np.float64, na_value=np.nan))
+        v = np.hypot(df["vx_mps"].to_numpy(np.float64, na_value=np.nan),
+                     df["vy_mps"].to_numpy(np.float64, na_value=np.nan))
         speed[fi[ok], codes[ok]] = v[ok]
     # finite-difference speed where the log gives no velocity
     d = np.hypot(np.diff(boxes[..., 0], axis=0), np.diff(boxes[..., 1], axis=0)) / dt

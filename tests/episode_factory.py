@@ -9,12 +9,12 @@ import numpy as np
 import pandas as pd
 import shapely
 
-from mdnex.metrics.rules import load_rules
-from mdnex.sim.labels import build_ego_frames, origin_of
 from mdnex import constants as C
+from mdnex.format.bev import encode_bev
 from mdnex.format.records import CameraCalibration, EpisodeMeta, VehicleSpec
 from mdnex.io.writer import DatasetWriter, EpisodeData
-from mdnex.format.bev import encode_bev
+from mdnex.metrics.rules import load_rules
+from mdnex.sim.labels import build_ego_frames, origin_of
 
 
 def ego_track(n: int = 200, speed_mps: float = 8.0, radius_m: float = 30.0, x0: float = 100.0,

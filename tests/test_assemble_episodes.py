@@ -13,9 +13,9 @@ from mdnex import constants as C
 from mdnex.converters.assemble import SourceLog, assemble_episodes
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
+from mdnex.format.bev import decode_bev
 from mdnex.format.records import VehicleSpec
 from mdnex.io.writer import DatasetWriter
-from mdnex.format.bev import decode_bev
 from mdnex.raster.region import RegionRaster
 
 L = {name: k for k, name in enumerate(C.BEV_LAYERS)}
@@ -29,7 +29,8 @@ def _log(**over) -> SourceLog:
     c, sn = np.cos(YAW), np.sin(YAW)
     gx, gy = 600 + s * c, 1300 + s * sn
     ego = np.column_stack([gx, gy, np.full(N, 2.0), np.full(N, YAW)])
-    along = lambda d, off=0.0: (600 + d * c - off * sn, 1300 + d * sn + off * c)
+    def along(d, off=0.0):
+        return (600 + d * c - off * sn, 1300 + d * sn + off * c)
     lane = LineString([along(-60), along(250)])
     far = box(5000, 5000, 5010, 5010)
     me = pd.DataFrame({"element_id": ["lane1", "da", "far", "sign"],

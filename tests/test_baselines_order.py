@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 from mdnex.eval import EvalConfig, evaluate
 from mdnex.models.baselines.nav_filter import AdaptiveKF, RawLocaliser
-from mdnex.sim.observation import SENSOR_FIELDS
 from mdnex.models.baselines.tracking import DenseRoute
 from mdnex.plugin import ModelSpec, load_model
-from test_eval_world import world_ds  # noqa: F401  (fixture)
+from mdnex.sim.observation import SENSOR_FIELDS
 
 BASELINES = ("expert", "pure-pursuit", "physnav-dg", "constant-velocity", "random")
 
@@ -143,8 +143,8 @@ def test_cue_speed_stops_for_red_and_yields_but_runs_a_late_yellow():
 def test_physnav_explains_and_is_idempotent(world_ds):
     import mdnex
     from mdnex.eval.episodes import load_logged, logged_observations
-    from mdnex.sim.contract import episode_info
     from mdnex.metrics.rules import load_rules
+    from mdnex.sim.contract import episode_info
 
     ds = mdnex.open_dataset(world_ds)
     ep = ds.episode("left-1-w01")

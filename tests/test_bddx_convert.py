@@ -14,8 +14,8 @@ from click.testing import CliRunner
 
 import mdnex
 from mdnex.cli import main
-from mdnex.errors import MdnexError
 from mdnex.converters.bddx.convert import ANNOTATIONS_TABLE, Inputs, convert_bddx, maneuver_of
+from mdnex.errors import MdnexError
 from mdnex.synth.run import SynthConfig, synthesize
 
 N_CLIPS = 2

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from episode_factory import write_dataset
 
 import mdnex
-from episode_factory import write_dataset
 from mdnex import constants as C
 from mdnex.cli import main
 from mdnex.converters.bddx.convert import Inputs, convert_bddx

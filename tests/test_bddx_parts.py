@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_subset_data import make_dataset
 
 import mdnex
 from mdnex.converters.bddx.info import course_to_yaw, ego_track, enu_from_geodetic, geodetic_from_enu, read_info
 from mdnex.errors import MdnexError
 from mdnex.subset.presets import PRESETS, build_preset
 from mdnex.synth.run import DEFAULT_FORMATS, SynthConfig, synthesize
-from test_subset_data import make_dataset
 
 
 def test_enu_projection_round_trips_and_scales():

@@ -7,11 +7,11 @@ import json
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
+from conftest import oracle_missing
 
 from mdnex.cli import main
 from mdnex.converters.bddx.annotations import read_annotations, read_splits
 from mdnex.converters.bddx.convert import ANNOTATIONS_TABLE
-from conftest import oracle_missing
 
 
 @pytest.fixture(scope="module")

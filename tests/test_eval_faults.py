@@ -8,12 +8,12 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 from mdnex.cli import main
 from mdnex.errors import MdnexError
 from mdnex.eval import EvalConfig, evaluate
 from mdnex.plugin import ModelSpec
-from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.chaos
 

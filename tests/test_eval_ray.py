@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 
 import pytest
+from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 from mdnex.eval import EvalConfig, evaluate
-from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 KEYS = ("sr", "spl", "collision_rate", "sr_ci95", "spl_ci95", "collision_rate_ci95", "infractions", "episodes")
 
@@ -38,7 +38,7 @@ def test_ray_matches_local(world_ds, local_run, tmp_path, ray_module):
     out1, s1 = local_run
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        s2 = evaluate(world_ds, "physnav-dg", tmp_path / "ray", 
+        s2 = evaluate(world_ds, "physnav-dg", tmp_path / "ray",
                       EvalConfig(batch_size=3, workers=2, executor="ray", quiet=True))
     finally:
         ray.shutdown()

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 from click.testing import CliRunner
+from conftest import oracle_missing
 
 from mdnex.cli import main
 from mdnex.eval import EvalConfig, evaluate
-from conftest import oracle_missing
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,7 @@ import pytest
 
 from mdnex.errors import MdnexError
 from mdnex.eval import codec
-from mdnex.eval.results import (SCHEMA_VERSION, EpisodeResult, episode_paths, load_episode, read_result,
-                                write_result)
+from mdnex.eval.results import SCHEMA_VERSION, EpisodeResult, episode_paths, load_episode, read_result, write_result
 from mdnex.eval.summary import RunSummary, read_summary, write_summary
 from mdnex.metrics.outcome import EpisodeOutcome, Infraction
 

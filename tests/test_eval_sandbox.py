@@ -15,18 +15,23 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from chaos import tree_hashes
 from click.testing import CliRunner
+from test_eval_world import write_world
 
 from mdnex.cli import main
 from mdnex.eval import EvalConfig, evaluate
 from mdnex.eval.loop import run_closed_loop
-from mdnex.eval.sandbox import (MIN_QUERY_LIMIT_S, NO_BUDGET_LIMIT_S, STARTUP_ALLOWANCE_S, SandboxedModel,
-                                SandboxedPlugin)
+from mdnex.eval.sandbox import (
+    MIN_QUERY_LIMIT_S,
+    NO_BUDGET_LIMIT_S,
+    STARTUP_ALLOWANCE_S,
+    SandboxedModel,
+    SandboxedPlugin,
+)
 from mdnex.metrics.rules import load_rules
 from mdnex.plugin import ModelSpec
 from mdnex.sim.observation import Observations
-from chaos import tree_hashes
-from test_eval_world import write_world
 
 pytestmark = pytest.mark.chaos
 

@@ -8,13 +8,13 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 import mdnex
 from mdnex.cli import main
 from mdnex.errors import MdnexError
 from mdnex.eval import EvalConfig, evaluate, score_submission
 from mdnex.eval.submission import write_submission
-from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 
 def expert_predictions(root) -> pd.DataFrame:

@@ -23,9 +23,9 @@ import sys
 from pathlib import Path
 
 import mdnex
-from mdnex.simd import ENV_VAR
 from mdnex.io.fingerprint import table_digest
 from mdnex.paths import EPISODE_TABLES
+from mdnex.simd import ENV_VAR
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "synth_fingerprints.json"

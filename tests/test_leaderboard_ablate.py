@@ -35,8 +35,9 @@ def test_plan_trains_then_evaluates_each_id(tmp_path):
 
 
 def test_ablate_full_run_writes_table1(tmp_path):
-    from mdnex.cli import main
     from test_leaderboard_dataset import write_drivable_dataset
+
+    from mdnex.cli import main
 
     ds = write_drivable_dataset(tmp_path / "ds", n_logs=2, n_test=1)
     out = tmp_path / "abl"

@@ -9,11 +9,11 @@ import re
 
 import numpy as np
 import pytest
+from test_leaderboard_fixtures import make_result
 
 from mdnex.errors import MdnexError
 from mdnex.leaderboard.results import load_result, load_results
 from mdnex.leaderboard.tables import build_tables, latex_escape, render
-from test_leaderboard_fixtures import make_result
 
 N = 60
 ORACLE = {"model": {"name": "expert", "privileged": True}}

@@ -9,13 +9,13 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_leaderboard_fixtures import RULES_HASH, make_result
 
 from mdnex.errors import MdnexError
 from mdnex.leaderboard.ranking import paired_bootstrap, rank_models
 from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.results import load_result, load_results
 from mdnex.leaderboard.tables import build_tables, latex_escape, render
-from test_leaderboard_fixtures import RULES_HASH, make_result
 
 N = 60
 
@@ -166,9 +166,10 @@ def test_cli_leaderboard(tmp_path):
 
 
 def _evaluator_run(out, successes, rules_hash="x" * 64, model="m"):
+    import pandas as pd
+
     import mdnex.eval.results as res_mod
     import mdnex.metrics.outcome as out_mod
-    import pandas as pd
 
     for i, ok in enumerate(successes):
         infr = () if ok else (out_mod.Infraction("OFF_ROAD", 31, 3.1, "major"),

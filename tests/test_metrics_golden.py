@@ -11,12 +11,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mdnex.metrics import golden as G
 from mdnex.geometry.boxes import box_corners
+from mdnex.metrics import golden as G
 from mdnex.metrics.config import metric_config
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.metrics.rules import load_rules
 from mdnex.sim.observation import Actions
-from mdnex.metrics.rollout import BatchRollout
 
 N = 81  # an 8 s window
 

@@ -137,8 +137,13 @@ def test_checkpoint_roundtrip_and_bad_files(tmp_path, model):
 def test_monitor_geometry_and_override():
     from mdnex.format.records import VehicleSpec
     from mdnex.metrics.rules import load_rules
-    from mdnex.models.xyz_drive.monitor import (CollisionMonitor, contact_labels, footprint_corners,
-                                                override_actions, rollout_ego)
+    from mdnex.models.xyz_drive.monitor import (
+        CollisionMonitor,
+        contact_labels,
+        footprint_corners,
+        override_actions,
+        rollout_ego,
+    )
 
     rules = load_rules().rollout
     bev = np.zeros((2, 13, 256, 256), np.uint8)
@@ -157,8 +162,15 @@ def test_monitor_geometry_and_override():
 
 
 def test_explanation_scores():
-    from mdnex.metrics.explain import (bleu4, cider_lite, consistency, executed_maneuvers,
-                                                      overlap_scores, rouge_l, stated_maneuver)
+    from mdnex.metrics.explain import (
+        bleu4,
+        cider_lite,
+        consistency,
+        executed_maneuvers,
+        overlap_scores,
+        rouge_l,
+        stated_maneuver,
+    )
 
     assert stated_maneuver("The car slows down because the light is red") == "slow"
     assert stated_maneuver("turning left at the junction") == "turn_left"

@@ -7,11 +7,11 @@ import json
 import cv2
 import numpy as np
 import pytest
+from conftest import oracle_missing
 
 from mdnex.converters.nuscenes import can as canbus
 from mdnex.converters.nuscenes.jsonstream import iter_records
 from mdnex.converters.nuscenes.tables import blob_timestamp_us
-from conftest import oracle_missing
 
 CAM = "samples/CAM_FRONT/n015-2018-07-24-11-22-45+0800__CAM_FRONT__1532402927612460.jpg"
 

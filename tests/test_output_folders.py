@@ -6,13 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
-
 from chaos import tree_hashes
+from click.testing import CliRunner
 from episode_factory import write_dataset
+
 from mdnex import paths
 from mdnex.cli import main
-
 
 pytestmark = pytest.mark.chaos
 

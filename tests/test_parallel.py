@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import pytest
 
 from mdnex.errors import MdnexError
@@ -16,7 +15,8 @@ def square_or_fail(x: int) -> int:
 
 
 def _collect(**kw):
-    return {item: (r if not isinstance(r, Exception) else str(r)) for item, r in run_items(square_or_fail, range(6), **kw)}
+    return {item: (r if not isinstance(r, Exception) else str(r))
+            for item, r in run_items(square_or_fail, range(6), **kw)}
 
 
 def test_local_pool_equals_in_process():

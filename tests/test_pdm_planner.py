@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import shapely
+from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 import mdnex
 from mdnex import constants as C
@@ -18,11 +19,9 @@ from mdnex.eval.loop import run_closed_loop
 from mdnex.format.records import VehicleSpec
 from mdnex.io.writer import DatasetWriter
 from mdnex.metrics.rules import load_rules
-from mdnex.models.baselines.tracking import (lookahead_array, lookahead_m, pure_pursuit_steer,
-                                             pure_pursuit_steer_array)
+from mdnex.models.baselines.tracking import lookahead_array, lookahead_m, pure_pursuit_steer, pure_pursuit_steer_array
 from mdnex.plugin import EpisodeInfo, load_model
 from mdnex.sim.observation import AGENT_OBS_FIELDS, SIGNAL_OBS_FIELDS, Observations
-from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 X0, Y0 = 100.0, 50.0          # the ego starts here (source frame), heading east along the lane y = Y0
 FRONT_M = C.DEFAULT_REAR_AXLE_TO_CENTER_M + 0.5 * C.DEFAULT_VEHICLE_LENGTH_M
@@ -221,7 +220,6 @@ def test_agents_in_the_corridor_slow_it_others_do_not():
 
 def test_batched_pursuit_matches_the_tracker():
     """The forecast's batched pure pursuit is the tracker's law (tracking.pure_pursuit_steer)."""
-    from mdnex.models.baselines import pdm_planner as P
 
     rng = np.random.default_rng(0)
     v = rng.uniform(0, 30, 50)

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import shapely
+from test_leaderboard_fixtures import make_result
 
 import mdnex
 from mdnex import constants as C
@@ -17,12 +18,11 @@ from mdnex.converters.assemble import SourceLog, assemble_episodes
 from mdnex.eval.loop import run_closed_loop
 from mdnex.format.records import VehicleSpec
 from mdnex.io.writer import DatasetWriter
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.metrics.rules import load_rules
 from mdnex.plugin import LoadedModel, ModelPlugin
 from mdnex.sim import contract
 from mdnex.sim.observation import AGENT_OBS_FIELDS, SIGNAL_OBS_FIELDS, Actions, Observations
-from mdnex.metrics.rollout import BatchRollout
-from test_leaderboard_fixtures import make_result
 
 N = 150
 SPEED = 8.0

@@ -144,4 +144,4 @@ def test_the_public_api_and_the_abstract_contract():
     for name in ("expert", "pure-pursuit", "pdm-planner"):
         assert isinstance(load_model(name).plugin, DrivingModel), name
     with pytest.raises(AttributeError):
-        mdnex.no_such_thing
+        _ = mdnex.no_such_thing

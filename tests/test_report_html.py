@@ -8,11 +8,10 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
+from test_leaderboard_fixtures import make_result
 
 from mdnex.leaderboard.report import write_report
 from mdnex.leaderboard.results import load_results
-from test_leaderboard_fixtures import make_result
-
 
 
 @pytest.fixture

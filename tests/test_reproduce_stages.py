@@ -132,8 +132,7 @@ def test_independent_stages_run_together_dependent_ones_wait(tmp_path, env):
 
 
 def test_plan_evaluates_every_bundled_model_in_both_agent_modes(tmp_path):
-    from mdnex.leaderboard.reproduce import (DEFAULT_MODELS, ReproduceConfig, eval_dir, evaluate_stage, plan,
-                                             result_dirs)
+    from mdnex.leaderboard.reproduce import DEFAULT_MODELS, ReproduceConfig, eval_dir, evaluate_stage, plan, result_dirs
     from mdnex.plugin import BUILTIN_MODELS
 
     assert DEFAULT_MODELS == tuple(BUILTIN_MODELS) and "pdm-planner" in DEFAULT_MODELS

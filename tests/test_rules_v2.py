@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import shapely
+from test_eval_world import make_log
 
 import mdnex
 from mdnex import constants as C
@@ -25,7 +26,6 @@ from mdnex.metrics.rules import load_rules
 from mdnex.plugin import ModelPlugin, load_model
 from mdnex.sim import contract
 from mdnex.sim.observation import INPUTS, Actions
-from test_eval_world import make_log
 
 REPO = Path(__file__).resolve().parents[1]
 N = 130
@@ -135,7 +135,8 @@ def _differences(rec) -> list[str]:
             same = isinstance(vb, pd.DataFrame) and va.equals(vb)
         elif f == "row":
             same = {k: v for k, v in va.items() if k not in ("episode_id", "source_id", "log_id", "fingerprint")} \
-                == {k: v for k, v in (vb or {}).items() if k not in ("episode_id", "source_id", "log_id", "fingerprint")}
+                == {k: v for k, v in (vb or {}).items()
+                    if k not in ("episode_id", "source_id", "log_id", "fingerprint")}
         else:
             same = repr(va) == repr(vb)
         if not same:

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from test_leaderboard_fixtures import FINGERPRINT, make_result
 
 from mdnex import constants as C
 from mdnex.cli import main
@@ -18,7 +19,6 @@ from mdnex.leaderboard.results import load_results
 from mdnex.leaderboard.scenarios import ALL, INTERACTIVE, scenario_metrics, scenario_summary_tables, scenario_tables
 from mdnex.leaderboard.tables import render
 from mdnex.metrics.bootstrap import BootstrapSettings, cluster_bootstrap
-from test_leaderboard_fixtures import FINGERPRINT, make_result
 
 IDS = [f"ep{i:03d}" for i in range(10)]
 LOGS = ["log0", "log0", "log1", "log2", "log2", "log3", "log4", "log5", "log6", "log6"]
@@ -101,6 +101,7 @@ def test_scenario_table_never_mixes_agent_modes(tmp_path):
 
 def _write_dataset(root, scenarios):
     from episode_factory import make_episode
+
     from mdnex.io.writer import DatasetWriter
 
     w = DatasetWriter(root, command="test")
@@ -195,9 +196,10 @@ def test_scenario_filter_hides_other_cards_in_chromium(labelled, tmp_path, chrom
 
 def test_evaluator_records_give_the_headline_values(tmp_path):
     """On the evaluator's outcome records the ``all`` row is ``summarize``'s headline, CIs included."""
+    from test_leaderboard_tables import _evaluator_run
+
     from mdnex.metrics.aggregate import summarize
     from mdnex.metrics.rules import load_rules
-    from test_leaderboard_tables import _evaluator_run
 
     rules = load_rules()
     ok = list(np.random.default_rng(3).random(12) < 0.6)

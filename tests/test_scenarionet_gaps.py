@@ -294,9 +294,10 @@ def test_real_scenarionet_logs_are_plausible_after_realignment(realdata):
 
 
 def test_preset_excludes_implausible_motion_and_card_counts_them(tmp_path):
+    from test_subset_data import tiny_episode
+
     from mdnex.io.writer import DatasetWriter
     from mdnex.subset.presets import build_preset
-    from test_subset_data import tiny_episode
 
     w = DatasetWriter(tmp_path / "src", command="test")
     for li in range(8):

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 from mdnex.metrics import golden as G
 from mdnex.metrics.config import metric_config
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.metrics.rules import load_rules
 from mdnex.sim.reactive import IDMParams, idm_accel
-from mdnex.metrics.rollout import BatchRollout
-from test_eval_world import world_ds  # noqa: F401  (fixture)
 
 N = 120
 

@@ -7,9 +7,9 @@ import pytest
 
 from mdnex.io.reader import Dataset
 from mdnex.metrics.aggregate import summarize
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.metrics.rules import load_rules
 from mdnex.sim import bicycle
-from mdnex.metrics.rollout import BatchRollout
 
 
 @pytest.fixture(scope="module")

@@ -25,8 +25,8 @@ import pytest
 
 import mdnex
 from mdnex.io.reader import Episode
-from mdnex.metrics.rules import load_rules
 from mdnex.metrics.rollout import BatchRollout
+from mdnex.metrics.rules import load_rules
 from mdnex.sim.render import RenderFallbackWarning, has_render_camera, render_reference
 from mdnex.synth.render import EpisodeRenderer
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from mdnex.io.reader import Dataset
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.metrics.rules import load_rules
 from mdnex.sim import bicycle
 from mdnex.sim.observation import Actions
-from mdnex.metrics.rollout import BatchRollout
 
 INPUTS = frozenset({"camera", "goal", "ego", "can"})
 

@@ -7,12 +7,19 @@ import pytest
 
 from mdnex.metrics import golden as G
 from mdnex.metrics.config import metric_config
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.metrics.rules import load_rules
 from mdnex.sim import contract
 from mdnex.sim.observation import INPUTS, SENSOR_FIELDS, Actions, Observations
-from mdnex.sim.sensors import (MEASURED_SCENE_0061, SENSOR_MODEL, URBAN_CANYON_TAG, SensorModel, episode_noise,
-                               episode_seed, has_canyon_tag)
-from mdnex.metrics.rollout import BatchRollout
+from mdnex.sim.sensors import (
+    MEASURED_SCENE_0061,
+    SENSOR_MODEL,
+    URBAN_CANYON_TAG,
+    SensorModel,
+    episode_noise,
+    episode_seed,
+    has_canyon_tag,
+)
 
 
 @pytest.fixture(scope="module")

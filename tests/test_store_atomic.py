@@ -69,6 +69,7 @@ def test_kill_mid_episode_then_resume(tmp_path):
 
 def test_failed_item_keeps_its_message_and_is_retried(tmp_path):
     from episode_factory import make_episode
+
     from mdnex.io.writer import DatasetWriter
 
     w = DatasetWriter(tmp_path / "ds", command="test")

@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pandas as pd
 import pytest
 import shapely
+from episode_factory import make_episode, write_dataset
 
 import mdnex
 from mdnex import constants as C
-from episode_factory import make_episode, write_dataset
 from mdnex import paths
 from mdnex.errors import FormatVersionError, MdnexError
 from mdnex.io.writer import DatasetWriter

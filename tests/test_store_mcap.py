@@ -27,7 +27,7 @@ def test_mcap_round_trip(tiny_dataset, tmp_path):
         summary = reader.get_summary()
         schemas = {s.name for s in summary.schemas.values()}
         assert {"foxglove.CompressedImage", "foxglove.FrameTransform", "foxglove.SceneUpdate"} <= schemas
-        for schema, channel, msg in reader.iter_messages():
+        for _schema, channel, msg in reader.iter_messages():
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
             if channel.topic == "/tf":
                 tf = FrameTransform.FromString(msg.data)

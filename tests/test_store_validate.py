@@ -9,8 +9,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
-
 from episode_factory import write_dataset
+
 from mdnex import paths
 from mdnex.cli import main
 from mdnex.io.validate import validate_dataset

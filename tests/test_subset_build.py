@@ -7,6 +7,7 @@ import os
 
 import pytest
 from click.testing import CliRunner
+from test_subset_data import make_dataset
 
 import mdnex
 from mdnex.cli import main
@@ -15,7 +16,6 @@ from mdnex.io.validate import validate_dataset
 from mdnex.subset.build import make_subset
 from mdnex.subset.presets import build_preset
 from mdnex.subset.select import Selection
-from test_subset_data import make_dataset
 
 
 @pytest.fixture(scope="module")

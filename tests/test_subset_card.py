@@ -5,11 +5,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import yaml
+from test_subset_data import make_dataset
 
 import mdnex
 from mdnex.subset.card import PLOTS, write_data_card
 from mdnex.subset.presets import build_preset
-from test_subset_data import make_dataset
 
 
 def front_matter(text: str) -> dict:
@@ -70,6 +70,7 @@ def test_preset_card_records_split_and_deviation(tmp_path):
 
 def test_synthetic_sources_are_flagged(tmp_path):
     import pandas as pd
+
     from mdnex.subset.card import synthetic_sources
 
     raw = tmp_path / "raw"

@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 
 from mdnex.converters.common import finalize_dataset
-from mdnex.metrics.rules import load_rules
-from mdnex.sim.labels import build_ego_frames, origin_of
 from mdnex.format.records import EpisodeMeta
 from mdnex.io.writer import DatasetWriter, EpisodeData
+from mdnex.metrics.rules import load_rules
+from mdnex.sim.labels import build_ego_frames, origin_of
 
 LOCATIONS = {"nuscenes": ("boston-seaport", "singapore-onenorth"), "waymo": ("location_sf", "location_phx"),
              "bddx": ("berkeley",)}
@@ -74,8 +74,8 @@ def make_dataset(root: Path, n_logs: dict[str, int], windows_per_log: int = 2, s
 
 
 def test_helper_dataset_is_valid(tmp_path):
-    from mdnex.io.validate import validate_dataset
     import mdnex
+    from mdnex.io.validate import validate_dataset
 
     root = make_dataset(tmp_path / "ds", {"nuscenes": 2, "waymo": 1}, windows_per_log=2)
     assert validate_dataset(root) == []

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_subset_data import make_dataset
 
 import mdnex
 from mdnex.cli import main
 from mdnex.subset.overlap import OverlapOptions, _box_pairs, check_overlap
-from test_subset_data import make_dataset
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def test_path_buffer_refines_box_overlaps():
     b = pd.DataFrame([row("b1", "L2"), row("b2", "L3")])
     boxes = check_overlap(a, b)
     assert {p["episode_b"] for p in boxes["shared_ground"]} == {"b1", "b2"}
-    load = lambda eid: paths[eid]
+    load = paths.__getitem__
     refined = check_overlap(a, b, OverlapOptions(path_buffer_m=10.0), load, load)
     assert [(p["episode_b"], p["path_distance_m"]) for p in refined["shared_ground"]] == [("b2", 0.0)]
     assert refined["geography"]["box_pairs"] == 2

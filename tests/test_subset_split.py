@@ -25,7 +25,7 @@ def test_whole_logs_and_proportions():
     res = assign_splits(df, SplitSpec(parse_ratios("train=0.825,val=0.125,test=0.05"), seed=7))
     df["split"] = res.split
     assert df.groupby("log_id")["split"].nunique().max() == 1
-    for src, g in df.groupby("source"):
+    for _src, g in df.groupby("source"):
         share = g["split"].value_counts(normalize=True)
         assert abs(share["train"] - 0.825) < 0.03 and abs(share["val"] - 0.125) < 0.03
         assert abs(share["test"] - 0.05) < 0.02

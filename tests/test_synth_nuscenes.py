@@ -105,7 +105,8 @@ def test_can_bus_rates_units_and_signs(root):
     scene = json.loads((root / "v1.0-synth" / "scene.json").read_text())[0]["name"]
     can = {m: json.loads((root / "can_bus" / f"{scene}_{m}.json").read_text())
            for m in ("pose", "vehicle_monitor", "steeranglefeedback", "meta", "route")}
-    rate = lambda msgs: (len(msgs) - 1) / ((msgs[-1]["utime"] - msgs[0]["utime"]) / 1e6)
+    def rate(msgs):
+        return (len(msgs) - 1) / ((msgs[-1]["utime"] - msgs[0]["utime"]) / 1e6)
     assert abs(rate(can["pose"]) - 50) < 0.5
     assert abs(rate(can["steeranglefeedback"]) - 100) < 1
     assert abs(rate(can["vehicle_monitor"]) - 2) < 0.05
@@ -146,7 +147,7 @@ def test_map_expansion_layout(root):
         assert set(p["exterior_node_tokens"]) <= nodes
     lanes = {l["token"] for l in m["lane"]} | {l["token"] for l in m["lane_connector"]}
     assert set(m["arcline_path_3"]) == lanes == set(m["connectivity"])
-    for tok, c in m["connectivity"].items():
+    for _tok, c in m["connectivity"].items():
         assert set(c["incoming"]) | set(c["outgoing"]) <= lanes
     tl = {t["token"] for t in m["traffic_light"]}
     assert all(set(s["traffic_light_tokens"]) <= tl for s in m["stop_line"])

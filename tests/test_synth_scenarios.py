@@ -92,8 +92,8 @@ def test_window_scenario_overlap_rule():
 def test_scenario_tags_reach_the_episodes_and_subset(tmp_path):
     from click.testing import CliRunner
 
-    from mdnex.cli import main
     from mdnex import open_dataset
+    from mdnex.cli import main
     from mdnex.synth.run import SynthConfig, synthesize
 
     raw = tmp_path / "raw"

@@ -8,12 +8,12 @@ import string
 from importlib import resources
 
 import pytest
+from test_leaderboard_fixtures import make_result
+from test_subset_data import make_dataset
 
 from mdnex.leaderboard.report import write_report
 from mdnex.leaderboard.results import load_results
 from mdnex.subset.card import _empty_card, write_data_card
-from test_leaderboard_fixtures import make_result
-from test_subset_data import make_dataset
 
 TEMPLATES = {
     "mdnex.leaderboard": ("page.html", "report.css"),

@@ -27,7 +27,7 @@ def _scene(h: int, w: int, seed: int = 0) -> np.ndarray:
     img = np.clip(img, 0, 255).astype(np.uint8)
     for k in range(-3, 4):
         cv2.line(img, (w // 2 + k * w // 12, h), (w // 2 + k * w // 80, h // 2), (240, 240, 240), max(2, w // 300))
-    for k in range(6):
+    for _ in range(6):
         x0, y0 = int(rng.integers(0, w - w // 8)), int(rng.integers(h // 2, h - h // 6))
         cv2.rectangle(img, (x0, y0), (x0 + w // 10, y0 + h // 8), tuple(int(c) for c in rng.integers(0, 255, 3)), -1)
     cv2.putText(img, "MDNEX 0042", (w // 20, h // 5), cv2.FONT_HERSHEY_SIMPLEX, w / 600, (20, 20, 200),

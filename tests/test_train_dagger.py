@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from test_pdm_planner import _write, parked_log, red_log
 
 import mdnex
 from mdnex.eval.loop import run_closed_loop
@@ -24,7 +25,6 @@ from mdnex.sim.contract import episode_info, restrict
 from mdnex.sim.observation import Actions
 from mdnex.train.dagger import DaggerOptions, concat_samples, rollout_samples
 from mdnex.train.data import SampleSpec, build_samples
-from test_pdm_planner import _write, parked_log, red_log
 
 SPEC = SampleSpec(image_px=28)   # the tiny config's camera size
 

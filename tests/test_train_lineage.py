@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from episode_factory import make_episode
 
 import mdnex
-from episode_factory import make_episode
 from mdnex.io.training_lineage import ids_digest, train_overlap, training_lineage
 from mdnex.io.writer import DatasetWriter
 from mdnex.train.data import select_episodes

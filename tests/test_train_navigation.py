@@ -6,16 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from episode_factory import make_episode
 
 import mdnex
-from episode_factory import make_episode
 from mdnex import constants as C
+from mdnex.format.bev import unpack_layers
 from mdnex.io.writer import DatasetWriter
 from mdnex.metrics.config import metric_config
-from mdnex.metrics.rules import load_rules
-from mdnex.format.bev import unpack_layers
-from mdnex.raster.region import build_region
 from mdnex.metrics.rollout import BatchRollout
+from mdnex.metrics.rules import load_rules
+from mdnex.raster.region import build_region
 from mdnex.train.data import SampleSpec, build_samples
 
 ROUTE = C.BEV_LAYERS.index("route")

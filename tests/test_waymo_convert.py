@@ -32,7 +32,8 @@ def test_corrupt_file_fails_alone_and_resume(realdata, tmp_path):
     # Repairing the damaged file and rerunning converts it and clears its failure.
     bad.write_bytes(good.read_bytes())
     junk.unlink()
-    r3 = CliRunner().invoke(main, ["convert", "waymo", "--input", str(tmp_path / "*.tfrecord"), "--out", str(out), "-q"])
+    r3 = CliRunner().invoke(main, ["convert", "waymo", "--input", str(tmp_path / "*.tfrecord"),
+                                   "--out", str(out), "-q"])
     assert r3.exit_code == 0, r3.output
     from mdnex.io.writer import DatasetWriter
 

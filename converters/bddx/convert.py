@@ -26,6 +26,33 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from mdnex import constants as C
+from mdnex.converters.assemble import (
+    ASSEMBLER_VERSION,
+    SourceLog,
+    _explanation_frames,
+    _fill_camera,
+    _select_frames,
+    _windows,
+    window_scenario,
+)
+from mdnex.converters.bddx.annotations import (
+    DEFECT_KINDS,
+    AnnotationFile,
+    ClipAnnotation,
+    read_annotations,
+    read_splits,
+)
+from mdnex.converters.bddx.info import ego_track, read_info
+from mdnex.converters.bddx.video import find_video, read_video
+from mdnex.converters.common import (
+    explanations_for,
+    finalize_dataset,
+    is_synthetic,
+    portable_source_paths,
+    read_scenario_tags,
+    run_and_record,
+)
+from mdnex.converters.summary import ConversionSummary
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
 from mdnex.format.records import EpisodeMeta, VehicleSpec
@@ -33,15 +60,6 @@ from mdnex.io.atomic import AtomicFile
 from mdnex.io.writer import DatasetWriter, EpisodeData
 from mdnex.metrics.rules import load_rules
 from mdnex.sim.labels import build_ego_frames, origin_of
-from mdnex.converters.assemble import (ASSEMBLER_VERSION, SourceLog, _explanation_frames, _fill_camera,
-                                       _select_frames, _windows, window_scenario)
-from mdnex.converters.common import (explanations_for, finalize_dataset, is_synthetic, portable_source_paths,
-                                     read_scenario_tags, run_and_record)
-from mdnex.converters.bddx.annotations import (DEFECT_KINDS, AnnotationFile, ClipAnnotation, read_annotations,
-                                               read_splits)
-from mdnex.converters.summary import ConversionSummary
-from mdnex.converters.bddx.info import ego_track, read_info
-from mdnex.converters.bddx.video import find_video, read_video
 
 CONVERTER_VERSION = "1.0.0"
 SOURCE = "bddx"

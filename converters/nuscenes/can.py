@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mdnex.errors import MdnexError
 from mdnex.converters.nuscenes.jsonstream import iter_records
+from mdnex.errors import MdnexError
 
 KMH_TO_MPS = 1.0 / 3.6
 THROTTLE_FULL = 1000.0

@@ -11,15 +11,22 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
-from mdnex.errors import MdnexError
-from mdnex.io.writer import DatasetWriter
 from mdnex.converters.assemble import assemble_episodes
+from mdnex.converters.common import (
+    add_render_reference,
+    explanations_for,
+    finalize_dataset,
+    read_explanations,
+    read_render_references,
+    read_scenario_tags,
+    run_and_record,
+)
 from mdnex.converters.nuscenes.jsonstream import iter_records
-from mdnex.converters.common import (add_render_reference, explanations_for, finalize_dataset, read_explanations,
-                                     read_render_references, read_scenario_tags, run_and_record)
 from mdnex.converters.nuscenes.scene import scene_log
 from mdnex.converters.nuscenes.tables import VERSIONS, NuScenesIndex
 from mdnex.converters.summary import ConversionSummary
+from mdnex.errors import MdnexError
+from mdnex.io.writer import DatasetWriter
 
 _WORKER: dict = {}
 

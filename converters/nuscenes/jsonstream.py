@@ -22,7 +22,7 @@ def iter_records(path: str | Path, chunk_chars: int = CHUNK_CHARS) -> Iterator[d
     path = Path(path)
     decoder = json.JSONDecoder()
     try:
-        f = open(path, "r", encoding="utf-8")
+        f = open(path, encoding="utf-8")
     except OSError as e:
         raise MdnexError(path, f"cannot open table ({e.strerror})") from None
     with f:

@@ -323,7 +323,7 @@ def _write_can(root, name, kind, v, t0, t_end, pose_at):
     sf = [{"utime": int(t), "value": steer_at(t) * STEERING_RATIO}
           for t in np.arange(t0 + 8_000, t_end - 100_000, 10_000)]
     vm = []
-    for k, t in enumerate(np.arange(t0 + 470_000, t_end, 500_000)):
+    for _k, t in enumerate(np.arange(t0 + 470_000, t_end, 500_000)):
         st = steer_at(t) * STEERING_RATIO
         vm.append({"available_distance": 120, "battery_level": 91, "brake": 0, "brake_switch": 1,
                    "gear_position": 7, "left_signal": int(kind == "left_turn" and 6e6 < t - t0 < 10e6),

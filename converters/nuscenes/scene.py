@@ -15,15 +15,15 @@ import numpy as np
 import pandas as pd
 
 from mdnex import constants as C
-from mdnex.errors import MdnexError
-from mdnex.format.records import CameraCalibration, VehicleSpec
-from mdnex.geometry.se2 import wrap_angle, yaw_from_quaternion
 from mdnex.converters.assemble import SourceLog
 from mdnex.converters.common import explanations_for, resample_track
 from mdnex.converters.nuscenes import can as canbus
 from mdnex.converters.nuscenes.classes import CLASS_MAP, agent_class  # noqa: F401 (re-exported)
 from mdnex.converters.nuscenes.maps import ExpansionMap
 from mdnex.converters.nuscenes.tables import CAMERA_CHANNEL, POSE_CHANNEL, NuScenesIndex
+from mdnex.errors import MdnexError
+from mdnex.format.records import CameraCalibration, VehicleSpec
+from mdnex.geometry.se2 import wrap_angle, yaw_from_quaternion
 
 CONVERTER_VERSION = "1.0.0"
 GRID_US = int(round(C.DT_S * 1e6))

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mdnex.errors import MdnexError
 from mdnex.converters.nuscenes.jsonstream import iter_records
+from mdnex.errors import MdnexError
 
 CAMERA_CHANNEL = "CAM_FRONT"
 POSE_CHANNEL = "LIDAR_TOP"

@@ -26,9 +26,9 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
+from mdnex.converters import plausibility
 from mdnex.converters.assemble import SourceLog, assemble_episodes
 from mdnex.converters.common import finalize_dataset, portable_source_paths, run_and_record
-from mdnex.converters import plausibility
 from mdnex.converters.nuscenes.classes import agent_class
 from mdnex.converters.scenarionet import clock
 from mdnex.converters.scenarionet.unpickle import load
@@ -162,8 +162,9 @@ def _map_elements(features: dict, nuscenes_derived: bool) -> tuple[pd.DataFrame,
                     speed = float(kmh) * KMH_TO_MPS
             ids = lambda xs: [str(x) for x in (xs or [])]  # noqa: E731
             nbr = lambda xs: [str(n.get("feature_id")) for n in (xs or []) if isinstance(n, dict)]  # noqa: E731
-            bnd = lambda xs: [{"feature_id": str(b.get("boundary_feature_id")), "start": int(b.get("lane_start_index", 0)),  # noqa: E731
-                               "end": int(b.get("lane_end_index", 0)), "type": str(b.get("boundary_type", ""))}
+            bnd = lambda xs: [{"feature_id": str(b.get("boundary_feature_id")),  # noqa: E731
+                               "start": int(b.get("lane_start_index", 0)), "end": int(b.get("lane_end_index", 0)),
+                               "type": str(b.get("boundary_type", ""))}
                               for b in (xs or []) if isinstance(b, dict)]
             add(fid, "lane_centerline", shapely.linestrings(pts), speed_limit_mps=speed,
                 lane_type=typ[len("LANE_"):].lower() or "undefined", entry_ids=ids(f.get("entry_lanes")),

@@ -17,9 +17,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mdnex.converters.assemble import assemble_episodes
-from mdnex.converters.common import (add_render_reference, explanations_for, finalize_dataset, is_synthetic,
-                                     portable_source_paths, read_explanations, read_render_references,
-                                     read_scenario_tags, run_and_record)
+from mdnex.converters.common import (
+    add_render_reference,
+    explanations_for,
+    finalize_dataset,
+    is_synthetic,
+    portable_source_paths,
+    read_explanations,
+    read_render_references,
+    read_scenario_tags,
+    run_and_record,
+)
 from mdnex.converters.summary import ConversionSummary
 from mdnex.converters.waymo.log import to_source_log
 from mdnex.converters.waymo.perception import TRUNCATED_TAG, segment_to_log

@@ -21,8 +21,7 @@ import numpy as np
 import pandas as pd
 
 from mdnex.converters.waymo import mapping as M
-from mdnex.converters.waymo.log import (AGENT_VALUES, CameraFrame, WaymoLog, agents_frame, ego_track,
-                                        waymo_vehicle)
+from mdnex.converters.waymo.log import AGENT_VALUES, CameraFrame, WaymoLog, agents_frame, ego_track, waymo_vehicle
 from mdnex.errors import MdnexError
 from mdnex.format.records import CameraCalibration
 from mdnex.geometry.se2 import wrap_angle

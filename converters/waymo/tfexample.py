@@ -78,7 +78,8 @@ def _states(F: _Features, name: str, n_agents: int, dtype=np.float64) -> np.ndar
     return np.concatenate(parts, axis=1)
 
 
-def roadgraph_table(xyz: np.ndarray, types: np.ndarray, ids: np.ndarray, valid: np.ndarray) -> tuple[pd.DataFrame, dict]:
+def roadgraph_table(xyz: np.ndarray, types: np.ndarray, ids: np.ndarray,
+                    valid: np.ndarray) -> tuple[pd.DataFrame, dict]:
     """Map elements from roadgraph samples (source frame), one element per sample id."""
     keep = valid.astype(bool) & (ids >= 0)
     xyz, types, ids = xyz[keep], types[keep], ids[keep]

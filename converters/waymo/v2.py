@@ -17,8 +17,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from mdnex.converters.waymo import mapping as M
-from mdnex.converters.waymo.perception import POSE_TIME_OFFSET_US
 from mdnex.converters.waymo.log import AGENT_VALUES, CameraFrame, WaymoLog, agents_frame, ego_track, waymo_vehicle
+from mdnex.converters.waymo.perception import POSE_TIME_OFFSET_US
 from mdnex.errors import MdnexError
 from mdnex.format.records import CameraCalibration
 from mdnex.geometry.se2 import wrap_angle
@@ -76,7 +76,8 @@ def _read(path: Path, suffixes: list[str], keys: list[str], filters=None,
     except MdnexError:
         raise
     except (OSError, pa.ArrowException) as e:
-        raise MdnexError(path, f"unreadable Parquet file ({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
+        reason = " ".join(str(e).split())[:200]
+        raise MdnexError(path, f"unreadable Parquet file ({type(e).__name__}: {reason})") from None
     return table, names
 
 

@@ -26,8 +26,15 @@ from mdnex.cli.options import frame_stride_option, jobs_option, limit_option, ou
 @quiet_option()
 def ablate_cmd(dataset, out, quick, only, steps, limit, frame_stride, workers, jobs, quiet) -> None:
     """Train + evaluate each ablation; writes Table 1 (measured beside reported) to OUT/table1.*."""
-    from mdnex.leaderboard.ablate import (DEFAULT_STEPS, QUICK_EVAL_LIMIT, QUICK_FRAME_STRIDE, QUICK_STEPS,
-                                          AblateConfig, ablate, resolve_ids)
+    from mdnex.leaderboard.ablate import (
+        DEFAULT_STEPS,
+        QUICK_EVAL_LIMIT,
+        QUICK_FRAME_STRIDE,
+        QUICK_STEPS,
+        AblateConfig,
+        ablate,
+        resolve_ids,
+    )
 
     only_ids = tuple(i for o in only for i in o.split(",") if i.strip())
     cfg = AblateConfig(dataset=dataset, out=out, ids=resolve_ids(only_ids),

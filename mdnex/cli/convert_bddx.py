@@ -5,8 +5,7 @@ from __future__ import annotations
 import click
 
 from mdnex.cli.convert import convert, print_summary
-from mdnex.cli.options import (command_line, force_option, out_option, quiet_option, window_options,
-                               workers_option)
+from mdnex.cli.options import command_line, force_option, out_option, quiet_option, window_options, workers_option
 
 
 @convert.command("bddx")

@@ -9,9 +9,20 @@ import click
 import yaml
 
 from mdnex.cli import main
-from mdnex.cli.options import (agents_option, batch_size_option, executor_options, force_option, json_option,
-                               limit_option, mode_option, out_option, quiet_option, rules_option, split_option,
-                               workers_option)
+from mdnex.cli.options import (
+    agents_option,
+    batch_size_option,
+    executor_options,
+    force_option,
+    json_option,
+    limit_option,
+    mode_option,
+    out_option,
+    quiet_option,
+    rules_option,
+    split_option,
+    workers_option,
+)
 from mdnex.errors import MdnexError
 from mdnex.eval.config import EvalConfig, EvalMode
 
@@ -35,7 +46,8 @@ def parse_model_args(pairs: tuple[str, ...]) -> dict:
 @click.option("--model", "model", required=True,
               help="Installed model name (mdnex models), module:Class or path/to/file.py:Class.")
 @click.option("--checkpoint", type=click.Path(), default=None, help="Checkpoint passed to the model's from_checkpoint.")
-@click.option("--model-arg", "model_args", multiple=True, metavar="KEY=VALUE", help="Model constructor argument (repeatable).")
+@click.option("--model-arg", "model_args", multiple=True, metavar="KEY=VALUE",
+              help="Model constructor argument (repeatable).")
 @split_option()
 @mode_option()
 @workers_option()

@@ -8,7 +8,7 @@ for that command).
 from __future__ import annotations
 
 import shlex
-from typing import Callable
+from collections.abc import Callable
 
 import click
 

@@ -7,8 +7,14 @@ from pathlib import Path
 import click
 
 from mdnex.cli import main
-from mdnex.cli.options import (jobs_option, min_test_episodes_option, out_option, quiet_option, seed_option,
-                               workers_option)
+from mdnex.cli.options import (
+    jobs_option,
+    min_test_episodes_option,
+    out_option,
+    quiet_option,
+    seed_option,
+    workers_option,
+)
 from mdnex.sim.reactive import AGENT_MODES
 
 

@@ -7,8 +7,15 @@ from pathlib import Path
 import click
 
 from mdnex.cli import main
-from mdnex.cli.options import (batch_size_option, command_line, frame_stride_option, out_option, quiet_option,
-                               seed_option, split_option)
+from mdnex.cli.options import (
+    batch_size_option,
+    command_line,
+    frame_stride_option,
+    out_option,
+    quiet_option,
+    seed_option,
+    split_option,
+)
 from mdnex.constants import Split
 from mdnex.errors import MdnexError
 
@@ -69,10 +76,9 @@ def train_cmd(dataset, model_name, config_name, ablation, epochs, max_steps, bat
     if model_name != "xyz-drive":
         raise MdnexError(model_name, "only xyz-drive and physnav-dg (its camera-cue model) can be trained by "
                                      "mdnex train")
+    from mdnex.io.outputs import check_output_folder
     from mdnex.models.xyz_drive.config import apply_ablation, get_config
     from mdnex.train import TrainOptions, train
-
-    from mdnex.io.outputs import check_output_folder
 
     if not str(out).endswith(".safetensors"):  # a checkpoint folder: never someone else's, never the dataset
         check_output_folder(out, "checkpoint", [dataset] + ([explanations_from] if explanations_from else []))
@@ -118,7 +124,8 @@ def _train_physnav_cues(dataset, out, split, frame_stride, max_steps, batch_size
     if Path(dataset).resolve() in Path(out).resolve().parents:
         raise MdnexError(out, f"lies inside the dataset {dataset}; write the checkpoint elsewhere")
     try:
-        opts = CueTrainOptions(split=split, frame_stride=frame_stride, steps=max_steps or 2500, batch_size=batch_size if batch_size != 16 else 32,
+        opts = CueTrainOptions(split=split, frame_stride=frame_stride, steps=max_steps or 2500,
+                               batch_size=batch_size if batch_size != 16 else 32,
                                lr=lr if lr != 1e-3 else 2e-3, seed=seed, threads=threads)
     except ValueError as e:
         raise MdnexError("mdnex train", str(e)) from None

@@ -11,8 +11,8 @@ map episode missing a crop is still an error. Closed loop refuses map-less episo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import pandas as pd

@@ -10,7 +10,7 @@ frame. The scoring functions are those of :mod:`mdnex.metrics.explain`.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -9,15 +9,16 @@ episode still running, so a batched model amortises its cost over the batch. The
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from mdnex import constants as C
+from mdnex.eval.config import EvalMode
 from mdnex.eval.episodes import load_logged, logged_observations
 from mdnex.eval.guard import guard_for
-from mdnex.eval.config import EvalMode
 from mdnex.eval.results import EpisodeResult, ResultStatus
 from mdnex.plugin import LoadedModel
 from mdnex.sim.contract import episode_info, expert_labels, restrict, visible_inputs

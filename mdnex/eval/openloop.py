@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from mdnex.eval.results import ResultStatus
+from mdnex.metrics.adapter import scene_from_episode
 from mdnex.metrics.config import metric_config
 from mdnex.metrics.openloop import episode_open_loop, open_loop_record, pool_open_loop
-from mdnex.metrics.adapter import scene_from_episode
 
 
 def episode_metrics(ep, steer_rad: np.ndarray, speed_norm: np.ndarray, rules) -> dict:

@@ -15,14 +15,14 @@ import contextlib
 import dataclasses
 import os
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from mdnex.errors import MdnexError
 from mdnex.eval.config import MODES, EvalConfig, EvalMode
-from mdnex.eval.results import (EpisodeResult, ResultStatus, check_run, read_result, write_episodes_table,
-                                write_result)
+from mdnex.eval.results import EpisodeResult, ResultStatus, check_run, read_result, write_episodes_table, write_result
 from mdnex.io.atomic import AtomicFile, write_json_atomic
 from mdnex.io.training_lineage import train_overlap
 from mdnex.paths import TMP_PREFIX
@@ -69,7 +69,7 @@ class ItemError:
     message: str
 
 
-def _run_group(episodes, model, rules, item: "EvalItem") -> list[EpisodeResult]:
+def _run_group(episodes, model, rules, item: EvalItem) -> list[EpisodeResult]:
     from mdnex.eval.loop import run_closed_loop, run_open_loop
 
     if item.mode == EvalMode.CLOSED_LOOP:

@@ -38,8 +38,9 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 from mdnex.errors import MdnexError
 from mdnex.plugin import EpisodeInfo, ModelSpec
@@ -59,7 +60,8 @@ CLOSE_WAIT_S = 5.0
 # Start method: a fresh interpreter (subprocess + inherited socket, the same isolation as
 # multiprocessing's "spawn"). Measured to a built pure-pursuit on the 2-core dev box (shared with
 # other jobs, load 4-7): fork 0.04-0.2 s, a fresh interpreter 0.8-2.5 s (python start +
-# numpy/pandas imports), multiprocessing's spawn and an unpreloaded forkserver alike. fork is unsafe here: a parent that has threads
+# numpy/pandas imports), multiprocessing's spawn and an unpreloaded forkserver alike. fork is
+# unsafe here: a parent that has threads
 # (torch/OpenMP pools, pyarrow's pool, tqdm's monitor, die_with_parent's watcher) can fork a child
 # that deadlocks on a lock copied while held. forkserver is one global server per process that a
 # forked pool worker cannot reuse (its pid is not the worker's child) and it re-parents the
@@ -377,7 +379,7 @@ class SandboxedModel:
     def close(self) -> None:
         self.plugin.close()
 
-    def __enter__(self) -> "SandboxedModel":
+    def __enter__(self) -> SandboxedModel:
         return self
 
     def __exit__(self, *exc: object) -> None:

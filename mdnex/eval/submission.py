@@ -149,7 +149,8 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
     bound = submission_fingerprint(submission)
     if bound is None:
         raise MdnexError(submission, "carries no dataset fingerprint (Parquet metadata "
-                                     f"{FINGERPRINT_KEY.decode()!r}); write it with mdnex.eval.submission.write_submission")
+                                     f"{FINGERPRINT_KEY.decode()!r}); write it with "
+                                     "mdnex.eval.submission.write_submission")
     if bound != ds.fingerprint:
         raise MdnexError(submission, f"was made on dataset {bound[:12]}, not on {dataset} ({ds.fingerprint[:12]})")
     per = validate_submission(df, ds, split, rules_obj, str(submission))
@@ -164,7 +165,8 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
     summary = json_safe({
         "mode": EvalMode.OPEN_LOOP, "split": split, "episodes": len(per),
         "open_loop": pool_open_loop(recs, rules_obj),
-        "explanations": {"rows": int(len(df)), "with_explanation": int(df["explanation"].notna().sum()) if has_expl else 0},
+        "explanations": {"rows": int(len(df)),
+                         "with_explanation": int(df["explanation"].notna().sum()) if has_expl else 0},
         "rules_version": rules_obj.version, "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
         "model": {"name": "submission", "submission": str(Path(submission).name),
                   "submission_sha256": _sha256(Path(submission))},
@@ -194,7 +196,10 @@ def write_submission(path: str | Path, predictions: pd.DataFrame, dataset_finger
     """Write predictions (episode_id, frame_index, steering, speed_norm[, explanation]) in the schema,
     bound to the dataset they were made on (its fingerprint, ``mdnex.open_dataset(DS).fingerprint``)."""
     cols = list(REQUIRED) + [c for c in OPTIONAL if c in predictions.columns]
-    schema = pa.schema([("episode_id", pa.string()), ("frame_index", pa.int32()), ("steering", pa.float64()),
-                        ("speed_norm", pa.float64())] + ([("explanation", pa.string())] if "explanation" in cols else []),
+    fields = [("episode_id", pa.string()), ("frame_index", pa.int32()), ("steering", pa.float64()),
+              ("speed_norm", pa.float64())]
+    if "explanation" in cols:
+        fields.append(("explanation", pa.string()))
+    schema = pa.schema(fields,
                        metadata={FINGERPRINT_KEY: str(dataset_fingerprint).encode()})
     pq.write_table(pa.Table.from_pandas(predictions[cols], schema=schema, preserve_index=False), path)

@@ -7,9 +7,10 @@ import datetime as _dt
 import os
 import platform
 import sys
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -205,5 +206,5 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
         hardware=hardware(),
         run={"workers": int(workers), "executor": executor, "batch_size": int(batch_size),
              "wall_s": round(float(wall_s), 3),
-             "finished_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")},
+             "finished_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")},
     )

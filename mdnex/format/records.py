@@ -78,7 +78,7 @@ class CameraCalibration:
         return json.dumps(asdict(self), sort_keys=True)
 
     @classmethod
-    def from_json(cls, text: str | None) -> "CameraCalibration | None":
+    def from_json(cls, text: str | None) -> CameraCalibration | None:
         if not text:
             return None
         d = json.loads(text)

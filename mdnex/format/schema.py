@@ -7,7 +7,12 @@ Ego frame: x forward, y left, origin at the rear axle.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import pyarrow as pa
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 f32, f64, i32, i64 = pa.float32(), pa.float64(), pa.int32(), pa.int64()
 string, boolean, binary = pa.string(), pa.bool_(), pa.binary()
@@ -122,7 +127,7 @@ ROUTE = pa.schema([
 
 EXPLANATIONS = pa.schema([
     ("start_frame", i32), ("end_frame", i32),  # inclusive frame range within the episode
-    ("maneuver", string),                      # stop | slow | accelerate | turn_left | turn_right | lane_change_left | ...
+    ("maneuver", string),                      # stop | slow | accelerate | turn_left | turn_right | ...
     ("action", string),                        # e.g. "the car slows down"
     ("justification", string),                 # e.g. "because the light ahead turned red"
 ])
@@ -145,7 +150,7 @@ EPISODE_SCHEMAS: dict[str, pa.Schema] = {
 }
 
 
-def conform(table: pa.Table | "pandas.DataFrame", schema: pa.Schema, name: str) -> pa.Table:
+def conform(table: pa.Table | pd.DataFrame, schema: pa.Schema, name: str) -> pa.Table:
     """Cast a table or DataFrame to ``schema`` exactly (column order, types).
 
     Missing nullable columns are filled with nulls; unknown columns are an error.

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 
 
-def table_digest(h: "hashlib._Hash", name: str, table: pa.Table) -> None:
+def table_digest(h: hashlib._Hash, name: str, table: pa.Table) -> None:
     """Feed a table's content into ``h``: per column its name, type, validity and values.
 
     Values are hashed from their logical content (numpy buffers for fixed-width columns,

@@ -17,9 +17,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from mdnex import __version__
+from mdnex import __version__, paths
 from mdnex import constants as C
-from mdnex import paths
 from mdnex.errors import FormatVersionError, MdnexError
 from mdnex.format import schema as S
 from mdnex.io.atomic import write_bytes_atomic

@@ -8,8 +8,8 @@ a foreign non-empty folder; it still never deletes a file it did not write.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from mdnex import paths
 from mdnex.errors import MdnexError

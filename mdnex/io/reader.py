@@ -8,8 +8,8 @@ datasets transparently.
 from __future__ import annotations
 
 import json
-import zipfile
 import os
+import zipfile
 from functools import cached_property
 from pathlib import Path
 

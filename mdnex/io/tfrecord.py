@@ -242,7 +242,7 @@ class _Stream:
                 self._chunks.append(data)
                 self._end += len(data)
         start = self._base
-        for i, chunk in enumerate(self._chunks):
+        for i, chunk in enumerate(self._chunks):  # noqa: B007 - i, the chunk holding pos, is read below
             if pos < start + len(chunk):
                 break
             start += len(chunk)
@@ -364,7 +364,7 @@ def _next_valid(src: _Stream, start: int) -> int | None:
 
 
 @contextlib.contextmanager
-def _stream(path: Path) -> Iterator["_Stream"]:
+def _stream(path: Path) -> Iterator[_Stream]:
     """The file as a :class:`_Stream`; a file that cannot be opened is one line naming it."""
     try:
         f, size = _open(path)
@@ -488,7 +488,7 @@ class TFRecordWriter:
             self._f.close()
         self._target.abort()
 
-    def __enter__(self) -> "TFRecordWriter":
+    def __enter__(self) -> TFRecordWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

@@ -30,7 +30,7 @@ from mdnex.errors import MdnexError
 from mdnex.format import schema as S
 from mdnex.format.records import EpisodeMeta
 from mdnex.io.atomic import fresh_tmp_dir, replace_dir, write_json_atomic
-from mdnex.io.fingerprint import dataset_fingerprint, episode_fingerprint
+from mdnex.io.fingerprint import episode_fingerprint
 from mdnex.io.manifest import build_manifest, check_format_version, write_episodes_table
 
 PARQUET_OPTIONS = dict(compression="zstd", row_group_size=1 << 20)

@@ -6,7 +6,7 @@ OpenCV; vertices are drawn with 4 fractional bits (1/16 px) so nothing is snappe
 
 from __future__ import annotations
 
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 import cv2
 import numpy as np

@@ -63,7 +63,7 @@ class PolygonSet:
         return len(self.bit)
 
     @classmethod
-    def from_geometries(cls, geoms_by_bit: dict[int, list]) -> "PolygonSet":
+    def from_geometries(cls, geoms_by_bit: dict[int, list]) -> PolygonSet:
         """Polygons (and multipolygons) per layer bit, episode-local metres; other types are ignored."""
         xy, ring_start, poly_start, bits = [], [0], [0], []
         for bit, geoms in sorted(geoms_by_bit.items()):
@@ -146,7 +146,7 @@ class PolygonSet:
                 f"{prefix}start": self.polygon_start, f"{prefix}bit": self.bit}
 
     @classmethod
-    def from_arrays(cls, d, prefix: str = "polygon_") -> "PolygonSet | None":
+    def from_arrays(cls, d, prefix: str = "polygon_") -> PolygonSet | None:
         """Inverse of :meth:`to_arrays`; None when ``d`` holds no polygon arrays."""
         if f"{prefix}xy_m" not in d:
             return None
@@ -160,7 +160,8 @@ def _clip_to_patch(xy: np.ndarray, jobs: list[tuple[int, list[tuple[int, int]]]]
     """Rounded int32 rings of polygons that cross ``PATCH_PX``, with the devkit's clip points.
 
     ``xy``: (N, V, 2) crop pixel coordinates of every vertex at N poses; ``jobs``: per polygon
-    to clip, (pose, its rings as (start, stop) vertex rows). Returns {job index: rings}. The devkit clips each polygon to its patch and then rounds the vertices, so an edge that
+    to clip, (pose, its rings as (start, stop) vertex rows). Returns {job index: rings}. The
+    devkit clips each polygon to its patch and then rounds the vertices, so an edge that
     leaves the crop ends, on screen, at the rounded point where it crosses the box. Inserting
     those crossing points into the edges (vectorised over all rings of all poses) gives the
     same fill on the crop: every piece beyond a crossing lies outside the box, off the crop.

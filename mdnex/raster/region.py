@@ -21,8 +21,8 @@ import pandas as pd
 import shapely
 
 from mdnex import constants as C
-from mdnex.geometry.se2 import to_local
 from mdnex.format.bev import unpack_layers as unpack_words
+from mdnex.geometry.se2 import to_local
 from mdnex.raster.draw import draw_geometries, lane_chevrons
 from mdnex.raster.polygon_set import CROP_CENTER_PX, PolygonSet
 
@@ -225,7 +225,7 @@ class RegionRaster:
         return d
 
     @classmethod
-    def from_arrays(cls, d) -> "RegionRaster":
+    def from_arrays(cls, d) -> RegionRaster:
         """Inverse of :meth:`to_arrays`; raises ValueError on a malformed dict."""
         try:
             fmt = int(np.asarray(d["format"])[0])

@@ -47,8 +47,8 @@ from enum import StrEnum
 
 import numpy as np
 
-from mdnex.errors import MdnexError
 from mdnex.api import EpisodeInfo, ExpertLabels
+from mdnex.errors import MdnexError
 from mdnex.sim.observation import INPUTS, Observations
 
 RESET_FIELDS = ("episode_id", "vehicle", "route", "rules", "time_limit_s", "goal_pose", "scene")

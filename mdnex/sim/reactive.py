@@ -122,7 +122,8 @@ class ReactiveAgents:
         lon = c[..., None] * dx + s[..., None] * dy
         lat = -s[..., None] * dx + c[..., None] * dy
         half = 0.5 * (prev[:, :, None, 3] + cand[:, None, :, 3])
-        ahead = (lon > 0.0) & (lon < LOOKAHEAD_M) & (np.abs(lat) < LATERAL_M + 0.5 * cand[:, None, :, 4]) & cand_ok[:, None]
+        ahead = ((lon > 0.0) & (lon < LOOKAHEAD_M) & (np.abs(lat) < LATERAL_M + 0.5 * cand[:, None, :, 4])
+                 & cand_ok[:, None])
         a_idx = np.arange(prev.shape[1])
         ahead[:, a_idx, a_idx] = False                                    # not its own leader
         gap = np.where(ahead, lon - half, np.inf)

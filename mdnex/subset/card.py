@@ -19,9 +19,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from mdnex import __version__
+from mdnex import __version__, paths
 from mdnex import constants as C
-from mdnex import paths
 from mdnex.errors import MdnexError
 from mdnex.subset import plots
 from mdnex.subset.select import seeded_rank

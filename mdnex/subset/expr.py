@@ -23,8 +23,9 @@ Errors raise :class:`MdnexError` with the position and a caret before the offend
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -71,7 +72,7 @@ class Node:
     kind: str      # num | str | bool | col | list | call | unop | binop | logic | arith
     tok: Token
     value: Any = None
-    args: tuple["Node", ...] = ()
+    args: tuple[Node, ...] = ()
 
 
 def _fail(src: str, pos: int, what: str) -> MdnexError:

@@ -4,14 +4,15 @@
 * fingerprint: byte-identical episode content on both sides;
 * geography: same ``location`` and intersecting global extents (``global_min_x_m`` ...),
   optionally refined to ego paths within a buffer distance, only for sources whose global
-  frame is a shared map frame (nuScenes: one frame per location). Waymo poses live in a per-segment frame, so boxes from two segments are not
+  frame is a shared map frame (nuScenes: one frame per location). Waymo poses live in a
+  per-segment frame, so boxes from two segments are not
   comparable and are skipped (and the report says so).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import pandas as pd

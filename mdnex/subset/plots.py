@@ -95,7 +95,7 @@ def histogram(title: str, values: dict[str, np.ndarray], x_label: str, bins: int
     _axes(img, y_max, "episodes")
     x0, y0, x1, y1 = _M_LEFT, H_PX - _M_BOTTOM, W_PX - _M_RIGHT, _M_TOP
     bw = (x1 - x0) / bins
-    for s, (name, c) in enumerate(counts.items()):
+    for s, (_name, c) in enumerate(counts.items()):
         col = _PALETTE[s % len(_PALETTE)]
         pts = []
         for b, v in enumerate(c):

@@ -2,7 +2,8 @@
 
 Within each source (stratum) the groups are put in a seeded-hash order and each group
 goes to the split whose episode-count error grows least (greedy L1 fit to the per-source
-targets), so per-source proportions follow the ratios as closely as whole groups allow. An optional test floor then moves whole groups
+targets), so per-source proportions follow the ratios as closely as whole groups allow. An
+optional test floor then moves whole groups
 from train to test and records the move.
 """
 

@@ -37,9 +37,9 @@ from mdnex.paths import SCENARIO_TAGS_FILE, TMP_PREFIX
 from mdnex.synth import scenarios
 from mdnex.synth.camera import Camera, optical_to_body
 from mdnex.synth.fileio import ensure_dir, write_atomic
-from mdnex.synth.scene import WEATHERS, TIMES_OF_DAY, GeneratedScene, SceneSpec, scenario_records
-from mdnex.synth.snapshot import ego_pose, render_frame
 from mdnex.synth.nuscenes_writer import cached_renderer
+from mdnex.synth.scene import TIMES_OF_DAY, WEATHERS, GeneratedScene, SceneSpec, scenario_records
+from mdnex.synth.snapshot import ego_pose, render_frame
 from mdnex.synth.world import LOCATIONS
 
 VIDEO_W, VIDEO_H = 640, 360

@@ -132,7 +132,7 @@ def static_scene(town: Town, seed: int) -> StaticScene:
             p0, p1 = ap.stop_line
             u = (p1 - p0) / np.linalg.norm(p1 - p0)
             white.append(_rect(*(0.5 * (p0 + p1)), u[0], u[1], np.linalg.norm(p1 - p0) / 2, 0.25, 0.015)[None])
-    for cw, lane, seg in town.midblock_stops:
+    for _cw, _lane, seg in town.midblock_stops:
         p0, p1 = seg
         u = (p1 - p0) / np.linalg.norm(p1 - p0)
         white.append(_rect(*(0.5 * (p0 + p1)), u[0], u[1], np.linalg.norm(p1 - p0) / 2, 0.2, 0.015)[None])

@@ -177,7 +177,7 @@ def explain(town: Town, ego: EgoTrack) -> list[Explanation]:
     labels, causes = step_labels(town, ego)
     segs = _segments(labels)
     turns_after = []
-    for lid, a, b in ego.path.lanes:
+    for lid, a, _ in ego.path.lanes:
         t = town.lanes[lid].turn
         if t in ("left", "right"):
             turns_after.append((a, t))

@@ -130,7 +130,7 @@ def map_expansion(town: Town) -> dict:
         L["road_segment"].append({"token": seg_tok[r.id], "polygon_token": m.polygon(
             geom.band_polygon(_thin(r.center, 4), r.half_width_m, -r.half_width_m), ("rs", r.id)),
             "is_intersection": False, "drivable_area_token": da_tok})
-        for fwd, lanes in ((True, r.fwd_lanes), (False, r.bwd_lanes)):
+        for fwd, _lanes in ((True, r.fwd_lanes), (False, r.bwd_lanes)):
             c = r.center if fwd else r.center[::-1]
             band = geom.band_polygon(_thin(c, 4), 0.0, -r.half_width_m)
             bt = m.tok("road_block", r.id, fwd)

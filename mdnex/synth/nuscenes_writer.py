@@ -17,12 +17,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mdnex.synth import can_bus
 from mdnex.paths import SCENARIO_TAGS_FILE
+from mdnex.synth import can_bus
 from mdnex.synth.camera import Camera, Renderer, optical_to_body, static_scene
 from mdnex.synth.fileio import ensure_dir, write_atomic, write_json
-from mdnex.synth.nuscenes_map import (SEMANTIC_PRIOR_HASH, basemap_png, map_expansion_bytes, semantic_prior_png,
-                                      token)
+from mdnex.synth.nuscenes_map import SEMANTIC_PRIOR_HASH, basemap_png, map_expansion_bytes, semantic_prior_png, token
 from mdnex.synth.scene import GeneratedScene, description, explanation_records, scenario_records, town_for
 from mdnex.synth.snapshot import ego_pose, render_frame, snapshot
 
@@ -156,7 +155,7 @@ class NuScenesWriter:
         name = f"scene-{number:04d}"
         tz = "+0800" if town.location.startswith("singapore") else "-0400"
         veh = "n015" if town.location.startswith("singapore") else "n008"
-        when = dt.datetime.fromtimestamp(spec.t0_us / 1e6, dt.timezone.utc)
+        when = dt.datetime.fromtimestamp(spec.t0_us / 1e6, dt.UTC)
         logfile = f"{veh}-{when:%Y-%m-%d-%H-%M-%S}{tz}"
         log_tok = self.tok("log", name)
         self.t["log"].append({"token": log_tok, "logfile": logfile, "vehicle": veh,
@@ -200,7 +199,7 @@ class NuScenesWriter:
                 ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
                 self.bytes["camera"] += write_atomic(self.root / fname, buf.tobytes())
         lid_rows = []
-        for k, j in enumerate(key_idx):
+        for k in range(len(key_idx)):
             ts = sample_us[k]
             sd = self.tok("sample_data", name, "LIDAR_TOP", k)
             fname = f"samples/LIDAR_TOP/{logfile}__LIDAR_TOP__{ts}.pcd.bin"

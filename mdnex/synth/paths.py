@@ -142,7 +142,7 @@ def build_path(town: Town, lanes: list[int], changes: dict[int, LaneChange] | No
     q = vlim ** 2 + 2 * PROFILE_DECEL_MPS2 * s
     vlim = np.sqrt(np.maximum(np.minimum.accumulate(q[::-1])[::-1] - 2 * PROFILE_DECEL_MPS2 * s, 0.0))
     stops, cws = [], []
-    for lid, s0, s1 in lane_spans:
+    for lid, s0, _s1 in lane_spans:
         lane = town.lanes[lid]
         if lane.junction >= 0 and lane.approach >= 0:
             stops.append((s0 * scale - CROSSWALK_DEPTH_M - STOP_GAP_M, lane.junction, lane.approach))

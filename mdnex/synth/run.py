@@ -10,15 +10,25 @@ import cv2
 
 from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M as REAR_AXLE_TO_CENTER_M
 from mdnex.errors import MdnexError
-from mdnex.paths import SYNTH_MANIFEST
 from mdnex.parallel import run_items
+from mdnex.paths import SYNTH_MANIFEST
 from mdnex.synth import bddx_writer
 from mdnex.synth.fileio import ensure_dir, write_json
-from mdnex.synth.nuscenes_writer import HEIGHT as NUS_HEIGHT, JPEG_QUALITY as NUS_JPEG_QUALITY, WIDTH as NUS_WIDTH
+from mdnex.synth.nuscenes_writer import HEIGHT as NUS_HEIGHT
+from mdnex.synth.nuscenes_writer import JPEG_QUALITY as NUS_JPEG_QUALITY
+from mdnex.synth.nuscenes_writer import WIDTH as NUS_WIDTH
 from mdnex.synth.nuscenes_writer import NuScenesWriter, scene_numbers
 from mdnex.synth.scene import generate, scene_specs, town_for
-from mdnex.synth.waymo_writer import FRONT_H, FRONT_W, MAP_OFFSET_M, SDC_REAR_TO_CENTER_M, SDC_SIZE_M, SDC_WHEELBASE_M
-from mdnex.synth.waymo_writer import JPEG_QUALITY as WAYMO_JPEG_QUALITY, WaymoWriter
+from mdnex.synth.waymo_writer import (
+    FRONT_H,
+    FRONT_W,
+    MAP_OFFSET_M,
+    SDC_REAR_TO_CENTER_M,
+    SDC_SIZE_M,
+    SDC_WHEELBASE_M,
+    WaymoWriter,
+)
+from mdnex.synth.waymo_writer import JPEG_QUALITY as WAYMO_JPEG_QUALITY
 
 FORMATS = ("nuscenes", "waymo", "bddx")
 DEFAULT_FORMATS = ("nuscenes", "waymo")

@@ -116,7 +116,7 @@ class Staging:
     crossers: list = field(default_factory=list)      # (crosswalk-like, speed, start_side_a, trigger_m, careless)
     signal_clock_s: float = 0.0
     keep_lanes: frozenset = frozenset()    # random movers are not placed on these lanes
-    ref: int | None = None                 # reason_ref of the interaction (junction / crossing id); None: a staged mover
+    ref: int | None = None                 # reason_ref of the interaction (junction / crossing id); None: staged
     midblock: tuple | None = None          # (s0, s1, crossing id) of a mid-block crossing on the ego's path
 
     def __post_init__(self) -> None:

@@ -23,10 +23,31 @@ from mdnex import constants as C
 from mdnex.constants import DEFAULT_REAR_AXLE_TO_CENTER_M, DEFAULT_VEHICLE_LENGTH_M, DEFAULT_VEHICLE_WIDTH_M, DT_S
 from mdnex.geometry.se2 import wrap_angle
 from mdnex.synth import geom, scenarios
-from mdnex.synth.movers import (EGO_IDM, KIND_BICYCLE, KIND_BUS, KIND_CAR, KIND_EGO, KIND_PEDESTRIAN, KIND_TRUCK,
-                                KINDS, Crosser, EgoStart, IdmParams, ParkedCar, Vehicle, Walker)
-from mdnex.synth.paths import (LANE_CHANGE_M, DrivePath, LaneChange, PathBank, build_path, plan_ego_route,
-                               random_lane_walk)
+from mdnex.synth.movers import (
+    EGO_IDM,
+    KIND_BICYCLE,
+    KIND_BUS,
+    KIND_CAR,
+    KIND_EGO,
+    KIND_PEDESTRIAN,
+    KIND_TRUCK,
+    KINDS,
+    Crosser,
+    EgoStart,
+    IdmParams,
+    ParkedCar,
+    Vehicle,
+    Walker,
+)
+from mdnex.synth.paths import (
+    LANE_CHANGE_M,
+    DrivePath,
+    LaneChange,
+    PathBank,
+    build_path,
+    plan_ego_route,
+    random_lane_walk,
+)
 from mdnex.synth.scenarios import Staging
 from mdnex.synth.world import Lane, Town
 
@@ -801,7 +822,7 @@ def _posted(town: Town, path: DrivePath, s: float) -> float:
 
 
 def _lane_end_station(path: DrivePath, lane_id: int) -> float:
-    for lid, a, b in path.lanes:
+    for lid, _a, b in path.lanes:
         if lid == lane_id:
             return b
     return path.length_m

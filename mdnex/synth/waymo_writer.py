@@ -107,14 +107,14 @@ def scenario_proto(g: GeneratedScene, scenario_id: str, n_steps: int = 91, curre
     sc.sdc_track_index = 0
     # tracks to predict: up to 8 moving agents near the SDC at the current step
     cands = []
-    for idx, (tid, typ, _, x, y, _, tvx, tvy, valid) in enumerate(tracks[1:], start=1):
+    for idx, (tid, _, _, x, y, _, _, _, valid) in enumerate(tracks[1:], start=1):
         if valid[current_index] and valid[-1]:
             d = np.hypot(x[current_index] - ex[current_index], y[current_index] - ey[current_index])
             moved = np.hypot(x[-1] - x[current_index], y[-1] - y[current_index])
             if d < 40 and moved > 2.0:
                 cands.append((d, idx, tid))
     cands.sort()
-    for d, idx, tid in cands[:8]:
+    for d, idx, _ in cands[:8]:
         sc.tracks_to_predict.add(track_index=idx, difficulty=0 if d < 20 else 1)
     if cands:
         sc.objects_of_interest.extend([0, int(cands[0][2])])

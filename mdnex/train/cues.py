@@ -11,9 +11,9 @@ bumper). Labels are privileged; the model sees the camera image only.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch

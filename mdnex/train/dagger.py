@@ -37,14 +37,12 @@ import hashlib
 import json
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-import pandas as pd
 
-from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.format.bev import pack_layers
 from mdnex.io.atomic import AtomicFile
@@ -179,10 +177,10 @@ def rollout_samples(ds, episode_ids: list[str], student_checkpoint: str | Path, 
     ``student_action`` (Q, 2) [rad, 0..1] the action the student chose there, ``executed`` (Q,) bool
     whether the student's (True) or the teacher's action was applied and ``pose`` (Q, 3) the simulated
     rear-axle x, y [m] and yaw [rad] in the episode frame."""
+    from mdnex.metrics.rollout import BatchRollout
     from mdnex.metrics.rules import load_rules
     from mdnex.plugin import load_model
     from mdnex.sim.contract import episode_info, expert_labels, restrict
-    from mdnex.metrics.rollout import BatchRollout
     from mdnex.synth.render import EpisodeRenderer
 
     rules = rules or load_rules()
@@ -351,12 +349,12 @@ def train_dagger(dataset_path, config, out, options, dagger: DaggerOptions, init
     (``options`` sets each fine-tuning run: steps, learning rate, ...). Round checkpoints and samples
     sit beside ``out`` (:func:`round_output`, :func:`samples_path`); the last round writes ``out``.
     Returns the last sidecar, whose ``dagger`` key records the rounds."""
+    import torch
+
     import mdnex
     from mdnex.metrics.rules import load_rules
     from mdnex.train.data import build_samples, select_episodes
     from mdnex.train.loop import layout, sample_spec, train
-
-    import torch
 
     if options.threads:
         torch.set_num_threads(options.threads)

@@ -16,10 +16,10 @@ import torch
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
+from mdnex.format.bev import decode_bev, pack_layers, unpack_layers
 from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
 from mdnex.metrics.config import MetricConfig
 from mdnex.metrics.explain import AUTO_RATIONALE, executed_maneuvers
-from mdnex.format.bev import decode_bev, pack_layers, unpack_layers
 from mdnex.sim.observation import GOAL_FIELDS
 from mdnex.train.navigation import NavigationInputs, navigation_inputs, redraw_route_bit
 

@@ -41,7 +41,8 @@ def rollout_torch(v0: torch.Tensor, steer_rad: torch.Tensor, speed_norm: torch.T
     its chord-midpoint form (x += ds cos(yaw + dpsi/2)), exact up to O(dpsi^2) in length.
     """
     dt = model.dt_s
-    x = torch.zeros_like(v0); y = torch.zeros_like(v0); yaw = torch.zeros_like(v0); v = v0
+    x, y, yaw = torch.zeros_like(v0), torch.zeros_like(v0), torch.zeros_like(v0)
+    v = v0
     kappa = torch.tan(steer_rad.clamp(-model.max_steer_rad, model.max_steer_rad)) / wheelbase_m
     v_cmd = speed_norm * model.v_max_mps
     out = []

@@ -6,7 +6,7 @@ the ego state and succeeds only where the route is straight and clear.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -7,7 +7,7 @@ Privileged: it reads ``EpisodeInfo.expert_labels`` (``frames.steer_rad`` and
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

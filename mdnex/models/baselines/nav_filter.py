@@ -92,7 +92,7 @@ class AdaptiveKF:
         """Initialise at a known pose (the episode origin) and speed."""
         self.s = np.array([x_m, y_m, yaw_rad, max(v_mps, 0.0), 0.0])
 
-    def copy(self) -> "AdaptiveKF":
+    def copy(self) -> AdaptiveKF:
         return AdaptiveKF(dt_s=self.dt_s, window=self.window, context_scale=self.context_scale,
                           s=None if self.s is None else self.s.copy(), P=self.P.copy(), R=self.R.copy(),
                           q_scale=self.q_scale, innovations=[a.copy() for a in self.innovations], nis=self.nis)
@@ -166,7 +166,7 @@ class RawLocaliser:
     def start(self, x_m: float, y_m: float, yaw_rad: float, v_mps: float) -> None:
         self.s = np.array([x_m, y_m, yaw_rad, max(v_mps, 0.0), 0.0])
 
-    def copy(self) -> "RawLocaliser":
+    def copy(self) -> RawLocaliser:
         return RawLocaliser(dt_s=self.dt_s, s=None if self.s is None else self.s.copy())
 
     def step(self, sensors: np.ndarray, route_pt=None, dt_s: float | None = None) -> np.ndarray:

@@ -43,16 +43,23 @@ there, the others end on entering the band.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
 from mdnex import constants as C
-from mdnex.geometry.se2 import wrap_angle
 from mdnex.geometry.boxes import obb_overlap
-from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_array, lookahead_m,
-                                             pure_pursuit_steer, pure_pursuit_steer_array, timed_speed_mps)
+from mdnex.geometry.se2 import wrap_angle
+from mdnex.models.baselines.tracking import (
+    DenseRoute,
+    curvature_speed_limit,
+    lookahead_array,
+    lookahead_m,
+    pure_pursuit_steer,
+    pure_pursuit_steer_array,
+    timed_speed_mps,
+)
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim import bicycle
 from mdnex.sim.bicycle import RolloutModel

@@ -35,9 +35,10 @@ integrated gyro, wheel speed); ``semantic=False`` drops the cue model (the plann
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -106,7 +107,7 @@ class PhysNavDGModel(ModelPlugin):
             self._checkpoint = str(path)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, **config: Any) -> "PhysNavDGModel":
+    def from_checkpoint(cls, path: str | Path, **config: Any) -> PhysNavDGModel:
         return cls(checkpoint=str(path), **config)
 
     def training_lineage(self) -> dict | None:

@@ -11,13 +11,18 @@ simulated pose and ego speed only: no agents, no signals.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
-from mdnex.models.baselines.tracking import (DenseRoute, curvature_speed_limit, lookahead_m,
-                                             pure_pursuit_steer, timed_speed_mps)
+from mdnex.models.baselines.tracking import (
+    DenseRoute,
+    curvature_speed_limit,
+    lookahead_m,
+    pure_pursuit_steer,
+    timed_speed_mps,
+)
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
 

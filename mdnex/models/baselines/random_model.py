@@ -7,7 +7,7 @@ results do not depend on batching, worker count or executor.
 from __future__ import annotations
 
 import zlib
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

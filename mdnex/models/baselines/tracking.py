@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from mdnex.geometry.route import path_stations
-from mdnex.geometry.se2 import to_local, wrap_angle
+from mdnex.geometry.se2 import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ class DenseRoute:
 
     @classmethod
     def from_route(cls, route: pd.DataFrame, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                   step_m: float = 0.5, extend_m: float = 20.0) -> "DenseRoute":
+                   step_m: float = 0.5, extend_m: float = 20.0) -> DenseRoute:
         """Densify a ROUTE table; the start pose (episode origin = first ego pose) is prepended
         and the route continues ``extend_m`` straight past the goal."""
         r = route.sort_values("waypoint_index")

@@ -98,7 +98,7 @@ class Cues:
     vru_gap_m: np.ndarray
 
     @classmethod
-    def from_output(cls, out: torch.Tensor) -> "Cues":
+    def from_output(cls, out: torch.Tensor) -> Cues:
         o = out.detach().cpu().numpy().astype(np.float64)
         light = torch.softmax(out[:, :3].detach(), dim=1).cpu().numpy().astype(np.float64)
         sig = 1.0 / (1.0 + np.exp(-o[:, 3:5]))

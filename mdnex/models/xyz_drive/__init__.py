@@ -7,8 +7,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mdnex.models.xyz_drive.config import (ABLATIONS, PRESETS, Ablation, XYZDriveConfig, apply_ablation,
-                                           get_config, paper, tiny)
+from mdnex.models.xyz_drive.config import (
+    ABLATIONS,
+    PRESETS,
+    Ablation,
+    XYZDriveConfig,
+    apply_ablation,
+    get_config,
+    paper,
+    tiny,
+)
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "tiny.safetensors"
@@ -79,5 +87,5 @@ def __getattr__(name: str):
     raise AttributeError(name)
 
 
-__all__ = ["XYZDrivePlugin", "ABLATIONS", "Ablation", "PRESETS", "XYZDriveConfig", "apply_ablation", "build_model", "count_params",
-           "get_config", "info", "paper", "tiny", "DEFAULT_CHECKPOINT"]
+__all__ = ["XYZDrivePlugin", "ABLATIONS", "Ablation", "PRESETS", "XYZDriveConfig", "apply_ablation", "build_model",
+           "count_params", "get_config", "info", "paper", "tiny", "DEFAULT_CHECKPOINT"]

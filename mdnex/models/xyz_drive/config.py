@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from mdnex import constants as C
 
@@ -126,7 +126,8 @@ class XYZDriveConfig:
     use_map: bool = True                     # A2 removes the map tokens
     use_vision: bool = True
     use_ego: bool = True                     # ego-state token
-    ego_inputs: tuple[str, ...] = ("speed_mps", "accel_mps2")  # no wheel angle / yaw rate: avoids copying the last command
+    # no wheel angle / yaw rate: the model would learn to copy the last command
+    ego_inputs: tuple[str, ...] = ("speed_mps", "accel_mps2")
     goal_numeric: bool = True                # Fourier features of the waypoint added to the goal queries
     fusion: str = "cross_attention"          # cross_attention | concat (B1) | late (B2)
     head_hidden: int = 1024
@@ -186,7 +187,7 @@ class XYZDriveConfig:
         """Side of the map tile fed to the Swin encoder [px] (25.6 m / resolution)."""
         return {0.05: 512, 0.1: 256, 0.4: 64}[self.map_resolution_mpp]
 
-    def replace(self, **changes) -> "XYZDriveConfig":
+    def replace(self, **changes) -> XYZDriveConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
@@ -196,7 +197,7 @@ class XYZDriveConfig:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "XYZDriveConfig":
+    def from_dict(cls, d: dict) -> XYZDriveConfig:
         d = dict(d)
         d["map"] = MapSpec(**_tuples(d["map"]))
         d["backbone"] = BackboneSpec(**_tuples(d["backbone"]))

@@ -45,7 +45,8 @@ def rollout_ego(v0_mps, steer_rad, speed_norm, wheelbase_m, model: RolloutModel,
     v0, steer, u, wb = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in
                                              (v0_mps, steer_rad, speed_norm, wheelbase_m)))
     n = int(round(horizon_s / model.dt_s))
-    x = np.zeros(v0.shape); y = np.zeros(v0.shape); yaw = np.zeros(v0.shape); v = v0.copy()
+    x, y, yaw = np.zeros(v0.shape), np.zeros(v0.shape), np.zeros(v0.shape)
+    v = v0.copy()
     out = np.empty(v0.shape + (n, 3))
     for t in range(n):
         x, y, yaw, v = step(x, y, yaw, v, steer, u * model.v_max_mps, wb, model)
@@ -93,7 +94,8 @@ def contact_labels(bev: np.ndarray, corners: np.ndarray) -> np.ndarray:
     return (swept & ~drivable).reshape(len(bev), -1).sum(1) >= CONTACT_MIN_PX
 
 
-def monitor_inputs(bev: np.ndarray, corners: np.ndarray, v0_mps, steer_rad, speed_norm) -> tuple[np.ndarray, np.ndarray]:
+def monitor_inputs(bev: np.ndarray, corners: np.ndarray, v0_mps, steer_rad,
+                   speed_norm) -> tuple[np.ndarray, np.ndarray]:
     """BEV (B, C, 256, 256) + candidate footprints -> image (B, 3, 64, 64) float32 and scalars (B, 3)."""
     b = len(bev)
     f = bev.shape[-1] // MONITOR_PX

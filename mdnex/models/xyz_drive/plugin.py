@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -53,7 +54,7 @@ class XYZDrivePlugin(ModelPlugin):
         self._rollout = None
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, **config: Any) -> "XYZDrivePlugin":
+    def from_checkpoint(cls, path: str | Path, **config: Any) -> XYZDrivePlugin:
         return cls(checkpoint=str(path), **config)
 
     def training_lineage(self) -> dict | None:

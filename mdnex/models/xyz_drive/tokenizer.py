@@ -39,7 +39,7 @@ class WordTokenizer:
         self.pad_id, self.bos_id, self.eos_id, self.unk_id = PAD, BOS, EOS, UNK
 
     @classmethod
-    def bundled(cls) -> "WordTokenizer":
+    def bundled(cls) -> WordTokenizer:
         words = [w.strip() for w in VOCAB_FILE.read_text(encoding="utf-8").splitlines()]
         return cls([w for w in words if w and not w.startswith("#")])
 
