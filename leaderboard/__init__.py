@@ -10,10 +10,10 @@ if __name__ != "mdnex.leaderboard":
     raise ImportError(f"import the leaderboard/ folder as mdnex.leaderboard, not as {__name__}")
 
 
-from mdnex.leaderboard.ranking import PairedDiff, Ranking, paired_bootstrap, rank_models
+from mdnex.leaderboard.ranking import PairedDiff, Ranking, paired_mean_diff, rank_models
 from mdnex.leaderboard.reported import ReportedResult, load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible, load_result, load_results
 from mdnex.leaderboard.tables import Table, build_tables, render
 
-__all__ = ["PairedDiff", "Ranking", "paired_bootstrap", "rank_models", "ReportedResult", "load_reported",
+__all__ = ["PairedDiff", "Ranking", "paired_mean_diff", "rank_models", "ReportedResult", "load_reported",
            "ModelResult", "group_compatible", "load_result", "load_results", "Table", "build_tables", "render"]

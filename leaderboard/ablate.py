@@ -20,8 +20,12 @@ from mdnex.eval.config import EvalConfig, EvalMode
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
 from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.reproduce import config_fields, config_from, eval_dir
+from mdnex.leaderboard.results import load_results
 from mdnex.leaderboard.stages import Stage, StageRecord, run_pipeline
+from mdnex.leaderboard.tables import ablation_table, render
 from mdnex.metrics.rules import DEFAULT_RULES
+from mdnex.models.xyz_drive import ABLATIONS
+from mdnex.models.xyz_drive.config import apply_ablation, get_config
 
 FULL = "Full"
 MODEL = "xyz-drive"
@@ -56,10 +60,6 @@ class AblateConfig:
 
 def registry() -> dict[str, object]:
     """The model's ablation registry {id: entry} (``Full`` is the unmodified config)."""
-    try:
-        from mdnex.models.xyz_drive import ABLATIONS
-    except ImportError as e:
-        raise MdnexError("ablate", f"the XYZ-Drive model is not installed ({e})") from None
     return dict(ABLATIONS)
 
 
@@ -97,8 +97,7 @@ def _label(aid: str) -> str:
 def run_train(dataset: str, out: str, ablation: str | None, options: dict, quiet: bool) -> None:
     """Train the tiny XYZ-Drive config (with ``ablation``) into the checkpoint file ``out``, as
     ``mdnex train`` does."""
-    from mdnex.models.xyz_drive.config import apply_ablation, get_config
-    from mdnex.train import TrainOptions, train
+    from mdnex.train import TrainOptions, train  # torch loads only when an ablation trains
 
     if Path(dataset).resolve() in Path(out).resolve().parents:
         raise MdnexError(out, f"lies inside the dataset {dataset}; write the checkpoint elsewhere")
@@ -131,9 +130,6 @@ def plan(cfg: AblateConfig) -> list[Stage]:
 
 def write_table(cfg: AblateConfig) -> list:
     """Tag each result with its ablation id and write ``table1.{md,csv,json,tex}``."""
-    from mdnex.leaderboard.results import load_results
-    from mdnex.leaderboard.tables import ablation_table, render
-
     dirs = []
     for aid in cfg.ids:
         d = cfg.out / eval_dir(DEFAULT_RULES) / aid.lower()

@@ -2,7 +2,7 @@
 
 The benchmark's own paired bootstrap (``mdnex.metrics.aggregate.paired_runs``, under the
 run's rules) is used when the evaluator's outcome records can be decoded; otherwise
-:func:`paired_bootstrap` here, over the per-episode success flags. Both are
+:func:`paired_mean_diff` here, over the per-episode success flags. Both are
 :func:`mdnex.metrics.bootstrap.paired_differences`: one random scheme, and resample count,
 level and seed from the rules file (the default rules for the flags).
 
@@ -21,10 +21,12 @@ import numpy as np
 import pandas as pd
 
 from mdnex.errors import MdnexError
+from mdnex.metrics.aggregate import paired_runs
 from mdnex.metrics.bootstrap import BootstrapSettings, PairedDiff, paired_differences, rules_settings
+from mdnex.metrics.rules import load_rules
 
 
-def paired_bootstrap(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None = None,
+def paired_mean_diff(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None = None,
                      settings: BootstrapSettings | None = None) -> PairedDiff:
     """Paired (cluster) bootstrap of mean(a - b).
 
@@ -35,7 +37,7 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None =
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     if a.shape != b.shape or a.ndim != 1:
-        raise ValueError("paired_bootstrap: a and b must be (N,) arrays of one length")
+        raise ValueError("paired_mean_diff: a and b must be (N,) arrays of one length")
     n = len(a)
     if n == 0:
         return PairedDiff(0.0, (0.0, 0.0), 1.0, 0)
@@ -46,9 +48,6 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, clusters: np.ndarray | None =
 def metrics_paired(a, b) -> PairedDiff | None:
     """SR difference of two ModelResults by ``mdnex.metrics``' paired bootstrap (the benchmark's
     resample count, level and seed), or None when their outcomes or rules are not available."""
-    from mdnex.metrics.aggregate import paired_runs
-    from mdnex.metrics.rules import load_rules
-
     if a.rules_hash != b.rules_hash:
         return None
     rules = load_rules()
@@ -118,7 +117,7 @@ def rank_models(labels: list[str], outcomes: list[pd.DataFrame], pair=None) -> R
         for j in range(i + 1, m):
             d = pair(i, j) if pair is not None else None
             if d is None:
-                d = paired_bootstrap(s[i], s[j], logs)
+                d = paired_mean_diff(s[i], s[j], logs)
             if d.ci95[0] > 0.0:
                 better[i, j] = True
             elif d.ci95[1] < 0.0:

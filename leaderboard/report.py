@@ -33,6 +33,7 @@ from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.geometry.boxes import box_corners, rear_axle_to_box
 from mdnex.io.atomic import write_bytes_atomic
+from mdnex.io.reader import Dataset
 from mdnex.leaderboard import plots
 from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible
@@ -40,6 +41,7 @@ from mdnex.leaderboard.scenarios import INTERACTIVE, row_order, scenario_labels,
 from mdnex.leaderboard.tables import Table, ablation_table, fmt_value, full_tables, sota_tables, table_html
 from mdnex.metrics.config import MAJOR
 from mdnex.metrics.outcome import EpisodeOutcome
+from mdnex.raster.region import RegionRaster
 from mdnex.sim.reactive import AgentMode
 
 MAX_FAILURES_PER_MODEL = 12
@@ -199,8 +201,6 @@ def _bev_at(ep, frame: int, pose: tuple[float, float, float] | None) -> np.ndarr
     """BEV at the simulated pose from the region raster, else the stored crop at the logged pose."""
     if pose is not None:
         try:
-            from mdnex.raster.region import RegionRaster
-
             arrays = ep.region()
             if arrays is not None:
                 return RegionRaster.from_arrays(arrays).crop(*pose)
@@ -380,8 +380,6 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
         raise MdnexError(out, "no results to report")
     ds = None
     if data is not None:
-        from mdnex.io.reader import Dataset
-
         ds = Dataset(data)
     sources = dict(zip(ds.episodes["episode_id"], ds.episodes["source"])) if ds is not None else {}
     labels = scenario_labels(ds.episodes) if ds is not None else None

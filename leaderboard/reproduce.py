@@ -29,13 +29,23 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mdnex.constants import Split
+from mdnex.converters.nuscenes import convert_nuscenes
+from mdnex.converters.waymo.convert import convert_waymo
 from mdnex.errors import MdnexError
 from mdnex.eval.config import EvalConfig, EvalMode
+from mdnex.eval.runner import evaluate
 from mdnex.io.atomic import write_bytes_atomic
+from mdnex.io.outputs import check_output_folder
+from mdnex.leaderboard.report import write_report
+from mdnex.leaderboard.results import load_results
+from mdnex.leaderboard.scenarios import load_scenarios, scenario_summary_tables, scenario_tables
 from mdnex.leaderboard.stages import STAGES_JSON, Stage, StageRecord, run_pipeline
-from mdnex.metrics.rules import DEFAULT_RULES
-from mdnex.plugin import BUILTIN_MODELS
+from mdnex.leaderboard.tables import full_tables, render, sota_tables
+from mdnex.metrics.rules import DEFAULT_RULES, load_rules
+from mdnex.plugin import BUILTIN_MODELS, ModelSpec
 from mdnex.sim.reactive import AGENT_MODES, AgentMode
+from mdnex.subset.presets import build_preset
+from mdnex.synth.run import SynthConfig, synthesize
 
 DEFAULT_MODELS = tuple(BUILTIN_MODELS)
 """Every bundled model, in :data:`mdnex.plugin.BUILTIN_MODELS` order (the one list of them)."""
@@ -113,9 +123,6 @@ def _stderr(line: str) -> None:
 
 def run_synth(out: str, config: dict, workers: int, quiet: bool) -> None:
     """:func:`mdnex.synth.run.synthesize` into ``out`` (``mdnex synth``)."""
-    from mdnex.io.outputs import check_output_folder
-    from mdnex.synth.run import SynthConfig, synthesize
-
     check_output_folder(out, "synth")
     synthesize(out, config_from(SynthConfig, config), workers=workers,
                progress=None if quiet else lambda product, name: _stderr(f"synth {product} {name}"))
@@ -131,9 +138,6 @@ def _failed(what: str, failed: dict) -> None:
 def run_convert_nuscenes(dataroot: str, version: str, out: str, window_s: float | None, stride_s: float | None,
                          workers: int, quiet: bool) -> None:
     """:func:`mdnex.converters.nuscenes.convert_nuscenes` (``mdnex convert nuscenes``)."""
-    from mdnex.converters.nuscenes import convert_nuscenes
-    from mdnex.io.outputs import check_output_folder
-
     check_output_folder(out, "dataset", [dataroot])
     s = convert_nuscenes(dataroot, version, out, workers=workers, window_s=window_s, stride_s=stride_s,
                          command=PROVENANCE, quiet=quiet)
@@ -143,9 +147,6 @@ def run_convert_nuscenes(dataroot: str, version: str, out: str, window_s: float 
 def run_convert_waymo(inputs: list[str], out: str, window_s: float | None, stride_s: float | None, workers: int,
                       quiet: bool) -> None:
     """:func:`mdnex.converters.waymo.convert.convert_waymo` (``mdnex convert waymo``)."""
-    from mdnex.converters.waymo.convert import convert_waymo
-    from mdnex.io.outputs import check_output_folder
-
     check_output_folder(out, "dataset", [p for p in inputs if Path(p).exists()])
     s = convert_waymo(inputs, out, workers=workers, window_s=window_s, stride_s=stride_s, quiet=quiet,
                       command=PROVENANCE)
@@ -155,18 +156,12 @@ def run_convert_waymo(inputs: list[str], out: str, window_s: float | None, strid
 def run_subset(inputs: list[str], out: str, preset: str, min_test_episodes: int) -> None:
     """:func:`mdnex.subset.presets.build_preset`, replacing ``out`` (the stage marker, not the folder,
     decides whether to rebuild)."""
-    from mdnex.subset.presets import build_preset
-
     build_preset(inputs, out, name=preset, min_test_episodes=min_test_episodes, overwrite=True, command=PROVENANCE)
 
 
 def run_evaluate(dataset: str, model: str, checkpoint: str | None, out: str, config: dict) -> None:
     """:func:`mdnex.eval.runner.evaluate` (``mdnex evaluate``): fails, as the command exits 1, when an
     episode could not be evaluated or none produced a result (the summary is written first)."""
-    from mdnex.eval.runner import evaluate
-    from mdnex.io.outputs import check_output_folder
-    from mdnex.plugin import ModelSpec
-
     check_output_folder(out, "results", [dataset])
     summary = evaluate(dataset, ModelSpec.of(model, checkpoint), out, config_from(EvalConfig, config))
     errors = summary.get("not_evaluated", {}).get("errors", {})
@@ -210,16 +205,12 @@ def discover(paths: tuple[Path, ...]) -> dict[str, list]:
 # --- plan ----------------------------------------------------------------------------------------
 
 def _window(rules_name: str) -> tuple[float | None, float | None]:
-    from mdnex.metrics.rules import load_rules
-
     ep = load_rules(rules_name).episode
     return ep.window_s, ep.stride_s
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:
     """The stage list for ``cfg``."""
-    from mdnex.synth.run import SynthConfig
-
     out = Path(cfg.out).resolve()  # stage keys and stage arguments must not depend on the cwd
     me = __name__
     stages: list[Stage] = []
@@ -287,8 +278,6 @@ def evaluate_stage(model: str, agents: str = AgentMode.LOG) -> str:
 
 def comparison_tables(results):
     """PhysNav-DG vs XYZ-Drive (measured) beside their reported rows (paper Table 2)."""
-    from mdnex.leaderboard.tables import sota_tables
-
     pick = [r for r in results if r.model in COMPARE] or results
     tables = sota_tables(pick, title="PhysNav-DG vs XYZ-Drive")
     keep = {"PhysNav-DG", "XYZ-Drive"}
@@ -305,8 +294,6 @@ def eval_dir(rules: str, agents: str | None = None) -> str:
     """``eval/v<major>-<hash8>``: results of each rules file in their own folder, never mixed (and a
     changed rules file reruns the evaluations instead of reusing them); with ``agents``,
     ``eval/v<major>-<hash8>/<agents>``: each agent mode in its own folder below it."""
-    from mdnex.metrics.rules import load_rules
-
     r = load_rules(rules)
     base = f"{EVAL}/v{r.version.split('.')[0]}-{r.hash[:8]}"
     return base if agents is None else f"{base}/{agents}"
@@ -335,11 +322,6 @@ def result_dirs(evals: Path, models: list[str], agents: list[str] | None) -> dic
 def finish(out: str, data: str | None, models: list[str], evals: str = EVAL, agents: list[str] | None = None) -> None:
     """Leaderboard files, per-scenario tables, the comparison table and the HTML report from the
     evaluations under ``OUT/<evals>`` (:func:`result_dirs`)."""
-    from mdnex.leaderboard.report import write_report
-    from mdnex.leaderboard.results import load_results
-    from mdnex.leaderboard.scenarios import load_scenarios, scenario_summary_tables, scenario_tables
-    from mdnex.leaderboard.tables import full_tables, render, sota_tables
-
     o = Path(out)
     by_mode = result_dirs(o / evals, models, agents)
     if not any(by_mode.values()):

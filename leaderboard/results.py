@@ -32,6 +32,7 @@ from mdnex.eval.results import (
 from mdnex.eval.summary import RunSummary, read_summary
 from mdnex.io.jsonsafe import finite_or_none
 from mdnex.metrics.outcome import EpisodeOutcome
+from mdnex.metrics.rules import RULES_DIR, load_rules
 from mdnex.sim.contract import Track, track_of
 from mdnex.sim.reactive import AgentMode
 
@@ -202,8 +203,6 @@ class ModelResult:
 @lru_cache(maxsize=1)
 def bundled_rules() -> dict:
     """{rules hash: Rules} of the rules files that ship with mdnex."""
-    from mdnex.metrics.rules import RULES_DIR, load_rules
-
     out = {}
     for p in sorted(Path(RULES_DIR).glob("*.yaml")):
         try:

@@ -30,6 +30,7 @@ import pandas as pd
 
 from mdnex import constants as C
 from mdnex.errors import MdnexError
+from mdnex.io.reader import Dataset
 from mdnex.leaderboard.results import ModelResult, group_compatible
 from mdnex.leaderboard.tables import (
     DASH,
@@ -42,7 +43,9 @@ from mdnex.leaderboard.tables import (
     fmt_ci,
     fmt_value,
 )
+from mdnex.metrics.aggregate import episode_values
 from mdnex.metrics.bootstrap import BootstrapSettings, cluster_bootstrap, rules_settings
+from mdnex.metrics.config import metric_config
 
 SCENARIO_COLUMN = "scenario"
 INTERACTIVE = "interactive"
@@ -93,8 +96,6 @@ def scenario_labels(episodes: pd.DataFrame) -> pd.DataFrame:
 
 def load_scenarios(data: str | Path) -> tuple[str, pd.DataFrame]:
     """(fingerprint, :func:`scenario_labels`) of the dataset folder ``data``."""
-    from mdnex.io.reader import Dataset
-
     ds = Dataset(data)
     return ds.fingerprint, scenario_labels(ds.episodes)
 
@@ -119,9 +120,6 @@ def episode_table(r: ModelResult) -> pd.DataFrame:
     rules = r.rules
     decoded = r.episode_outcomes if rules is not None else None
     if decoded:
-        from mdnex.metrics.aggregate import episode_values
-        from mdnex.metrics.config import metric_config
-
         outs = list(decoded.values())
         vals = episode_values(outs, metric_config(rules))
         return pd.DataFrame({"episode_id": [str(e) for e in decoded], "log_id": [str(o.log_id) for o in outs],

@@ -22,7 +22,7 @@ import numpy as np
 
 from mdnex.errors import MdnexError
 from mdnex.io.jsonsafe import finite_or_none as _num
-from mdnex.leaderboard.ranking import metrics_paired, paired_bootstrap, rank_models
+from mdnex.leaderboard.ranking import metrics_paired, paired_mean_diff, rank_models
 from mdnex.leaderboard.reported import ReportedResult, load_reported
 from mdnex.leaderboard.results import ModelResult, group_compatible
 from mdnex.sim.contract import Track
@@ -338,7 +338,7 @@ def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
                     b = full.outcomes.set_index("episode_id").loc[common]
                     logs = a["log_id"].astype(str).to_numpy()
                     logs = np.where(logs == "", np.asarray(common, dtype=object), logs)
-                    delta = paired_bootstrap(a["success"].to_numpy(float), b["success"].to_numpy(float), logs)
+                    delta = paired_mean_diff(a["success"].to_numpy(float), b["success"].to_numpy(float), logs)
             change = rep.change if rep else (m.ablation.get("label", "") if m else "")
             rec = {"id": aid, "change": change,
                    "sr_reported": rep.sr if rep else None, "spl_reported": rep.spl if rep else None,

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from test_leaderboard_fixtures import RULES_HASH, make_result
 
 from mdnex.errors import MdnexError
-from mdnex.leaderboard.ranking import paired_bootstrap, rank_models
+from mdnex.leaderboard.ranking import paired_mean_diff, rank_models
 from mdnex.leaderboard.reported import load_reported
 from mdnex.leaderboard.results import load_result, load_results
 from mdnex.leaderboard.tables import build_tables, latex_escape, render
@@ -33,9 +33,9 @@ def _three(tmp_path, **kw):
 def test_paired_bootstrap_detects_difference_and_tie():
     a = np.r_[np.ones(45), np.zeros(5)]
     b = np.r_[np.ones(20), np.zeros(30)]
-    d = paired_bootstrap(a, b)
+    d = paired_mean_diff(a, b)
     assert d.delta == pytest.approx(0.5) and d.ci95[0] > 0.2 and d.significant
-    tie = paired_bootstrap(a, np.r_[np.ones(44), np.zeros(6)])
+    tie = paired_mean_diff(a, np.r_[np.ones(44), np.zeros(6)])
     assert tie.ci95[0] <= 0.0 <= tie.ci95[1] and not tie.significant
 
 
@@ -44,8 +44,8 @@ def test_cluster_bootstrap_is_wider_than_episode_bootstrap():
     a = np.repeat(np.r_[np.ones(6), np.zeros(4)], 10).astype(float)
     b = np.zeros_like(a)
     logs = np.repeat(np.arange(10), 10)
-    w_ep = np.diff(paired_bootstrap(a, b).ci95)[0]
-    w_cl = np.diff(paired_bootstrap(a, b, logs).ci95)[0]
+    w_ep = np.diff(paired_mean_diff(a, b).ci95)[0]
+    w_cl = np.diff(paired_mean_diff(a, b, logs).ci95)[0]
     assert w_cl > 2 * w_ep
 
 

@@ -17,8 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from mdnex import constants as C
 from mdnex.errors import MdnexError
+from mdnex.format.bev import decode_bev
 from mdnex.sim.observation import CAN_FIELDS, EGO_FIELDS, GOAL_FIELDS, Observations
+from mdnex.sim.sensors import batch_noise, has_canyon_tag
 
 
 def select_episode_ids(ds, split: str | None) -> list[str]:
@@ -83,8 +86,6 @@ def load_logged(ep, inputs: frozenset[str]) -> LoggedEpisode:
         bev = {int(i): b for i, b in zip(idx, blobs)}
     sensors = None
     if "sensors" in inputs:
-        from mdnex.sim.sensors import batch_noise, has_canyon_tag
-
         fi = fr["frame_index"].to_numpy(np.int64)
         n = int(fi.max()) + 1 if len(fi) else 1
         noise = batch_noise([ep.episode_id], [n], _dt_s(), [has_canyon_tag(ep.meta.get("tags"))])
@@ -107,24 +108,17 @@ def has_map_of(ep) -> bool:
 
 def no_map_bev(n_layers: int) -> np.ndarray:
     """The "no map" BEV crop: (n_layers, BEV_SIZE_PX, BEV_SIZE_PX) uint8 zeros."""
-    from mdnex import constants as C
-
     return np.zeros((n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
 
 
 def _dt_s() -> float:
     """The frame step of stored episodes [s] (10 Hz)."""
-    from mdnex import constants as C
-
     return float(C.DT_S)
 
 
 def logged_observations(eps: Sequence[LoggedEpisode], rows: Sequence[int], inputs: frozenset[str],
                         n_layers: int) -> Observations:
     """Observations of episode ``eps[k]`` at its frame row ``rows[k]``, at the logged pose."""
-    from mdnex import constants as C
-    from mdnex.format.bev import decode_bev
-
     ids = tuple(e.episode_id for e in eps)
     fi = np.array([e.frame_index[r] for e, r in zip(eps, rows)], dtype=np.int32)
     kw: dict = {"episode_ids": ids, "frame_index": fi,

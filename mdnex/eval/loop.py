@@ -19,7 +19,10 @@ from mdnex import constants as C
 from mdnex.eval.config import EvalMode
 from mdnex.eval.episodes import load_logged, logged_observations
 from mdnex.eval.guard import guard_for
-from mdnex.eval.results import EpisodeResult, ResultStatus
+from mdnex.eval.openloop import episode_metrics
+from mdnex.eval.results import STEPS_SCHEMA, EpisodeResult, ResultStatus
+from mdnex.metrics.openloop import pool_open_loop
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.plugin import LoadedModel
 from mdnex.sim.contract import episode_info, expert_labels, restrict, visible_inputs
 from mdnex.sim.observation import EGO_FIELDS, Actions, Observations
@@ -65,8 +68,6 @@ class _StepLog:
 
 
 def _empty_steps() -> pd.DataFrame:
-    from mdnex.eval.results import STEPS_SCHEMA
-
     return STEPS_SCHEMA.empty_table().to_pandas()
 
 
@@ -76,12 +77,11 @@ def run_closed_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rul
 
     ``latency_budget_s`` overrides the rules' per-query budget (0 = no budget); ``agents`` is the
     agent mode (``log`` or ``reactive``)."""
-    from mdnex.metrics.rollout import BatchRollout
-    from mdnex.synth.render import EpisodeRenderer
-
     ids = [ep.episode_id for ep in episodes]
     labels = {ep.episode_id: expert_labels(ep) for ep in episodes}
     shown = visible_inputs(model.inputs, rules)
+    from mdnex.synth.render import EpisodeRenderer  # here: the synth town would load at every CLI start
+
     sim = BatchRollout(list(episodes), rules, shown, agents=agents, camera_renderer=EpisodeRenderer)
     infos = [episode_info(ep, rules, model.privileged, sc.nav_route, labels[ep.episode_id])
              for ep, sc in zip(episodes, sim.scenes)]
@@ -148,8 +148,6 @@ def run_open_loop(episodes: Sequence, model: LoadedModel | SandboxedModel, rules
         log.add(full, res, np.array([logs[k].speed[row] for k in live]))
         for r, reason in res.failures.items():
             faults.setdefault(obs.episode_ids[r], reason)
-    from mdnex.eval.openloop import episode_metrics
-    from mdnex.metrics.openloop import pool_open_loop
 
     out = []
     for ep, lg in zip(episodes, logs):

@@ -35,6 +35,7 @@ import pyarrow.parquet as pq
 
 from mdnex.errors import MdnexError
 from mdnex.eval import codec
+from mdnex.format.schema import conform
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.paths import EPISODES_TABLE, check_id
@@ -147,8 +148,6 @@ class EpisodeResult:
 
 
 def steps_table(df: pd.DataFrame) -> pa.Table:
-    from mdnex.format.schema import conform
-
     return conform(df, STEPS_SCHEMA, "evaluation steps")
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
 import time
 from collections.abc import Iterable
@@ -20,11 +21,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
+from tqdm import tqdm
+
+import mdnex
 from mdnex.errors import MdnexError
 from mdnex.eval.config import MODES, EvalConfig, EvalMode
+from mdnex.eval.episodes import select_episode_ids
+from mdnex.eval.guard import latency_budget_s
+from mdnex.eval.loop import run_closed_loop, run_open_loop
 from mdnex.eval.results import EpisodeResult, ResultStatus, check_run, read_result, write_episodes_table, write_result
+from mdnex.eval.sandbox import SandboxedModel
+from mdnex.eval.submission import write_submission
+from mdnex.eval.summary import build_summary, write_summary
 from mdnex.io.atomic import AtomicFile, write_json_atomic
 from mdnex.io.training_lineage import train_overlap
+from mdnex.io.validate import verify_episode
+from mdnex.metrics.outcome import CAMERA_SOURCES
+from mdnex.metrics.rules import load_rules
+from mdnex.parallel import run_items
 from mdnex.paths import TMP_PREFIX
 from mdnex.plugin import ModelSpec
 from mdnex.sim.contract import localisation_of, track_of
@@ -70,8 +85,6 @@ class ItemError:
 
 
 def _run_group(episodes, model, rules, item: EvalItem) -> list[EpisodeResult]:
-    from mdnex.eval.loop import run_closed_loop, run_open_loop
-
     if item.mode == EvalMode.CLOSED_LOOP:
         return run_closed_loop(episodes, model, rules, item.latency_budget_s, agents=item.agents)
     return run_open_loop(episodes, model, rules, item.latency_budget_s)
@@ -85,8 +98,6 @@ building the model in a second child. Matched by equality (model kwargs may be l
 
 def _budget(budget_s: float | None, rules) -> float:
     """The latency budget in force [s]: ``budget_s`` when given, else the rules'."""
-    from mdnex.eval.guard import latency_budget_s
-
     return latency_budget_s(rules) if budget_s is None else float(budget_s)
 
 
@@ -102,8 +113,6 @@ def _take_over(spec: ModelSpec, budget_s: float, query_timeout_s: float | None) 
 
 def _sandboxed(spec: ModelSpec, budget_s: float, query_timeout_s: float | None):
     """A SandboxedModel (its child starts at once): the driver's handed-over one when it matches."""
-    from mdnex.eval.sandbox import SandboxedModel
-
     spare = _take_over(spec, budget_s, query_timeout_s)
     return spare if spare is not None else SandboxedModel(spec, budget_s, query_timeout_s)
 
@@ -117,10 +126,6 @@ def _model(item: EvalItem, rules):
 
 def evaluate_item(item: EvalItem) -> list[EpisodeResult | ItemError]:
     """Evaluate one work item (runs in a worker process). Bad episodes come back as ItemError."""
-    import mdnex
-    from mdnex.io.validate import verify_episode
-    from mdnex.metrics.rules import load_rules
-
     rules = load_rules(item.rules)
     # the sandbox child starts first: its interpreter start and model build overlap the loading below
     first = _model(item, rules) if item.sandbox else None
@@ -167,8 +172,6 @@ def _items(dataset: str, ids: list[str], model: ModelSpec, config: EvalConfig) -
 
 
 def _progress(total: int, initial: int, quiet: bool):
-    from tqdm import tqdm
-
     return tqdm(total=total, initial=initial, desc="evaluate", unit="ep", disable=quiet, leave=False)
 
 
@@ -189,11 +192,6 @@ def evaluate(dataset: str | Path, model: str | ModelSpec, out: str | Path,
     results with and without the sandbox are the same results. A checkpoint trained on episodes
     to evaluate (same episode or log, :func:`mdnex.io.training_lineage.train_overlap`) is refused
     unless ``allow_train_overlap``; the summary counts them (``train_overlap_episodes``)."""
-    import mdnex
-    from mdnex.eval.summary import build_summary, write_summary
-    from mdnex.metrics.rules import load_rules
-    from mdnex.parallel import run_items
-
     c = config
     split, mode, agents, rules, sandbox = c.split, c.mode, c.agents, c.rules, c.sandbox
     workers, executor, query_timeout_s, latency_budget_s = c.workers, c.executor, c.query_timeout_s, c.latency_budget_s
@@ -202,7 +200,6 @@ def evaluate(dataset: str | Path, model: str | ModelSpec, out: str | Path,
         rules_obj = load_rules(rules)
     except (OSError, KeyError, ValueError, TypeError) as e:
         raise MdnexError(f"rules {rules}", f"cannot load the rules ({type(e).__name__}: {e})") from None
-    from mdnex.eval.episodes import select_episode_ids
 
     budget = _budget(latency_budget_s, rules_obj)
     spec = model if isinstance(model, ModelSpec) else ModelSpec(model)
@@ -293,8 +290,6 @@ def evaluate(dataset: str | Path, model: str | ModelSpec, out: str | Path,
 def _refuse_mapless(ds, ids: list[str]) -> None:
     """Closed loop needs a map (BEV crops, route, off-road): refuse episodes whose lineage says ``has_map``
     false (BDD-X clips) with one line."""
-    import json
-
     df = ds.episodes
     rows = df[df["episode_id"].isin(set(ids))]
     bad = [e for e, lj in zip(rows["episode_id"], rows["lineage_json"])
@@ -306,16 +301,12 @@ def _refuse_mapless(ds, ids: list[str]) -> None:
 
 
 def _json_normal(obj: Any) -> Any:
-    import json
-
     return json.loads(json.dumps(obj, sort_keys=True, default=str))
 
 
 def camera_source_counts(results: Iterable[EpisodeResult]) -> dict:
     """Episodes per camera source: ``logged`` images or ``rendered`` at the simulated state (synthetic
     episodes in closed loop; open loop and results from before rendered cameras count as logged)."""
-    from mdnex.metrics.outcome import CAMERA_SOURCES
-
     counts = dict.fromkeys(CAMERA_SOURCES, 0)
     for r in results:
         src = getattr(r.outcome, "camera_source", None) or "logged"
@@ -325,10 +316,6 @@ def camera_source_counts(results: Iterable[EpisodeResult]) -> dict:
 
 def write_predictions(path: Path, results: Iterable[EpisodeResult], dataset_fingerprint: str) -> None:
     """The open-loop answers of every fault-free episode in the submission schema, bound to the dataset."""
-    import pandas as pd
-
-    from mdnex.eval.submission import write_submission
-
     parts = [r.steps.assign(episode_id=r.episode_id) for r in results if r.status == ResultStatus.OK and len(r.steps)]
     if not parts:
         return

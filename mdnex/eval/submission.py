@@ -8,6 +8,8 @@ Every problem is reported as one line naming the file and the first offending ro
 
 from __future__ import annotations
 
+import hashlib
+import io
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +17,19 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+import mdnex
 from mdnex.constants import Split
 from mdnex.errors import MdnexError
 from mdnex.eval.config import EvalMode
+from mdnex.eval.episodes import select_episode_ids
 from mdnex.eval.guard import range_tolerance, steer_valid_abs_rad
 from mdnex.eval.openloop import episode_metrics, episode_row
+from mdnex.eval.summary import hardware
+from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
+from mdnex.io.jsonsafe import json_safe
+from mdnex.io.validate import verify_episode
 from mdnex.metrics.openloop import pool_open_loop
-from mdnex.metrics.rules import DEFAULT_RULES
+from mdnex.metrics.rules import DEFAULT_RULES, load_rules
 
 REQUIRED = {"episode_id": "string", "frame_index": "integer", "steering": "number", "speed_norm": "number"}
 FINGERPRINT_KEY = b"mdnex.dataset_fingerprint"
@@ -77,8 +85,6 @@ def _first_row(mask: np.ndarray) -> int:
 
 def validate_submission(df: pd.DataFrame, ds, split: str | None, rules, where: str) -> dict[str, pd.DataFrame]:
     """Check a submission against the dataset split; returns the predictions per episode (by frame)."""
-    from mdnex.eval.episodes import select_episode_ids
-
     steering = df["steering"].to_numpy(float)
     speed = df["speed_norm"].to_numpy(float)
     bad = ~np.isfinite(steering) | ~np.isfinite(speed)
@@ -136,13 +142,6 @@ def validate_submission(df: pd.DataFrame, ds, split: str | None, rules, where: s
 def score_submission(dataset: str | Path, submission: str | Path, out: str | Path,
                      split: str | None = Split.TEST.value, rules: str = DEFAULT_RULES) -> dict:
     """Validate and score a submission; writes ``out/summary.json`` and ``out/per_episode.parquet``."""
-    import mdnex
-    from mdnex.eval.summary import hardware
-    from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
-    from mdnex.io.jsonsafe import json_safe
-    from mdnex.io.validate import verify_episode
-    from mdnex.metrics.rules import load_rules
-
     rules_obj = load_rules(rules)
     ds = mdnex.open_dataset(dataset)
     df = read_submission(submission)
@@ -177,7 +176,6 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise MdnexError(out, f"cannot create the output folder ({e.strerror})") from None
-    import io
 
     buf = io.BytesIO()
     pq.write_table(pa.Table.from_pandas(pd.DataFrame(rows), preserve_index=False), buf, compression="zstd")
@@ -187,8 +185,6 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
 
 
 def _sha256(path: Path) -> str:
-    import hashlib
-
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

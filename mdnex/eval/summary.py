@@ -14,11 +14,15 @@ from typing import Any
 
 import numpy as np
 
+import mdnex
 from mdnex.errors import MdnexError
 from mdnex.eval.config import MODES, EvalMode
+from mdnex.eval.explain import explanation_scores
+from mdnex.eval.openloop import open_loop_summary
 from mdnex.eval.results import SCHEMA_VERSION, SUMMARY_FILE, EpisodeResult, ResultStatus, read_json, schema_version
 from mdnex.io.atomic import write_json_atomic
 from mdnex.io.jsonsafe import json_safe
+from mdnex.metrics.aggregate import summarize
 from mdnex.sim.contract import TRACKS
 
 
@@ -150,8 +154,6 @@ def _explanation_stats(results: Sequence[EpisodeResult]) -> dict:
 
 
 def _scores(results, ds, rules, mode) -> dict:
-    from mdnex.eval.explain import explanation_scores
-
     try:
         return explanation_scores(results, ds, rules, mode)
     except ImportError:  # the scoring functions ship with the reference model
@@ -175,19 +177,10 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
                   split: str | None, errors: dict[str, str], wall_s: float, workers: int, executor: str,
                   batch_size: int) -> RunSummary:
     """Aggregate the per-episode results (closed loop: SR/SPL/CR through ``mdnex.metrics.summarize``)."""
-    import mdnex
-
     if mode == EvalMode.CLOSED_LOOP:
-        try:
-            from mdnex.metrics import summarize
-        except ImportError:
-            from mdnex.metrics.aggregate import summarize
-
         outcomes = [r.outcome for r in results]
         metrics = summarize(outcomes, rules, ds.fingerprint, model_identity) if outcomes else {"episodes": 0}
     else:
-        from mdnex.eval.openloop import open_loop_summary
-
         metrics = open_loop_summary(results, rules, ds)
     failed = {r.episode_id: r.reason for r in results if r.status == ResultStatus.FAILED}
     return RunSummary(

@@ -25,10 +25,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mdnex import __version__, paths
 from mdnex import constants as C
-from mdnex import paths
 from mdnex.errors import MdnexError
-from mdnex.io.atomic import fresh_tmp_dir, replace_dir
+from mdnex.io.atomic import fresh_tmp_dir, replace_dir, write_json_atomic
+from mdnex.io.manifest import build_manifest, read_manifest, write_episodes_table
+from mdnex.io.reader import Dataset
+from mdnex.subset.card import write_data_card
 from mdnex.subset.select import Selection, excluded_by_tag, select
 from mdnex.subset.split import SplitSpec, assign_splits
 
@@ -60,8 +63,6 @@ def _major(v: str) -> str:
 
 def load_sources(roots: list[str | os.PathLike]) -> list[Source]:
     """Open every input; refuse inputs of different major format versions, naming both."""
-    from mdnex.io.reader import Dataset
-
     if not roots:
         raise MdnexError("--from", "no input dataset given")
     raws = [(Path(r), _raw_manifest(Path(r))) for r in roots]
@@ -142,9 +143,6 @@ def split_assignment_digest(episode_ids, splits) -> str:
 def write_dataset(selected: pd.DataFrame, out: Path, mode: str, command: str, extra: dict,
                   overwrite: bool = False, card: bool = True) -> dict:
     """Write ``selected`` (episodes rows + ``_root``) as a new dataset at ``out``. Returns the manifest."""
-    from mdnex.io.atomic import write_json_atomic
-    from mdnex.io.manifest import build_manifest, write_episodes_table
-
     if mode not in MODES:
         raise MdnexError("--mode", f"unknown mode {mode!r} (link or copy)")
     out = Path(out)
@@ -179,7 +177,6 @@ def write_dataset(selected: pd.DataFrame, out: Path, mode: str, command: str, ex
         manifest = build_manifest(metas, command, links=links or None, failed=0, extra=extra)
         write_json_atomic(tmp / paths.MANIFEST, manifest)
         if card:
-            from mdnex.subset.card import write_data_card
             write_data_card(tmp, name=out.name)
         replace_dir(tmp, out)
     except BaseException:
@@ -191,8 +188,6 @@ def write_dataset(selected: pd.DataFrame, out: Path, mode: str, command: str, ex
 def recipe_digest(sources: list[Source], selection: Selection, split: SplitSpec | None, mode: str,
                   preset: str | None) -> str:
     """sha256 identifying what a subset is built from (input fingerprints) and how."""
-    from mdnex import __version__
-
     recipe = {"inputs": [s.manifest.get("fingerprint") for s in sources], "selection": selection.describe(),
               "split": split.describe() if split else None, "mode": mode, "preset": preset,
               "package_version": __version__}
@@ -242,7 +237,6 @@ def make_subset(inputs: list[str | os.PathLike], out: str | os.PathLike, selecti
     sources = load_sources(list(inputs))
     out = Path(out)
     if reuse and _existing_recipe(out) == recipe_digest(sources, selection, split, mode, preset):
-        from mdnex.io.manifest import read_manifest
         return read_manifest(out)
     chosen, extra = plan_subset(sources, selection, split, mode, preset)
     return write_dataset(chosen, out, mode, command, extra, overwrite=overwrite)

@@ -17,12 +17,17 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.compute as pc
 import yaml
 
 from mdnex import __version__, paths
 from mdnex import constants as C
 from mdnex.errors import MdnexError
+from mdnex.io.atomic import write_bytes_atomic
+from mdnex.io.reader import Dataset, Episode
 from mdnex.subset import plots
+from mdnex.subset.overlap import OverlapOptions, _refine_by_path, check_overlap
+from mdnex.subset.presets import REPORTED_COUNTS
 from mdnex.subset.select import seeded_rank
 
 SCAN_PER_SOURCE = 200
@@ -88,15 +93,11 @@ def _sample(df: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
 
 def _true_count(col) -> int:
     """Number of true values in an Arrow boolean column (nulls count as false)."""
-    import pyarrow.compute as pc
-
     return int(pc.sum(pc.fill_null(col, False).cast("int64")).as_py() or 0)
 
 
 def _scan(ds, df: pd.DataFrame) -> dict:
     """Class mapping pairs and interpolation / gap counts over a per-source sample."""
-    from mdnex.io.reader import Episode
-
     classes: dict[str, Counter] = defaultdict(Counter)
     gaps: dict[str, Counter] = defaultdict(Counter)
     unreadable = 0
@@ -191,7 +192,6 @@ def _plots(root: Path, df: pd.DataFrame) -> dict[str, str]:
                                      {s: df.loc[df.source == s, "mean_abs_curvature_1pm"].to_numpy()
                                       for s in sources}, "mean |curvature| [1/m]"),
     }
-    from mdnex.io.atomic import write_bytes_atomic
 
     for key, blob in blobs.items():
         write_bytes_atomic(root / PLOTS[key], blob)
@@ -213,9 +213,6 @@ MAX_LEAK_PAIRS = 5000
 
 def _leakage_rows(ds, df: pd.DataFrame) -> list[list]:
     """Train-vs-val/test overlap rows (``mdnex check-overlap`` on the splits of this dataset)."""
-    from mdnex.io.reader import Episode
-    from mdnex.subset.overlap import OverlapOptions, _refine_by_path, check_overlap
-
     present = set(df["split"])
     if C.Split.TRAIN not in present or not ({C.Split.VAL, C.Split.TEST} & present):
         return []
@@ -260,8 +257,6 @@ def _leakage_section(rows: list[list]) -> list[str]:
 def _composition_section(preset: str | None, df: pd.DataFrame, sources: list[str]) -> list[str]:
     """For a preset with published split sizes: episodes per source and split as built, beside the
     paper's counts (labelled reported; the paper gives them for all sources together)."""
-    from mdnex.subset.presets import REPORTED_COUNTS
-
     reported = dict(REPORTED_COUNTS.get(preset or "", ()))
     if not reported:
         return []
@@ -470,9 +465,6 @@ def write_data_card(dataset_root, name: str | None = None) -> Path:
 
     ``name`` is the dataset's display name (default: the folder name).
     """
-    from mdnex.io.atomic import write_bytes_atomic
-    from mdnex.io.reader import Dataset
-
     root = Path(dataset_root)
     ds = Dataset(root)
     df = ds.episodes

@@ -94,7 +94,7 @@ def build_preset(inputs, out, name: str = "md-nex-outdoor-nw", seed: int = 0, mi
 
     ``reuse=True`` keeps an ``out`` already built by the same recipe from the same inputs.
     """
-    from mdnex.subset.build import make_subset
+    from mdnex.subset.build import make_subset  # here: build -> card -> presets imports this module
 
     p = get_preset(name)
     cmd = command or (f"mdnex subset --preset {name} --seed {seed}"

@@ -25,8 +25,13 @@ import os
 import numpy as np
 import torch
 
+import mdnex
 from mdnex import constants as C
 from mdnex.errors import MdnexError
+from mdnex.eval.episodes import has_map_of
+from mdnex.io.training_lineage import explanation_lineage
+from mdnex.models.xyz_drive.tokenizer import encode_batch
+from mdnex.train import losses as L
 from mdnex.train.data import SampleSet, SampleSpec, build_samples
 
 EXPLAIN_SPLIT = C.Split.TRAIN.value
@@ -37,8 +42,6 @@ EXPLAIN_STREAM = 7
 
 def explanation_episode_ids(ds, split: str | None) -> list[str]:
     """Sorted ids of ``split``'s episodes that have explanations and no map (BDD-X clips)."""
-    from mdnex.eval.episodes import has_map_of
-
     df = ds.episodes
     ids = sorted(df.loc[df["split"] == split, "episode_id"] if split else df["episode_id"])
     rows = df.set_index("episode_id")
@@ -50,9 +53,6 @@ def explanation_samples(dataset: str | os.PathLike, spec: SampleSpec, split: str
                         log=lambda m: None) -> tuple[SampleSet, dict]:
     """The explanation samples of ``dataset`` (frames covered by a reference explanation, zero BEV,
     no smoothness pairs) and their lineage block."""
-    import mdnex
-    from mdnex.io.training_lineage import explanation_lineage
-
     ds = mdnex.open_dataset(dataset)
     ids = explanation_episode_ids(ds, split)
     if not ids:
@@ -81,9 +81,6 @@ def explanation_batch_size(batch_size: int) -> int:
 
 def explanation_step(model, samples: SampleSet, seed: int, step: int, batch_size: int) -> tuple[torch.Tensor, dict]:
     """``w_explain`` times the explanation token loss of one explanation batch, and its stats."""
-    from mdnex.models.xyz_drive.tokenizer import encode_batch
-    from mdnex.train import losses as L
-
     c = model.config
     rng = np.random.default_rng([seed, step, EXPLAIN_STREAM])
     n = explanation_batch_size(batch_size)

@@ -20,12 +20,17 @@ import torch
 import torch.nn.functional as F
 
 from mdnex import constants as C
+from mdnex.errors import MdnexError
 from mdnex.io.training_lineage import training_lineage
+from mdnex.metrics.rollout import BatchRollout
 from mdnex.metrics.rules import load_rules
 from mdnex.models.baselines.tracking import DenseRoute
 from mdnex.models.cues import CUE_RANGE_M, LIGHT_CLASSES, CueConfig, CueNet, cue_image, save_cue_checkpoint
 from mdnex.sim.contract import episode_info
 from mdnex.sim.observation import AGENT_OBS_FIELDS, SIGNAL_OBS_FIELDS
+from mdnex.sim.render import has_render_camera
+from mdnex.synth.render import EpisodeRenderer
+from mdnex.synth.scene import town_for
 from mdnex.train.data import select_episodes
 
 VEHICLE_CORRIDOR_M = 1.8
@@ -110,9 +115,6 @@ class SyntheticLights:
     world's junctions and signal plans: logs without logged signal states still show lamps)."""
 
     def __init__(self, episode, route: DenseRoute):
-        from mdnex.synth.render import EpisodeRenderer
-        from mdnex.synth.scene import town_for
-
         self.renderer = EpisodeRenderer(episode)
         ref = self.renderer.ref
         town = town_for(str(ref["location"]), int(ref["seed"]))
@@ -146,9 +148,6 @@ def build_cue_samples(ds, episode_ids: list[str], cfg: CueConfig, stride: int, r
                       log: Callable[[str], None] | None = None, chunk: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """(images (N, 3, H, W) uint8, labels (N, 6) float32) at every ``stride``-th query of the expert's
     closed-loop drive through each episode (camera episodes only)."""
-    from mdnex.metrics.rollout import BatchRollout
-    from mdnex.synth.render import EpisodeRenderer
-
     rules = rules or load_rules()
     eps = [ds.episode(e) for e in episode_ids]
     eps = [e for e in eps if bool(e.meta.get("has_camera"))]
@@ -185,9 +184,6 @@ def build_cue_samples(ds, episode_ids: list[str], cfg: CueConfig, stride: int, r
 
 
 def _synthetic_lights(episode, route: DenseRoute) -> SyntheticLights | None:
-    from mdnex.errors import MdnexError
-    from mdnex.sim.render import has_render_camera
-
     if not has_render_camera(episode.meta):
         return None
     try:
@@ -234,8 +230,6 @@ def train_cues(ds, out: Path, options: CueTrainOptions = CueTrainOptions(), cfg:
     images, labels = build_cue_samples(ds, ids, cfg, options.frame_stride, log=log)
     t_samples = time.time() - t0
     if not len(labels):
-        from mdnex.errors import MdnexError
-
         raise MdnexError(ds.root, f"no camera episodes in split {options.split!r} to train the cue model on")
     model = CueNet(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=options.lr, weight_decay=1e-4)

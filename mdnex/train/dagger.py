@@ -41,14 +41,25 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
+import torch
 
+import mdnex
 from mdnex.errors import MdnexError
 from mdnex.format.bev import pack_layers
 from mdnex.io.atomic import AtomicFile
 from mdnex.io.fingerprint import file_sha256
+from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
+from mdnex.metrics.explain import AUTO_RATIONALE
+from mdnex.metrics.rollout import BatchRollout
+from mdnex.metrics.rules import load_rules
+from mdnex.plugin import load_model
+from mdnex.sim.contract import episode_info, expert_labels, restrict
 from mdnex.sim.observation import Actions
-from mdnex.train.data import PAIR_MAX_GAP, SampleSet, SampleSpec, _agent_discs
+from mdnex.synth.render import EpisodeRenderer
+from mdnex.train.data import PAIR_MAX_GAP, SampleSet, SampleSpec, _agent_discs, build_samples, select_episodes
+from mdnex.train.loop import layout, sample_spec, train
 
 TEACHER = "pdm-planner"
 """Default teacher: the rule-based planner reading the tracked agents and the signal states."""
@@ -131,10 +142,6 @@ def concat_samples(sets: list[SampleSet]) -> SampleSet:
 
 def _camera_uint8(jpeg: bytes | None, px: int) -> np.ndarray:
     """(3, px, px) uint8 as the plugin decodes the JPEG (black where none or undecodable)."""
-    import cv2
-
-    from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
-
     if jpeg is None:
         return np.zeros((3, px, px), np.uint8)
     try:
@@ -177,12 +184,6 @@ def rollout_samples(ds, episode_ids: list[str], student_checkpoint: str | Path, 
     ``student_action`` (Q, 2) [rad, 0..1] the action the student chose there, ``executed`` (Q,) bool
     whether the student's (True) or the teacher's action was applied and ``pose`` (Q, 3) the simulated
     rear-axle x, y [m] and yaw [rad] in the episode frame."""
-    from mdnex.metrics.rollout import BatchRollout
-    from mdnex.metrics.rules import load_rules
-    from mdnex.plugin import load_model
-    from mdnex.sim.contract import episode_info, expert_labels, restrict
-    from mdnex.synth.render import EpisodeRenderer
-
     rules = rules or load_rules()
     ro = rules.rollout
     student = load_model("xyz-drive", str(student_checkpoint), explain=False, monitor=True, threads=threads)
@@ -248,8 +249,6 @@ def rollout_samples(ds, episode_ids: list[str], student_checkpoint: str | Path, 
 
 
 def _to_samples(ds, episode_ids, records, executed, spec: SampleSpec, round_index: int) -> SampleSet:
-    from mdnex.metrics.explain import AUTO_RATIONALE
-
     chunks, texts, eps = [], [], []
     base = 0
     for eid in episode_ids:
@@ -349,13 +348,6 @@ def train_dagger(dataset_path, config, out, options, dagger: DaggerOptions, init
     (``options`` sets each fine-tuning run: steps, learning rate, ...). Round checkpoints and samples
     sit beside ``out`` (:func:`round_output`, :func:`samples_path`); the last round writes ``out``.
     Returns the last sidecar, whose ``dagger`` key records the rounds."""
-    import torch
-
-    import mdnex
-    from mdnex.metrics.rules import load_rules
-    from mdnex.train.data import build_samples, select_episodes
-    from mdnex.train.loop import layout, sample_spec, train
-
     if options.threads:
         torch.set_num_threads(options.threads)
     all_rules = load_rules()

@@ -21,6 +21,7 @@ from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
 from mdnex.metrics.config import MetricConfig
 from mdnex.metrics.explain import AUTO_RATIONALE, executed_maneuvers
 from mdnex.sim.observation import GOAL_FIELDS
+from mdnex.train.augment import load_geometry, perturb
 from mdnex.train.navigation import NavigationInputs, navigation_inputs, redraw_route_bit
 
 N_OBSTACLES = 6
@@ -84,8 +85,6 @@ class SampleSet:
         action = a["action"][idx]
         obstacles = a["obstacles"][idx]
         if shift is not None and np.any(shift != 0):
-            from mdnex.train.augment import perturb
-
             words, goal, action = words.copy(), goal.copy(), action.copy()
             # agents into the shifted ego frame: p' = R(-dyaw) (p - (0, dy))
             c, s = np.cos(shift[:, 1])[:, None, None], np.sin(shift[:, 1])[:, None, None]
@@ -271,8 +270,6 @@ def build_samples(ds, episode_ids: list[str], spec: SampleSpec, progress=None) -
         ep = ds.episode(eid)
         arrays, t, h, nav = episode_samples(ep, spec)
         if spec.recovery:
-            from mdnex.train.augment import load_geometry
-
             geoms.append(load_geometry(ep, ep.frames(), nav))
         else:
             geoms.append(None)

@@ -19,17 +19,22 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import mdnex
 from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import replace_dir
 from mdnex.io.training_lineage import training_lineage
 from mdnex.metrics.config import ROUTE_LOGGED, ROUTE_NAVIGATION, metric_config
+from mdnex.metrics.rules import load_rules
 from mdnex.models.xyz_drive import build_model
-from mdnex.models.xyz_drive.checkpoint import save_checkpoint
+from mdnex.models.xyz_drive.checkpoint import load_checkpoint, save_checkpoint
 from mdnex.models.xyz_drive.config import XYZDriveConfig
 from mdnex.models.xyz_drive.monitor import contact_labels, footprint_corners, monitor_inputs, rollout_ego
 from mdnex.models.xyz_drive.tokenizer import encode_batch
+from mdnex.train import bddx
 from mdnex.train import losses as L
+from mdnex.train.bddx import check_resume, explanation_step
+from mdnex.train.curve import draw_loss_curve
 from mdnex.train.data import SampleSet, SampleSpec, build_samples, select_episodes
 
 
@@ -193,8 +198,6 @@ def _save_state(out: Path, model, optim, step: int, meta: dict) -> None:
 
 
 def _load_state(out: Path, model, optim) -> tuple[int, dict]:
-    from mdnex.models.xyz_drive.checkpoint import load_checkpoint
-
     saved, side, extra = load_checkpoint(state_path(out))
     if saved.config != model.config:
         raise MdnexError(state_path(out), "resume state was made with another config; remove it or change --out")
@@ -227,9 +230,6 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     (:func:`build_samples` with this run's spec); ``extra_samples``: samples appended to them (the
     on-policy samples of :mod:`mdnex.train.dagger`); ``init_checkpoint``: start from these weights
     (same config) instead of a fresh initialisation; ``extra_meta``: more sidecar keys."""
-    import mdnex
-    from mdnex.metrics.rules import load_rules
-
     final_ckpt, out, dirs = layout(out)
     if options.threads:
         torch.set_num_threads(options.threads)
@@ -246,19 +246,15 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
     n_logged = len(samples)
     xs, xlin = None, None
     if options.explanations_from:
-        from mdnex.train import bddx
-
         bddx.check_config(config)
         xs, xlin = bddx.explanation_samples(options.explanations_from, spec, log=log)
     if extra_samples is not None and len(extra_samples):
-        from mdnex.train.dagger import concat_samples
+        from mdnex.train.dagger import concat_samples  # here: mdnex.train.dagger imports this module
 
         samples = concat_samples([samples, extra_samples])
         log(f"{n_logged} logged + {len(extra_samples)} on-policy samples")
     model = build_model(config)
     if init_checkpoint is not None:
-        from mdnex.models.xyz_drive.checkpoint import load_checkpoint
-
         init, _, _ = load_checkpoint(init_checkpoint)
         if init.config != config:
             raise MdnexError(init_checkpoint, "was made with another config; pass the same --config and --seed")
@@ -290,8 +286,6 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
         if side.get("dataset_fingerprint") != ds.fingerprint:
             raise MdnexError(state_path(out), "resume state was made on another dataset; remove it or change --out")
         if options.explanations_from or side.get("explanations_from"):
-            from mdnex.train.bddx import check_resume
-
             check_resume(side, xlin, state_path(out))
         log(f"resumed at step {step}")
     t_start, n_done = time.time(), 0
@@ -303,8 +297,6 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
             g["lr"] = _lr_at(step, total, options)
         loss, stats = compute_losses(model, samples, idx, n_anchor, has_pair, rules, rng, options)
         if xs is not None:
-            from mdnex.train.bddx import explanation_step
-
             x_loss, x_stats = explanation_step(model, xs, config.seed, step, options.batch_size)
             loss = loss + x_loss
             stats.update(x_stats, total=stats["total"] + float(x_loss.detach()))
@@ -328,7 +320,6 @@ def train(dataset_path: str | os.PathLike, config: XYZDriveConfig, out: str | os
                  "train_steps_per_s": n_done / max(time.time() - t_start, 1e-9) if n_done else None})
     _save_state(out, model, optim, step, meta)
     side = save_checkpoint(out, model, meta)
-    from mdnex.train.curve import draw_loss_curve
 
     draw_loss_curve(history, curve_path(out))
     result = json.loads(side.with_suffix(".json").read_text())

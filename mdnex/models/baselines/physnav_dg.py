@@ -96,7 +96,7 @@ class PhysNavDGModel(ModelPlugin):
         self._eps: dict[str, _Episode] = {}
         self.cue_model, self.cue_sidecar = None, None
         if self.use_semantic:
-            import torch
+            import torch  # torch and the cue model load only with the semantic branch on
 
             from mdnex.models.cues import DEFAULT_CHECKPOINT, load_cue_checkpoint
 

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from mdnex.errors import MdnexError
+from mdnex.io.torch_dataset import decode_image
 from mdnex.models.weights import load_state, load_weights, save_weights, sidecar_path
 
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "physnav-cues.safetensors"
@@ -48,8 +49,6 @@ class CueConfig:
 
 def cue_image(jpeg: bytes | None, cfg: CueConfig) -> np.ndarray:
     """(3, H, W) uint8 RGB camera input from JPEG bytes (DCT-reduced decode, at most 1/4); zeros without an image."""
-    from mdnex.io.torch_dataset import decode_image
-
     if jpeg is None:
         return np.zeros((3, cfg.height_px, cfg.width_px), np.uint8)
     try:  # at most 1/4: the shipped cue model was trained on 1/4-scale decodes

@@ -15,6 +15,7 @@ import torch
 
 from mdnex.errors import MdnexError
 from mdnex.models.weights import load_state, load_weights, save_weights, sidecar_path
+from mdnex.models.xyz_drive import build_model
 from mdnex.models.xyz_drive.config import XYZDriveConfig
 
 FORMAT = "xyz-drive-checkpoint/1"
@@ -48,8 +49,6 @@ def load_checkpoint(path: str | os.PathLike, device: str = "cpu"):
 
     Returns (model, sidecar dict, training tensors): the last holds a resume state's
     ``_train.*`` tensors with the prefix removed (empty for a plain checkpoint)."""
-    from mdnex.models.xyz_drive import build_model
-
     path = Path(path)
     if not path.is_file():
         raise MdnexError(path, "checkpoint not found")

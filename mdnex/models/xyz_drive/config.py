@@ -14,6 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from mdnex import constants as C
+from mdnex.errors import MdnexError
+from mdnex.sim.observation import EGO_FIELDS
 
 VISION_KINDS = ("vit_h14", "vit_b16", "resnet50")
 FUSION_KINDS = ("cross_attention", "concat", "late")
@@ -169,7 +171,6 @@ class XYZDriveConfig:
             raise ValueError("at least one of use_vision / use_map is needed (the mixer needs keys)")
         if self.vision_encoder not in dict(self.vision_specs):
             raise ValueError(f"no VisionSpec for {self.vision_encoder!r}")
-        from mdnex.sim.observation import EGO_FIELDS
 
         if not set(self.ego_inputs) <= set(EGO_FIELDS):
             raise ValueError(f"ego_inputs must be a subset of {EGO_FIELDS}")
@@ -247,8 +248,6 @@ PRESETS: dict[str, Callable[[], XYZDriveConfig]] = {"paper": paper, "tiny": tiny
 
 
 def get_config(name: str) -> XYZDriveConfig:
-    from mdnex.errors import MdnexError
-
     if name not in PRESETS:
         raise MdnexError(name, f"unknown XYZ-Drive config (known: {', '.join(PRESETS)})")
     return PRESETS[name]()
@@ -315,8 +314,6 @@ REPORTED_FULL = {"sr": 95, "spl": 0.80}
 
 
 def apply_ablation(config: XYZDriveConfig, ablation_id: str | None) -> XYZDriveConfig:
-    from mdnex.errors import MdnexError
-
     if not ablation_id:
         return config
     if ablation_id not in ABLATIONS:

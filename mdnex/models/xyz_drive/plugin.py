@@ -11,6 +11,14 @@ import numpy as np
 import torch
 
 from mdnex.errors import MdnexError
+from mdnex.format.records import VehicleSpec
+from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
+from mdnex.io.training_lineage import LINEAGE_KEYS
+from mdnex.metrics.rules import load_rules
+from mdnex.models.xyz_drive import DEFAULT_CHECKPOINT
+from mdnex.models.xyz_drive import info as model_info
+from mdnex.models.xyz_drive.checkpoint import load_checkpoint
+from mdnex.models.xyz_drive.monitor import override_actions
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import Actions, Observations
 
@@ -31,9 +39,6 @@ class XYZDrivePlugin(ModelPlugin):
     def __init__(self, checkpoint: str | None = None, monitor: bool = True, explain: bool = True,
                  device: str = "cpu", threads: int | None = 1, p_contact: float = 0.5,
                  min_confidence: float = 0.8, **_: Any) -> None:
-        from mdnex.models.xyz_drive import DEFAULT_CHECKPOINT
-        from mdnex.models.xyz_drive.checkpoint import load_checkpoint
-
         super().__init__(monitor=monitor, explain=explain, p_contact=p_contact, min_confidence=min_confidence)
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if path.is_dir():  # a checkpoint folder written by mdnex train --out DIR
@@ -59,14 +64,10 @@ class XYZDrivePlugin(ModelPlugin):
 
     def training_lineage(self) -> dict | None:
         """The checkpoint sidecar's record of its training data (None keys for old checkpoints)."""
-        from mdnex.io.training_lineage import LINEAGE_KEYS
-
         return {k: self.sidecar.get(k) for k in LINEAGE_KEYS}
 
     @classmethod
     def info(cls, config: str | None = None) -> dict:
-        from mdnex.models.xyz_drive import info as model_info
-
         out = super().info(config)
         out["parameters"] = model_info(config or "tiny")
         return out
@@ -82,7 +83,6 @@ class XYZDrivePlugin(ModelPlugin):
         out = np.zeros((n, 3, px, px), np.float32)
         if jpegs is None:
             return out
-        from mdnex.io.torch_dataset import XYZ_MAX_REDUCTION, decode_camera
 
         for i, j in enumerate(jpegs):
             if j is not None:
@@ -120,10 +120,6 @@ class XYZDrivePlugin(ModelPlugin):
         return Actions(steer_rad=steer, speed_norm=speed, explanation=tuple(texts), confidence=conf)
 
     def _override(self, obs, bev, ego, steer, speed, conf, texts):
-        from mdnex.format.records import VehicleSpec
-        from mdnex.metrics.rules import load_rules
-        from mdnex.models.xyz_drive.monitor import override_actions
-
         rollout = self._rollout or load_rules().rollout
         geo, wb = [], []
         for eid in obs.episode_ids:
