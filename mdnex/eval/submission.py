@@ -8,7 +8,6 @@ Every problem is reported as one line naming the file and the first offending ro
 
 from __future__ import annotations
 
-import hashlib
 import io
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from mdnex.eval.guard import range_tolerance, steer_valid_abs_rad
 from mdnex.eval.openloop import episode_metrics, episode_row
 from mdnex.eval.summary import hardware
 from mdnex.io.atomic import write_bytes_atomic, write_json_atomic
+from mdnex.io.fingerprint import file_sha256
 from mdnex.io.jsonsafe import json_safe
 from mdnex.io.validate import verify_episode
 from mdnex.metrics.openloop import pool_open_loop
@@ -168,7 +168,7 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
                          "with_explanation": int(df["explanation"].notna().sum()) if has_expl else 0},
         "rules_version": rules_obj.version, "rules_hash": rules_obj.hash, "dataset_fingerprint": ds.fingerprint,
         "model": {"name": "submission", "submission": str(Path(submission).name),
-                  "submission_sha256": _sha256(Path(submission))},
+                  "submission_sha256": file_sha256(submission)},
         "package_version": mdnex.__version__, "hardware": hardware(),
     })
     out = Path(out)
@@ -182,10 +182,6 @@ def score_submission(dataset: str | Path, submission: str | Path, out: str | Pat
     write_bytes_atomic(out / "per_episode.parquet", buf.getvalue())
     write_json_atomic(out / "summary.json", summary)
     return summary
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def write_submission(path: str | Path, predictions: pd.DataFrame, dataset_fingerprint: str) -> None:

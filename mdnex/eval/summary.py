@@ -153,13 +153,6 @@ def _explanation_stats(results: Sequence[EpisodeResult]) -> dict:
     return {"queries": int(n), "with_explanation": int(with_text)}
 
 
-def _scores(results, ds, rules, mode) -> dict:
-    try:
-        return explanation_scores(results, ds, rules, mode)
-    except ImportError:  # the scoring functions ship with the reference model
-        return {}
-
-
 def latency_stats(results: Iterable[EpisodeResult]) -> dict:
     """Per-query latency [s] over all steps (call time / batch size): mean, p50, p95, max, queries."""
     lat = [r.steps["latency_s"].to_numpy(float) for r in results if len(r.steps)]
@@ -194,7 +187,7 @@ def build_summary(results: Sequence[EpisodeResult], rules, ds, model_identity: d
         plugin_faults={"episodes": len(failed), "reasons": dict(sorted(failed.items()))},
         not_evaluated={"episodes": len(errors), "errors": dict(sorted(errors.items()))},
         latency=latency_stats(results),
-        explanations={**_explanation_stats(results), **_scores(results, ds, rules, mode)},
+        explanations={**_explanation_stats(results), **explanation_scores(results, ds, rules, mode)},
         package_version=mdnex.__version__,
         hardware=hardware(),
         run={"workers": int(workers), "executor": executor, "batch_size": int(batch_size),
