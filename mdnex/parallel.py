@@ -24,6 +24,7 @@ The local pool is mdnex's own (not ``ProcessPoolExecutor``), so that:
 from __future__ import annotations
 
 import dataclasses
+import gc
 import multiprocessing
 import os
 import pickle
@@ -171,7 +172,14 @@ class _Worker:
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=_worker_main, args=(fn, child, os.getpid()), name="mdnex-worker",
                                    daemon=False)  # non-daemonic: a work function may start its own child process
-        self.process.start()
+        # A forked worker should not collect the parent's objects: their finalizers (native torch /
+        # OpenCV buffers) may call into thread pools that a fork does not copy. gc.freeze moves all
+        # that is alive now into a generation the collector skips, in the child too.
+        gc.freeze()
+        try:
+            self.process.start()
+        finally:
+            gc.unfreeze()
         child.close()  # so that only the worker holds its end and its exit shows as EOF here
         self.busy = False
         self.stopping = False
