@@ -21,6 +21,7 @@ import functools
 import html
 import re
 import string
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -372,8 +373,10 @@ def _failure_page(results: list[ModelResult], ds, out: Path, max_per_model: int,
 
 def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Path | None = None,
                  title: str = "MD-NEX Outdoor-Driving report", intro: str = "",
-                 max_failures_per_model: int = MAX_FAILURES_PER_MODEL, stages: list[dict] | None = None) -> ReportPaths:
-    """Write the report folder; ``data`` (the evaluated dataset) enables map, camera and BEV views."""
+                 max_failures_per_model: int = MAX_FAILURES_PER_MODEL, stages: list[dict] | None = None,
+                 extra: Sequence[Table] = ()) -> ReportPaths:
+    """Write the report folder; ``data`` (the evaluated dataset) enables map, camera and BEV views;
+    ``extra`` tables (e.g. the explanation scores) follow the per-scenario tables."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if not results:
@@ -401,6 +404,8 @@ def write_report(results: list[ModelResult], out_dir: str | Path, data: str | Pa
     else:
         body.append("<p class='notes'>per-scenario results need the evaluated dataset (its episodes table "
                     "holds the scenario types)</p>")
+    for t in extra:
+        body += [f"<h2>{html.escape(t.title)}</h2>", table_html(t)]
     if any(r.ablation for r in results):
         body.append("<h2>Ablations</h2>")
         body += [table_html(t) for t in ablation_table(results)]

@@ -3,13 +3,17 @@
 Stages (each a child process; markers under ``OUT/.stages``; timings in ``OUT/stages.json``)::
 
     synth                     synthesize(OUT/raw, SynthConfig)                (only without --data)
-    convert-*                 convert_nuscenes / convert_waymo with the rules' episode window
+    synth-bddx                synthesize(OUT/raw-bddx, BDD-X clips only)      (only without --data)
+    convert-*                 convert_nuscenes / convert_waymo / convert_bddx with the rules' episode window
     subset                    build_preset(md-nex-outdoor-nw)                 (test floor: min_test_episodes)
+    subset-full               build_preset(md-nex-outdoor): BDD-X + nuScenes + Waymo (with BDD-X inputs)
     evaluate-<model>          evaluate(DS, M, OUT/eval/v<major>-<rules hash8>/log/<model>,
                                        EvalConfig(split=test, mode=closed-loop, agents=log))
     evaluate-<model>-reactive the same with agents=reactive, into OUT/eval/v<major>-<rules hash8>/reactive/<model>
+    explain-bddx-<model>      evaluate(BDD-X dataset, M, ..., EvalConfig(split=test, mode=open-loop)):
+                              explanation scores against the BDD-X test split's human text
     report                    leaderboard tables (OUT/leaderboard.*), per-scenario tables (OUT/scenarios.*),
-                              comparison table, HTML report (OUT/report/)
+                              comparison table, explanation table (OUT/explanations.md), HTML report (OUT/report/)
 
 Every bundled model (:data:`mdnex.plugin.BUILTIN_MODELS`) is evaluated in every agent mode
 (:data:`AGENTS`: logged and reactive agents) unless the configuration names fewer.
@@ -29,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mdnex.constants import Split
+from mdnex.converters.bddx.convert import Inputs as BddxInputs
+from mdnex.converters.bddx.convert import convert_bddx
 from mdnex.converters.nuscenes import convert_nuscenes
 from mdnex.converters.waymo.convert import convert_waymo
 from mdnex.errors import MdnexError
@@ -40,11 +46,12 @@ from mdnex.leaderboard.report import write_report
 from mdnex.leaderboard.results import load_results
 from mdnex.leaderboard.scenarios import load_scenarios, scenario_summary_tables, scenario_tables
 from mdnex.leaderboard.stages import STAGES_JSON, Stage, StageRecord, run_pipeline
-from mdnex.leaderboard.tables import full_tables, render, sota_tables
+from mdnex.leaderboard.tables import explanation_table, full_tables, render, sota_tables
 from mdnex.metrics.rules import DEFAULT_RULES, load_rules
 from mdnex.plugin import BUILTIN_MODELS, ModelSpec
 from mdnex.sim.reactive import AGENT_MODES, AgentMode
 from mdnex.subset.presets import build_preset
+from mdnex.synth.bddx_writer import CSV_NAME as BDDX_CSV
 from mdnex.synth.run import SynthConfig, synthesize
 
 DEFAULT_MODELS = tuple(BUILTIN_MODELS)
@@ -52,14 +59,20 @@ DEFAULT_MODELS = tuple(BUILTIN_MODELS)
 AGENTS = AGENT_MODES
 """Agent modes evaluated by default: agents replay their logs, then react (``mdnex evaluate --agents``)."""
 PRESET = "md-nex-outdoor-nw"
+FULL_PRESET = "md-nex-outdoor"
+"""The full benchmark (BDD-X + nuScenes + Waymo), built beside :data:`PRESET` when BDD-X clips are among the inputs."""
+EXPLAIN = ("xyz-drive",)
+"""The bundled models that write explanations: scored open loop on the BDD-X test split's human text."""
 COMPARE = ("physnav-dg", "xyz-drive")
 PHYSNAV_NOTE = ("measured physnav-dg is PhysNav-DG re-implemented from the paper's description "
                 "(mdnex.models.baselines.physnav_dg): noisy sensors and no given localisation, a learned camera-cue "
                 "branch standing in for its VLM")
 """The measured models of the headline comparison (paper Table 2)."""
 DEFAULT_MIN_TEST_EPISODES = 50
-RAW, DATASETS, EVAL, REPORT = "raw", "datasets", "eval", "report"
+RAW, RAW_BDDX, DATASETS, EVAL, REPORT = "raw", "raw-bddx", "datasets", "eval", "report"
 SCENARIOS_MD, SCENARIOS_CSV = "scenarios.md", "scenarios.csv"
+EXPLANATIONS_MD = "explanations.md"
+"""BLEU-4 / ROUGE-L / CIDEr-lite / consistency of each explaining model on the BDD-X test split (printed at the end)."""
 """Per-scenario SR % / CR per model (printed at the end) and the per-scenario records with CIs."""
 PROVENANCE = "mdnex reproduce"
 """The command recorded by the datasets the stages write (stable, so it never changes a stage's key)."""
@@ -76,6 +89,8 @@ class ReproduceConfig:
     """Agent modes; each model is evaluated once per mode, into its own folder (:func:`eval_dir`)."""
     quiet: bool = False
     scenes: int | None = None
+    bddx_clips: int | None = None
+    """BDD-X clips of the default world (``None``: as many as ``scenes``; 0: no BDD-X, no full preset)."""
     seed: int = 0
     min_test_episodes: int = DEFAULT_MIN_TEST_EPISODES
     workers: int = 1
@@ -100,6 +115,8 @@ class ReproduceConfig:
             raise ValueError("ReproduceConfig: min_test_episodes >= 0, workers >= 1 and jobs >= 1")
         if self.scenes is not None and self.scenes < 1:
             raise ValueError("ReproduceConfig: scenes must be >= 1")
+        if self.bddx_clips is not None and self.bddx_clips < 0:
+            raise ValueError("ReproduceConfig: bddx_clips must be >= 0")
         unknown = {m for m, _ in self.checkpoints} - set(self.models)
         if unknown:
             raise ValueError(f"ReproduceConfig: checkpoint given for a model not evaluated: {sorted(unknown)}")
@@ -153,6 +170,17 @@ def run_convert_waymo(inputs: list[str], out: str, window_s: float | None, strid
     _failed("waymo", s.failed)
 
 
+def run_convert_bddx(annotations: str, videos: str | None, info: str | None, splits: str | None, out: str,
+                     window_s: float | None, stride_s: float | None, workers: int, quiet: bool) -> None:
+    """:func:`mdnex.converters.bddx.convert.convert_bddx` (``mdnex convert bddx``)."""
+    inputs = [Path(p) for p in (annotations, videos, info, splits) if p]
+    check_output_folder(out, "dataset", [p if p.is_dir() else p.parent for p in inputs if p.exists()])
+    s = convert_bddx(BddxInputs(annotations, videos, info, splits), out, workers=workers, window_s=window_s,
+                     stride_s=stride_s, command=PROVENANCE, quiet=quiet,
+                     warn=None if quiet else lambda line: _stderr(f"warning: {line}"))
+    _failed("bddx", s.failed)
+
+
 def run_subset(inputs: list[str], out: str, preset: str, min_test_episodes: int) -> None:
     """:func:`mdnex.subset.presets.build_preset`, replacing ``out`` (the stage marker, not the folder,
     decides whether to rebuild)."""
@@ -174,11 +202,12 @@ def run_evaluate(dataset: str, model: str, checkpoint: str | None, out: str, con
 # --- source discovery (--data) ------------------------------------------------------------------
 
 def discover(paths: tuple[Path, ...]) -> dict[str, list]:
-    """Find nuScenes dataroots (with their versions) and Waymo inputs (TFRecords, v2 Parquet roots).
+    """Find nuScenes dataroots (with their versions), Waymo inputs (TFRecords, v2 Parquet roots) and BDD-X
+    clips (an annotation CSV with a ``videos/`` folder beside it: :func:`bddx_inputs`).
 
-    Returns ``{"nuscenes": [(dataroot, version), ...], "waymo": [path, ...]}``.
+    Returns ``{"nuscenes": [(dataroot, version), ...], "waymo": [path, ...], "bddx": [BddxInputs, ...]}``.
     """
-    found: dict[str, list] = {"nuscenes": [], "waymo": []}
+    found: dict[str, list] = {"nuscenes": [], "waymo": [], "bddx": []}
     for p in paths:
         p = Path(p)
         if not p.exists():
@@ -196,10 +225,24 @@ def discover(paths: tuple[Path, ...]) -> dict[str, list]:
         v2 = sorted({Path(f).parent.parent for f in glob.glob(str(p / "**" / "vehicle_pose" / "*.parquet"),
                                                               recursive=True)}) if p.is_dir() else []
         found["waymo"] += [f for f in tf + v2 if f not in found["waymo"]]
+        csvs = sorted({Path(f) for f in glob.glob(str(p / "**" / BDDX_CSV), recursive=True)}) if p.is_dir() \
+            else ([p] if p.name == BDDX_CSV else [])
+        found["bddx"] += [b for b in map(bddx_inputs, csvs) if b is not None and b not in found["bddx"]]
     if not found["nuscenes"] and not found["waymo"]:
         raise MdnexError(", ".join(map(str, paths)), "no nuScenes dataroot (v1.0-*/scene.json, sample.json) "
                          "or Waymo TFRecord found")
     return found
+
+
+def bddx_inputs(csv: Path) -> BddxInputs | None:
+    """The BDD-X inputs laid out around an annotation CSV: ``videos/``, ``info/`` and the split files
+    beside it (the layout of ``mdnex synth --formats bddx``). None without ``videos/``: the published CSV
+    alone makes only annotation-only records, nothing the main job scores."""
+    root = csv.parent
+    if not (root / "videos").is_dir():
+        return None
+    return BddxInputs(str(csv), str(root / "videos"), str(root / "info") if (root / "info").is_dir() else None,
+                      str(root) if (root / "train.txt").is_file() else None)
 
 
 # --- plan ----------------------------------------------------------------------------------------
@@ -224,8 +267,18 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
         stages.append(Stage("synth", f"{me}:run_synth",
                             {"out": str(raw), "config": config_fields(synth), "workers": max(cfg.workers, cfg.jobs),
                              "quiet": cfg.quiet}, outputs=(f"{RAW}/nuscenes",)))
-        sources = {"nuscenes": [(raw / "nuscenes", "v1.0-synth")], "waymo": [raw / "waymo"]}
+        sources = {"nuscenes": [(raw / "nuscenes", "v1.0-synth")], "waymo": [raw / "waymo"], "bddx": []}
         conv_deps = ("synth",)
+        clips = synth.scenes if cfg.bddx_clips is None else cfg.bddx_clips
+        if clips:
+            # its own folder and stage: runs beside the converters, and the default world's other
+            # files stay byte-identical whether or not BDD-X clips are made
+            bddx = SynthConfig(scenes=clips, seed=cfg.seed, formats=("bddx",))
+            stages.append(Stage("synth-bddx", f"{me}:run_synth",
+                                {"out": str(out / RAW_BDDX), "config": config_fields(bddx), "workers": cfg.workers,
+                                 "quiet": cfg.quiet}, outputs=(f"{RAW_BDDX}/bddx",), after=conv_deps))
+            root = out / RAW_BDDX / "bddx"
+            sources["bddx"] = [BddxInputs(str(root / BDDX_CSV), str(root / "videos"), str(root / "info"), str(root))]
     else:
         sources = discover(cfg.data)
     converted: list[str] = []
@@ -243,11 +296,29 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                             {"inputs": [str(p) for p in sources["waymo"]], "out": str(out / ds), **window},
                             outputs=(ds,), after=conv_deps, partial_ok=(f"{ds}/mdnex.json",)))
         converted.append(ds)
+    bddx_sets = []
+    for i, b in enumerate(sources["bddx"]):
+        name = f"convert-bddx{'' if i == 0 else f'-{i}'}"
+        ds = f"{DATASETS}/{name.removeprefix('convert-')}"
+        stages.append(Stage(name, f"{me}:run_convert_bddx", {**dataclasses.asdict(b), "out": str(out / ds), **window},
+                            outputs=(ds,), after=("synth-bddx",) if not cfg.data else (),
+                            partial_ok=(f"{ds}/mdnex.json",)))
+        converted.append(ds)
+        bddx_sets.append((name, ds))
     conv_names = tuple(s.name for s in stages if s.name.startswith("convert-"))
+    driving = [ds for ds in converted if ds not in dict(bddx_sets).values()]
     bench = f"{DATASETS}/{PRESET}"
+    # the paper's subset leaves BDD-X out, so it does not wait for it (its episodes are the same either way)
     stages.append(Stage("subset", f"{me}:run_subset",
-                        {"inputs": [str(out / ds) for ds in converted], "out": str(out / bench), "preset": PRESET,
-                         "min_test_episodes": cfg.min_test_episodes}, outputs=(bench,), after=conv_names))
+                        {"inputs": [str(out / ds) for ds in driving], "out": str(out / bench), "preset": PRESET,
+                         "min_test_episodes": cfg.min_test_episodes}, outputs=(bench,),
+                        after=tuple(n for n in conv_names if not n.startswith("convert-bddx"))))
+    if bddx_sets:
+        full = f"{DATASETS}/{FULL_PRESET}"
+        stages.append(Stage("subset-full", f"{me}:run_subset",
+                            {"inputs": [str(out / ds) for ds in converted], "out": str(out / full),
+                             "preset": FULL_PRESET, "min_test_episodes": cfg.min_test_episodes},
+                            outputs=(full,), after=conv_names))
     evals = []
     ckpts = dict(cfg.checkpoints)
     for agents in cfg.agents:
@@ -262,11 +333,31 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                                  "out": str(out / res), "config": config},
                                 outputs=(f"{res}/summary.json",), after=("subset",)))
             evals.append(name)
+    explain = [m for m in cfg.models if m in EXPLAIN] if bddx_sets else []
+    if explain:
+        config = config_fields(EvalConfig(split=Split.TEST.value, mode=EvalMode.OPEN_LOOP, rules=cfg.rules,
+                                          workers=cfg.workers, quiet=cfg.quiet))
+        for conv, ds in bddx_sets:
+            for m in explain:
+                res = f"{explain_dir(cfg.rules, ds)}/{m}"
+                name = f"explain-{ds.removeprefix(f'{DATASETS}/')}-{m}"
+                stages.append(Stage(name, f"{me}:run_evaluate",
+                                    {"dataset": str(out / ds), "model": m,
+                                     "checkpoint": str(Path(ckpts[m]).resolve()) if m in ckpts else None,
+                                     "out": str(out / res), "config": config},
+                                    outputs=(f"{res}/summary.json",), after=(conv,)))
+                evals.append(name)
     stages.append(Stage("report", f"{me}:finish",
                         {"out": str(out), "data": str(out / bench), "models": list(cfg.models),
-                         "evals": eval_dir(cfg.rules), "agents": list(cfg.agents)},
+                         "evals": eval_dir(cfg.rules), "agents": list(cfg.agents),
+                         "explained": [f"{explain_dir(cfg.rules, ds)}/{m}" for _, ds in bddx_sets for m in explain]},
                         outputs=(f"{REPORT}/index.html", "leaderboard.md", SCENARIOS_MD), after=tuple(evals)))
     return stages
+
+
+def explain_dir(rules: str, dataset: str) -> str:
+    """``eval/v<major>-<hash8>/open-loop/<dataset name>``: the open-loop explanation runs on one BDD-X dataset."""
+    return f"{eval_dir(rules)}/{EvalMode.OPEN_LOOP.value}/{Path(dataset).name}"
 
 
 def evaluate_stage(model: str, agents: str = AgentMode.LOG) -> str:
@@ -319,10 +410,16 @@ def result_dirs(evals: Path, models: list[str], agents: list[str] | None) -> dic
     return out
 
 
-def finish(out: str, data: str | None, models: list[str], evals: str = EVAL, agents: list[str] | None = None) -> None:
+def finish(out: str, data: str | None, models: list[str], evals: str = EVAL, agents: list[str] | None = None,
+           explained: list[str] | None = None) -> None:
     """Leaderboard files, per-scenario tables, the comparison table and the HTML report from the
-    evaluations under ``OUT/<evals>`` (:func:`result_dirs`)."""
+    evaluations under ``OUT/<evals>`` (:func:`result_dirs`); the explanation table from the open-loop
+    runs ``explained`` (folders under ``OUT``)."""
     o = Path(out)
+    runs = [o / d for d in explained or () if (o / d / "summary.json").exists()]
+    explain = explanation_table(load_results(runs)) if runs else []
+    write_bytes_atomic(o / EXPLANATIONS_MD, (render(explain, "md") if explain else
+                                             "no explanation scores (no BDD-X clips with videos)\n").encode())
     by_mode = result_dirs(o / evals, models, agents)
     if not any(by_mode.values()):
         raise MdnexError(o / evals, "no evaluation results")
@@ -352,14 +449,14 @@ def finish(out: str, data: str | None, models: list[str], evals: str = EVAL, age
                  intro="Measured rows: closed-loop evaluation by mdnex on the test split of the "
                        f"{PRESET} subset, agent modes: {modes} (one table each). "
                        "Reported rows: published numbers, shown for reference only.",
-                 stages=stages)
+                 stages=stages, extra=explain)
 
 
 def reproduce(cfg: ReproduceConfig, echo=print) -> list[StageRecord]:
     """Run (or resume) the whole job; prints the comparison table and the per-scenario SR / CR at the end."""
     stages = plan(cfg)
     records = run_pipeline(stages, cfg.out, quiet=cfg.quiet, echo=echo, jobs=cfg.jobs)
-    for name in ("comparison.md", SCENARIOS_MD):
+    for name in ("comparison.md", EXPLANATIONS_MD, SCENARIOS_MD):
         p = Path(cfg.out) / name
         if p.exists():
             echo(p.read_text())

@@ -371,6 +371,35 @@ def ablation_table(results: list[ModelResult], refuse_mixed: bool = False,
     return tables
 
 
+EXPLANATION_COLUMNS = ("Model", "Dataset", "Split", "Episodes", "Explained steps", "With reference", "BLEU-4",
+                       "ROUGE-L", "CIDEr-lite", "Consistency")
+
+
+def explanation_table(results: list[ModelResult]) -> list[Table]:
+    """Explanation scores of open-loop runs (``summary.json["explanations"]``, :mod:`mdnex.metrics.explain`):
+    BLEU-4 / ROUGE-L / CIDEr-lite against the reference explanations covering each queried frame, and the
+    share of explanations whose stated manoeuvre matches the logged one. ``[]`` when no run explained."""
+    cells, recs = [], []
+    for r in results:
+        e = r.summary.explanations or {}
+        if not e.get("steps"):
+            continue
+        rec = {"model": r.label, "dataset_fingerprint": r.dataset_fingerprint, "split": r.summary.split,
+               "episodes": r.summary.episodes_ok, "steps": int(e["steps"]),
+               "n_with_reference": int(e.get("n_with_reference") or 0),
+               **{k: _num(e.get(k)) for k in ("bleu4", "rouge_l", "cider_lite", "consistency")}}
+        recs.append(rec)
+        cells.append((r.label, dataset_cell(r), str(r.summary.split or "all"), str(rec["episodes"] or 0),
+                      str(rec["steps"]), str(rec["n_with_reference"]),
+                      *(fmt_value(rec[k]) for k in ("bleu4", "rouge_l", "cider_lite", "consistency"))))
+    if not recs:
+        return []
+    return [Table("Explanations (open loop, measured)", EXPLANATION_COLUMNS, tuple(cells), tuple(recs),
+                  ("BLEU-4 / ROUGE-L / CIDEr-lite against the human (or, for synthetic clips, the generated) "
+                   "explanations covering each queried frame; consistency: share of explanations whose stated "
+                   "manoeuvre matches what the logged ego did over the next 2 s",), "explanations")]
+
+
 def build_tables(results: list[ModelResult], kind: str = "sota", refuse_mixed: bool = False) -> list[Table]:
     if kind == "sota":
         return sota_tables(results, refuse_mixed=refuse_mixed)

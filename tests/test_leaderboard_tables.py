@@ -242,3 +242,25 @@ def test_open_loop_runs_merge_into_their_closed_loop_row(tmp_path):
     assert rows["solo"]["open_loop.l2_2s_m_uniad"] == 0.8
     (sota,) = build_tables(rs, "sota")
     assert [r["model"] for r in sota.records if r["kind"] == "measured"] == ["xyz"]
+
+
+def test_explanation_table_lists_open_loop_runs_that_explained(tmp_path):
+    from mdnex.leaderboard.tables import explanation_table
+
+    base = {"rules_version": "1.0.0", "rules_hash": RULES_HASH, "dataset_fingerprint": "b" * 64, "mode": "open-loop",
+            "episodes": 6, "episodes_ok": 6, "split": "test"}
+    runs = []
+    for name, expl in (("xyz", {"steps": 486, "n_with_reference": 480, "bleu4": 0.21, "rouge_l": 0.5,
+                                "cider_lite": float("nan"), "consistency": 0.75}),
+                       ("quiet", {"queries": 486, "with_explanation": 0})):
+        d = tmp_path / name
+        (d / "episodes").mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({**base, "model": {"name": name}, "explanations": expl}))
+        runs.append(d)
+    (t,) = explanation_table(load_results(runs))
+    assert [r["model"] for r in t.records] == ["xyz"]           # a run without explanations has no row
+    row = dict(zip(t.columns, t.cells[0]))
+    assert (row["Split"], row["Episodes"], row["Explained steps"], row["With reference"]) == ("test", "6", "486", "480")
+    assert (row["BLEU-4"], row["Consistency"], row["CIDEr-lite"]) == ("0.210", "0.750", "—")
+    assert t.records[0]["cider_lite"] is None and "| xyz |" in render([t], "md")
+    assert explanation_table(load_results(runs[1:])) == []

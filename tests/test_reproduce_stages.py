@@ -138,8 +138,19 @@ def test_plan_evaluates_every_bundled_model_in_both_agent_modes(tmp_path):
     assert DEFAULT_MODELS == tuple(BUILTIN_MODELS) and "pdm-planner" in DEFAULT_MODELS
     st = plan(ReproduceConfig(out=tmp_path))
     evals = [f"evaluate-{m}" for m in DEFAULT_MODELS] + [f"evaluate-{m}-reactive" for m in DEFAULT_MODELS]
-    assert [s.name for s in st] == ["synth", "convert-nuscenes", "convert-waymo", "subset", *evals, "report"]
+    assert [s.name for s in st] == ["synth", "synth-bddx", "convert-nuscenes", "convert-waymo", "convert-bddx",
+                                    "subset", "subset-full", *evals, "explain-bddx-xyz-drive", "report"]
     by = {s.name: s for s in st}
+    # the paper's subset leaves BDD-X out and does not wait for it; the full preset takes every source
+    assert by["subset"].after == ("convert-nuscenes", "convert-waymo")
+    assert not any("bddx" in i for i in by["subset"].kwargs["inputs"])
+    assert by["subset-full"].kwargs["preset"] == "md-nex-outdoor" and len(by["subset-full"].kwargs["inputs"]) == 3
+    explain = by["explain-bddx-xyz-drive"].kwargs
+    assert explain["config"]["mode"] == "open-loop" and explain["config"]["split"] == "test"
+    assert explain["dataset"] == str(tmp_path.resolve() / "datasets" / "bddx")
+    assert by["report"].kwargs["explained"] == [f"{eval_dir('v2')}/open-loop/bddx/xyz-drive"]
+    no_bddx = plan(ReproduceConfig(out=tmp_path, bddx_clips=0))
+    assert not any("bddx" in s.name or s.name == "subset-full" for s in no_bddx)
     for m in DEFAULT_MODELS:
         for agents in ("log", "reactive"):
             kw = by[evaluate_stage(m, agents)].kwargs
@@ -148,8 +159,9 @@ def test_plan_evaluates_every_bundled_model_in_both_agent_modes(tmp_path):
     # every stage is a library call: the leaderboard layer drives no command line
     assert all(s.func.startswith("mdnex.leaderboard.reproduce:") for s in st)
     json.dumps([s.kwargs for s in st])
-    assert by["report"].after == tuple(evals) and by["report"].kwargs["agents"] == ["log", "reactive"]
+    assert by["report"].after == (*evals, "explain-bddx-xyz-drive") and by["report"].kwargs["agents"] == ["log", "reactive"]
     only = plan(ReproduceConfig(out=tmp_path, models=("random",), agents=("reactive",)))
+    assert not any(s.name.startswith("explain-") for s in only)     # random writes no explanations
     assert [s.name for s in only][-2:] == ["evaluate-random-reactive", "report"]
     with pytest.raises(ValueError, match="unknown agent mode"):
         ReproduceConfig(out=tmp_path, agents=("replay",))
@@ -160,3 +172,24 @@ def test_plan_evaluates_every_bundled_model_in_both_agent_modes(tmp_path):
         (d / "summary.json").write_text("{}")
     found = result_dirs(base, ["expert", "random"], ["log", "reactive"])
     assert found == {"log": [base / "expert", base / "log" / "random"], "reactive": [base / "reactive" / "expert"]}
+
+
+def test_discover_finds_bddx_clips_only_with_their_videos(tmp_path):
+    from mdnex.leaderboard.reproduce import discover
+
+    nus = tmp_path / "nus" / "v1.0-mini"
+    nus.mkdir(parents=True)
+    for t in ("scene.json", "sample.json"):
+        (nus / t).write_text("[]")
+    clips = tmp_path / "bddx"
+    (clips / "videos").mkdir(parents=True)
+    (clips / "info").mkdir()
+    (clips / "BDD-X-Annotations_v1.csv").write_text("Input.Video\n")
+    (clips / "train.txt").write_text("")
+    csv_only = tmp_path / "published"           # the published CSV alone: annotation-only, nothing to score
+    csv_only.mkdir()
+    (csv_only / "BDD-X-Annotations_v1.csv").write_text("Input.Video\n")
+    found = discover((tmp_path,))
+    assert [b.annotations for b in found["bddx"]] == [str(clips / "BDD-X-Annotations_v1.csv")]
+    b = found["bddx"][0]
+    assert (b.videos, b.info, b.splits) == (str(clips / "videos"), str(clips / "info"), str(clips))

@@ -29,6 +29,8 @@ from mdnex.sim.reactive import AGENT_MODES
 @click.option("--agents", default=",".join(AGENT_MODES), show_default=True,
               help="Comma-separated agent modes; each model is evaluated once per mode (mdnex evaluate --agents).")
 @click.option("--scenes", type=click.IntRange(min=1), default=None, help="Scenes per format for mdnex synth.")
+@click.option("--bddx-clips", type=click.IntRange(min=0), default=None,
+              help="BDD-X clips of the synth world [default: as many as --scenes; 0: no BDD-X].")
 @seed_option(help="Synth seed.")
 @min_test_episodes_option(help="Test-split floor for the preset subset [default: 50 for synth, 1 with --data].",
                           default=None)
@@ -37,7 +39,7 @@ from mdnex.sim.reactive import AGENT_MODES
 @workers_option(help="Workers inside each convert / evaluate stage.")
 @jobs_option(help="Independent stages run at once (converters; evaluations of different models).")
 @quiet_option(help="No progress bars (stage lines still print).")
-def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, checkpoints, workers, jobs,
+def reproduce_cmd(data, out, models, agents, scenes, bddx_clips, seed, min_test_episodes, checkpoints, workers, jobs,
                   quiet) -> None:
     """Run the MD-NEX Outdoor-Driving main job end to end; finished stages are reused on rerun."""
     from mdnex.io.outputs import check_output_folder
@@ -59,7 +61,7 @@ def reproduce_cmd(data, out, models, agents, scenes, seed, min_test_episodes, ch
         pairs.append((model.strip(), path))
     try:
         cfg = ReproduceConfig(out=out, data=tuple(data), models=names, agents=modes, quiet=quiet, scenes=scenes,
-                              seed=seed, min_test_episodes=min_test_episodes, workers=workers, jobs=jobs,
+                              bddx_clips=bddx_clips, seed=seed, min_test_episodes=min_test_episodes, workers=workers, jobs=jobs,
                               checkpoints=tuple(pairs))
     except ValueError as e:
         raise click.UsageError(str(e)) from None

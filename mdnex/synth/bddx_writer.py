@@ -192,8 +192,9 @@ def merge(root: Path, parts: list[dict], seed: int) -> dict:
     sizes = {"csv": write_atomic(root / CSV_NAME, _csv_bytes(parts))}
     n = len(parts)
     order = np.random.default_rng([seed, 4, 6]).permutation(n)
-    n_test = int(round(SPLIT_SHARES[2][1] * n))
-    n_val = int(round(SPLIT_SHARES[1][1] * n))
+    # at least one test clip from 2 clips on and one val clip from 3 on, so a small world still scores
+    n_test = max(int(round(SPLIT_SHARES[2][1] * n)), int(n >= 2))
+    n_val = max(int(round(SPLIT_SHARES[1][1] * n)), int(n >= 3))
     split_of = {}
     for rank, i in enumerate(order):
         split_of[int(i)] = "test" if rank < n_test else "val" if rank < n_test + n_val else "train"
