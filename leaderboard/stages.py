@@ -22,6 +22,7 @@ from pathlib import Path
 
 from mdnex.errors import MdnexError
 from mdnex.io.atomic import write_json_atomic
+from mdnex.lifetime import die_with_parent
 
 MARKERS = ".stages"
 STAGES_JSON = "stages.json"
@@ -73,6 +74,8 @@ class StageRecord:
 
 RSS_ENV = "MDNEX_STAGE_RSS_FILE"
 """The child writes its own peak memory here (see :func:`_record_peak`)."""
+PARENT_ENV = "MDNEX_STAGE_PARENT_PID"
+"""The runner's pid: a stage child ends when the runner does (:func:`mdnex.lifetime.die_with_parent`)."""
 
 
 def _peak_rss_mb() -> float:
@@ -111,7 +114,7 @@ def _run_child(cmd: list[str], quiet: bool, env: dict | None) -> tuple[int, floa
 
     fd, rss_file = tempfile.mkstemp(prefix=".tmp-rss-")
     os.close(fd)
-    env = {**(os.environ if env is None else env), RSS_ENV: rss_file}
+    env = {**(os.environ if env is None else env), RSS_ENV: rss_file, PARENT_ENV: str(os.getpid())}
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None, stderr=subprocess.PIPE, env=env)
     tail = bytearray()
@@ -277,6 +280,10 @@ def _main(argv: list[str]) -> int:
     """Child entry point: ``mod:fn '{json}'`` calls the stage function with those keyword arguments."""
     import atexit
 
+    if os.environ.get(PARENT_ENV):
+        # a killed runner takes its stages with it, so nothing writes into OUT after the job is gone
+        # (the stage's own workers and sandboxes die with the stage in turn)
+        die_with_parent(int(os.environ[PARENT_ENV]))
     atexit.register(_record_peak)
     mod, fn = argv[0].split(":")
     kwargs = json.loads(argv[1]) if len(argv) > 1 else {}

@@ -159,7 +159,8 @@ def test_plan_evaluates_every_bundled_model_in_both_agent_modes(tmp_path):
     # every stage is a library call: the leaderboard layer drives no command line
     assert all(s.func.startswith("mdnex.leaderboard.reproduce:") for s in st)
     json.dumps([s.kwargs for s in st])
-    assert by["report"].after == (*evals, "explain-bddx-xyz-drive") and by["report"].kwargs["agents"] == ["log", "reactive"]
+    assert by["report"].after == (*evals, "explain-bddx-xyz-drive")
+    assert by["report"].kwargs["agents"] == ["log", "reactive"]
     only = plan(ReproduceConfig(out=tmp_path, models=("random",), agents=("reactive",)))
     assert not any(s.name.startswith("explain-") for s in only)     # random writes no explanations
     assert [s.name for s in only][-2:] == ["evaluate-random-reactive", "report"]
@@ -193,3 +194,46 @@ def test_discover_finds_bddx_clips_only_with_their_videos(tmp_path):
     assert [b.annotations for b in found["bddx"]] == [str(clips / "BDD-X-Annotations_v1.csv")]
     b = found["bddx"][0]
     assert (b.videos, b.info, b.splits) == (str(clips / "videos"), str(clips / "info"), str(clips))
+
+
+def sleep_forever(path: str) -> None:
+    """Stage function: announce this process's pid, then never finish."""
+    import os
+    import time
+
+    Path(path).write_text(str(os.getpid()))
+    while True:
+        time.sleep(0.1)
+
+
+@pytest.mark.chaos
+def test_killing_the_runner_ends_its_running_stages(tmp_path, env):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    pid_file = tmp_path / "stage.pid"
+    runner = ("import sys; from pathlib import Path; from mdnex.leaderboard.stages import Stage, run_pipeline; "
+              f"run_pipeline([Stage('s', func='test_reproduce_stages:sleep_forever', "
+              f"kwargs={{'path': {str(pid_file)!r}}})], Path({str(tmp_path)!r}), quiet=True, echo=lambda s: None)")
+    p = subprocess.Popen([sys.executable, "-c", runner], env=os.environ.copy())
+    deadline = time.time() + 60
+    while not pid_file.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    assert pid_file.exists(), "the stage never started"
+    stage_pid = int(pid_file.read_text())
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline:
+        try:
+            os.kill(stage_pid, 0)
+        except ProcessLookupError:
+            break
+        # reap it if it became our zombie (it is the runner's child, re-parented to init otherwise)
+        time.sleep(0.05)
+    else:
+        os.kill(stage_pid, signal.SIGKILL)
+        raise AssertionError("the stage outlived its killed runner by 10 s")
