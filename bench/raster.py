@@ -12,6 +12,14 @@ Methods:
   * devkit: ``NuScenesMap.get_map_mask`` in the devkit venv (subprocess, timed inside it).
 Anchors (perf-anchors.md, 3 layers): devkit 76 ms, per-frame 0.90 ms, cached 0.25 ms per crop.
 Target: >= 5,000 cached multi-layer crops/s per core.
+
+``bev_crops`` (all 13 layers, crops/s per core, every method run once per round, rounds
+interleaved so the ratios share the load): the earlier algorithm (``_old_*``, frozen copies:
+one affine + one warp per pose, unpack by ``np.right_shift`` into uint8, blobs as
+``encode_bev(unpack(words))``) against the current paths, for the stored crops (packed words,
+blobs, uint8 layers, torch unpack of the words) and for the simulator's per-step crops
+(``SIM_EPISODES`` episodes, one pose each per step, ``crops_at``). Every new output is checked
+equal to the old one before timing.
 """
 
 from __future__ import annotations
@@ -32,14 +40,207 @@ from mdnex import constants as C
 from mdnex.converters.nuscenes.maps import ExpansionMap
 from mdnex.converters.nuscenes.minimal import LOCATION, write_dataroot
 from mdnex.converters.scenarionet.unpickle import load as scenarionet_load
+from mdnex.format.bev import encode_bev, encode_words_batch, unpack_layers
+from mdnex.geometry.se2 import to_local
 from mdnex.raster.draw import draw_geometries
-from mdnex.raster.region import MAP_TO_BEV, build_region
+from mdnex.raster.polygon_set import CROP_CENTER_PX
+from mdnex.raster.region import MAP_TO_BEV, ROUTE_WIDTH_M, build_region, crops_at, draw_route_layer
 from mdnex.synth.nuscenes_map import MapExpansionBuilder
 
 REPO = Path(__file__).resolve().parents[1]
 N_POSES = 200
 REPEATS = 5
 THREE = {"drivable_area": "drivable_area", "lane": "lane_surface", "lane_divider": "lane_divider"}
+SIM_EPISODES = 8
+"""Episodes per simulator step in the per-step crop figure."""
+TORCH_BATCH = 32
+"""Crops per torch unpack call (a training batch)."""
+
+
+# --- the earlier crop algorithm, kept verbatim as the anchor -------------------------------------
+def _old_unpack(words, n_layers, out=None):
+    words = np.asarray(words, dtype=np.uint16)
+    shifts = np.asarray(range(n_layers), dtype=np.uint16)
+    if out is None:
+        out = np.empty(words.shape[:-2] + (len(shifts),) + words.shape[-2:], dtype=np.uint8)
+    np.right_shift(words[..., None, :, :], shifts.reshape(-1, 1, 1), out=out, casting="unsafe")
+    np.bitwise_and(out, 1, out=out)
+    return out
+
+
+def _old_warp_words(region, x_m, y_m, yaw_rad, signal_states):
+    m = region.raster_from_ego_affine(x_m, y_m, yaw_rad)
+    size = (C.BEV_SIZE_PX, C.BEV_SIZE_PX)
+    out = cv2.warpAffine(region.words, m, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    if signal_states and region.signal_ids is not None:
+        lut = region._signal_lut(signal_states)
+        if lut is not None:
+            ids = cv2.warpAffine(region.signal_ids, m, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            out |= lut[ids]
+    return out
+
+
+def _old_crops_words(region, x_m, y_m, yaw_rad, signal_states_per_frame=None):
+    x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
+    n = len(x)
+    out = np.empty((n, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint16)
+    for t in range(n):
+        out[t] = _old_warp_words(region, x[t], y[t], yaw[t],
+                                 signal_states_per_frame[t] if signal_states_per_frame is not None else None)
+    if region.polygons is not None:
+        for a in range(0, n, 64):
+            z = slice(a, a + 64)
+            region.polygons.fill_crops(out[z], x[z], y[z], yaw[z], region.resolution_mpp)
+    return out
+
+
+def _old_crops(region, x_m, y_m, yaw_rad, signal_states_per_frame=None):
+    words = _old_crops_words(region, x_m, y_m, yaw_rad, signal_states_per_frame)
+    n_layers = len(region.layers)
+    out = np.empty((len(words), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint8)
+    for t in range(len(words)):
+        _old_unpack(words[t], n_layers, out=out[t])
+    return out
+
+
+def _old_sim_step(regions, x, y, yaw, states, route_xy=None):
+    """The simulator's per-step crop as it was: one ``crops`` call per episode, copied into the batch,
+    then (``route_xy`` given) the navigation route redrawn into the route layer."""
+    out = np.zeros((len(regions), len(C.BEV_LAYERS), C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
+    for k, region in enumerate(regions):
+        crop = _old_crops(region, x[k], y[k], yaw[k], [states[k] or {}])[0]
+        out[k, : crop.shape[0]] = crop
+        if route_xy is not None:
+            layer = out[k, region.layers.index("route")]
+            layer[:] = 0
+            _old_draw_route_layer(layer, route_xy, x[k], y[k], yaw[k], region.resolution_mpp)
+    return out
+
+
+def _new_sim_step(regions, x, y, yaw, states, route_xy=None):
+    """The simulator's per-step crop now (``metrics/rollout.py``): one ``crops_at`` call, then the route."""
+    out = np.zeros((len(regions), len(C.BEV_LAYERS), C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
+    crops_at(regions, x, y, yaw, states, out=out)
+    if route_xy is not None:
+        for k, region in enumerate(regions):
+            layer = out[k, region.layers.index("route")]
+            layer[:] = 0
+            draw_route_layer(layer, route_xy, x[k], y[k], yaw[k], region.resolution_mpp)
+    return out
+
+
+def _old_draw_route_layer(layer, route_xy, x_m, y_m, yaw_rad, resolution_mpp):
+    """The route layer as it was drawn: through shapely LineStrings and ``draw_geometries``."""
+    near = np.hypot(route_xy[:, 0] - x_m, route_xy[:, 1] - y_m) < 40.0
+    near = near | np.roll(near, 1) | np.roll(near, -1)
+    if near.sum() < 2:
+        return
+    ex, ey = to_local(route_xy[near, 0], route_xy[near, 1], x_m, y_m, yaw_rad)
+    px = np.stack([CROP_CENTER_PX - ey / resolution_mpp, CROP_CENTER_PX - ex / resolution_mpp], axis=1)
+    width = max(1, int(round(ROUTE_WIDTH_M / resolution_mpp)))
+    runs = np.split(px, np.flatnonzero(np.diff(np.flatnonzero(near)) > 1) + 1)
+    draw_geometries(layer, [shapely.linestrings(r) for r in runs if len(r) >= 2], lambda q: q, width, 0)
+
+
+def _interleaved(fns: dict, n: int, repeats: int = REPEATS) -> tuple[dict, dict]:
+    """(median, best) ms per crop of each ``fns`` entry over ``repeats`` rounds, every method once per round.
+
+    On a loaded machine the best round is the steadier estimate of a method's own cost."""
+    runs = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            runs[k].append((time.perf_counter() - t) / n * 1e3)
+    return {k: float(np.median(v)) for k, v in runs.items()}, {k: float(np.min(v)) for k, v in runs.items()}
+
+
+def _bev_crops(region, x, y, yaw) -> dict:
+    """Old vs new crop paths, all 13 layers, same poses, interleaved rounds (see the module docstring)."""
+    import torch
+
+    from mdnex.io.torch_dataset import _unpack_words_ops, unpack_words_torch
+
+    torch.set_num_threads(1)
+    n, n_layers = len(x), len(region.layers)
+    lanes = list(region.signal_lane_ids)
+    states = [{lane: ("red", "green", "yellow")[(t + j) % 3] for j, lane in enumerate(lanes)} for t in range(n)]
+    words = region.crops_words(x, y, yaw, states)
+    # correctness first: every new path equals the old one bit for bit
+    assert np.array_equal(words, _old_crops_words(region, x, y, yaw, states))
+    assert np.array_equal(region.crops(x, y, yaw, states), _old_crops(region, x, y, yaw, states))
+    assert encode_words_batch(words, n_layers) == [encode_bev(_old_unpack(w, n_layers)) for w in words]
+
+    def torch_unpack(fn=unpack_words_torch):  # a training batch at a time; on CPU tensors: the numpy path
+        for a in range(0, n, TORCH_BATCH):
+            fn(torch.from_numpy(words[a:a + TORCH_BATCH].view(np.int16)), n_layers)
+
+    assert np.array_equal(unpack_words_torch(torch.from_numpy(words[:4].view(np.int16)), n_layers).numpy(),
+                          _old_unpack(words[:4], n_layers))
+    # simulator: SIM_EPISODES episodes (the region, shared), each at its own pose of the track per step
+    b = SIM_EPISODES
+    regions = [region] * b
+    steps = n // b  # N_POSES is a multiple of SIM_EPISODES: every method times n crops
+    order = np.arange(steps * b).reshape(b, steps).T  # step s: poses s, steps + s, ...
+
+    route_xy = np.column_stack([x, y])  # the navigation route: here the track itself
+
+    def sim(step_fn, route=None):
+        for s in range(steps):
+            q = order[s]
+            step_fn(regions, x[q], y[q], yaw[q], [states[i] for i in q], route)
+
+    layer = np.zeros((C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
+
+    def route_redraw(draw):
+        for t in range(n):
+            layer[:] = 0
+            draw(layer, route_xy, x[t], y[t], yaw[t], region.resolution_mpp)
+
+    for s in range(steps):
+        q = order[s]
+        args = (regions, x[q], y[q], yaw[q], [states[i] for i in q])
+        assert np.array_equal(_new_sim_step(*args), _old_sim_step(*args))
+        assert np.array_equal(_new_sim_step(*args, route_xy), _old_sim_step(*args, route_xy))
+    ms, best = _interleaved({
+        "old_packed_words": lambda: _old_crops_words(region, x, y, yaw, states),
+        "new_packed_words": lambda: region.crops_words(x, y, yaw, states),
+        "old_blobs": lambda: [encode_bev(_old_unpack(w, n_layers)) for w in _old_crops_words(region, x, y, yaw,
+                                                                                             states)],
+        "new_blobs": lambda: encode_words_batch(region.crops_words(x, y, yaw, states), n_layers),
+        "old_uint8_layers": lambda: _old_crops(region, x, y, yaw, states),
+        "new_uint8_layers": lambda: region.crops(x, y, yaw, states),
+        "new_packed_words_then_torch_unpack": lambda: (region.crops_words(x, y, yaw, states), torch_unpack()),
+        "unpack_only_old": lambda: [_old_unpack(w, n_layers) for w in words],
+        "unpack_only_new": lambda: [unpack_layers(w, n_layers) for w in words],
+        "unpack_only_torch_cpu": torch_unpack,
+        "unpack_only_torch_ops_cpu": lambda: torch_unpack(_unpack_words_ops),  # the device path, run on CPU
+        "old_sim_step": lambda: sim(_old_sim_step),
+        "new_sim_step": lambda: sim(_new_sim_step),
+        "old_sim_step_with_route": lambda: sim(_old_sim_step, route_xy),
+        "new_sim_step_with_route": lambda: sim(_new_sim_step, route_xy),
+        "old_route_redraw": lambda: route_redraw(_old_draw_route_layer),
+        "new_route_redraw": lambda: route_redraw(draw_route_layer),
+    }, n, repeats=7)
+    rate = {k: round(1e3 / v) for k, v in ms.items()}
+    rate_best = {k: round(1e3 / v) for k, v in best.items()}
+    pairs = [("packed_words", "old_packed_words", "new_packed_words"), ("blobs", "old_blobs", "new_blobs"),
+             ("uint8_layers", "old_uint8_layers", "new_uint8_layers"),
+             ("uint8_layers_vs_packed_plus_torch_unpack", "old_uint8_layers", "new_packed_words_then_torch_unpack"),
+             ("unpack_only", "unpack_only_old", "unpack_only_new"), ("sim_step", "old_sim_step", "new_sim_step"),
+             ("sim_step_with_route", "old_sim_step_with_route", "new_sim_step_with_route"),
+             ("route_redraw", "old_route_redraw", "new_route_redraw")]
+    return {"layers": n_layers, "crops": n, "sim_episodes_per_step": b, "torch_batch": TORCH_BATCH,
+            "signal_lanes": len(lanes), "thin_polygons": 0 if region.polygons is None else len(region.polygons),
+            "ms_per_crop": {k: round(v, 4) for k, v in ms.items()}, "crops_per_s_per_core": rate,
+            "crops_per_s_per_core_best_round": rate_best,
+            "new_over_old": {name: round(ms[old] / ms[new], 2) for name, old, new in pairs},
+            "new_over_old_best_round": {name: round(best[old] / best[new], 2) for name, old, new in pairs},
+            "identical_to_old": True,
+            "new_at_least_10k_per_s_best_round": {k: v >= 10_000 for k, v in rate_best.items()
+                                                  if k.startswith("new_")}}
 
 
 def _track(elements, n):
@@ -204,6 +405,7 @@ def main(argv=()) -> dict:
             region.crop(x[t], y[t], yaw[t], layers=three_layers)
 
     res["cached_3_layers_ms"] = _median_ms(three, N_POSES)
+    bev_crops = _bev_crops(region, x, y, yaw)
 
     layer_bev = np.array([MAP_TO_BEV.get(l, "") for l in el["layer"]], dtype=object)
     geoms = el["geometry"].to_numpy()
@@ -230,6 +432,7 @@ def main(argv=()) -> dict:
         "ratios": {"per_frame_3 / cached_3": round(res["per_frame_3_layers_ms"] / res["cached_3_layers_ms"], 2),
                    "per_frame_all / cached_all": round(res["per_frame_all_static_layers_ms"]
                                                        / res["cached_all_layers_ms"], 2)},
+        "bev_crops": bev_crops,
         "devkit_get_map_mask": dk,
         "anchors_ms": {"devkit": 76, "per_frame": 0.90, "cached": 0.25},
     }

@@ -20,12 +20,12 @@ import shapely
 from mdnex import constants as C
 from mdnex.errors import MdnexError
 from mdnex.format import schema as S
-from mdnex.format.bev import encode_bev
+from mdnex.format.bev import encode_words_batch
 from mdnex.format.records import CameraCalibration, EpisodeMeta, GlobalOrigin, VehicleSpec
 from mdnex.geometry.se2 import to_local, wrap_angle
 from mdnex.io.writer import EpisodeData
 from mdnex.metrics.rules import load_rules
-from mdnex.raster.region import build_region, unpack_words
+from mdnex.raster.region import build_region
 from mdnex.sim.labels import build_ego_frames, origin_of
 
 ASSEMBLER_VERSION = "1.0.0"
@@ -327,7 +327,7 @@ def _assemble_window(log: SourceLog, maps: _MapIndex, eid: str, start: int, stop
     n_layers = len(region.layers)
     # binary columns go straight to Arrow: the pandas route copies them through a thread pool
     bev = pa.table({"frame_index": pa.array(np.arange(len(frames), dtype=np.int32)),
-                    "bev": pa.array([encode_bev(unpack_words(w, n_layers)) for w in words], type=pa.binary())},
+                    "bev": pa.array(encode_words_batch(words, n_layers), type=pa.binary())},  # packed, no unpack
                    schema=S.BEV)
 
     lineage = dict(log.lineage)

@@ -5,6 +5,8 @@ Sample keys (float32 tensors unless noted):
           False without an image). JPEGs decode at a DCT-reduced size when less than full
           resolution is asked for (:func:`decode_camera`).
   bev     (C, 256, 256) uint8 stored BEV crop at the logged pose, {0, 1} (cast on the batch)
+  bev_packed (C, 256 * 256 / 8) uint8 the same crop still packed (bit planes of the stored blob):
+          8x fewer bytes through the collate and to the device; :func:`unpack_planes` there
   goal    (5,)  ``geometry.route.WAYPOINT_FIELDS`` (``Observations.goal``)
   ego     (4,)  ``observation.EGO_FIELDS`` (steer = previous frame's label)
   action  (2,)  expert steer_rad, speed_norm
@@ -20,7 +22,7 @@ import cv2
 import numpy as np
 import torch
 
-from mdnex.format.bev import decode_bev
+from mdnex.format.bev import decode_bev, decode_planes, unpack_layers
 from mdnex.geometry.route import WAYPOINT_FIELDS
 
 _LABELS = ["steer_rad", "speed_norm"]
@@ -124,6 +126,49 @@ def decode_camera(jpeg: bytes, size: int | tuple[int, int], max_reduction: int =
     return out
 
 
+_PLANE_SHIFTS = torch.arange(7, -1, -1, dtype=torch.uint8)
+"""Bit k of a plane byte is pixel 7 - k (``np.packbits`` big-endian order)."""
+
+
+def unpack_planes(planes: torch.Tensor, height: int, width: int, dtype: torch.dtype = torch.uint8) -> torch.Tensor:
+    """(..., C, H * W / 8) uint8 bit planes (a blob's payload) -> (..., C, H, W) {0, 1} of ``dtype``.
+
+    Equal to ``decode_bev`` bit for bit. On the tensor's device (e.g. after ``.to("cuda")``: the
+    planes are 8x smaller than the uint8 layers); CPU tensors go through ``np.unpackbits``.
+    """
+    shape = (*planes.shape[:-1], height, width)
+    if planes.device.type == "cpu":
+        bits = torch.from_numpy(np.unpackbits(np.ascontiguousarray(planes.numpy()), axis=-1).reshape(shape))
+    else:
+        bits = _unpack_planes_ops(planes).reshape(shape)
+    return bits.to(dtype)
+
+
+def _unpack_planes_ops(planes: torch.Tensor) -> torch.Tensor:
+    """(..., P) uint8 -> (..., P, 8) uint8 {0, 1}, in torch ops on the tensor's device."""
+    return (planes[..., None] >> _PLANE_SHIFTS.to(planes.device)) & 1
+
+
+def unpack_words_torch(words: torch.Tensor, n_layers: int, dtype: torch.dtype = torch.uint8) -> torch.Tensor:
+    """(..., H, W) uint16 words viewed as int16 (``torch.from_numpy(w.view(np.int16))``) -> (..., C, H, W).
+
+    Layer k = bit k, {0, 1} of ``dtype``; equal to ``mdnex.format.bev.unpack_layers`` bit for bit.
+    On the tensor's device (the arithmetic shift's sign bits are masked off); CPU tensors go
+    through ``unpack_layers`` (uint8 SIMD shifts), which is several times faster there.
+    """
+    if words.device.type == "cpu" and words.dtype == torch.int16:
+        bits = torch.from_numpy(unpack_layers(np.ascontiguousarray(words.numpy()).view(np.uint16), n_layers))
+    else:
+        bits = _unpack_words_ops(words, n_layers)
+    return bits.to(dtype)
+
+
+def _unpack_words_ops(words: torch.Tensor, n_layers: int) -> torch.Tensor:
+    """(..., H, W) int16 -> (..., n_layers, H, W) {0, 1} in torch ops on the tensor's device."""
+    shifts = torch.arange(n_layers, dtype=words.dtype, device=words.device).reshape(n_layers, 1, 1)
+    return (words[..., None, :, :] >> shifts) & 1
+
+
 class FrameDataset(torch.utils.data.Dataset):
     """Frames of the episodes of ``dataset`` (optionally one split), for training."""
 
@@ -158,7 +203,7 @@ class FrameDataset(torch.utils.data.Dataset):
             "ego": np.c_[fr[_EGO_COLUMNS].to_numpy(np.float32), prev_steer.astype(np.float32)],
             "action": fr[_LABELS].to_numpy(np.float32),
         }
-        if "bev" in self.inputs:
+        if "bev" in self.inputs or "bev_packed" in self.inputs:
             idx, blobs = ep.bev_blobs()
             arrays["bev"] = dict(zip(idx.tolist(), blobs))
         if "camera" in self.inputs:
@@ -181,6 +226,9 @@ class FrameDataset(torch.utils.data.Dataset):
         if "bev" in self.inputs:
             blob = a["bev"].get(f)
             out["bev"] = torch.from_numpy(decode_bev(blob)) if blob is not None else None
+        if "bev_packed" in self.inputs:
+            blob = a["bev"].get(f)
+            out["bev_packed"] = torch.from_numpy(decode_planes(blob)[3].copy()) if blob is not None else None
         if "camera" in self.inputs:
             jpeg = a["camera"].get(f)
             out["has_image"] = torch.tensor(jpeg is not None)

@@ -23,7 +23,7 @@ import shapely
 from mdnex import constants as C
 from mdnex.format.bev import unpack_layers as unpack_words
 from mdnex.geometry.se2 import to_local
-from mdnex.raster.draw import draw_geometries, lane_chevrons
+from mdnex.raster.draw import SHIFT_BITS, draw_geometries, lane_chevrons
 from mdnex.raster.polygon_set import CROP_CENTER_PX, PolygonSet
 
 SIGNAL_BITS = {"red": "signal_red", "flashing_red": "signal_red",
@@ -136,11 +136,28 @@ class RegionRaster:
             self.polygons.fill_crop(out, x_m, y_m, yaw_rad, self.resolution_mpp)
         return out
 
-    def _warp_words(self, x_m: float, y_m: float, yaw_rad: float, signal_states: dict[str, str] | None) -> np.ndarray:
-        """The region words (and lit signal bars) warped to one pose; no per-crop polygons."""
-        m = self.raster_from_ego_affine(x_m, y_m, yaw_rad)
+    def raster_from_ego_affines(self, x_m, y_m, yaw_rad) -> np.ndarray:
+        """(N, 2, 3) float64: :meth:`raster_from_ego_affine` for N poses [m, m, rad], vectorised (equal bit for bit)."""
+        x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
+        s, k = np.sin(yaw), np.cos(yaw)
+        u0 = (x - self.x0_m) / self.resolution_mpp
+        v0 = (y - self.y0_m) / self.resolution_mpp
+        c0 = CROP_CENTER_PX
+        m = np.empty((len(x), 2, 3), dtype=np.float64)
+        m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = s, -k, u0 + c0 * (k - s)
+        m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = -k, -s, v0 + c0 * (s + k)
+        return m
+
+    def _warp_words(self, x_m: float, y_m: float, yaw_rad: float, signal_states: dict[str, str] | None,
+                    m: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
+        """The region words (and lit signal bars) warped to one pose; no per-crop polygons.
+
+        ``m``: the pose's 2x3 affine if already computed; ``out``: (256, 256) uint16 destination.
+        """
+        if m is None:
+            m = self.raster_from_ego_affine(x_m, y_m, yaw_rad)
         size = (C.BEV_SIZE_PX, C.BEV_SIZE_PX)
-        out = cv2.warpAffine(self.words, m, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        out = cv2.warpAffine(self.words, m, size, dst=out, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         if signal_states and self.signal_ids is not None:
             lut = self._signal_lut(signal_states)
@@ -164,30 +181,43 @@ class RegionRaster:
             return unpack_words(words, len(self.layers))
         return unpack_words(words, bits=[self.layers.index(name) for name in layers])
 
-    def crops_words(self, x_m, y_m, yaw_rad, signal_states_per_frame=None) -> np.ndarray:
-        """(N, 256, 256) uint16 packed crops at N poses; optional list of N signal-state dicts.
+    def crops_words(self, x_m, y_m, yaw_rad, signal_states_per_frame=None, out: np.ndarray | None = None
+                    ) -> np.ndarray:
+        """(N, 256, 256) uint16 packed crops at N poses [m, m, rad]; optional list of N signal-state dicts.
 
-        Equal to N ``crop_words`` calls; the per-crop polygon fill runs batched.
+        Equal to N ``crop_words`` calls, bit for bit: the N affines are computed at once, each
+        warp writes straight into ``out`` (given: (N, 256, 256) uint16), and the per-crop
+        polygon fill runs batched.
         """
         x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
         n = len(x)
         if signal_states_per_frame is not None and len(signal_states_per_frame) != n:
             raise ValueError(f"{len(signal_states_per_frame)} signal-state dicts for {n} poses")
-        out = np.empty((n, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint16)
+        if out is None:
+            out = np.empty((n, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint16)
+        elif out.shape != (n, C.BEV_SIZE_PX, C.BEV_SIZE_PX) or out.dtype != np.uint16:
+            raise ValueError(f"crops_words out must be ({n}, {C.BEV_SIZE_PX}, {C.BEV_SIZE_PX}) uint16")
+        m = self.raster_from_ego_affines(x, y, yaw)
         for t in range(n):
-            out[t] = self._warp_words(x[t], y[t], yaw[t],
-                                      signal_states_per_frame[t] if signal_states_per_frame is not None else None)
+            states = signal_states_per_frame[t] if signal_states_per_frame is not None else None
+            self._warp_words(x[t], y[t], yaw[t], states, m[t], out[t])
         if self.polygons is not None:
             for a in range(0, n, _FILL_BATCH):  # bounded memory: (batch, vertices, 2) float64
                 z = slice(a, a + _FILL_BATCH)
                 self.polygons.fill_crops(out[z], x[z], y[z], yaw[z], self.resolution_mpp)
         return out
 
-    def crops(self, x_m, y_m, yaw_rad, signal_states_per_frame=None) -> np.ndarray:
-        """(N, C, 256, 256) uint8 {0, 1} crops at N episode-local poses."""
+    def crops(self, x_m, y_m, yaw_rad, signal_states_per_frame=None, out: np.ndarray | None = None) -> np.ndarray:
+        """(N, C, 256, 256) uint8 {0, 1} crops at N episode-local poses [m, m, rad], C = ``len(self.layers)``.
+
+        ``out``: optional (N, C, 256, 256) uint8 destination (a view such as ``batch[k:k+1, :C]`` works).
+        """
         words = self.crops_words(x_m, y_m, yaw_rad, signal_states_per_frame)
         n_layers = len(self.layers)
-        out = np.empty((len(words), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint8)
+        if out is None:
+            out = np.empty((len(words), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint8)
+        elif out.shape != (len(words), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX):
+            raise ValueError(f"crops out must have shape {(len(words), n_layers, C.BEV_SIZE_PX, C.BEV_SIZE_PX)}")
         for t in range(len(words)):  # frame by frame: the packed crop stays in cache while it is unpacked
             unpack_words(words[t], n_layers, out=out[t])
         return out
@@ -243,6 +273,27 @@ class RegionRaster:
             raise ValueError(f"region raster lacks the array {err}") from None
 
 
+def crops_at(regions, x_m, y_m, yaw_rad, signal_states=None, out: np.ndarray | None = None) -> np.ndarray:
+    """One crop per (region, pose): (N, C_max, 256, 256) uint8 {0, 1}, e.g. one simulator step of N episodes.
+
+    ``regions``: N ``RegionRaster`` (one per episode); ``x_m, y_m, yaw_rad``: (N,) episode-local poses
+    [m, m, rad]; ``signal_states``: N dicts (or None). Crop k fills ``out[k, :len(regions[k].layers)]``
+    (``out``: (N, C, 256, 256) uint8, zeros elsewhere when allocated here), equal bit for bit to
+    ``regions[k].crops(x[k], y[k], yaw[k], [signal_states[k]])[0]``.
+    """
+    x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
+    n = len(regions)
+    if not (len(x) == len(y) == len(yaw) == n) or (signal_states is not None and len(signal_states) != n):
+        raise ValueError(f"crops_at needs one pose (and signal-state dict) per region, got {n} regions")
+    if out is None:
+        c = max((len(r.layers) for r in regions), default=len(C.BEV_LAYERS))
+        out = np.zeros((n, c, C.BEV_SIZE_PX, C.BEV_SIZE_PX), dtype=np.uint8)
+    for k, region in enumerate(regions):
+        states = [signal_states[k] or {}] if signal_states is not None else None
+        region.crops(x[k:k + 1], y[k:k + 1], yaw[k:k + 1], states, out=out[k:k + 1, :len(region.layers)])
+    return out
+
+
 def draw_route_layer(layer: np.ndarray, route_xy: np.ndarray, x_m: float, y_m: float, yaw_rad: float,
                      resolution_mpp: float = C.BEV_RESOLUTION_MPP) -> None:
     """Draw a route polyline (R, 2) [m, episode-local] into one heading-up crop layer (256, 256) uint8.
@@ -250,15 +301,28 @@ def draw_route_layer(layer: np.ndarray, route_xy: np.ndarray, x_m: float, y_m: f
     Same pixel convention as the crops (crop pixel (i, j) is ego-frame ((127-i) res, (127-j) res))
     and the same ``ROUTE_WIDTH_M`` line as the stored route layer; only the part within 40 m is drawn.
     """
-    near = np.hypot(route_xy[:, 0] - x_m, route_xy[:, 1] - y_m) < 40.0
-    near = near | np.roll(near, 1) | np.roll(near, -1)  # keep the segments that enter the window
-    if near.sum() < 2:
+    within = np.hypot(route_xy[:, 0] - x_m, route_xy[:, 1] - y_m) < 40.0
+    if len(within) < 2:
         return
-    ex, ey = to_local(route_xy[near, 0], route_xy[near, 1], x_m, y_m, yaw_rad)
-    px = np.stack([CROP_CENTER_PX - ey / resolution_mpp, CROP_CENTER_PX - ex / resolution_mpp], axis=1)
+    # keep the segments that enter the window: each point's neighbours too (cyclic, as np.roll)
+    near = within.copy()
+    near[1:] |= within[:-1]
+    near[0] |= within[-1]
+    near[:-1] |= within[1:]
+    near[-1] |= within[0]
+    idx = np.flatnonzero(near)
+    if len(idx) < 2:
+        return
+    ex, ey = to_local(route_xy[idx, 0], route_xy[idx, 1], x_m, y_m, yaw_rad)
+    px = np.empty((len(idx), 2), dtype=np.float64)
+    px[:, 0] = CROP_CENTER_PX - ey / resolution_mpp
+    px[:, 1] = CROP_CENTER_PX - ex / resolution_mpp
     width = max(1, int(round(ROUTE_WIDTH_M / resolution_mpp)))
-    runs = np.split(px, np.flatnonzero(np.diff(np.flatnonzero(near)) > 1) + 1)
-    draw_geometries(layer, [shapely.linestrings(r) for r in runs if len(r) >= 2], lambda q: q, width, 0)
+    # straight to cv2.polylines, as draw_geometries draws LineStrings: vertices with SHIFT_BITS fractional bits
+    pts = np.round(px * float(1 << SHIFT_BITS)).astype(np.int32)
+    runs = [r for r in np.split(pts, np.flatnonzero(np.diff(idx) > 1) + 1) if len(r) >= 2]
+    if runs:
+        cv2.polylines(layer, runs, False, 1, thickness=width, lineType=cv2.LINE_8, shift=SHIFT_BITS)
 
 
 def _grid(bounds_m, resolution_mpp: float) -> tuple[float, float, int, int]:

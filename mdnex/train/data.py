@@ -102,7 +102,7 @@ class SampleSet:
         bev_full = unpack_layers_batch(words)
         out = {
             "camera": torch.from_numpy(a["camera"][idx].astype(np.float32) / 255.0).to(device),
-            "bev": torch.from_numpy(bev_full.astype(np.float32)).to(device),
+            "bev": torch.from_numpy(bev_full).to(device).float(),  # uint8 to the device (4x fewer bytes), cast there
             "goal": torch.from_numpy(goal).to(device),
             "ego": torch.from_numpy(np.ascontiguousarray(ego)).to(device),
             "action": torch.from_numpy(action).to(device),
@@ -114,9 +114,14 @@ class SampleSet:
 
 
 def unpack_layers_batch(words: np.ndarray) -> np.ndarray:
-    """(B, H, W) uint16 -> (B, C, H, W) uint8."""
+    """(B, H, W) uint16 -> (B, C, H, W) uint8 {0, 1}, C = len(BEV_LAYERS); crop by crop into one array."""
     n = len(C.BEV_LAYERS)
-    return np.stack([unpack_layers(w, n) for w in words]) if len(words) else np.zeros((0, n, 1, 1), np.uint8)
+    if not len(words):
+        return np.zeros((0, n, 1, 1), np.uint8)
+    out = np.empty((len(words), n) + words.shape[1:], np.uint8)
+    for b in range(len(words)):  # one packed crop at a time stays in cache while it is unpacked
+        unpack_layers(words[b], n, out=out[b])
+    return out
 
 
 def _explanation_targets(ep, frame_idx: np.ndarray, fr, auto: bool) -> tuple[list[str], np.ndarray]:
