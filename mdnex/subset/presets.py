@@ -3,7 +3,8 @@
 ``md-nex-outdoor`` is the full MD-NEX Outdoor-Driving benchmark: BDD-X clips, nuScenes and Waymo
 episodes, split by log (a BDD-X video is a log: its rows never span two splits) in the benchmark's
 proportions, stratified by source. ``md-nex-outdoor-nw`` is built from it by leaving BDD-X out, with
-the same split recipe, so its episodes (and dataset fingerprint) are those it always had.
+the same split recipe, so its episodes (and dataset fingerprint) are those it always had. (A test
+floor counts each build's own test split, so with one the two builds' nuScenes / Waymo tests differ.)
 
 ``md-nex-outdoor-nw`` is the MD-NEX Outdoor-Driving subset the XYZ-Drive evaluation uses:
 nuScenes and Waymo episodes only (BDD-X clips are excluded because they lack the full set
