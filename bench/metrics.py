@@ -1,25 +1,37 @@
-"""Closed-loop rollout + rule tests without a model: episodes per second per core.
+"""Closed-loop rollout + rule tests without a model: episodes per second per core, before and after.
 
 World: the golden straight two-lane road, 200-frame episodes (20 s), 100 logged agents
 each (platoons in both lanes, parked cars on the shoulder, pedestrians on the verge). The
 "model" replays precomputed actions (expert labels with a per-episode speed factor and
-some lane drift), so collisions, wrong-way and off-road events occur. The same rollout
-runs twice in one process: with the float32 separating-axis test (numpy) and with a
-shapely reference (vectorised ``shapely.intersects`` on box polygons per step); both
-must give identical outcomes. Reported anchors (overlap checks alone, ~100 agents x 200
-steps, median of 9 runs on a reference machine): shapely loop 1.24 ep/s, shapely
-vectorised 19.5 ep/s, numpy SAT 662 ep/s; target >= 300 ep/s for the whole rollout + rules
-and >= 20x the shapely reference. The same worlds also run under rules v1 in the same
-process, as the side-by-side anchor of the v2 rollout, and with reactive (IDM) agents.
+some lane drift), so collisions, wrong-way and off-road events occur.
+
+One process runs, on the same worlds and actions, for rules v1 and v2 and for ``log`` and
+``reactive`` agents: ``before``, the per-step rule path as it was (``bench/_metrics_anchor.py``:
+every ego against every agent box, dense IDM leader search), and ``after``, the current
+:class:`~mdnex.metrics.rollout.BatchRollout` (centre-distance broad phase before the
+separating-axis test, one map lookup per step, leader search by a sweep along x). Both must give
+identical outcomes. ``reference``: the ``before`` path with a shapely overlap predicate
+(vectorised ``shapely.intersects`` on box polygons, every pair, every step), v2 ``log``; it must
+give identical outcomes too. Each timing is the smallest CPU time (``time.process_time``, one
+core) of ``REPEATS`` interleaved runs, so a loaded machine slows both sides alike; ``eps_per_s`` =
+episodes / CPU s (episodes end at their termination), ``200step_eps_per_s`` = simulated steps /
+CPU s / 200. Rollout construction (padding, rasters) is timed apart. ``--profile`` adds the top
+functions of a cProfile of each side (v2, ``log`` and ``reactive``). Targets (issue PERF): >= 300
+ep/s ``log``, >= 150 ``reactive`` (moonshot 1,000 ``log``), >= 20x the shapely reference.
 """
 
 from __future__ import annotations
 
+import cProfile
+import pstats
 import time
+from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import shapely
 
+from bench._metrics_anchor import AnchorRollout
 from mdnex.geometry.boxes import box_corners, obb_overlap
 from mdnex.geometry.navroute import navigation_route
 from mdnex.metrics import golden as G
@@ -84,17 +96,46 @@ def _table_policy(scenes, actions):
     return policy
 
 
-def _run(scenes, actions, rules, overlap_fn, agents="log"):
-    sim = BatchRollout.from_scenes(scenes, rules, overlap_fn=overlap_fn, agents=agents)
+REPEATS = 3
+
+
+def _make(side: str, scenes, rules, agents: str):
+    """A rollout of ``side``: ``after`` (the current code), ``before`` (the anchor) or ``reference``."""
+    if side == "after":
+        return BatchRollout.from_scenes(scenes, rules, agents=agents)
+    return AnchorRollout(scenes, rules, overlap_fn=shapely_overlap if side == "reference" else None, agents=agents)
+
+
+def _run(side: str, scenes, actions, rules, agents: str = "log", profile: cProfile.Profile | None = None):
+    """One timed rollout: (CPU s, outcomes, sim, construction CPU s)."""
+    c0 = time.process_time()
+    sim = _make(side, scenes, rules, agents)
+    build = time.process_time() - c0
     policy = _table_policy(scenes, actions)
-    t0, c0 = time.perf_counter(), time.process_time()
+    if profile is not None:
+        profile.enable()
+    c0 = time.process_time()
     outcomes = sim.run(policy)
-    return (time.perf_counter() - t0, time.process_time() - c0), outcomes, sim
+    cpu = time.process_time() - c0
+    if profile is not None:
+        profile.disable()
+    return cpu, outcomes, sim, build
+
+
+def _profile_top(prof: cProfile.Profile, n: int = 8) -> list[str]:
+    """The n functions with the most own time, as ``'NN.N % file:line(name)'``."""
+    st = pstats.Stats(prof)
+    total = sum(v[2] for v in st.stats.values()) or 1.0
+    rows = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:n]
+    return [f"{100 * v[2] / total:.1f} % {Path(f).name}:{line}({name})" for (f, line, name), v in rows]
 
 
 def _key(o):
-    return (o.episode_id, o.termination, o.termination_step, o.success, round(o.spl, 9),
-            tuple((i.name, i.step, i.severity, i.agent_id, i.detail) for i in o.infractions))
+    """Everything an outcome records, bit for bit (infractions with their values, the trajectory's bytes)."""
+    return (o.episode_id, o.termination, o.termination_step, o.success, o.spl, o.goal_reached, o.path_length_m,
+            o.optimal_length_m, o.progress_ratio, o.stale_share, o.queries, o.log_inconsistent,
+            tuple((i.name, i.step, i.severity, i.agent_id, i.agent_class, repr(i.value), i.detail)
+                  for i in o.infractions), o.trajectory.tobytes())
 
 
 def _matching_ms(built, cfg) -> float:
@@ -107,30 +148,50 @@ def _matching_ms(built, cfg) -> float:
     return 1000 * (time.process_time() - t0) / len(built)
 
 
-def main() -> dict:
-    rules = load_rules()                     # the default rules (v2)
-    cfg = metric_config(rules)
+def main(argv: list[str] | None = None) -> dict:
+    profile = "--profile" in (argv or [])
+    rules = {"v2": load_rules(), "v1": load_rules("v1")}   # v2: the default rules
+    cfg = metric_config(rules["v2"])
     rng = np.random.default_rng(0)
-    built = [_world(rng, k, cfg, rules.rollout) for k in range(N_EPISODES)]
+    built = [_world(rng, k, cfg, rules["v2"].rollout) for k in range(N_EPISODES)]
     t0 = time.process_time()
-    scenes = [scene_from_tables(*tables, cfg) for tables, _ in built]
+    scenes = {"v2": [scene_from_tables(*tables, cfg) for tables, _ in built]}
     build_s = time.process_time() - t0
-    actions = {s.episode_id: a for s, (_, a) in zip(scenes, built)}
+    scenes["v1"] = [scene_from_tables(*tables, metric_config(rules["v1"])) for tables, _ in built]
+    actions = {s.episode_id: a for s, (_, a) in zip(scenes["v2"], built)}
 
-    (np_s, np_cpu), np_out, sim = _run(scenes, actions, rules, None)
-    (sh_s, sh_cpu), sh_out, _ = _run(scenes, actions, rules, shapely_overlap)
-    identical = [_key(a) for a in np_out] == [_key(b) for b in sh_out]
-    # anchor in the same run: the same worlds under rules v1 (logged-path route, v1 goal test)
-    v1 = load_rules("v1")
-    v1_scenes = [scene_from_tables(*tables, metric_config(v1)) for tables, _ in built]
-    (_, v1_cpu), v1_out, _ = _run(v1_scenes, actions, v1, None)
-    v1_steps = int(sum(o.termination_step for o in v1_out))
-    # reactive agents (IDM along the logged paths), same worlds and actions
-    (_, re_cpu), re_out, re_sim = _run(scenes, actions, rules, None, agents="reactive")
-    re_steps = int(sum(o.termination_step for o in re_out))
-    steps = int(sum(o.termination_step for o in np_out))
+    configs = [(v, a) for v in ("v1", "v2") for a in ("log", "reactive")]
+    best: dict = {}
+    outs: dict = {}
+    construct: dict = {}
+    for _ in range(REPEATS):  # interleaved, so that load on the machine hits both sides alike
+        for v, a in configs:
+            for side in ("before", "after"):
+                cpu, out, _sim, build = _run(side, scenes[v], actions, rules[v], a)
+                key = (v, a, side)
+                best[key] = min(best.get(key, np.inf), cpu)
+                outs[key] = out
+                construct[key] = min(construct.get(key, np.inf), build)
+    ref_cpu, ref_out, sim, _ = _run("reference", scenes["v2"], actions, rules["v2"], "log")
 
-    # overlap checks alone, in the rollout's call pattern: per step, all episodes x all agents
+    def steps(out) -> int:
+        return int(sum(o.termination_step for o in out))
+
+    table = {}
+    for v, a in configs:
+        row = {}
+        for side in ("before", "after"):
+            out, cpu = outs[(v, a, side)], best[(v, a, side)]
+            row[f"{side}_eps_per_s"] = round(N_EPISODES / cpu, 1)
+            row[f"{side}_200step_eps_per_s"] = round(steps(out) / cpu / N_FRAMES, 1)
+        row["speedup"] = round(best[(v, a, "before")] / best[(v, a, "after")], 2)
+        row["identical_outcomes"] = [_key(o) for o in outs[(v, a, "before")]] == [_key(o) for o in
+                                                                                 outs[(v, a, "after")]]
+        row["simulated_steps"] = steps(outs[(v, a, "after")])
+        table[f"{v}_{a}"] = row
+    identical_ref = [_key(o) for o in ref_out] == [_key(o) for o in outs[("v2", "log", "after")]]
+
+    # overlap checks alone, in the old rollout's call pattern: per step, all episodes x all agents
     traj = sim.trajectory
     ck = sim.checker
     cx = traj[..., 0] + np.cos(traj[..., 2]) * ck.rac[:, None]
@@ -146,55 +207,44 @@ def main() -> dict:
                     ck.length[:, None], ck.width[:, None], bx[..., 0], bx[..., 1], bx[..., 2], bx[..., 3], bx[..., 4])
             hits += int((ov & ck.agent_valid[:, t] & ok[:, None]).sum())
         reps[name] = (time.process_time() - t0, hits)
-    loop_s = None
-    if True:  # per-pair shapely loop on a few episodes (the slowest anchor)
-        t0 = time.process_time()
-        few = 2
-        longest = np.argsort(-np.isfinite(cx).sum(axis=1))[:few]
-        for b in longest:
-            for t in range(1, N_FRAMES):
-                if not np.isfinite(cx[b, t]):
-                    break
-                ego = shapely.Polygon(box_corners(cx[b, t], cy[b, t], traj[b, t, 2], ck.length[b], ck.width[b]))
-                for a in range(N_AGENTS):
-                    box = ck.boxes[b, t, a]
-                    ego.intersects(shapely.Polygon(box_corners(*box)))
-        loop_s = (time.process_time() - t0) / few * (N_FRAMES - 1) / max(np.isfinite(cx[longest]).sum() / few - 1, 1)
 
-    terms = {}
-    for o in np_out:
-        terms[o.termination] = terms.get(o.termination, 0) + 1
-    return {
-        "rules_version": rules.version,
+    result = {
+        "rules_version": rules["v2"].version,
         "episodes": N_EPISODES, "frames_per_episode": N_FRAMES, "agents_per_episode": N_AGENTS,
-        "simulated_steps": steps,
-        "rollout_numpy_eps_per_s": round(N_EPISODES / np_cpu, 1),
-        "rollout_numpy_200step_eps_per_s": round(steps / np_cpu / N_FRAMES, 1),
-        "rollout_shapely_eps_per_s": round(N_EPISODES / sh_cpu, 1),
-        "rollout_shapely_200step_eps_per_s": round(steps / sh_cpu / N_FRAMES, 1),
-        "rollout_speedup_vs_shapely": round(sh_cpu / np_cpu, 2),
-        "rollout_numpy_wall_eps_per_s": round(N_EPISODES / np_s, 1),
-        "rollout_shapely_wall_eps_per_s": round(N_EPISODES / sh_s, 1),
-        "timing": "CPU time of this process (per core); *_wall_* = wall clock",
-        "identical_outcomes": identical,
+        "timing": f"CPU time of this process (one core), smallest of {REPEATS} interleaved runs; construction apart",
+        "rollout": table,
+        "reference_shapely_v2_log_eps_per_s": round(N_EPISODES / ref_cpu, 1),
+        "reference_shapely_v2_log_200step_eps_per_s": round(steps(ref_out) / ref_cpu / N_FRAMES, 1),
+        "after_over_shapely_reference": round(ref_cpu / best[("v2", "log", "after")], 1),
+        "before_over_shapely_reference": round(ref_cpu / best[("v2", "log", "before")], 1),
+        "identical_outcomes_to_shapely_reference": identical_ref,
+        "identical_outcomes": identical_ref and all(r["identical_outcomes"] for r in table.values()),
+        "construction_ms_per_episode": {f"{v}_{a}": round(1000 * construct[(v, a, "after")] / N_EPISODES, 1)
+                                        for v, a in configs},
         "overlap_only_numpy_sat_eps_per_s": round(N_EPISODES / reps["numpy_sat"][0], 1),
         "overlap_only_shapely_vectorised_eps_per_s": round(N_EPISODES / reps["shapely_vectorised"][0], 1),
-        "overlap_only_shapely_loop_eps_per_s": round(1.0 / loop_s, 2),
         "overlap_hits_equal": reps["numpy_sat"][1] == reps["shapely_vectorised"][1],
         "scene_build_ms_per_episode": round(1000 * build_s / N_EPISODES, 1),
         "map_matching_ms_per_episode": round(_matching_ms(built, cfg), 1),
-        "v1_rollout_numpy_200step_eps_per_s": round(v1_steps / v1_cpu / N_FRAMES, 1),
-        "v2_over_v1_speed": round((steps / np_cpu) / (v1_steps / v1_cpu), 2),
-        "reactive_rollout_numpy_200step_eps_per_s": round(re_steps / re_cpu / N_FRAMES, 1),
-        "reactive_over_log_speed": round((re_steps / re_cpu) / (steps / np_cpu), 2),
-        "reactive_agents_per_episode": round(float(re_sim.reactive.reactive.sum()) / N_EPISODES, 1),
-        "terminations": terms,
-        "reported_anchors_eps_per_s": {"shapely_loop": 1.24, "shapely_vectorised": 19.5, "numpy_sat": 662,
-                                       "target_rollout": 300},
+        "reactive_agents_per_episode": round(float(_make("after", scenes["v2"], rules["v2"], "reactive")
+                                                   .reactive.reactive.sum()) / N_EPISODES, 1),
+        "terminations_v2_log": dict(Counter(o.termination for o in outs[("v2", "log", "after")])),
+        "terminations_v2_reactive": dict(Counter(o.termination for o in outs[("v2", "reactive", "after")])),
+        "targets_eps_per_s": {"log": 300, "reactive": 150, "log_moonshot": 1000, "over_shapely_reference": 20},
     }
+    if profile:
+        prof = {}
+        for a in ("log", "reactive"):
+            for side in ("before", "after"):
+                p = cProfile.Profile()
+                _run(side, scenes["v2"], actions, rules["v2"], a, profile=p)
+                prof[f"v2_{a}_{side}"] = _profile_top(p)
+        result["profile_top_own_time"] = prof
+    return result
 
 
 if __name__ == "__main__":
     import json
+    import sys
 
-    print(json.dumps(main(), indent=2))
+    print(json.dumps(main(sys.argv[1:]), indent=2))

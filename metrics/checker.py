@@ -11,16 +11,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from mdnex.geometry.boxes import box_corners, front_edge_box, obb_overlap, rear_axle_to_box
+from mdnex.geometry.boxes import box_corners, front_edge_box, obb_overlap
 from mdnex.geometry.se2 import to_local, wrap_angle
 from mdnex.metrics.config import MAJOR, MINOR, MetricConfig
-from mdnex.metrics.maps import MapBatch, sector_of
+from mdnex.metrics.maps import OFFROAD, MapBatch, sector_of
 from mdnex.metrics.outcome import EpisodeOutcome, Infraction
 from mdnex.metrics.scene import Scene, front_point, segments_cross
 
 CAT_VEHICLE, CAT_VRU, CAT_OBJECT = 0, 1, 2
 ROUTE_EXTENSION_M = 100.0
 """The route polyline continues straight this far beyond the logged start and end [m]."""
+CULL_MARGIN_M = 0.5
+"""Slack of the contact broad phase [m]: pairs whose centres are further apart than the two boxes'
+half-diagonals plus this are not passed to the overlap test (they cannot overlap)."""
+_CORNER_FX = np.array([1.0, 1.0, -1.0, -1.0])
+_CORNER_FY = np.array([1.0, -1.0, -1.0, 1.0])
 
 
 def extended_route(scene: Scene, extension_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -49,15 +54,23 @@ class RouteBatch:
         self.inv_seg2 = 1.0 / np.maximum(seg2, 1e-12)
         self.seg_len = np.sqrt(seg2)
 
-    def project(self, rows: np.ndarray, px: np.ndarray, py: np.ndarray):
-        """Project points (k,) of episodes ``rows`` onto their routes. Returns (station [m], lateral [m], left +)."""
-        dx, dy = self.dx[rows], self.dy[rows]
-        qx, qy = px[:, None] - self.ax[rows], py[:, None] - self.ay[rows]
-        u = np.clip((qx * dx + qy * dy) * self.inv_seg2[rows], 0.0, 1.0)
+    def project(self, rows: np.ndarray | None, px: np.ndarray, py: np.ndarray):
+        """Project points (k,) of episodes ``rows`` (None: all B, in order) onto their routes.
+
+        Returns (station [m], lateral [m], left +), each (k,). With ``rows=None`` the (B, R) arrays
+        are used as they are (no per-step gather of them)."""
+        if rows is None:
+            dx, dy, ax, ay, inv = self.dx, self.dy, self.ax, self.ay, self.inv_seg2
+            rst, seg_len = self.rst, self.seg_len
+        else:
+            dx, dy, ax, ay, inv = self.dx[rows], self.dy[rows], self.ax[rows], self.ay[rows], self.inv_seg2[rows]
+            rst, seg_len = self.rst[rows], self.seg_len[rows]
+        qx, qy = px[:, None] - ax, py[:, None] - ay
+        u = np.clip((qx * dx + qy * dy) * inv, 0.0, 1.0)
         ex, ey = qx - u * dx, qy - u * dy
         j = np.argmin(ex * ex + ey * ey, axis=1)
         r = np.arange(len(j))
-        station = self.rst[rows, j] + u[r, j] * self.seg_len[rows, j]
+        station = rst[r, j] + u[r, j] * seg_len[r, j]
         cross = dx[r, j] * qy[r, j] - dy[r, j] * qx[r, j]
         return station, np.where(cross < 0, -1.0, 1.0) * np.hypot(ex[r, j], ey[r, j])
 
@@ -72,6 +85,7 @@ class RuleChecker:
         b = self.b = len(scenes)
         self.n_frames = np.array([s.n_frames for s in scenes], np.int64)
         tmax = int(self.n_frames.max())
+        self.n_min = int(self.n_frames.min())
         amax = max([len(s.agent_ids) for s in scenes] + [1])
         smax = max([len(s.stop_ids) for s in scenes] + [1])
         self.length = np.array([s.length_m for s in scenes])
@@ -132,6 +146,27 @@ class RuleChecker:
         self.path = np.zeros(b)
         self.station = np.zeros(b)
         self.lateral = np.zeros(b)
+        self.ended = np.zeros(b, bool)
+        """(B,) whether ``termination`` is set (read once per step by the rollout instead of the object array)."""
+        self.stale_now = np.zeros(b, bool)
+        """(B,) the stale flag of the last :meth:`check` at frame ``stale_t`` (the rollout's observations reuse it)."""
+        self.stale_t = -1
+        # broad phase of the contact test. Every point of a box lies within its half-diagonal of its
+        # centre, so two boxes whose centres are further apart than the sum of their half-diagonals
+        # plus CULL_MARGIN_M are at least the margin apart; one of the four box axes then separates
+        # their projections by at least margin / sqrt(2) (the exterior angles of the two boxes'
+        # Minkowski difference are at most 90 degrees), far beyond the float32 rounding of
+        # obb_overlap. Culling those pairs before the separating-axis test leaves its result unchanged.
+        # The agent radius is the largest over the episode's frames (reactive agents keep their
+        # frame-0 size), so it holds at every step in both agent modes.
+        diag = 0.5 * np.hypot(self.boxes[..., 3].astype(np.float64), self.boxes[..., 4].astype(np.float64))
+        ego_reach = 0.5 * np.hypot(self.length, self.width)
+        self.reach2 = (diag.max(axis=1) + ego_reach[:, None] + CULL_MARGIN_M) ** 2   # (B, A) [m^2]
+        self.live = ~self.excluded
+        """(B, A) agents a contact may still be recorded with: not overlapping at frame 0, not hit yet."""
+        # corner offsets along / across the ego heading, in the arithmetic of box_corners (same bits)
+        self.corner_lx = (0.5 * self.length)[:, None] * _CORNER_FX                         # (B, 4) [m]
+        self.corner_ly = (0.5 * self.width)[:, None] * _CORNER_FY
 
     # --- events ------------------------------------------------------------------------------
     def _event(self, i: int, name: str, t: int, severity: str, **kw) -> None:
@@ -141,6 +176,7 @@ class RuleChecker:
         if self.termination[i] is None:
             self.termination[i] = reason
             self.term_step[i] = t
+            self.ended[i] = True
 
     def fail(self, i: int, t: int, detail: str) -> None:
         """INVALID_OUTPUT for episode i at frame t (bad action, plugin error, latency overrun)."""
@@ -152,64 +188,97 @@ class RuleChecker:
     def check(self, t: int, x, y, yaw, v, px, py, active: np.ndarray, pyaw=None) -> None:
         """Test frame t for the active episodes; (x, y, yaw, v) now, (px, py, pyaw) the previous pose.
 
-        All state arrays are (B,); only rows with ``active`` are read. Terminated episodes get
-        ``termination`` set; the caller deactivates them.
+        All state arrays are (B,) [m, rad, m/s]; only rows with ``active`` are read. Terminated
+        episodes get ``termination`` set (and ``ended``); the caller deactivates them. Array
+        operations only, over the k active rows; Python runs per event, never per agent or row.
         """
         cfg = self.cfg
-        idx = np.nonzero(active)[0]
+        idx = np.flatnonzero(active)
         if not len(idx):
             return
         pyaw = yaw if pyaw is None else pyaw
-        x, y, yaw, v, px, py, pyaw = (np.asarray(a)[idx] for a in (x, y, yaw, v, px, py, pyaw))
-        tt = np.minimum(t, self.n_frames[idx] - 1)
+        # every episode active at a frame all of them have: basic slices (views) instead of gathers
+        full = len(idx) == self.b and t < self.n_min
+        if full:
+            def rows(a):
+                return a
+
+            def at(a):   # (B, T, ...) at frame t
+                return a[:, t]
+            tt = np.full(self.b, t)
+            x, y, yaw, v, px, py, pyaw = (np.asarray(a) for a in (x, y, yaw, v, px, py, pyaw))
+        else:
+            def rows(a):
+                return a[idx]
+
+            def at(a):
+                return a[idx, tt]
+            tt = np.minimum(t, self.n_frames[idx] - 1)
+            x, y, yaw, v, px, py, pyaw = (np.asarray(a)[idx] for a in (x, y, yaw, v, px, py, pyaw))
         self.steps[idx] += 1
         step_len = np.hypot(x - px, y - py)
         self.path[idx] += step_len
-        station, lateral = self.routes.project(idx, x, y)
+        station, lateral = self.routes.project(None if full else idx, x, y)
         self.station[idx], self.lateral[idx] = station, lateral
         major = np.zeros(len(idx), bool)
 
         # stale observation (trust region around the logged pose of this frame)
-        lg = self.ego_log[idx, tt]
+        lg = at(self.ego_log)
         dl, dt_ = to_local(x, y, lg[:, 0], lg[:, 1], lg[:, 2])
         scale = np.clip(0.5 + 0.5 * (lg[:, 3] - cfg.stale_speed0_mps) / cfg.stale_span_mps, cfg.stale_scale_min, 1.0)
-        self.stale[idx] += (np.abs(dt_) > cfg.stale_lateral_m * scale) | (np.abs(dl) > cfg.stale_longitudinal_m * scale)
+        stale = (np.abs(dt_) > cfg.stale_lateral_m * scale) | (np.abs(dl) > cfg.stale_longitudinal_m * scale)
+        self.stale[idx] += stale
+        self.stale_now[idx], self.stale_t = stale, t
 
-        # contacts with the logged agents
-        cx, cy = rear_axle_to_box(x, y, yaw, self.rac[idx])
-        bx = self.boxes[idx, tt]                                   # (k, A, 5)
-        ov = self.overlap_fn(cx[:, None], cy[:, None], yaw[:, None], self.length[idx, None], self.width[idx, None],
-                             bx[..., 0], bx[..., 1], bx[..., 2], bx[..., 3], bx[..., 4])
-        ov &= self.agent_valid[idx, tt] & ~self.excluded[idx] & ~self.hit[idx]
-        if ov.any():
-            logged = ov & self.log_contact[idx, tt]
-            if logged.any():
-                self.inconsistent[idx] += logged.sum(axis=1)
-                ov &= ~logged
-            for r, a in zip(*np.nonzero(ov)):
-                major[r] |= self._contact(int(idx[r]), int(a), t, x[r], y[r], yaw[r], v[r], cx[r], cy[r],
-                                          lateral[r], bx[r, a])
+        # contacts with the agents: a centre-distance cull (k, A), then the overlap test on the few
+        # pairs left (in row-major order, as a full (k, A) test would list them)
+        c, s = np.cos(yaw), np.sin(yaw)
+        rac = rows(self.rac)
+        cx, cy = x + c * rac, y + s * rac                              # rear_axle_to_box, same arithmetic
+        box = at(self.boxes)                                           # (k, A, 5) float32
+        ddx, ddy = box[..., 0] - cx[:, None], box[..., 1] - cy[:, None]
+        near = (ddx * ddx + ddy * ddy <= rows(self.reach2)) & at(self.agent_valid) & rows(self.live)
+        if near.any():
+            r, a = np.nonzero(near)
+            ii = idx[r]
+            bx = self.boxes[ii, tt[r], a]                              # (n, 5)
+            ov = np.asarray(self.overlap_fn(cx[r], cy[r], yaw[r], self.length[ii], self.width[ii],
+                                            bx[:, 0], bx[:, 1], bx[:, 2], bx[:, 3], bx[:, 4]), bool)
+            if ov.any():
+                r, a, bx = r[ov], a[ov], bx[ov]
+                logged = self.log_contact[idx[r], tt[r], a]
+                if logged.any():
+                    np.add.at(self.inconsistent, idx[r[logged]], 1)
+                    r, a, bx = r[~logged], a[~logged], bx[~logged]
+                for rr, aa, box in zip(r.tolist(), a.tolist(), bx):
+                    major[rr] |= self._contact(int(idx[rr]), aa, t, x[rr], y[rr], yaw[rr], v[rr], cx[rr], cy[rr],
+                                               lateral[rr], box)
+
+        # map cells of the four box corners (box_corners' arithmetic) and of the box centre, in one lookup
+        lx, ly = rows(self.corner_lx), rows(self.corner_ly)
+        qx = np.concatenate([cx[:, None] + c[:, None] * lx - s[:, None] * ly, cx[:, None]], axis=1)  # (k, 5)
+        qy = np.concatenate([cy[:, None] + s[:, None] * lx + c[:, None] * ly, cy[:, None]], axis=1)
+        cell = self.maps.index_rows(idx, qx, qy)
 
         # off-road: any corner beyond the tolerance from the drivable union
-        corners = box_corners(cx, cy, yaw, self.length[idx], self.width[idx])
-        off = self.maps.offroad_at(np.repeat(idx, 4).reshape(-1, 4), corners[..., 0], corners[..., 1]).any(axis=1)
-        excused = off & self.log_offroad[idx, tt]
+        off = ((self.maps.flags[cell[:, :4]] & OFFROAD) != 0).any(axis=1)
+        excused = off & at(self.log_offroad)
         self.inconsistent[idx] += excused
-        for r in np.nonzero(off & ~excused)[0]:
+        for r in np.flatnonzero(off & ~excused):
             self._event(int(idx[r]), "OFF_ROAD", t, MAJOR)
             major[r] = True
             self.terminate(int(idx[r]), "off_road", t)
 
         # wrong way: displacement while in lanes of incompatible direction, over a sliding window
-        bits = self.maps.lane_bits_at(idx, cx, cy)
+        bits = self.maps.lane_bits[cell[:, 4]]
         sec = sector_of(yaw, cfg.heading_sectors).astype(np.uint16)
         wrong = ((bits >> sec) & 1) == 0
-        excused = wrong & self.log_wrong[idx, tt]
+        excused = wrong & at(self.log_wrong)
         self.inconsistent[idx] += excused
         wrong &= ~excused
         self.ww_buf[idx, t % cfg.wrong_way_window_steps] = np.where(wrong, step_len, 0.0)
         ww = self.ww_buf[idx].sum(axis=1)
-        for r in np.nonzero(ww >= cfg.wrong_way_minor_m)[0]:
+        for r in np.flatnonzero(ww >= cfg.wrong_way_minor_m):
             i = int(idx[r])
             if ww[r] >= cfg.wrong_way_major_m:
                 self._event(i, "WRONG_WAY", t, MAJOR, value=float(ww[r]))
@@ -226,10 +295,10 @@ class RuleChecker:
 
         # overspeed against the lane limit; one event per stretch
         if self.any_limit:
-            self._overspeed(idx, t, tt, v, cx, cy)
+            self._overspeed(idx, t, tt, v, self.maps.speed_limit[cell[:, 4]] * 0.01)
 
         # off route: too far from the logged path
-        for r in np.nonzero(np.abs(lateral) > cfg.off_route_m)[0]:
+        for r in np.flatnonzero(np.abs(lateral) > cfg.off_route_m):
             self._event(int(idx[r]), "OFF_ROUTE", t, MAJOR, value=float(abs(lateral[r])))
             major[r] = True
             self.terminate(int(idx[r]), "off_route", t)
@@ -237,24 +306,24 @@ class RuleChecker:
         # goal, once its test is open and no major infraction happened now. A stop goal (v2: route
         # shorter than goal_stationary_below_m) is reached by coming within goal_station_tol_m of
         # the goal position and staying there up to the goal time (time limit - goal_lead_s)
-        in_band = ((np.abs(self.goal_station[idx] - station) <= cfg.goal_station_tol_m)
+        in_band = ((np.abs(rows(self.goal_station) - station) <= cfg.goal_station_tol_m)
                    & (np.abs(lateral) <= cfg.goal_lateral_tol_m))
-        stop = self.stop_goal[idx]
+        stop = rows(self.stop_goal)
         if stop.any():
             near = np.hypot(x - self.goal_xy[idx, 0], y - self.goal_xy[idx, 1]) <= cfg.goal_station_tol_m
             self.band_left[idx] |= stop & self.band_entered[idx] & ~near
             self.band_entered[idx] |= stop & near
             stayed = near & ~self.band_left[idx] & (tt >= self.goal_frame[idx])
             in_band = np.where(stop, stayed, in_band)
-        goal = (tt >= self.goal_gate[idx]) & in_band & ~major
-        for r in np.nonzero(goal)[0]:
+        goal = (tt >= rows(self.goal_gate)) & in_band & ~major
+        for r in np.flatnonzero(goal):
             i = int(idx[r])
             if self.termination[i] is None:
                 self.goal_reached[i] = True
                 self.terminate(i, "goal", t)
 
         # time limit: the last logged frame
-        for r in np.nonzero(tt >= self.n_frames[idx] - 1)[0]:
+        for r in np.flatnonzero(tt >= rows(self.n_frames) - 1):
             i = int(idx[r])
             if self.termination[i] is None:
                 ratio = self.progress_ratio(i)
@@ -284,9 +353,9 @@ class RuleChecker:
             self.terminate(i, "red_light", t)
         return major
 
-    def _overspeed(self, idx, t, tt, v, cx, cy) -> None:
+    def _overspeed(self, idx, t, tt, v, lim) -> None:
+        """OVERSPEED events; ``lim`` (k,) the lane limit [m/s] at the box centres, 0 where none."""
         cfg = self.cfg
-        lim = self.maps.speed_limit_at(idx, cx, cy)
         over = (lim > 0) & (v - lim > cfg.overspeed_margin_mps)
         excused = over & self.log_over[idx, tt]
         self.inconsistent[idx] += excused
@@ -318,6 +387,7 @@ class RuleChecker:
                 corners = box_corners(cx, cy, yaw, self.length[i], self.width[i])
                 out = self.maps.outside_at(np.full(4, i), corners[:, 0], corners[:, 1]).any()
                 kind, fault = "ACTIVE_LATERAL", bool(abs(lateral) > cfg.lateral_fault_offset_m or out)
+        self.live[i, a] = False
         self._event(i, "CONTACT", t, MINOR, agent_id=aid, agent_class=acls, detail=kind)
         if not fault:
             return False

@@ -204,14 +204,11 @@ class MapBatch:
         self.y0 = np.array([r.y0_m for r in rasters])
         self.res = np.array([r.resolution_mpp for r in rasters])
         total = int(sizes.sum())
-        # one sentinel cell at the end answers every out-of-grid lookup: not judged
-        self.flags = np.zeros(total + 1, np.uint8)
-        self.lane_bits = np.full(total + 1, ALL_SECTORS, np.uint16)
-        self.speed_limit = np.zeros(total + 1, np.uint16)
-        for r, o, n in zip(rasters, self.offset, sizes):
-            self.flags[o:o + n] = r.flags.ravel()
-            self.lane_bits[o:o + n] = r.lane_bits.ravel()
-            self.speed_limit[o:o + n] = r.speed_limit_cmps.ravel()
+        # one sentinel cell at the end answers every out-of-grid lookup: not judged. One concatenation
+        # per layer (a single pass over the rasters, no pre-filled buffer)
+        self.flags = np.concatenate([r.flags.ravel() for r in rasters] + [np.zeros(1, np.uint8)])
+        self.lane_bits = np.concatenate([r.lane_bits.ravel() for r in rasters] + [np.full(1, ALL_SECTORS, np.uint16)])
+        self.speed_limit = np.concatenate([r.speed_limit_cmps.ravel() for r in rasters] + [np.zeros(1, np.uint16)])
         self._sentinel = total
 
     def index(self, b: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -220,6 +217,14 @@ class MapBatch:
         r = np.floor((y - self.y0[b]) / self.res[b] + 0.5).astype(np.int64)
         inside = (c >= 0) & (r >= 0) & (c < self.w[b]) & (r < self.h[b])
         return np.where(inside, self.offset[b] + r * self.w[b] + c, self._sentinel)
+
+    def index_rows(self, rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`index` of points (k, m) [m] of episodes ``rows`` (k,), m points per episode (same arithmetic)."""
+        x0, y0, res, w = self.x0[rows, None], self.y0[rows, None], self.res[rows, None], self.w[rows, None]
+        c = np.floor((x - x0) / res + 0.5).astype(np.int64)
+        r = np.floor((y - y0) / res + 0.5).astype(np.int64)
+        inside = (c >= 0) & (r >= 0) & (c < w) & (r < self.h[rows, None])
+        return np.where(inside, self.offset[rows, None] + r * w + c, self._sentinel)
 
     def offroad_at(self, b, x, y) -> np.ndarray:
         return (self.flags[self.index(b, x, y)] & OFFROAD) != 0

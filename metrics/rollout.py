@@ -40,7 +40,7 @@ from mdnex.metrics.config import CAN_LOGGED, metric_config
 from mdnex.metrics.outcome import EpisodeOutcome
 from mdnex.metrics.rules import Rules
 from mdnex.metrics.scene import Scene
-from mdnex.raster.region import RegionRaster, draw_route_layer
+from mdnex.raster.region import RegionRaster, crops_at, draw_route_layer
 from mdnex.sim import bicycle
 from mdnex.sim.observation import (
     CAN_FIELDS,
@@ -155,7 +155,7 @@ class BatchRollout:
         rows = self.query_rows() if rows is None else np.asarray(rows, dtype=np.int64)
         t = self.t
         pose = np.stack([self.x[rows], self.y[rows], self.yaw[rows]], axis=1)
-        obs = dict(episode_ids=tuple(self.episode_ids[i] for i in rows), frame_index=np.full(len(rows), t, np.int32),
+        obs = dict(episode_ids=self._ids_of(rows), frame_index=np.full(len(rows), t, np.int32),
                    pose=pose, camera_stale=self._stale(rows))
         if "goal" in self.inputs:
             obs["goal"] = self._goal(rows)
@@ -177,6 +177,17 @@ class BatchRollout:
         if "sensors" in self.inputs:
             obs["sensors"] = self._sensors(rows)
         return Observations(**obs)
+
+    def _ids_of(self, rows: np.ndarray) -> tuple[str, ...]:
+        """Episode ids of ``rows``; the tuple is reused while the rows stay the same (most steps)."""
+        key = rows.tobytes()
+        if self._ids_key != key:
+            self._ids_key, self._ids = key, tuple(self.episode_ids[i] for i in rows)
+        return self._ids
+
+    _wp_st: np.ndarray | None = None
+    _ids_key: bytes | None = None
+    _ids: tuple[str, ...] = ()
 
     def _sensors(self, rows: np.ndarray) -> np.ndarray:
         """(k, 6) ``SENSOR_FIELDS``: the simulated rear-axle position, yaw rate, acceleration (both over
@@ -243,6 +254,10 @@ class BatchRollout:
                         axis=1).astype(np.float32)
 
     def _stale(self, rows: np.ndarray) -> np.ndarray:
+        """(k,) whether the simulated pose left the trust region around the logged pose of this frame."""
+        ck = self.checker
+        if ck.stale_t == self.t and self.t > 0:  # the rule check of this frame tested the same poses
+            return ck.stale_now[rows]
         cfg = self.cfg
         lg = self.checker.ego_log[rows, np.minimum(self.t, self.n_frames[rows] - 1)]
         c, s = np.cos(lg[:, 2]), np.sin(lg[:, 2])
@@ -267,23 +282,26 @@ class BatchRollout:
         """Next-waypoint columns (GOAL_FIELDS) at the simulated poses (the route's next-waypoint rule)."""
         if not len(rows):
             return np.zeros((0, 5), np.float32)
-        wp = self._waypoints()[rows]
+        wp = self._waypoints()
+        if self._wp_st is None:
+            self._wp_st = np.ascontiguousarray(wp[:, :, 0])                 # (B, W) stations, gathered per step
         # the rule check of this frame projected the same poses (frame 0: the route start)
         station = self.checker.station[rows]
-        j = next_waypoints(station, wp[:, :, 0], self._wp_n[rows])  # the rule of the converter
-        w = wp[np.arange(len(rows)), j]
+        j = next_waypoints(station, self._wp_st[rows], self._wp_n[rows])  # the rule of the converter
+        w = wp[rows, j]                                                   # (k, 4): only the chosen waypoints
         cols = waypoint_observation(self.x[rows], self.y[rows], self.yaw[rows], w[:, 1], w[:, 2], w[:, 3])
         return np.stack([cols[c] for c in GOAL_FIELDS], axis=1).astype(np.float32)
 
     def _bev(self, rows: np.ndarray) -> np.ndarray:
         out = np.zeros((len(rows), len(C.BEV_LAYERS), C.BEV_SIZE_PX, C.BEV_SIZE_PX), np.uint8)
-        for k, i in enumerate(rows):
-            region = self._cached(i, "region")
+        regions = [self._cached(i, "region") for i in rows]
+        for i, region in zip(rows, regions):
             if region is None:
                 raise MdnexError(f"episode {self.episode_ids[i]}", "has no region raster for BEV observations")
-            states = self._cached(i, "signal_states").get(min(self.t, self.n_frames[i] - 1))
-            crop = region.crops(self.x[i], self.y[i], self.yaw[i], [states or {}])[0]
-            out[k, : crop.shape[0]] = crop
+        states = [self._cached(i, "signal_states").get(min(self.t, self.n_frames[i] - 1)) for i in rows]
+        crops_at(regions, self.x[rows], self.y[rows], self.yaw[rows], states, out=out)  # one call per step
+        for k, i in enumerate(rows):
+            region = regions[k]
             nav = self.scenes[i].nav_route
             if nav is not None and "route" in region.layers:  # v2: the navigation route, never the logged path
                 layer = out[k, region.layers.index("route")]
@@ -511,20 +529,20 @@ class BatchRollout:
         if not act.any():
             return
         px, py, pyaw = self.x.copy(), self.y.copy(), self.yaw.copy()
-        self.prev_v[act], self.prev_yaw[act] = self.v[act], self.yaw[act]
-        nx, ny, nyaw, nv = bicycle.step(self.x[act], self.y[act], self.yaw[act], self.v[act], self.steer[act],
-                                        self.speed_cmd[act], self.wheelbase[act], self.model)
-        self.x[act], self.y[act], self.yaw[act], self.v[act] = nx, ny, nyaw, nv
+        ai = np.flatnonzero(act)  # integer rows once: each boolean-mask index would search the mask again
+        self.prev_v[ai], self.prev_yaw[ai] = self.v[ai], self.yaw[ai]
+        nx, ny, nyaw, nv = bicycle.step(self.x[ai], self.y[ai], self.yaw[ai], self.v[ai], self.steer[ai],
+                                        self.speed_cmd[ai], self.wheelbase[ai], self.model)
+        self.x[ai], self.y[ai], self.yaw[ai], self.v[ai] = nx, ny, nyaw, nv
         self.t += 1
         t = min(self.t, self.trajectory.shape[1] - 1)
-        self.trajectory[act, t] = np.stack([nx, ny, nyaw, nv], axis=1)
+        self.trajectory[ai, t] = np.stack([nx, ny, nyaw, nv], axis=1)
         if self.reactive is not None:  # agents answer the ego's previous state
             cx, cy = rear_axle_to_box(px, py, pyaw, self.checker.rac)
             ego_box = np.stack([cx, cy, pyaw, self.checker.length, self.checker.width], axis=1)
             self.reactive.step(self.t, ego_box, self.prev_v, act)
         self.checker.check(self.t, self.x, self.y, self.yaw, self.v, px, py, act, pyaw)
-        ended = np.array([r is not None for r in self.checker.termination])
-        self.active &= ~ended
+        self.active &= ~self.checker.ended
 
     def expert_actions(self, rows: np.ndarray | None = None) -> Actions:
         """The logged expert labels at the current frame for ``rows`` (consistency checks, baselines)."""
