@@ -151,6 +151,7 @@ def static_scene(town: Town, seed: int) -> StaticScene:
               ("white", np.concatenate([w for w in white if len(w)])), ("yellow", np.concatenate(yellow)))
     boxes, cols, lights = [], [], []
     # buildings set back behind the walkways of every non-bend road
+    near_road = town.drivable.buffer(1.0)
     for r in town.roads:
         if r.kind == "bend":
             continue
@@ -166,7 +167,7 @@ def static_scene(town: Town, seed: int) -> StaticScene:
                     break
                 c = geom.offset(r.center[max(i - 1, 0):i + 2], side * (r.half_width_m + WALKWAY_M + 2.0 + depth / 2))
                 p = c[min(1, len(c) - 1)]
-                if not town.drivable.buffer(1.0).contains(_pt(p)) and rng.random() < 0.8:
+                if not near_road.contains(_pt(p)) and rng.random() < 0.8:
                     boxes.append((p[0], p[1], 0.0, hd[i], length, depth, rng.uniform(6, 22)))
                     cols.append("building")
                 st += length + rng.uniform(3, 10)
@@ -209,6 +210,22 @@ def _clip_near(poly: np.ndarray, near: float) -> np.ndarray:
     return np.array(out)
 
 
+def clip_near(quads: np.ndarray, near: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_clip_near` of many quads (Q, 4, 3) at once: vertices (Q, 8, 3) and which of them are
+    kept (Q, 8); slot 2i holds corner i, slot 2i + 1 the crossing on edge i -> i + 1, so the kept
+    slots of a row are the clipped polygon in :func:`_clip_near`'s order, with the same arithmetic."""
+    a = quads
+    b = np.roll(quads, -1, axis=1)
+    ina, inb = a[..., 2] >= near, b[..., 2] >= near
+    cross = ina != inb
+    den = np.where(cross, b[..., 2] - a[..., 2], 1.0)
+    t = (near - a[..., 2]) / den
+    hit = a + t[..., None] * (b - a)
+    pts = np.stack([a, hit], axis=2).reshape(len(quads), 8, 3)
+    keep = np.stack([ina, cross], axis=2).reshape(len(quads), 8)
+    return pts, keep
+
+
 def box_faces(boxes: np.ndarray) -> np.ndarray:
     """Faces (B, 5, 4, 3) of boxes (B, 7) = (cx, cy, z0, yaw, l, w, h): top, front, back, left, right."""
     c = box_corners(boxes[:, 0], boxes[:, 1], boxes[:, 3], boxes[:, 4], boxes[:, 5])  # (B, 4, 2)
@@ -226,6 +243,8 @@ def box_faces(boxes: np.ndarray) -> np.ndarray:
 SHADE = np.array([1.15, 0.95, 0.75, 0.85, 0.65])
 UV_LIMIT = 4e6
 """Projected coordinates beyond this [px] are dropped (cv2 fixed-point range)."""
+CULL_MARGIN_PX = 2.0
+"""Ground quads wholly beyond an image side by more than this [px] are not filled (they change no pixel)."""
 
 
 class Renderer:
@@ -244,7 +263,20 @@ class Renderer:
         self.light = f
         self.wet = weather == "rain"
         self._cent = [q.mean(1)[:, :2] for _, q in scene.layers]
+        # all ground layers in one array, so that a frame culls, transforms and projects them at once
+        self._gq = np.concatenate([q for _, q in scene.layers]).reshape(-1, 4, 3)
+        self._gcent = np.concatenate(self._cent).reshape(-1, 2)
+        self._glayer = np.concatenate([np.full(len(q), k) for k, (_, q) in enumerate(scene.layers)]).astype(int)
+        far = [LAYER_FAR_M.get(key, FAR_M) for key, _ in scene.layers]
+        self._gfar2 = np.array([far[k] * far[k] for k in self._glayer], float)
+        self._gcolor = []
+        for key, _ in scene.layers:
+            color = self.colors[key]
+            if key == "road" and self.wet:
+                color = tuple(int(c * 0.8) for c in color)
+            self._gcolor.append(color)
         self._buf = None
+        self._bg = None
         sb = scene.boxes if len(scene.boxes) else np.zeros((0, 7))
         self._sfaces = box_faces(sb) if len(sb) else np.zeros((0, 5, 4, 3))
         self._scol = np.array([self.colors[k] for k in scene.box_colors], float).reshape(-1, 3)
@@ -268,7 +300,10 @@ class Renderer:
         return np.stack([K[0, 0] * pc[..., 0] / z + K[0, 2], K[1, 1] * pc[..., 1] / z + K[1, 2]], -1)
 
     def _polys(self, quads_cam: np.ndarray):
-        """Pixel polygons (int32, 2 fractional bits) of camera-frame quads (K, 4, 3), near-clipped."""
+        """Pixel polygons (int32, 2 fractional bits) of camera-frame quads (K, 4, 3), near-clipped.
+
+        The quads wholly in front come first, then the clipped ones, each group in input order.
+        """
         z = quads_cam[..., 2]
         front = z >= NEAR_M
         full = front.all(1)
@@ -276,21 +311,62 @@ class Renderer:
         out = []
         if full.any():
             uv = self._project(quads_cam[full])
-            ok = (np.abs(uv) < UV_LIMIT).all((1, 2))
+            ok = (np.abs(uv) < UV_LIMIT).all((1, 2)) & self._overlaps_image(uv)
             out.extend(list(np.round(uv[ok] * 4).astype(np.int32)))
-        for q in quads_cam[part]:
-            cq = _clip_near(q, NEAR_M)
-            if len(cq) >= 3:
-                uv = self._project(cq)
-                if (np.abs(uv) < UV_LIMIT).all():
-                    out.append(np.round(uv * 4).astype(np.int32))
+        if part.any():
+            out.extend(self._clipped_polys(*clip_near(quads_cam[part], NEAR_M)))
         return out
+
+    def _overlaps_image(self, uv: np.ndarray) -> np.ndarray:
+        """(K,) False for the polygons (K, M, 2) [px] wholly beyond one image side by more than
+        :data:`CULL_MARGIN_PX`: they change no pixel, so they are dropped before filling.
+
+        cv2.fillPoly fills between pairs of edge crossings along each row (all polygons of a call
+        together, even-odd); a closed polygon crosses a row an even number of times, so one whose
+        crossings all lie left of the image leaves the parity of every pixel unchanged, and one
+        above, below or right of the image crosses no pixel's row or lies right of every pixel.
+        """
+        m = CULL_MARGIN_PX
+        u, v = uv[..., 0], uv[..., 1]
+        out = (u < -m).all(1) | (u > self.cam.width + m).all(1) | (v < -m).all(1) | (v > self.cam.height + m).all(1)
+        return ~out
+
+    def _clipped_use(self, pts: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which clipped quads give a polygon (3+ vertices, all within the cv2 range), and the projections."""
+        uv = self._project(pts)
+        inside = np.where(keep, (np.abs(uv) < UV_LIMIT).all(-1), True).all(1)
+        return (keep.sum(1) >= 3) & inside, uv
+
+    def _clipped_index(self, pts: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        """Indices of the clipped quads that :meth:`_clipped_polys` returns a polygon for."""
+        return np.flatnonzero(self._clipped_use(pts, keep)[0])
+
+    def _clipped_polys(self, pts: np.ndarray, keep: np.ndarray) -> list:
+        """Pixel polygons of near-clipped quads (:func:`clip_near`'s vertices and kept slots), projected,
+        those of 3+ vertices that stay in the cv2 range, in input order."""
+        use, uv = self._clipped_use(pts, keep)
+        if not use.any():
+            return []
+        pix = np.round(uv[use][keep[use]] * 4).astype(np.int32)
+        return np.split(pix, np.cumsum(keep[use].sum(1))[:-1])
 
     def frame_buffer(self) -> np.ndarray:
         """A (H, W, 3) buffer owned by the renderer; pass it as ``out`` to skip a fresh allocation per frame."""
         if self._buf is None:
             self._buf = np.empty((self.cam.height, self.cam.width, 3), np.uint8)
         return self._buf
+
+    def background(self) -> np.ndarray:
+        """Sky and ground of every frame (H, W, 3), drawn once: a level camera over flat ground sees
+        the ground plane below the principal row."""
+        if self._bg is None:
+            W, H = self.cam.width, self.cam.height
+            bg = np.empty((H, W, 3), np.uint8)
+            horizon = int(np.ceil(self.cam.K[1, 2]))
+            cv2.rectangle(bg, (0, 0), (W - 1, horizon - 1), self.sky, -1)
+            cv2.rectangle(bg, (0, horizon), (W - 1, H - 1), self.colors["ground"], -1)
+            self._bg = bg
+        return self._bg
 
     def render(self, ego: tuple, agents: np.ndarray, agent_kinds: list, signals: dict,
                agent_colors: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
@@ -302,25 +378,11 @@ class Renderer:
         """
         W, H = self.cam.width, self.cam.height
         img = np.empty((H, W, 3), np.uint8) if out is None else out
-        # a level camera over flat ground sees the ground plane below the principal row
-        horizon = int(np.ceil(self.cam.K[1, 2]))
-        cv2.rectangle(img, (0, 0), (W - 1, horizon - 1), self.sky, -1)
-        cv2.rectangle(img, (0, horizon), (W - 1, H - 1), self.colors["ground"], -1)
+        np.copyto(img, self.background())
         x, y, yaw = ego
         exy = np.array([x, y])
         fwd = np.array([np.cos(yaw), np.sin(yaw)])
-        for (key, quads), cent in zip(self.scene.layers, self._cent):
-            rel = cent - exy
-            far = LAYER_FAR_M.get(key, FAR_M)
-            keep = (rel @ fwd > -8.0) & (np.einsum("ij,ij->i", rel, rel) < far * far)
-            if not keep.any():
-                continue
-            polys = self._polys(self._to_cam(quads[keep], ego))
-            if polys:
-                color = self.colors[key]
-                if key == "road" and self.wet:
-                    color = tuple(int(c * 0.8) for c in color)
-                cv2.fillPoly(img, polys, color, cv2.LINE_8, 2)
+        self._ground(img, ego, exy, fwd)
         # boxes: static (buildings, signals) and agents together, far to near
         faces, cols, lights = [self._sfaces], [self._scol], [self._slight]
         if len(agents):
@@ -364,22 +426,104 @@ class Renderer:
         shaded = np.minimum(C[:, None, :] * SHADE[None, :, None], 255).astype(int).tolist()
         order = np.argsort(-np.einsum("bk,bk->b", centre, centre))
         order = order[visible[order].any(1)]
+        # faces that cross the near plane, clipped all at once (same polygons as one by one)
+        cut = visible & ~full
+        clipped = {}
+        if cut.any():
+            bi, fi = np.nonzero(cut)
+            pts, kept = clip_near(fc[bi, fi], NEAR_M)
+            for k, poly in zip(self._clipped_index(pts, kept), self._clipped_polys(pts, kept)):
+                clipped[(int(bi[k]), int(fi[k]))] = poly
+        draw = visible & (~full | ok)
+        lamp = (LI >= 0) & visible[:, 1]
+        lamps = self._lamp_polys(F[lamp], ego) if lamp.any() else []
+        lamp_of = dict(zip(np.flatnonzero(lamp).tolist(), lamps))
+        fill = cv2.fillPoly
         for b in order.tolist():
-            vis = visible[b]
-            for f in range(5):
-                if not vis[f]:
-                    continue
-                col = shaded[b][f]
+            row = shaded[b]
+            for f in np.flatnonzero(draw[b]).tolist():
                 if full[b, f]:
-                    if ok[b, f]:
-                        cv2.fillPoly(img, [uv[b, f]], col, cv2.LINE_8, 2)
+                    fill(img, [uv[b, f]], row[f], cv2.LINE_8, 2)
                 else:
-                    polys = self._polys(fc[b, f][None])
-                    if polys:
-                        cv2.fillPoly(img, polys, col, cv2.LINE_8, 2)
-            if LI[b] >= 0 and vis[1] and centre[b] @ centre[b] < 90.0 ** 2:
-                self._draw_lamps(img, F[b], signals.get(self._light_keys[LI[b]], -1), ego)
+                    poly = clipped.get((b, f))
+                    if poly is not None:
+                        fill(img, [poly], row[f], cv2.LINE_8, 2)
+            if lamp[b] and centre[b] @ centre[b] < 90.0 ** 2:
+                state = signals.get(self._light_keys[LI[b]], -1)
+                for code, poly in zip((0, 1, 2), lamp_of[b]):
+                    if poly is not None:
+                        col = LAMP[code] if state == code else tuple(int(c * 0.22) for c in LAMP[code])
+                        fill(img, [poly], col, cv2.LINE_8, 2)
         return img
+
+    def _ground(self, img: np.ndarray, ego: tuple, exy: np.ndarray, fwd: np.ndarray) -> None:
+        """Paint the ground layers in layer order, each with one fill of its quads near and ahead
+        of the ego (those wholly in front, then the near-clipped ones, each in input order)."""
+        rel = self._gcent - exy
+        keep = (rel @ fwd > -8.0) & (np.einsum("ij,ij->i", rel, rel) < self._gfar2)
+        if not keep.any():
+            return
+        layer = self._glayer[keep]
+        qc = self._to_cam(self._gq[keep], ego)
+        front = qc[..., 2] >= NEAR_M
+        full = front.all(1)
+        part = front.any(1) & ~full
+        n = len(self._gcolor)
+        whole = [[] for _ in range(n)]
+        if full.any():
+            uv = self._project(qc[full])
+            ok = (np.abs(uv) < UV_LIMIT).all((1, 2)) & self._overlaps_image(uv)
+            pix = np.round(uv[ok] * 4).astype(np.int32)
+            bounds = np.searchsorted(layer[full][ok], np.arange(n + 1))
+            whole = [list(pix[bounds[k]:bounds[k + 1]]) for k in range(n)]
+        cut = [[] for _ in range(n)]
+        if part.any():
+            pts, kept = clip_near(qc[part], NEAR_M)
+            use = self._clipped_use(pts, kept)[0]
+            for k, poly in zip(layer[part][use].tolist(), self._clipped_polys(pts, kept)):
+                cut[k].append(poly)
+        for k in range(n):
+            polys = whole[k] + cut[k]
+            if polys:
+                cv2.fillPoly(img, polys, self._gcolor[k], cv2.LINE_8, 2)
+
+    def _lamp_polys(self, heads: np.ndarray, ego: tuple) -> list:
+        """Pixel polygons (or None) of the three lamps of each signal head (L, 5, 4, 3), as
+        :meth:`_draw_lamps` places them, for all heads of a frame at once."""
+        front = heads[:, 1]
+        mid = front.mean(1)
+        half_ax = (front[:, 1] - front[:, 0]) / 2 * 0.6
+        out = front.mean(1) - heads[:, 2].mean(1)
+        out[:, 2] = 0.0
+        out = out / np.array([max(np.linalg.norm(o), 1e-9) for o in out])[:, None] * 0.02
+        z0, z1 = front[..., 2].min(1), front[..., 2].max(1)
+        quads = np.empty((len(heads), 3, 4, 3))
+        for k in range(3):
+            zc = z1 - (z1 - z0) * (0.2 + 0.3 * k)
+            quads[:, k] = np.stack([mid - half_ax, mid + half_ax, mid + half_ax, mid - half_ax], 1) + out[:, None]
+            quads[:, k, :, 2] = np.stack([zc - 0.12, zc - 0.12, zc + 0.12, zc + 0.12], 1)
+        polys = self._poly_each(self._to_cam(quads, ego).reshape(-1, 4, 3))
+        return [polys[3 * h:3 * h + 3] for h in range(len(heads))]
+
+    def _poly_each(self, quads_cam: np.ndarray) -> list:
+        """:meth:`_polys` of each camera-frame quad (K, 4, 3) on its own: a pixel polygon, or None."""
+        front = quads_cam[..., 2] >= NEAR_M
+        full = front.all(1)
+        part = front.any(1) & ~full
+        out = [None] * len(quads_cam)
+        if full.any():
+            uv = self._project(quads_cam[full])
+            ok = (np.abs(uv) < UV_LIMIT).all((1, 2)) & self._overlaps_image(uv)
+            pix = np.round(uv * 4)
+            for k, good, q in zip(np.flatnonzero(full).tolist(), ok.tolist(), pix):
+                if good:
+                    out[k] = q.astype(np.int32)
+        if part.any():
+            pts, kept = clip_near(quads_cam[part], NEAR_M)
+            idx = np.flatnonzero(part)[self._clipped_use(pts, kept)[0]]
+            for k, poly in zip(idx.tolist(), self._clipped_polys(pts, kept)):
+                out[k] = poly
+        return out
 
     def _draw_lamps(self, img, faces, state, ego) -> None:
         """Three lamps on the head's front face (index 1), the active one lit."""

@@ -422,6 +422,7 @@ class _Simulation:
         self.arrive: dict = {}      # (vehicle, stop station) -> (arrival time, junction) at an all-way stop
         self.granted: dict = {}     # (vehicle, stop station) -> (junction, station where it has cleared the box)
         self.passed: set = set()
+        self.stop_first: dict = {}  # vehicle -> (its path, index of the first stop line not yet left behind)
 
     def run(self) -> SceneSim:
         """Simulate warm-up, scene and slack, and cut the scene window out."""
@@ -586,7 +587,12 @@ class _Simulation:
         qx = np.concatenate([self.px[det], self.px[det] - cxy[0], self.px[det] + cxy[0]]).astype(np.float32)
         qy = np.concatenate([self.py[det], self.py[det] - cxy[1], self.py[det] + cxy[1]]).astype(np.float32)
         ax32, ay32 = ax_.astype(np.float32), ay_.astype(np.float32)
-        d2 = (ax32[:, :, None] - qx[None, None, :]) ** 2 + (ay32[:, :, None] - qy[None, None, :]) ** 2
+        # (ax - qx) ** 2 + (ay - qy) ** 2, the same float32 operations, in place
+        d2 = np.subtract(ax32[:, :, None], qx[None, None, :])
+        np.square(d2, out=d2)
+        dy = np.subtract(ay32[:, :, None], qy[None, None, :])
+        np.square(dy, out=dy)
+        d2 += dy
         hit = (d2 < self.thr2[:, None, :]).reshape(len(self.s), len(self.look), 3, len(det)).any(2)
         hit[np.arange(n_veh), :, np.arange(n_veh)] = False
         alive = np.concatenate([self.active, np.ones(len(self.crossers), bool)])
@@ -605,27 +611,44 @@ class _Simulation:
         """(acceleration, reason, reference) of each rule that holds vehicle i this step: a stop
         line, occupied crosswalks and, for the ego, a lane change it waits for."""
         out = []
-        stop = self._stop_line(i, step, t, nxt, busy)
+        head = self.s[i] + self.front[i]
+        stop = self._stop_line(i, step, t, nxt, busy, head)
         if stop is not None:
             out.append(stop)
-        cws = self.paths[i].crosswalks
-        if i == 0 and self.staging is not None and self.staging.midblock is not None:
-            cws = cws + (self.staging.midblock,)
-        for c0, _, cw in cws:
-            g = c0 - 1.0 - (self.s[i] + self.front[i])
-            if g <= LOOKAHEAD_M and cw in occupied and g > -0.8:
-                out.append((self._halt(i, g), "crosswalk", cw))
+        if occupied:
+            cws = self.paths[i].crosswalks
+            if i == 0 and self.staging is not None and self.staging.midblock is not None:
+                cws = cws + (self.staging.midblock,)
+            elif occupied.isdisjoint(_crosswalk_ids(self.paths[i])):
+                cws = ()
+            for c0, _, cw in cws:
+                if cw not in occupied:
+                    continue
+                g = c0 - 1.0 - head
+                if g <= LOOKAHEAD_M and g > -0.8:
+                    out.append((self._halt(i, g), "crosswalk", cw))
         if i == 0:
             wait = self._lane_change_wait()
             if wait is not None:
                 out.append(wait)
         return out
 
-    def _stop_line(self, i: int, step: int, t: float, nxt: dict, busy: set) -> tuple | None:
+    def _stop_line(self, i: int, step: int, t: float, nxt: dict, busy: set, head=None) -> tuple | None:
         """The first stop line ahead within the look-ahead: red / yellow (unless too close to stop
-        comfortably), a left turn yielding on a shared green, or an all-way stop."""
-        for s_stop, jid, app in self.paths[i].stops:
-            g = s_stop - (self.s[i] + self.front[i])
+        comfortably), a left turn yielding on a shared green, or an all-way stop. ``head``: the
+        station of vehicle i's front, ``s[i] + front[i]`` (computed here when not given)."""
+        if head is None:
+            head = self.s[i] + self.front[i]
+        path = self.paths[i]
+        stops = path.stops
+        # stations only grow, so a line once left behind (g < -0.5) stays behind: skip those
+        first = self.stop_first.get(i)
+        k = first[1] if first is not None and first[0] is path else 0
+        while k < len(stops) and stops[k][0] - head < -0.5:
+            k += 1
+        self.stop_first[i] = (path, k)
+        for s_stop, jid, app in stops[k:]:
+            g = s_stop - head
             if g < -0.5:
                 continue
             if g > LOOKAHEAD_M:
@@ -783,6 +806,15 @@ def _stop_table(town: Town, path: DrivePath) -> list:
             tab.append((s_stop, jid, app, town.lanes[conn[0]].turn if conn[0] >= 0 else "", conn[1]))
         object.__setattr__(path, "_stop_table", tab)
     return tab
+
+
+def _crosswalk_ids(path: DrivePath) -> frozenset:
+    """Ids of the crosswalks a path crosses; cached on the path."""
+    ids = getattr(path, "_crosswalk_ids", None)
+    if ids is None:
+        ids = frozenset(cw for _, _, cw in path.crosswalks)
+        object.__setattr__(path, "_crosswalk_ids", ids)
+    return ids
 
 
 def _next_stops(town: Town, paths, s, front, active) -> dict:
