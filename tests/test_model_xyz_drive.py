@@ -159,6 +159,11 @@ def test_monitor_geometry_and_override():
     s, u, p, kind = override_actions(mon, bev, np.array([6.0, 6.0]), np.array([0.0, 0.1]), np.array([0.2, 0.2]),
                                      np.array([0.9, 0.1]), geo, np.array([2.588] * 2), rules)
     assert kind.tolist() == ["none", "brake"] and u[1] == 0.0 and u[0] == 0.2 and s[1] == 0.1
+    # the all-zero "no map" crop of a map-less episode: nothing to judge, so no override
+    bev[1] = 0
+    s, u, p, kind = override_actions(mon, bev, np.array([6.0, 6.0]), np.array([0.0, 0.1]), np.array([0.2, 0.2]),
+                                     np.array([0.1, 0.1]), geo, np.array([2.588] * 2), rules)
+    assert kind.tolist() == ["brake", "none"] and u[1] == 0.2 and s[1] == 0.1
 
 
 def test_explanation_scores():

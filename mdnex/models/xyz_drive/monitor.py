@@ -14,7 +14,8 @@ contact probability is >= ``p_contact`` (0.5) *and* the act head's confidence is
 ``min_confidence`` (0.8). Otherwise try the steering offsets ``STEER_OFFSETS_RAD`` at the
 same speed and the same steering at half speed; take the candidate with the lowest contact
 probability if it is below ``p_contact`` (ties: smallest change), else brake (speed 0,
-steering kept).
+steering kept). A crop with no map at all (every layer empty: the "no map" crop of a map-less
+episode such as a BDD-X clip) gives the monitor nothing to judge, so it never overrides there.
 """
 
 from __future__ import annotations
@@ -146,7 +147,8 @@ def override_actions(monitor: CollisionMonitor, bev: np.ndarray, v0_mps: np.ndar
     speed_norm = np.asarray(speed_norm, np.float64)
     p0 = contact_probability(monitor, bev, v0_mps, steer_rad, speed_norm, geo, wheelbase_m, model)
     kind = np.full(len(steer_rad), "none", dtype=object)
-    act = (p0 >= p_contact) & (np.asarray(confidence) < min_confidence)
+    has_map = np.asarray(bev).reshape(len(steer_rad), -1).any(axis=1)
+    act = (p0 >= p_contact) & (np.asarray(confidence) < min_confidence) & has_map
     if not act.any():
         return steer_rad, speed_norm, p0, kind
     idx = np.nonzero(act)[0]
