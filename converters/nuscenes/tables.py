@@ -72,6 +72,14 @@ class _Columns:
         return out
 
 
+def _member(values: np.ndarray, sorted_keys: np.ndarray) -> np.ndarray:
+    """``np.isin(values, sorted_keys)`` for a sorted key array, by binary search."""
+    if not len(sorted_keys):
+        return np.zeros(len(values), bool)
+    i = np.minimum(np.searchsorted(sorted_keys, values), len(sorted_keys) - 1)
+    return sorted_keys[i] == values
+
+
 def _need(rec: dict, keys: tuple[str, ...], path: Path) -> None:
     missing = [k for k in keys if k not in rec]
     if missing:
@@ -187,9 +195,10 @@ class NuScenesIndex:
         p = self.table_dir / "ego_pose.json"
         need = np.unique(np.concatenate([self.sample_data[POSE_CHANNEL].ego_pose,
                                          self.sample_data[CAMERA_CHANNEL].ego_pose]))
-        # membership is tested per chunk against a sorted token array: no set of 2.6 M strings
+        # membership is tested per chunk by binary search in the sorted token array: no set of 2.6 M
+        # strings, and no np.isin, which sorts `need` again for every chunk (O(N^2) at trainval size)
         cols = _Columns({"token": ("S32", None), "ts": (np.int64, None), "pose": (np.float64, 7)},
-                        keep=lambda c: np.isin(c["token"], need, assume_unique=False))
+                        keep=lambda c: _member(c["token"], need))
         for r in iter_records(p):
             try:
                 _need(r, ("token", "translation", "rotation", "timestamp"), p)

@@ -129,6 +129,9 @@ def cached_renderer(town, seed: int, cam: Camera, time_of_day: str, weather: str
 class NuScenesWriter:
     """Streams scenes into a dataroot; :meth:`close` writes the tables and maps."""
 
+    annotation_range_m = ANNOTATION_RANGE_M
+    """Agents within this distance of the ego are annotated (``mdnex.synth.scale`` widens it)."""
+
     def __init__(self, root: Path, seed: int, render: bool = True):
         self.root = Path(root)
         self.seed, self.render = seed, render
@@ -264,7 +267,7 @@ class NuScenesWriter:
             if not len(snap.ids):
                 continue
             d = np.hypot(snap.boxes[:, 0] - ex, snap.boxes[:, 1] - ey)
-            for i in np.nonzero(d < ANNOTATION_RANGE_M)[0]:
+            for i in np.nonzero(d < self.annotation_range_m)[0]:
                 aid, kind = int(snap.ids[i]), snap.kinds[i]
                 cx, cy, _, yaw, length, width, height = snap.boxes[i]
                 rec_tok = self.tok("sample_annotation", name, aid, k)
