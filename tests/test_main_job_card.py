@@ -3,9 +3,9 @@
 ``mdnex reproduce`` writes the default synth world, converts it and builds the
 ``md-nex-outdoor-nw`` preset; its fingerprint and split assignment must equal the ones
 ``data_cards/md-nex-outdoor-nw/README.md`` states, and those of the full ``md-nex-outdoor`` preset
-(with the default world's BDD-X clips) the ones ``data_cards/md-nex-outdoor/README.md`` states. On a quiet 2-core machine this takes
-about 2 to 3 minutes. It runs the ``mdnex`` command itself, in a fresh process, as a user
-would: there ``mdnex`` loads before numpy and holds its SIMD level (:mod:`mdnex.simd`).
+(with the default world's BDD-X clips) the ones ``data_cards/md-nex-outdoor/README.md`` states.
+On a quiet 2-core machine this takes about 3 to 4 minutes. It runs the ``mdnex`` command itself, in a
+fresh process, as a user would: there ``mdnex`` loads before numpy and holds its SIMD level (:mod:`mdnex.simd`).
 """
 
 from __future__ import annotations

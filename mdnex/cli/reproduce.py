@@ -61,8 +61,8 @@ def reproduce_cmd(data, out, models, agents, scenes, bddx_clips, seed, min_test_
         pairs.append((model.strip(), path))
     try:
         cfg = ReproduceConfig(out=out, data=tuple(data), models=names, agents=modes, quiet=quiet, scenes=scenes,
-                              bddx_clips=bddx_clips, seed=seed, min_test_episodes=min_test_episodes, workers=workers, jobs=jobs,
-                              checkpoints=tuple(pairs))
+                              bddx_clips=bddx_clips, seed=seed, min_test_episodes=min_test_episodes, workers=workers,
+                              jobs=jobs, checkpoints=tuple(pairs))
     except ValueError as e:
         raise click.UsageError(str(e)) from None
     reproduce(cfg, echo=lambda s: click.echo(s, err=False))
