@@ -71,9 +71,9 @@ PHYSNAV_NOTE = ("measured physnav-dg is PhysNav-DG re-implemented from the paper
 DEFAULT_MIN_TEST_EPISODES = 50
 RAW, RAW_BDDX, DATASETS, EVAL, REPORT = "raw", "raw-bddx", "datasets", "eval", "report"
 SCENARIOS_MD, SCENARIOS_CSV = "scenarios.md", "scenarios.csv"
+"""Per-scenario SR % / CR per model (printed at the end) and the per-scenario records with CIs."""
 EXPLANATIONS_MD = "explanations.md"
 """BLEU-4 / ROUGE-L / CIDEr-lite / consistency of each explaining model on the BDD-X test split (printed at the end)."""
-"""Per-scenario SR % / CR per model (printed at the end) and the per-scenario records with CIs."""
 PROVENANCE = "mdnex reproduce"
 """The command recorded by the datasets the stages write (stable, so it never changes a stage's key)."""
 
