@@ -16,7 +16,7 @@ give identical outcomes too. Each timing is the smallest CPU time (``time.proces
 core) of ``REPEATS`` interleaved runs, so a loaded machine slows both sides alike; ``eps_per_s`` =
 episodes / CPU s (episodes end at their termination), ``200step_eps_per_s`` = simulated steps /
 CPU s / 200. Rollout construction (padding, rasters) is timed apart. ``--profile`` adds the top
-functions of a cProfile of each side (v2, ``log`` and ``reactive``). Targets (issue PERF): >= 300
+functions of a cProfile of each side (v2, ``log`` and ``reactive``). Targets: >= 300
 ep/s ``log``, >= 150 ``reactive`` (moonshot 1,000 ``log``), >= 20x the shapely reference.
 """
 

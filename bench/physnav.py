@@ -1,6 +1,7 @@
-"""PhysNav-DG's two branches, ablated: ``python -m bench physnav DATASET [--split test] [--out DIR]``.
+"""PhysNav-DG's two branches, ablated: ``python -m bench physnav DATASET [--split test] [--agents log|reactive]
+[--out DIR]``.
 
-Evaluates ``physnav-dg`` closed loop (log agents) three times on the split: both branches, with
+Evaluates ``physnav-dg`` closed loop (log agents by default) three times on the split: both branches, with
 the filter off (raw sensors) and with the semantic branch off (no camera cues), and reports SR and
 collision rate with 95 % log-level bootstrap CIs on the whole split and on two subsets:
 
@@ -78,6 +79,7 @@ def main(argv: list[str]) -> dict:
     ap = argparse.ArgumentParser(prog="python -m bench physnav")
     ap.add_argument("dataset")
     ap.add_argument("--split", default="test")
+    ap.add_argument("--agents", default="log", choices=("log", "reactive"))
     ap.add_argument("--out", default=None, help="Evaluation folders go here (reused by a rerun).")
     args = ap.parse_args(argv)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="mdnex-bench-physnav-"))
@@ -86,11 +88,11 @@ def main(argv: list[str]) -> dict:
     for name, kwargs in VARIANTS.items():
         t0 = time.perf_counter()
         evaluate(args.dataset, ModelSpec.of("physnav-dg", kwargs=kwargs), out / name,
-                 EvalConfig(split=args.split, quiet=True))
+                 EvalConfig(split=args.split, quiet=True, agents=args.agents))
         walls[name] = round(time.perf_counter() - t0, 1)
         tables[name] = _episode_table(out / name)
     ids = sorted(tables["full"].index)
     logs = tables["full"]["log_id"].astype(str)
-    return {"dataset_fingerprint": ds.fingerprint, "split": args.split, "agents": "log",
+    return {"dataset_fingerprint": ds.fingerprint, "split": args.split, "agents": args.agents,
             "degraded_share_min": DEGRADED_SHARE, "wall_s": walls, "out": str(out),
             "subsets": {k: _stats(tables, v, logs) for k, v in _subsets(ds, ids).items() if v}}

@@ -7,7 +7,7 @@ Stages (each a child process; markers under ``OUT/.stages``; timings in ``OUT/st
     convert-*                 convert_nuscenes / convert_waymo / convert_bddx with the rules' episode window
     subset                    build_preset(md-nex-outdoor-nw)                 (test floor: min_test_episodes)
     subset-full               build_preset(md-nex-outdoor): BDD-X + nuScenes + Waymo (with BDD-X inputs)
-    evaluate-<model>          evaluate(DS, M, OUT/eval/v<major>-<rules hash8>/log/<model>,
+    evaluate-<model>          evaluate(DS, M(**CLOSED_LOOP_ARGS[M]), OUT/eval/v<major>-<rules hash8>/log/<model>,
                                        EvalConfig(split=test, mode=closed-loop, agents=log))
     evaluate-<model>-reactive the same with agents=reactive, into OUT/eval/v<major>-<rules hash8>/reactive/<model>
     explain-bddx-<model>      evaluate(BDD-X dataset, M, ..., EvalConfig(split=test, mode=open-loop)):
@@ -63,11 +63,14 @@ FULL_PRESET = "md-nex-outdoor"
 """The full benchmark (BDD-X + nuScenes + Waymo), built beside :data:`PRESET` when BDD-X clips are among the inputs."""
 EXPLAIN = ("xyz-drive",)
 """The bundled models that write explanations: scored open loop on the BDD-X test split's human text."""
+CLOSED_LOOP_ARGS = {"xyz-drive": {"explain_every": 10}}
+"""Model arguments of the closed-loop evaluations: XYZ-Drive writes a new explanation every 10th query
+(once a second at 10 Hz) and repeats it in between; its actions are the same (docs/model.md)."""
 COMPARE = ("physnav-dg", "xyz-drive")
+"""The measured models of the headline comparison (paper Table 2)."""
 PHYSNAV_NOTE = ("measured physnav-dg is PhysNav-DG re-implemented from the paper's description "
                 "(mdnex.models.baselines.physnav_dg): noisy sensors and no given localisation, a learned camera-cue "
                 "branch standing in for its VLM")
-"""The measured models of the headline comparison (paper Table 2)."""
 DEFAULT_MIN_TEST_EPISODES = 50
 RAW, RAW_BDDX, DATASETS, EVAL, REPORT = "raw", "raw-bddx", "datasets", "eval", "report"
 SCENARIOS_MD, SCENARIOS_CSV = "scenarios.md", "scenarios.csv"
@@ -187,11 +190,13 @@ def run_subset(inputs: list[str], out: str, preset: str, min_test_episodes: int)
     build_preset(inputs, out, name=preset, min_test_episodes=min_test_episodes, overwrite=True, command=PROVENANCE)
 
 
-def run_evaluate(dataset: str, model: str, checkpoint: str | None, out: str, config: dict) -> None:
-    """:func:`mdnex.eval.runner.evaluate` (``mdnex evaluate``): fails, as the command exits 1, when an
-    episode could not be evaluated or none produced a result (the summary is written first)."""
+def run_evaluate(dataset: str, model: str, checkpoint: str | None, out: str, config: dict,
+                 model_args: dict | None = None) -> None:
+    """:func:`mdnex.eval.runner.evaluate` (``mdnex evaluate``, ``model_args`` as its ``--model-arg``): fails,
+    as the command exits 1, when an episode could not be evaluated or none produced a result (the summary
+    is written first)."""
     check_output_folder(out, "results", [dataset])
-    summary = evaluate(dataset, ModelSpec.of(model, checkpoint), out, config_from(EvalConfig, config))
+    summary = evaluate(dataset, ModelSpec.of(model, checkpoint, model_args), out, config_from(EvalConfig, config))
     errors = summary.get("not_evaluated", {}).get("errors", {})
     if errors:
         raise MdnexError(out, f"{len(errors)} episode(s) could not be evaluated; first: {next(iter(errors.values()))}")
@@ -330,7 +335,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
             stages.append(Stage(name, f"{me}:run_evaluate",
                                 {"dataset": str(out / bench), "model": m,
                                  "checkpoint": str(Path(ckpts[m]).resolve()) if m in ckpts else None,
-                                 "out": str(out / res), "config": config},
+                                 "out": str(out / res), "config": config, "model_args": CLOSED_LOOP_ARGS.get(m, {})},
                                 outputs=(f"{res}/summary.json",), after=("subset",)))
             evals.append(name)
     explain = [m for m in cfg.models if m in EXPLAIN] if bddx_sets else []

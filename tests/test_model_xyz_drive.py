@@ -217,3 +217,17 @@ def test_residual_speed_head_stays_near_the_current_speed(model):
     absolute = build_model(tiny().replace(speed_residual=False)).eval()
     with torch.no_grad():
         assert ((absolute(b)["speed_norm"] > 0) & (absolute(b)["speed_norm"] < 1)).all()
+
+
+def test_standstill_hold_zeroes_creeping_commands_only():
+    from mdnex.metrics.rules import load_rules
+    from mdnex.models.xyz_drive.plugin import STANDSTILL_MPS, XYZDrivePlugin
+
+    v_max = load_rules().rollout.v_max_mps
+    u = np.array([0.0, 0.5, 0.79, 0.81, 5.0]) / v_max
+    held = XYZDrivePlugin(standstill_mps=0.8)._hold_standstill(u)
+    assert held.tolist() == [0.0, 0.0, 0.0, u[3], u[4]]
+    assert np.array_equal(XYZDrivePlugin(standstill_mps=0.0)._hold_standstill(u), u)   # 0 turns it off
+    assert XYZDrivePlugin().standstill_mps == STANDSTILL_MPS > 0
+    with pytest.raises(MdnexError, match="standstill_mps"):
+        XYZDrivePlugin(standstill_mps=float("nan"))

@@ -22,6 +22,12 @@ from mdnex.models.xyz_drive.monitor import override_actions
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import Actions, Observations
 
+STANDSTILL_MPS = 0.8
+"""Speed commands below this [m/s] are sent as 0 (``standstill_mps``; 0 turns the hold off). Learned
+speed heads regress a small positive speed where the expert stands still, and in closed loop the
+model then reads its own creep back as ego speed and accelerates; CARLA imitation agents' controllers
+(LBC, TransFuser) brake below 0.4 m/s for the same reason."""
+
 OVERRIDE_TEXT = {
     "steer": "the safety monitor steers away from the road edge",
     "slow": "the safety monitor slows down before the road edge",
@@ -38,8 +44,10 @@ class XYZDrivePlugin(ModelPlugin):
 
     def __init__(self, checkpoint: str | None = None, monitor: bool = True, explain: bool = True,
                  device: str = "cpu", threads: int | None = 1, p_contact: float = 0.5,
-                 min_confidence: float = 0.8, **_: Any) -> None:
-        super().__init__(monitor=monitor, explain=explain, p_contact=p_contact, min_confidence=min_confidence)
+                 min_confidence: float = 0.8, standstill_mps: float = STANDSTILL_MPS, explain_every: int = 1,
+                 **_: Any) -> None:
+        super().__init__(monitor=monitor, explain=explain, p_contact=p_contact, min_confidence=min_confidence,
+                         standstill_mps=standstill_mps, explain_every=explain_every)
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if path.is_dir():  # a checkpoint folder written by mdnex train --out DIR
             path = path / "model.safetensors"
@@ -55,6 +63,14 @@ class XYZDrivePlugin(ModelPlugin):
         self.device = device
         self.monitor, self.explain = bool(monitor), bool(explain)
         self.p_contact, self.min_confidence = float(p_contact), float(min_confidence)
+        self.standstill_mps = float(standstill_mps)
+        if not self.standstill_mps >= 0.0:
+            raise MdnexError(self.name, f"standstill_mps must be >= 0, got {standstill_mps!r}")
+        if int(explain_every) < 1:
+            raise MdnexError(self.name, f"explain_every must be >= 1, got {explain_every!r}")
+        self.explain_every = int(explain_every)
+        self._queries: dict[str, int] = {}
+        self._last_text: dict[str, str | None] = {}
         self._episodes: dict[str, EpisodeInfo] = {}
         self._rollout = None
 
@@ -75,6 +91,8 @@ class XYZDrivePlugin(ModelPlugin):
     def reset(self, episodes: Sequence[EpisodeInfo]) -> None:
         for ep in episodes:
             self._episodes[ep.episode_id] = ep
+            self._queries.pop(ep.episode_id, None)
+            self._last_text.pop(ep.episode_id, None)
             if self._rollout is None and getattr(ep, "rules", None) is not None:
                 self._rollout = ep.rules.rollout
 
@@ -108,16 +126,39 @@ class XYZDrivePlugin(ModelPlugin):
                  "goal": torch.from_numpy(goal), "ego": torch.from_numpy(ego)}
         batch = {k: v.to(self.device) for k, v in batch.items()}
         with torch.no_grad():
-            if self.explain:
-                out, texts = self.model.generate(batch)
-            else:
-                out, texts = self.model(batch), [None] * n
+            out, texts = self._forward(batch, obs.episode_ids)
         steer = out["steer_rad"].double().cpu().numpy()
         speed = out["speed_norm"].double().cpu().numpy()
         conf = torch.sigmoid(out["conf_logit"]).double().cpu().numpy()
         if self.monitor:
             steer, speed, texts = self._override(obs, bev, ego, steer, speed, conf, texts)
+        speed = self._hold_standstill(speed)
         return Actions(steer_rad=steer, speed_norm=speed, explanation=tuple(texts), confidence=conf)
+
+    def _forward(self, batch: dict, episode_ids) -> tuple[dict, list]:
+        """Model outputs for the batch and an explanation per row: a new one every ``explain_every``-th query
+        of an episode, the episode's last one in between (the actions do not depend on the text)."""
+        n = len(episode_ids)
+        if not self.explain:
+            return self.model(batch), [None] * n
+        if self.explain_every == 1:
+            return self.model.generate(batch)
+        due = np.array([self._queries.get(e, 0) % self.explain_every == 0 for e in episode_ids])
+        for e in episode_ids:
+            self._queries[e] = self._queries.get(e, 0) + 1
+        out = self.model(batch)
+        if due.any():
+            rows = torch.from_numpy(np.nonzero(due)[0]).to(self.device)
+            _, new = self.model.generate({k: v.index_select(0, rows) for k, v in batch.items()})
+            self._last_text.update(zip((e for e, d in zip(episode_ids, due) if d), new))
+        return out, [self._last_text.get(e) for e in episode_ids]
+
+    def _hold_standstill(self, speed_norm: np.ndarray) -> np.ndarray:
+        """Speed commands under ``standstill_mps`` become 0: the controller holds the car instead of creeping."""
+        if self.standstill_mps <= 0.0:
+            return speed_norm
+        v_max = (self._rollout or load_rules().rollout).v_max_mps
+        return np.where(speed_norm * v_max < self.standstill_mps, 0.0, speed_norm)
 
     def _override(self, obs, bev, ego, steer, speed, conf, texts):
         rollout = self._rollout or load_rules().rollout
