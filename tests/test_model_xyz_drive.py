@@ -228,6 +228,6 @@ def test_standstill_hold_zeroes_creeping_commands_only():
     held = XYZDrivePlugin(standstill_mps=0.8)._hold_standstill(u)
     assert held.tolist() == [0.0, 0.0, 0.0, u[3], u[4]]
     assert np.array_equal(XYZDrivePlugin(standstill_mps=0.0)._hold_standstill(u), u)   # 0 turns it off
-    assert XYZDrivePlugin().standstill_mps == STANDSTILL_MPS > 0
+    assert XYZDrivePlugin().standstill_mps == STANDSTILL_MPS == 0.0                      # off by default
     with pytest.raises(MdnexError, match="standstill_mps"):
         XYZDrivePlugin(standstill_mps=float("nan"))

@@ -167,7 +167,7 @@ def test_aggregation_and_no_recovery_shift_on_policy(student_run, dagger_ds):
     compute_losses(model, agg, idx, 4, np.zeros(4, bool), load_rules().rollout, np.random.default_rng(0), opt)
     shift = seen[0][1]
     assert np.any(shift[:2, :2] != 0) and np.all(shift[:2, 2] != 1)     # logged: shifted
-    assert np.array_equal(shift[2:], np.tile([0.0, 0.0, 1.0], (2, 1)))  # on-policy: as visited
+    assert np.array_equal(shift[2:], np.tile([0.0, 0.0, 1.0, 0.0], (2, 1)))  # on-policy: as visited
 
 
 def test_cli_dagger_round_end_to_end(dagger_ds, tmp_path):

@@ -78,6 +78,11 @@ def test_samples_explanations_and_nan_labels(tmp_path):
     assert (s.a["obstacles"][-1, :, :, 2] == 0).all()       # nothing is known past the log end
     b = s.batch(np.array([0, 1]))
     assert b["camera"].shape == (2, 3, 64, 64) and b["bev"].shape == (2, 13, 256, 256)
+    # speed recovery: factor and offset on the ego speed input only, the label kept
+    v = s.a["ego"][[0, 1], 0]
+    moved = s.batch(np.array([0, 1]), shift=np.array([[0.0, 0.0, 0.5, 2.0], [0.0, 0.0, 1.0, 0.0]]))
+    assert np.allclose(moved["ego"][:, 0].numpy(), [0.5 * v[0] + 2.0, v[1]])
+    assert torch.equal(moved["action"], b["action"])
     with pytest.raises(MdnexError, match="ep-0001.*frame 5"):
         build_samples(ds, ["ep-0001"], SampleSpec(image_px=64))
 
@@ -200,3 +205,33 @@ def test_evaluate_refuses_a_checkpoint_on_its_training_episodes(tiny_dataset, tm
     r = CliRunner().invoke(main, argv + ["--allow-train-overlap", "--json", "--out", str(tmp_path / "allowed")])
     assert r.exit_code == 0, r.output
     assert __import__("json").loads(r.output)["train_overlap_episodes"] == 1
+
+
+def test_explain_every_repeats_the_text_and_keeps_the_actions(tiny_dataset):
+    import mdnex
+    from mdnex.models.xyz_drive.plugin import XYZDrivePlugin
+    from mdnex.sim.contract import episode_info
+    from mdnex.sim.observation import GOAL_FIELDS, Observations
+
+    ds = mdnex.open_dataset(tiny_dataset)
+    ep = ds.episode("ep-0000")
+    fr = ep.frames()
+
+    def query(plugin, f):
+        return plugin.act(Observations(
+            episode_ids=("ep-0000",), frame_index=np.array([f], np.int32), pose=np.zeros((1, 3)),
+            camera_jpeg=(ep.camera_jpeg([f])[f],), bev=ep.bev([f]),
+            goal=fr[list(GOAL_FIELDS)].to_numpy(np.float32)[f:f + 1],
+            ego=fr[["speed_mps", "accel_mps2", "yaw_rate_radps", "steer_rad"]].to_numpy(np.float32)[f:f + 1]))
+
+    runs = {}
+    for k in (1, 3):
+        plugin = XYZDrivePlugin(explain_every=k, monitor=False)
+        plugin.reset([episode_info(ep, load_rules(), False)])
+        runs[k] = [query(plugin, f) for f in (0, 10, 20, 30, 40)]
+    every, third = runs[1], runs[3]
+    assert [a.explanation[0] for a in third] == [every[i].explanation[0] for i in (0, 0, 0, 3, 3)]
+    for a, b in zip(every, third):
+        assert np.allclose(a.steer_rad, b.steer_rad, atol=1e-6) and np.allclose(a.speed_norm, b.speed_norm, atol=1e-6)
+    with pytest.raises(MdnexError, match="explain_every"):
+        XYZDrivePlugin(explain_every=0)

@@ -69,16 +69,19 @@ class SampleSet:
         """Tensors for samples ``idx``: camera (B,3,S,S) [0,1], bev (B,C,256,256) {0,1}, goal, ego, action,
         obstacles (B,T,K,3) x, y, radius [m] in the ego frame, vehicle (B,4), plus numpy bev_full.
 
-        ``shift`` (B, 2) or (B, 3): per-sample (dy [m], dyaw [rad]) recovery perturbation (0 = as
-        logged) and optionally a factor on the ego speed input (1 = as logged; the speed label is
-        kept, so the model learns to return to the expert's speed). Samples of episodes without a
-        region raster keep their logged pose.
+        ``shift`` (B, 2), (B, 3) or (B, 4): per-sample (dy [m], dyaw [rad]) recovery perturbation (0 =
+        as logged), optionally a factor on the ego speed input (1 = as logged) and an offset added to it
+        [m/s] (0 = as logged; the sum clipped at 0). The speed label is kept, so the model learns to
+        return to the expert's speed, also from a creep where the expert stands still. Samples of episodes
+        without a region raster keep their logged pose.
         """
         a = self.a
         ego = a["ego"][idx]
         if shift is not None and shift.shape[1] > 2:
             ego = ego.copy()
             ego[:, 0] *= shift[:, 2].astype(np.float32)
+            if shift.shape[1] > 3:
+                ego[:, 0] = np.maximum(ego[:, 0] + shift[:, 3].astype(np.float32), 0.0)
             shift = shift[:, :2]
         words = a["bev_words"][idx]
         goal = a["goal"][idx]

@@ -60,6 +60,10 @@ class TrainOptions:
     recovery_yaw_rad: float = 0.2        # |dyaw| <= this
     speed_recovery_share: float = 0.3    # anchors whose ego speed input is scaled (label kept)
     speed_recovery_range: tuple[float, float] = (0.3, 1.3)
+    speed_recovery_offset_mps: tuple[float, float] = (-1.5, 1.5)
+    """Those anchors' ego speed input also gets an offset drawn from this range [m/s] (the result clipped at 0):
+    a factor alone leaves a standing ego standing, so without it the model never learns to stop from a creep.
+    Zero-mean, as a one-sided (0, 2) m/s offset taught the residual speed head to brake everywhere (val)."""
     route_inputs: str = ROUTE_LOGGED
     """``logged``: the stored (logged-path) next waypoint and BEV route layer, consistent with the expert
     labels, which follow the logged path; ``navigation``: those of the rules' navigation route, as the
@@ -120,13 +124,15 @@ def _pick(samples: SampleSet, rng: np.random.Generator, batch_size: int) -> tupl
 
 
 def _shifts(rng: np.random.Generator, n_anchor: int, has_pair: np.ndarray, opt: TrainOptions) -> np.ndarray:
-    """(B, 2) recovery shifts: a share of the anchors, copied to their pair partners."""
+    """(B, 4) recovery shifts (dy, dyaw, speed factor, speed offset): a share of the anchors, copied to their
+    pair partners."""
     on = rng.random(n_anchor) < opt.recovery_share
     sh = np.c_[rng.uniform(-opt.recovery_lateral_m, opt.recovery_lateral_m, n_anchor),
                rng.uniform(-opt.recovery_yaw_rad, opt.recovery_yaw_rad, n_anchor)] * on[:, None]
     fast = rng.random(n_anchor) < opt.speed_recovery_share
     scale = np.where(fast, rng.uniform(*opt.speed_recovery_range, n_anchor), 1.0)
-    sh = np.c_[sh, scale]
+    offset = np.where(fast, rng.uniform(*opt.speed_recovery_offset_mps, n_anchor), 0.0)
+    sh = np.c_[sh, scale, offset]
     return np.concatenate([sh, sh[has_pair]])
 
 
@@ -156,7 +162,7 @@ def compute_losses(model, samples: SampleSet, idx: np.ndarray, n_anchor: int, ha
     shift = _shifts(rng, n_anchor, has_pair, opt) if opt.recovery_share > 0 else None
     if shift is not None and "on_policy" in samples.a:
         # on-policy samples (mdnex.train.dagger) are labelled at the state they were visited in: never shifted
-        shift[samples.a["on_policy"][idx]] = (0.0, 0.0, 1.0)
+        shift[samples.a["on_policy"][idx]] = (0.0, 0.0, 1.0, 0.0)
     batch = samples.batch(idx, shift=shift, max_steer_rad=c.max_steer_rad)
     texts = [samples.texts[i] for i in idx]
     ids, mask = encode_batch(model.tokenizer, texts, c.explanation_max_tokens, add_eos=True)

@@ -22,11 +22,13 @@ from mdnex.models.xyz_drive.monitor import override_actions
 from mdnex.plugin import EpisodeInfo, ModelPlugin
 from mdnex.sim.observation import Actions, Observations
 
-STANDSTILL_MPS = 0.8
-"""Speed commands below this [m/s] are sent as 0 (``standstill_mps``; 0 turns the hold off). Learned
-speed heads regress a small positive speed where the expert stands still, and in closed loop the
-model then reads its own creep back as ego speed and accelerates; CARLA imitation agents' controllers
-(LBC, TransFuser) brake below 0.4 m/s for the same reason."""
+STANDSTILL_MPS = 0.0
+"""Speed commands below this [m/s] are sent as 0 (``standstill_mps``; 0, the default, turns the hold off).
+A learned speed head can regress a small positive speed where the expert stands still and, in closed
+loop, read its own creep back as ego speed and accelerate; CARLA imitation agents' controllers (LBC,
+TransFuser) brake below 0.4 m/s for that reason. The shipped checkpoint learns to stop from a creep
+instead (``TrainOptions.speed_recovery_offset_mps``), and on the val split the hold adds nothing to it
+(docs/model.md "Standstill hold")."""
 
 OVERRIDE_TEXT = {
     "steer": "the safety monitor steers away from the road edge",
