@@ -224,13 +224,22 @@ def test_explain_every_repeats_the_text_and_keeps_the_actions(tiny_dataset):
             goal=fr[list(GOAL_FIELDS)].to_numpy(np.float32)[f:f + 1],
             ego=fr[["speed_mps", "accel_mps2", "yaw_rate_radps", "steer_rad"]].to_numpy(np.float32)[f:f + 1]))
 
-    runs = {}
+    runs, calls = {}, []
     for k in (1, 3):
         plugin = XYZDrivePlugin(explain_every=k, monitor=False)
         plugin.reset([episode_info(ep, load_rules(), False)])
+        if k == 3:  # number each generated text, so a repeated one is told apart from a new one
+            real = plugin.model.generate
+
+            def numbered(batch, real=real):
+                _, texts = real(batch)
+                calls.append(len(texts))
+                return _, [f"text {len(calls)}"] * len(texts)
+
+            plugin.model.generate = numbered
         runs[k] = [query(plugin, f) for f in (0, 10, 20, 30, 40)]
     every, third = runs[1], runs[3]
-    assert [a.explanation[0] for a in third] == [every[i].explanation[0] for i in (0, 0, 0, 3, 3)]
+    assert [a.explanation[0] for a in third] == ["text 1"] * 3 + ["text 2"] * 2 and calls == [1, 1]
     for a, b in zip(every, third):
         assert np.allclose(a.steer_rad, b.steer_rad, atol=1e-6) and np.allclose(a.speed_norm, b.speed_norm, atol=1e-6)
     with pytest.raises(MdnexError, match="explain_every"):
